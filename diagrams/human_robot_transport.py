@@ -128,10 +128,12 @@ def run(args) -> dict:
     from drake_lfd.se3 import compose_pose7, relative_pose7
     from drake_lfd.systems.adam import models_dir
     from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
-    from drake_lfd.systems.hands import (CarryCommand, GraspFrameToWorld, HandMarkers, HandSafetyFilterSystem,
-                                         HandSourceSystem, HumanLedGraspTargets, PhaseClock, PhasedPathwiseAdapter,
+    from drake_lfd.perception.follower import ApproachReplanner, CarryWindow, palm_speed_limits
+    from drake_lfd.systems.hands import (CarryCommand, HandMarkers, HandSafetyFilterSystem, HandSourceSystem,
+                                         HumanLedGraspTargets, LatchEvery, PalmFollower, PhaseClock,
                                          add_transport_station)
-    from drake_lfd.systems.lfd import TICK_HZ, LatencyLog, pose7_to_rigid_transform, rigid_transform_to_pose7
+    from drake_lfd.systems.lfd import (TICK_HZ, LatencyLog, ViaPoses, pose7_to_rigid_transform,
+                                       rigid_transform_to_pose7)
     from drake_lfd.systems.scenario import load_scenario
     from drake_lfd.trajectory import PoseTrajectory
 
@@ -164,7 +166,9 @@ def run(args) -> dict:
     X_B_palm = {s: compose_pose7(inset, palm_grasp_in_object(s, cfg.box_size[1], press)) for s in ("left", "right")}
     T_obj = relative_pose7(X_B_palm["left"], X_B_palm["right"])
 
-    # The approach primitive: each palm's demonstrated approach (up to the lift) in its grasp frame.
+    # The approach primitive of each palm: its demonstrated approach (up to the lift) relative to its
+    # grasp, placed on the nominal grasp target (the box where the person is expected to present it),
+    # in the world frame.  The hands' via-points condition it there, every tick (eq. 10).
     demo_dir = models_dir() / "demos"
     left, right = load_demo(demo_dir / f"{args.demo}_left.csv"), load_demo(demo_dir / f"{args.demo}_right.csv")
     t_pre, t_grasp = left.phase_span("approach")[1], left.phase_span("lift")[0]
@@ -172,9 +176,11 @@ def run(args) -> dict:
     g = int(np.flatnonzero(m)[-1])
     rel = {"leader": relative_pose7(left.values[g], left.values[m]),
            "follower": relative_pose7(right.values[g], right.values[m])}
+    target0 = {"leader": compose_pose7(X_WB0, X_B_palm["left"]), "follower": compose_pose7(X_WB0, X_B_palm["right"])}
     t0 = time.perf_counter()
-    prims = {r: PosePrimitive.fit(left.t[m], rel[r], seed=args.seed) for r in ("leader", "follower")}
-    messages.append(f"approach primitives from '{args.demo}' (0..{t_grasp:.2f} s, grasp frame), "
+    prims = {r: PosePrimitive.fit(left.t[m], compose_pose7(np.broadcast_to(target0[r], rel[r].shape), rel[r]),
+                                  seed=args.seed) for r in ("leader", "follower")}
+    messages.append(f"approach primitives from '{args.demo}' (0..{t_grasp:.2f} s, world frame on the nominal box), "
                     f"fit {time.perf_counter() - t0:.1f} s")
     via_times = np.array([0.0, t_pre, t_grasp])
     t_grid = np.unique(np.r_[np.arange(0.0, t_grasp, 1.0 / TICK_HZ), via_times])
@@ -184,9 +190,8 @@ def run(args) -> dict:
 
     nominal_hands = np.array([compose_pose7(X_WB0, X_B_hands[k]) for k in range(2)])
     # Start where the demonstration started relative to its grasp, for the nominal box.
-    target0 = {"left": compose_pose7(X_WB0, X_B_palm["left"]), "right": compose_pose7(X_WB0, X_B_palm["right"])}
-    want = {"left": compose_pose7(target0["left"], rel["leader"][0]),
-            "right": compose_pose7(target0["right"], rel["follower"][0])}
+    want = {"left": compose_pose7(target0["leader"], rel["leader"][0]),
+            "right": compose_pose7(target0["follower"], rel["follower"][0])}
     helper = DualArmDiffIK(scenario.initial_arm_q.q())
     q0 = scenario.initial_arm_q.q()
     desired = {s_: pose7_to_rigid_transform(want[s_]) for s_ in ("left", "right")}
@@ -200,6 +205,9 @@ def run(args) -> dict:
                                 max_orientation_change=np.deg2rad(args.max_orientation_change),
                                 hold_timeout=args.hold_timeout)
 
+    # The palms' coupled via-points move at most this fast when the hands obey the filter's limits;
+    # the followers' commands are held to the same limits.
+    limits = palm_speed_limits(filt.max_speed, filt.max_angular_speed, X_B_hands, [X_B_palm["left"], X_B_palm["right"]])
     builder = DiagramBuilder()
     latency = LatencyLog()
     src = builder.AddNamedSystem("hand_source", HandSourceSystem(source))
@@ -207,9 +215,12 @@ def run(args) -> dict:
     targets = builder.AddNamedSystem("grasp_targets", HumanLedGraspTargets(X_B_hands, X_B_palm["left"], T_obj,
                                                                           via_times, starts, via_rel))
     clock = builder.AddNamedSystem("phase_clock", PhaseClock())
-    adapters = {r: builder.AddNamedSystem(f"{r}_adapter", PhasedPathwiseAdapter(prims[r], via_times, t_grid, r,
-                                                                                latency))
-                for r in ("leader", "follower")}
+    followers = {}
+    for k, r in enumerate(("leader", "follower")):
+        replanner = ApproachReplanner(prims[r], via_times, t_grid)
+        carry = CarryWindow(prims[r].gmp.kernel, prims[r].gmp.hyperparameters, 1.0 / TICK_HZ)
+        followers[r] = builder.AddNamedSystem(f"{r}_follower", PalmFollower(
+            replanner, carry, starts[k], r, latency, max_speed=limits[0], max_angular_speed=limits[1]))
     command = builder.AddNamedSystem("carry_command", CarryCommand(t_grasp))
     ik = DualArmDiffIKIntegrators(builder, q0)
     station = add_transport_station(builder, scenario, X_WB0, holder="left")
@@ -217,10 +228,10 @@ def run(args) -> dict:
     builder.Connect(safety.GetOutputPort("status"), targets.GetInputPort("status"))
     builder.Connect(safety.GetOutputPort("speed_scale"), clock.GetInputPort("speed_scale"))
     for r in ("leader", "follower"):
-        builder.Connect(targets.GetOutputPort(f"{r}_via_poses"), adapters[r].GetInputPort("via_poses"))
-        builder.Connect(clock.GetOutputPort("phase"), adapters[r].GetInputPort("phase"))
-        builder.Connect(adapters[r].GetOutputPort("trajectory"), command.GetInputPort(f"{r}_trajectory"))
-        builder.Connect(targets.GetOutputPort(f"{r}_target"), command.GetInputPort(f"{r}_target"))
+        builder.Connect(targets.GetOutputPort(f"{r}_via_poses"), followers[r].GetInputPort("via_poses"))
+        builder.Connect(targets.GetOutputPort(f"{r}_target"), followers[r].GetInputPort("target"))
+        builder.Connect(clock.GetOutputPort("phase"), followers[r].GetInputPort("phase"))
+        builder.Connect(followers[r].GetOutputPort("command"), command.GetInputPort(f"{r}_command"))
     builder.Connect(clock.GetOutputPort("phase"), command.GetInputPort("phase"))
     builder.Connect(command.GetOutputPort("left_pose_desired"), ik.GetInputPort("left_pose_desired"))
     builder.Connect(command.GetOutputPort("right_pose_desired"), ik.GetInputPort("right_pose_desired"))
@@ -247,19 +258,19 @@ def run(args) -> dict:
         for r in ("leader", "follower"):
             builder.Connect(targets.GetOutputPort(f"{r}_target"), markers.GetInputPort(f"{r}_target"))
         drawer = builder.AddNamedSystem("trajectory_drawer", TrajectoryDrawer(meshcat, visualizer))
-        for r, side in (("leader", "left"), ("follower", "right")):
-            # The primitives live in the grasp frame: draw them placed on the grasp targets.
-            mean, _ = prims[r].predict(t_grid)
-            nominal_world = compose_pose7(np.broadcast_to(target0[side], mean.shape), mean)
+        for r in ("leader", "follower"):
+            # Re-adapted every tick; the replay shows them at 5 Hz (a new mesh per tick would bloat it).
             nominal = builder.AddNamedSystem(f"{r}_nominal", ConstantValueSource(AbstractValue.Make(
-                PoseTrajectory(t_grid, nominal_world, 0, label=f"{r} nominal"))))
-            to_world = builder.AddNamedSystem(f"{r}_to_world", GraspFrameToWorld())
-            builder.Connect(adapters[r].GetOutputPort("trajectory"), to_world.GetInputPort("trajectory"))
-            builder.Connect(targets.GetOutputPort(f"{r}_via_poses"), to_world.GetInputPort("via_poses"))
-            builder.Connect(targets.GetOutputPort(f"{r}_target"), to_world.GetInputPort("target"))
+                PoseTrajectory(t_grid, followers[r].replanner.prior, 0, label=f"{r} nominal"))))
+            traj_latch = builder.AddNamedSystem(f"{r}_trajectory_latch", LatchEvery(
+                PoseTrajectory(t_grid, followers[r].replanner.prior, -1)))
+            via_latch = builder.AddNamedSystem(f"{r}_via_latch", LatchEvery(
+                ViaPoses(-1, np.zeros(0), np.zeros((0, 7)))))
+            builder.Connect(followers[r].GetOutputPort("trajectory"), traj_latch.GetInputPort("u"))
+            builder.Connect(targets.GetOutputPort(f"{r}_via_poses"), via_latch.GetInputPort("u"))
             builder.Connect(nominal.get_output_port(), drawer.GetInputPort(f"{r}_nominal"))
-            builder.Connect(to_world.GetOutputPort("trajectory"), drawer.GetInputPort(f"{r}_trajectory"))
-            builder.Connect(to_world.GetOutputPort("via_poses"), drawer.GetInputPort(f"{r}_via_poses"))
+            builder.Connect(traj_latch.GetOutputPort("y"), drawer.GetInputPort(f"{r}_trajectory"))
+            builder.Connect(via_latch.GetOutputPort("y"), drawer.GetInputPort(f"{r}_via_poses"))
 
     diagram = builder.Build()
     diagram.set_name("human_robot_transport")
@@ -288,7 +299,7 @@ def run(args) -> dict:
         visualizer.PublishRecording()
 
     summary = compute_summary(args, src, safety, command, ik, q_log.FindLog(simulator.get_context()), T_obj,
-                              duration, wall, step_wall, latency, messages, filt)
+                              duration, wall, step_wall, latency, messages, filt, followers, limits)
     if args.html is not None and meshcat is not None:
         args.html.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.html.with_suffix(args.html.suffix + ".tmp")
@@ -308,8 +319,46 @@ def _transitions(modes, into):
     return int(sum(1 for a, b in zip(modes[:-1], modes[1:]) if b == into and a != into))
 
 
+def adapter_metrics(followers, command, hist, limits) -> dict:
+    """How exactly each tick's adaptation met its via-points, and how far the command moved per tick."""
+    from drake_lfd.se3 import rotation_angle_between
+    from drake_lfd.systems.lfd import TICK_HZ
+
+    out = {}
+    for r, f in followers.items():
+        ep, ea, n = 0.0, 0.0, {"approach": 0, "carry": 0}
+        for a in f.history:
+            idx = [int(np.argmin(np.abs(a.times - t))) for t in a.via_times]
+            P = a.trajectory[idx]
+            ep = max(ep, float(np.abs(P[:, :3] - a.via_poses[:, :3]).max(initial=0.0)))
+            ea = max(ea, float(rotation_angle_between(P[:, 3:], a.via_poses[:, 3:]).max(initial=0.0)))
+            n[a.mode] += 1
+        out[f"{r}_adaptations_approach"] = n["approach"]
+        out[f"{r}_adaptations_carry"] = n["carry"]
+        out[f"{r}_rate_limited_ticks"] = int(sum(a.limited for a in f.history))
+        out[f"{r}_adapter_via_error_max_m"] = ep
+        out[f"{r}_adapter_via_error_max_rad"] = ea
+    out["adaptations_per_tick"] = float(np.mean([len(f.history) for f in followers.values()]) /
+                                        max(len(command.log), 1))
+    ticks = sorted(command.log)
+    cmd = np.array([[command.log[k][0], command.log[k][1]] for k in ticks]) if ticks else np.zeros((0, 2, 7))
+    if len(ticks) > 1:
+        dt = np.diff(np.array(ticks)) / TICK_HZ
+        sp = np.linalg.norm(np.diff(cmd[..., :3], axis=0), axis=2) / dt[:, None]
+        an = rotation_angle_between(cmd[1:, :, 3:], cmd[:-1, :, 3:]) / dt[:, None]
+        out["command_speed_max_m_s"] = float(sp.max())
+        out["command_angular_speed_max_rad_s"] = float(an.max())
+        modes = {int(round(h.time * TICK_HZ)): h.mode for h in hist}
+        # A command held while stopped: the step into each tick whose previous tick was already stopped.
+        held = [float(np.abs(cmd[j + 1, :, :3] - cmd[j, :, :3]).max()) for j in range(len(ticks) - 1)
+                if modes.get(ticks[j] - 1) == "stopped" and modes.get(ticks[j]) == "stopped"]
+        out["command_step_while_stopped_max_m"] = max(held) if held else None
+    out["command_speed_limit_m_s"], out["command_angular_speed_limit_rad_s"] = limits
+    return out
+
+
 def compute_summary(args, src, safety, command, ik, q_log, T_obj, duration, wall, step_wall, latency, messages,
-                    filt) -> dict:
+                    filt, followers=None, limits=(np.inf, np.inf)) -> dict:
     from drake_lfd.coupling import closed_chain_error
     from drake_lfd.se3 import rotation_angle_between
     from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
@@ -373,7 +422,13 @@ def compute_summary(args, src, safety, command, ik, q_log, T_obj, duration, wall
     ticks = np.round(t_q * TICK_HZ).astype(int)
     valid_at = {int(round(h.time * TICK_HZ)): h.valid for h in hist}
     # The joint angles logged at tick k are the IK's answer to the command of tick k-1.
-    err_valid, err_all, grasped_rows = [], [], []
+    err_valid, err_all, grasped_rows, err_cv = [], [], [], []
+    carry_via = {}
+    if followers is not None:
+        # The coupled via-point each follower's carry adaptation was conditioned on, per tick.
+        for a, b in zip(followers["leader"].history, followers["follower"].history):
+            if a.mode == "carry" and a.tick == b.tick:
+                carry_via[a.tick] = (a.via_poses[-1], b.via_poses[-1])
     for j in range(1, len(ticks)):
         cmd = command.log.get(int(ticks[j - 1]))
         if cmd is None:
@@ -385,15 +440,21 @@ def compute_summary(args, src, safety, command, ik, q_log, T_obj, duration, wall
             grasped_rows.append(j)
             if valid_at.get(int(ticks[j - 1]), False):
                 err_valid.append(e)
+                cv = carry_via.get(int(ticks[j - 1]))
+                if cv is not None:
+                    err_cv.append(max(np.linalg.norm(el[j, :3] - cv[0][:3]), np.linalg.norm(er[j, :3] - cv[1][:3])))
     out["follower_error_max_m"] = float(max(err_valid)) if err_valid else None
     out["follower_error_p99_m"] = float(np.percentile(err_valid, 99)) if err_valid else None
     out["follower_error_max_any_m"] = float(max(err_all)) if err_all else None
+    out["follower_to_coupled_via_point_max_m"] = float(max(err_cv)) if err_cv else None
     g = np.array(grasped_rows, int)
     cp, cr = closed_chain_error(el[g], er[g], T_obj) if g.size else (np.zeros(0), np.zeros(0))
     out["closed_chain_position_error_max_m"] = float(cp.max()) if cp.size else None
     out["closed_chain_rotation_error_max_rad"] = float(cr.max()) if cr.size else None
     out["grasp_time_s"] = float(t_q[g[0]]) if g.size else None
     out["grasped_ticks"] = int(g.size)
+    if followers is not None:
+        out.update(adapter_metrics(followers, command, hist, limits))
     out["realtime_factor"] = float(duration / wall) if wall > 0 else float("inf")
     sw = np.array(step_wall[1:] or [0.0])
     out["tick_latency_ms_p50"] = float(np.percentile(sw, 50))

@@ -79,6 +79,8 @@ class SynthConfig:
     long_occlusion : float
         Length (s) of one occlusion of both hands in the middle of the
         sequence (0: none); long enough to make the follower stop.
+    long_occlusion_at : float
+        Start time (s) of the long occlusion; negative (default): centred.
     blur_sigma : float
         Gaussian blur of the rendered image, px.
     noise_sigma : float
@@ -102,6 +104,7 @@ class SynthConfig:
     drop_fraction: float = 0.1
     occlusion_fraction: float = 0.1
     long_occlusion: float = 0.0
+    long_occlusion_at: float = -1.0
     blur_sigma: float = 0.8
     noise_sigma: float = 3.0
     keypoint_sigma_px: float = 1.5
@@ -269,7 +272,8 @@ def frame_events(config: SynthConfig) -> dict:
     occ_r = np.zeros(n, bool)
     n_long = int(round(config.long_occlusion * config.fps))
     if n_long > 0:
-        a = max(0, (n - n_long) // 2)
+        a = max(0, (n - n_long) // 2) if config.long_occlusion_at < 0 else \
+            min(int(round(config.long_occlusion_at * config.fps)), max(n - n_long, 0))
         occ_l[a:a + n_long] = occ_r[a:a + n_long] = True
     budget = int(round(config.occlusion_fraction * n))
     short = _spans(rng, n, max(budget, 0), 3, 12, occ_l | occ_r)

@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fraction of frames with a marker partly covered by short occlusions (default: %(default)s)")
     parser.add_argument("--long-occlusion", type=float, default=d.long_occlusion,
                         help="seconds of one occlusion of both hands mid-sequence, 0 for none (default: %(default)s)")
+    parser.add_argument("--long-occlusion-at", type=float, default=d.long_occlusion_at,
+                        help="start of the long occlusion, s; negative: centred (default: %(default)s)")
     parser.add_argument("--blur", type=float, default=d.blur_sigma, help="Gaussian blur sigma, px (default: %(default)s)")
     parser.add_argument("--noise", type=float, default=d.noise_sigma,
                         help="pixel noise sigma, grey levels (default: %(default)s)")
@@ -51,6 +53,7 @@ def run(args) -> int:
     try:
         config = SynthConfig(duration=args.duration, fps=args.fps, seed=args.seed, hold_start=args.hold_start, drop_fraction=args.drop_fraction,
                              occlusion_fraction=args.occlusion_fraction, long_occlusion=args.long_occlusion,
+                             long_occlusion_at=args.long_occlusion_at,
                              blur_sigma=args.blur, noise_sigma=args.noise, marker_length=args.marker_length,
                              dictionary=args.dictionary)
         camera = load_camera(args.camera)

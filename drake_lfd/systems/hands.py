@@ -9,21 +9,16 @@ via-points come from the tracked hands through the box (eq. 9):
     X_W2  = X_W1 * T_obj                   (the follower palm, T_obj = X_B,palm_left^-1 X_B,palm_right)
 
 The approach to the box is the GP primitive learned from the demonstration's
-approach *in the frame of the grasp* (each palm's poses relative to its pose
-at the grasp), so the task frame is the grasp target the hands give now: the
-command is ``X_W,target(t) * P(phase)``, with P the primitive conditioned by
-the pathwise rule on the start (where the palm is, in the current target's
-frame), the demonstrated pre-grasp and the grasp (the identity).  In the
-world frame the same conditioning bends the primitive by the whole offset
-between the demonstrated box and this one; the learned heteroscedastic kernel
-scales a correction by the ratio of the demonstration's local spread between
-the query and the via-point, so a correction made where the demonstration
-stood still is amplified where it moved (seen: a 25 cm swing before the
-grasp).  In the grasp frame the corrections are the hands' sway only.  Once
-the palms are on the box the command is the coupled via-point itself (the
-closed chain).  The primitive's clock advances
-at the safety filter's ``speed_scale``, so a long occlusion stops the
-approach smoothly and it resumes when tracking returns.
+approach, placed on the nominal grasp target, in the world frame.  On every
+tick its via-points -- the pre-grasp and the grasp the hands give now (eq. 9)
+-- are injected into the pathwise adapter (eq. 10), with a value anchor at the
+last command; once the palms are on the box the coupled via-point is
+conditioned into a short receding window each tick and commanded (the closed
+chain).  The method, and why the adaptation uses the learned primitive's base
+kernel, is in :mod:`drake_lfd.perception.follower`.  The primitive's clock
+advances at the safety filter's ``speed_scale``, so a long occlusion stops the
+approach smoothly (the command then holds exactly) and it resumes when
+tracking returns.
 
 Systems (each small; ports by name):
 
@@ -31,14 +26,16 @@ Systems (each small; ports by name):
 * :class:`HandSafetyFilterSystem` -- the via-point safety filter, one step per tick;
 * :class:`HumanLedGraspTargets` -- box pose and the two palm targets from the filtered hands;
 * :class:`PhaseClock` -- the primitive's time, advancing at ``speed_scale``;
-* :class:`PhasedPathwiseAdapter` -- :class:`~drake_lfd.systems.lfd.PathwiseAdapter` anchored on the phase;
-* :class:`CarryCommand` -- approach trajectory before the grasp, coupled targets after;
+* :class:`PalmFollower` -- one palm's per-tick adaptation (approach, then carry) and command;
+* :class:`CarryCommand` -- the two commands as the IK's desired poses, and the grasp signal;
+* :class:`LatchEvery` -- passes a value on at a lower rate (the replay's trajectories);
 * :class:`GraspTriggeredBox` -- the kinematic box, riding with the leader palm from the grasp on.
 """
 
 from __future__ import annotations
 
 import time as _time
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -46,11 +43,12 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from drake_lfd.coupling import couple
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.perception.follower import rate_limit_pose7
 from drake_lfd.perception.observation import HandObservation
 from drake_lfd.perception.safety import FilterOutput, ViaPointSafetyFilter
 from drake_lfd.se3 import compose_pose7, relative_pose7
-from drake_lfd.systems.lfd import (TICK_HZ, PathwiseAdapter, ViaPoses, pose7_to_rigid_transform,
-                                   rigid_transform_to_pose7)
+from drake_lfd.systems.lfd import TICK_HZ, LatencyLog, ViaPoses, pose7_to_rigid_transform, rigid_transform_to_pose7
 from drake_lfd.systems.station import KinematicBox
 from drake_lfd.trajectory import PoseTrajectory
 
@@ -179,7 +177,7 @@ def box_from_hands(hands, X_B_hands) -> np.ndarray:
 
 
 class HumanLedGraspTargets(LeafSystem):
-    """The robot palms' via-points from the filtered hands, through the box (eq. 9).
+    """The robot palms' via-points from the filtered hands, through the box (eq. 9), on every tick.
 
     Input ports
     -----------
@@ -190,10 +188,10 @@ class HumanLedGraspTargets(LeafSystem):
     box_pose : pose7 (7,) (abstract), the box as the hands place it
     leader_target, follower_target : pose7 (7,) (abstract), the palms' coupled via-points
     leader_via_poses, follower_via_poses : ViaPoses
-        Via-poses of the approach primitive *in the grasp frame*, at its via
-        times: the palm's start pose relative to the current target, then
-        ``via_rel`` (the demonstrated pre-grasp and the grasp); a new revision
-        when a grasp target moved by more than ``replan_distance`` / ``replan_angle``.
+        The approach's via-poses in the world, at its via times: the palm's
+        start pose, then ``target * via_rel`` (the demonstrated pre-grasp and
+        the grasp, placed on the grasp target the hands give now).  A new
+        revision whenever the filtered hands moved.
 
     Args:
         X_B_hands: (2, 7) grasps of the left and right hand in the box frame.
@@ -202,13 +200,9 @@ class HumanLedGraspTargets(LeafSystem):
         via_times: (V,) via times of the approach primitive, the first 0.
         starts: (2, 7) the palms' world poses at time 0.
         via_rel: (2, V - 1, 7) the later via-poses of each palm in its grasp frame.
-        replan_distance, replan_angle: how far (m, rad) a grasp target must move
-            before the via-poses get a new revision (the hands' sway and the
-            tracker's noise would otherwise re-adapt the approach on every tick).
     """
 
-    def __init__(self, X_B_hands, X_B_leader, T_obj, via_times, starts, via_rel,
-                 replan_distance: float = 0.004, replan_angle: float = 0.04):
+    def __init__(self, X_B_hands, X_B_leader, T_obj, via_times, starts, via_rel):
         super().__init__()
         self.X_B_hands = np.asarray(X_B_hands, float)
         self.X_B_leader = np.asarray(X_B_leader, float)
@@ -216,13 +210,14 @@ class HumanLedGraspTargets(LeafSystem):
         self.via_times = np.asarray(via_times, float)
         self.starts = np.asarray(starts, float)
         self.via_rel = np.asarray(via_rel, float)
-        self.replan_distance = float(replan_distance)
-        self.replan_angle = float(replan_angle)
-        self._last_targets = None
+        V = self.via_times.size
+        if self.via_rel.shape != (2, V - 1, 7) or self.starts.shape != (2, 7):
+            raise DrakeLfdError(f"via_rel, starts: expected shapes (2, {V - 1}, 7) and (2, 7), got "
+                                f"{self.via_rel.shape} and {self.starts.shape}")
         self._memo = (None, None, 0)  # (hand poses bytes, outputs, revision)
         self._status = self.DeclareAbstractInputPort("status", AbstractValue.Make(
             FilterOutput(0.0, np.tile(_IDENTITY, (2, 1)), False, "waiting", 0.0, np.inf)))
-        empty = ViaPoses(-1, self.via_times, np.tile(_IDENTITY, (self.via_times.size, 1)))
+        empty = ViaPoses(-1, self.via_times, np.tile(_IDENTITY, (V, 1)))
         for name, k in (("box_pose", 0), ("leader_target", 1), ("follower_target", 2)):
             self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(_IDENTITY.copy()),
                                            lambda c, o, k=k: o.set_value(self.targets(c)[k]))
@@ -236,31 +231,20 @@ class HumanLedGraspTargets(LeafSystem):
         leader = compose_pose7(box, self.X_B_leader)
         return box, leader, couple(leader, self.T_obj)
 
+    def via_poses(self, k: int, target: np.ndarray) -> np.ndarray:
+        """World via-poses (V, 7) of palm k (0 leader, 1 follower) for its grasp target."""
+        later = compose_pose7(np.broadcast_to(target, self.via_rel[k].shape), self.via_rel[k])
+        return np.vstack([self.starts[k], later])
+
     def targets(self, context):
         hands = self._status.Eval(context).poses
         key = hands.tobytes()
         if key != self._memo[0]:
             box, leader, follower = self.compute(hands)
-            vias = self._memo[1][3:] if self._memo[1] is not None else None
-            if vias is None or self._moved(leader, follower):
-                rev = self._memo[2] + 1
-                vias = tuple(ViaPoses(rev, self.via_times, np.vstack([relative_pose7(tg, self.starts[k]),
-                                                                       self.via_rel[k]]))
-                             for k, tg in enumerate((leader, follower)))
-                self._last_targets = (leader, follower)
-            self._memo = (key, (box, leader, follower, *vias), vias[0].revision)
+            rev = self._memo[2] + 1
+            vias = tuple(ViaPoses(rev, self.via_times, self.via_poses(k, tg)) for k, tg in enumerate((leader, follower)))
+            self._memo = (key, (box, leader, follower, *vias), rev)
         return self._memo[1]
-
-    def _moved(self, leader, follower) -> bool:
-        """Whether a grasp target moved enough since the last revision to re-adapt."""
-        from drake_lfd.se3 import rotation_angle_between
-
-        for old, tg in zip(self._last_targets, (leader, follower)):
-            if np.linalg.norm(old[:3] - tg[:3]) > self.replan_distance:
-                return True
-            if float(rotation_angle_between(old[3:], tg[3:])) > self.replan_angle:
-                return True
-        return False
 
 
 class PhaseClock(LeafSystem):
@@ -289,95 +273,181 @@ class PhaseClock(LeafSystem):
                                                           + s * self.period)
 
 
-class PhasedPathwiseAdapter(PathwiseAdapter):
-    """A :class:`PathwiseAdapter` whose re-conditioning is anchored at the phase, not the clock.
+@dataclass(frozen=True)
+class FollowerState:
+    """What a :class:`PalmFollower` keeps between ticks: the last command, the phase it was sampled at, the one before."""
 
-    The via-points may change on any tick, so each re-conditioning uses only
-    the via-points still ahead (by more than a tick) and an anchor that pins
-    the position only.  Anchoring the rate too, on every tick, feeds each
-    adaptation's slope into the next one and the trajectory runs away (seen:
-    metres off within a second).
+    phase: float
+    command: np.ndarray
+    before: np.ndarray
+
+    @classmethod
+    def from_vector(cls, x) -> "FollowerState":
+        x = np.asarray(x, float)
+        return cls(float(x[0]), x[1:8].copy(), x[8:15].copy())
+
+    def vector(self) -> np.ndarray:
+        return np.concatenate([[self.phase], self.command, self.before])
+
+
+@dataclass
+class Adaptation:
+    """One tick's adaptation of a :class:`PalmFollower`, for tests and summaries.
+
+    ``via_times`` / ``via_poses`` are exactly the via-points the adapter was
+    conditioned on (approach: those ahead of the anchor; carry: the window's
+    rows in window time), ``trajectory`` its output on ``times``.
+    """
+
+    tick: int
+    mode: str
+    limited: bool
+    anchor_phase: float
+    anchor: np.ndarray
+    via_times: np.ndarray
+    via_poses: np.ndarray
+    times: np.ndarray
+    trajectory: np.ndarray
+    command: np.ndarray
+
+
+class PalmFollower(LeafSystem):
+    """One palm's command: the approach re-conditioned on the hand-given via-points every tick, then the carry.
+
+    Every tick (see :mod:`drake_lfd.perception.follower` for the method):
+
+    * before the grasp (phase < ``t_grasp``), the approach primitive is
+      conditioned in the world frame on the via-poses still ahead (pre-grasp,
+      grasp; eq. 9 gives them from the hands) and a value anchor at the last
+      command, at the phase that command was sampled at (eq. 10); the command
+      is the last one moved by the new trajectory's increment from that phase
+      to the current one (so a frozen phase holds the command exactly, and the
+      grid's interpolation error does not creep in);
+    * from the grasp on, the coupled via-point is conditioned into the carry
+      window; the command is the window at the next tick, i.e. the coupled
+      via-point itself (the closed chain).
+
+    The adaptation runs in the output calculation (Drake caches it, once per
+    tick) and a per-tick discrete update latches its command into the state.
+    Discrete updates see the state after the tick's unrestricted updates (the
+    safety filter's), so the command answers this tick's filtered hands.
 
     Input ports
     -----------
-    via_poses : ViaPoses
+    via_poses : ViaPoses (world, at the approach's via times)
+    target : pose7 (7,), the coupled via-point
     phase : BasicVector (1)
 
     Output ports
     ------------
-    trajectory : PoseTrajectory
+    trajectory : PoseTrajectory (world), the adapted approach or the carry window
+    command : pose7 (7,)
+    pose_desired : RigidTransform
+
+    Args:
+        replanner: an :class:`~drake_lfd.perception.follower.ApproachReplanner`.
+        carry: a :class:`~drake_lfd.perception.follower.CarryWindow`.
+        start: (7,) the palm's pose at time 0.
+        label: name in logs.
+        latency: a :class:`~drake_lfd.systems.lfd.LatencyLog`, optional.
+        keep_history: keep every tick's :class:`Adaptation` in ``history``.
+        max_speed, max_angular_speed: the command's last safety net (m/s, rad/s): a
+            step beyond them is cut back (``Adaptation.limited``), and the next tick
+            re-plans from where the command is.  Binds only when the person moves
+            the box faster than the approach can follow before the grasp (the
+            approach ends on a moving grasp via-point with the prior's velocity,
+            not the box's, and would catch up in the last ticks).
     """
 
-    def __init__(self, primitive, via_times, t_grid, label="", latency=None):
-        self._suffix = {}
-        super().__init__(primitive, via_times, t_grid, label, latency)
-        self._phase_in = self.DeclareVectorInputPort("phase", 1)
-        for k in range(1, len(self.via_times)):  # factor every suffix now, not on the tick
-            self._suffix[k] = primitive.adapter(self.t_grid, self.via_times[k:])
+    def __init__(self, replanner, carry, start, label: str = "", latency: LatencyLog | None = None,
+                 keep_history: bool = True, max_speed: float = np.inf, max_angular_speed: float = np.inf):
+        super().__init__()
+        self.max_step = (float(max_speed) / TICK_HZ, float(max_angular_speed) / TICK_HZ)
+        self.replanner, self.carry = replanner, carry
+        self.t_grasp = replanner.t_grasp
+        self.label = label
+        self._latency = latency
+        self.keep_history = keep_history
+        self.history = []
+        start = np.asarray(start, float)
+        self._via = self.DeclareAbstractInputPort("via_poses", AbstractValue.Make(
+            ViaPoses(-1, replanner.via_times, np.tile(start, (replanner.via_times.size, 1)))))
+        self._target = self.DeclareAbstractInputPort("target", AbstractValue.Make(start.copy()))
+        self._phase = self.DeclareVectorInputPort("phase", 1)
+        self._state = self.DeclareDiscreteState(FollowerState(0.0, start, start).vector())
+        nominal = PoseTrajectory(replanner.t_grid, replanner.prior, -1, label=label)
+        self._traj_port = self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(nominal),
+                                                         self._calc_traj)
+        self.DeclareAbstractOutputPort("command", lambda: AbstractValue.Make(start.copy()),
+                                       lambda c, o: o.set_value(self._traj_port.Eval(c).meta["command"]))
+        self.DeclareAbstractOutputPort("pose_desired", lambda: AbstractValue.Make(RigidTransform()),
+                                       lambda c, o: o.set_value(pose7_to_rigid_transform(
+                                           self._traj_port.Eval(c).meta["command"])))
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / TICK_HZ, 0.0, self._latch)
 
-    def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None):
-        from drake_lfd.gp import Anchor
+    def plan(self, st: FollowerState, via: np.ndarray, target: np.ndarray, phase: float, tick: int) -> Adaptation:
+        """This tick's adaptation from the state, the via-poses (V, 7), the coupled target (7,) and the phase."""
+        if phase < self.t_grasp - 1e-9:
+            rp = self.replanner
+            poses, k, cmd = rp.step(via, st.phase, st.command, phase)
+            cmd, lim = rate_limit_pose7(st.command, cmd, *self.max_step)
+            return Adaptation(tick, "approach", lim, st.phase, st.command, rp.via_times[k:], via[k:], rp.t_grid,
+                              poses, cmd)
+        win = self.carry.condition(st.before, st.command, target)
+        cw = self.carry
+        cmd, lim = rate_limit_pose7(st.command, win[cw.i_next], *self.max_step)
+        return Adaptation(tick, "carry", lim, 0.0, st.command, cw.via_times,
+                          np.vstack([st.before, st.command, target]), cw.tau, win, cmd)
 
-        if current is None or current.revision < 0 or now <= self.t_grid[0]:
-            return super().adapt(via, now, None)
-        # Only the via-points still ahead (by more than a tick) condition the new trajectory;
-        # one adapter per suffix of the via times, each factored once.
-        k = int(np.searchsorted(self.via_times, now + 1.0 / TICK_HZ, side="right"))
-        if k >= self.via_times.size:
-            return current
-        if k not in self._suffix:
-            self._suffix[k] = self.primitive.adapter(self.t_grid, self.via_times[k:])
-        six = self.primitive.to_tangent(np.vstack([via.poses[k:], current.at(now)[None, :]]), "via_poses")
-        ad = self._suffix[k]
-        poses = ad.condition_six(six[:-1], Anchor(now, six[-1]))
-        return PoseTrajectory(self.t_grid, poses, via.revision, ad.variance, label=self.label)
-
-    def _update(self, context, state):
-        now = float(self._phase_in.Eval(context)[0])
+    def _calc_traj(self, context, out):
         t0 = _time.perf_counter()
-        via = self._via.Eval(context)
-        current = context.get_abstract_state(self._state).get_value()
-        if via.revision >= 0 and via.revision != current.revision and now < self.t_grid[-1]:
-            traj = self.adapt(via, now, current)
-            self.history.append((context.get_time(), traj))
-            state.get_mutable_abstract_state(self._state).set_value(traj)
+        tick = int(round(context.get_time() * TICK_HZ))
+        st = FollowerState.from_vector(context.get_discrete_state(self._state).value())
+        a = self.plan(st, self._via.Eval(context).poses, np.asarray(self._target.Eval(context), float),
+                      float(self._phase.Eval(context)[0]), tick)
+        if a.mode == "approach":
+            traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance(
+                self.replanner.via_times.size - a.via_times.size), label=self.label, meta={"command": a.command})
+        else:
+            traj = PoseTrajectory(context.get_time() + a.times, a.trajectory, tick, self.carry.variance,
+                                  label=self.label, meta={"command": a.command})
+        out.set_value(traj)
+        if self.keep_history and (not self.history or self.history[-1].tick != tick):
+            self.history.append(a)
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, f"{self.label}_adapter")
 
+    def _latch(self, context, state):
+        cmd = self._traj_port.Eval(context).meta["command"]
+        before = context.get_discrete_state(self._state).value()[1:8]
+        state.get_mutable_vector(self._state).SetFromVector(
+            np.concatenate([[self._phase.Eval(context)[0]], cmd, before]))
+
 
 class CarryCommand(LeafSystem):
-    """The palms' desired poses: the adapted approach until the grasp, then the coupled via-points.
-
-    Before the grasp the desired pose is ``target * P(phase + lookahead)``: the
-    adapted approach (in the grasp frame) placed on the current target.
+    """The two palms' desired poses (leader = left arm) from their followers, and the grasp signal.
 
     Input ports
     -----------
     phase : BasicVector (1)
-    leader_trajectory, follower_trajectory : PoseTrajectory (the adapted approach, grasp frame)
-    leader_target, follower_target : pose7 (7,) (the coupled via-points)
+    leader_command, follower_command : pose7 (7,)
 
     Output ports
     ------------
-    left_pose_desired, right_pose_desired : RigidTransform (leader = left arm)
+    left_pose_desired, right_pose_desired : RigidTransform
     grasped : BasicVector (1), 1 from the grasp on
 
     Args:
         t_grasp: the approach primitive's grasp time (phase), s.
-        lookahead: phase look-ahead of the sampled approach (one tick).
     """
 
-    def __init__(self, t_grasp: float, lookahead: float = 1.0 / TICK_HZ):
+    def __init__(self, t_grasp: float):
         super().__init__()
         self.t_grasp = float(t_grasp)
-        self.lookahead = float(lookahead)
-        self.log = {}  # tick -> (left, right) desired pose7, for summaries
-        empty = PoseTrajectory(np.array([0.0, 1.0]), np.tile(_IDENTITY, (2, 1)), -1)
+        self.log = {}  # tick -> (left, right) desired pose7 and the phase, for summaries
         self._phase = self.DeclareVectorInputPort("phase", 1)
-        self._traj = {r: self.DeclareAbstractInputPort(f"{r}_trajectory", AbstractValue.Make(empty))
-                      for r in ("leader", "follower")}
-        self._target = {r: self.DeclareAbstractInputPort(f"{r}_target", AbstractValue.Make(_IDENTITY.copy()))
-                        for r in ("leader", "follower")}
+        self._cmd = {r: self.DeclareAbstractInputPort(f"{r}_command", AbstractValue.Make(_IDENTITY.copy()))
+                     for r in ("leader", "follower")}
         for side, role in (("left", "leader"), ("right", "follower")):
             self.DeclareAbstractOutputPort(
                 f"{side}_pose_desired", lambda: AbstractValue.Make(RigidTransform()),
@@ -387,59 +457,36 @@ class CarryCommand(LeafSystem):
 
     def desired(self, context) -> dict:
         phase = float(self._phase.Eval(context)[0])
-        if phase >= self.t_grasp - 1e-9:
-            out = {r: np.asarray(self._target[r].Eval(context), float) for r in ("leader", "follower")}
-        else:
-            # The approach ends exactly on the coupled target: sample no later than the grasp time.
-            ta = min(phase + self.lookahead, self.t_grasp)
-            out = {r: compose_pose7(np.asarray(self._target[r].Eval(context), float), self._traj[r].Eval(context).at(ta))
-                   for r in ("leader", "follower")}
+        out = {r: np.asarray(self._cmd[r].Eval(context), float) for r in ("leader", "follower")}
         self.log[int(round(context.get_time() * TICK_HZ))] = (out["leader"], out["follower"], phase)
         return out
 
 
-class GraspFrameToWorld(LeafSystem):
-    """An approach trajectory and its via-poses, from the grasp frame to the world, for drawing.
-
-    Placed on the target current when the trajectory was adapted (its
-    revision), so a replay shows each adaptation where it was planned.
+class LatchEvery(LeafSystem):
+    """Passes its input on every ``period`` seconds only (the replay draws adapted trajectories at a few Hz).
 
     Input ports
     -----------
-    trajectory : PoseTrajectory (grasp frame)
-    via_poses : ViaPoses (grasp frame)
-    target : pose7 (7,)
+    u : abstract (the model value's type)
 
     Output ports
     ------------
-    trajectory : PoseTrajectory (world)
-    via_poses : ViaPoses (world)
+    y : the input's value at the last latch
+
+    Args:
+        model: a value of the port's type (the output before the first latch).
+        period: latch period, s.
     """
 
-    def __init__(self):
+    def __init__(self, model, period: float = 0.2):
         super().__init__()
-        empty = PoseTrajectory(np.array([0.0, 1.0]), np.tile(_IDENTITY, (2, 1)), -1)
-        self._traj = self.DeclareAbstractInputPort("trajectory", AbstractValue.Make(empty))
-        self._via = self.DeclareAbstractInputPort("via_poses", AbstractValue.Make(
-            ViaPoses(-1, np.zeros(0), np.zeros((0, 7)))))
-        self._target = self.DeclareAbstractInputPort("target", AbstractValue.Make(_IDENTITY.copy()))
-        self._cache = {}
-        self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(empty),
-                                       lambda c, o: o.set_value(self._world(c)[0]))
-        self.DeclareAbstractOutputPort("via_poses", lambda: AbstractValue.Make(
-            ViaPoses(-1, np.zeros(0), np.zeros((0, 7)))), lambda c, o: o.set_value(self._world(c)[1]))
-
-    def _world(self, context):
-        traj = self._traj.Eval(context)
-        if traj.revision not in self._cache:
-            tg = np.asarray(self._target.Eval(context), float)
-            via = self._via.Eval(context)
-            world = PoseTrajectory(traj.t, compose_pose7(np.broadcast_to(tg, traj.poses.shape), traj.poses),
-                                   traj.revision, traj.variance, label=traj.label)
-            vw = ViaPoses(via.revision, via.times, compose_pose7(np.broadcast_to(tg, via.poses.shape), via.poses)
-                          if len(via.poses) else via.poses)
-            self._cache = {traj.revision: (world, vw)}
-        return self._cache[traj.revision]
+        self._u = self.DeclareAbstractInputPort("u", AbstractValue.Make(model))
+        self._s = self.DeclareAbstractState(AbstractValue.Make(model))
+        self.DeclareAbstractOutputPort("y", lambda: AbstractValue.Make(model),
+                                       lambda c, o: o.set_value(c.get_abstract_state(self._s).get_value()),
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._s)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, lambda c, s: s.get_mutable_abstract_state(
+            self._s).set_value(self._u.Eval(c)))
 
 
 class GraspTriggeredBox(KinematicBox):

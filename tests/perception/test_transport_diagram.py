@@ -24,8 +24,9 @@ def transport(tmp_path_factory):
     from drake_lfd.perception.synth import SynthConfig, write_synthetic
 
     d = tmp_path_factory.mktemp("transport")
-    out = write_synthetic(d, SynthConfig(duration=7.0, hold_start=3.5, long_occlusion=0.8, drop_fraction=0.08,
-                                         occlusion_fraction=0.08, seed=2), progress=None)
+    # 20 % of the frames dropped or partly occluded, plus a 1.2 s occlusion of both hands during the approach.
+    out = write_synthetic(d, SynthConfig(duration=7.0, hold_start=3.5, long_occlusion=1.2, long_occlusion_at=1.0,
+                                         drop_fraction=0.1, occlusion_fraction=0.1, seed=2), progress=None)
     mod = _diagram()
     summary_path = d / "summary.json"
     rc = mod.main(["--source", "video", "--input", str(out.video), "--no-meshcat", "--summary", str(summary_path)])
@@ -36,7 +37,7 @@ def transport(tmp_path_factory):
 def test_summary_has_the_issue_keys(transport):
     s, _ = transport
     assert all(k in s for k in REQUIRED)
-    assert not s["stopped"] and s["frames"] == 210
+    assert not s["stopped"] and s["frames"] == 210 and s["frames_lost"] >= 0.2 * 210
 
 
 def test_no_via_point_jump_above_the_limits(transport):
@@ -57,6 +58,22 @@ def test_stop_and_resume_around_the_long_occlusion(transport):
     s, _ = transport
     assert s["stops"] >= 1 and s["resumes"] >= 1 and s["speed_scale_min_after_start"] == 0.0
     assert s["hand_tracking_error_m"] < 0.005
+    assert s["command_step_while_stopped_max_m"] == 0.0  # stopped means stopped: no creep
+
+
+def test_every_tick_goes_through_the_pathwise_adapters_and_meets_their_via_points(transport):
+    s, _ = transport
+    assert s["adaptations_per_tick"] == 1.0
+    for r in ("leader", "follower"):
+        assert s[f"{r}_adaptations_approach"] > 60 and s[f"{r}_adaptations_carry"] > 30
+        assert s[f"{r}_adapter_via_error_max_m"] < 1e-9 and s[f"{r}_adapter_via_error_max_rad"] < 1e-9
+    assert s["follower_to_coupled_via_point_max_m"] < 0.01
+
+
+def test_commands_never_step_faster_than_the_palm_limits(transport):
+    s, _ = transport
+    assert s["command_speed_max_m_s"] <= s["command_speed_limit_m_s"] + 1e-9
+    assert s["command_angular_speed_max_rad_s"] <= s["command_angular_speed_limit_rad_s"] + 1e-9
 
 
 def test_no_marker_ever_is_a_reported_stop_with_finite_commands(tmp_path):

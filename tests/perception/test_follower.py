@@ -1,0 +1,146 @@
+"""The follower's per-tick pathwise adaptation (drake_lfd.perception.follower): via-points met, no jumps, stops."""
+
+import numpy as np
+import pytest
+
+from drake_lfd.se3 import compose_pose7, relative_pose7, rotation_angle_between
+
+DT = 1.0 / 30.0
+
+
+@pytest.fixture(scope="module")
+def approach():
+    from drake_lfd.demos import load_demo
+    from drake_lfd.gp import PosePrimitive
+    from drake_lfd.perception.follower import ApproachReplanner
+    from drake_lfd.systems.adam import models_dir
+
+    demo = load_demo(models_dir() / "demos" / "box_demo_left.csv")
+    t_pre, t_grasp = demo.phase_span("approach")[1], demo.phase_span("lift")[0]
+    m = demo.t <= t_grasp + 1e-9
+    rel = relative_pose7(demo.values[np.flatnonzero(m)[-1]], demo.values[m])
+    target0 = np.array([0.39, 0.1, 0.76, 0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])
+    world = compose_pose7(np.broadcast_to(target0, rel.shape), rel)
+    pp = PosePrimitive.fit(demo.t[m], world, seed=0)
+    via_times = np.array([0.0, t_pre, t_grasp])
+    grid = np.unique(np.r_[np.arange(0.0, t_grasp, DT), via_times])
+    rel_pre = rel[int(np.argmin(np.abs(demo.t[m] - t_pre)))]
+    return pp, ApproachReplanner(pp, via_times, grid), world, target0, rel_pre
+
+
+def _moved(target0, dx, angle):
+    return compose_pose7(target0, np.array([*dx, 0.0, 0.0, np.sin(angle / 2), np.cos(angle / 2)]))
+
+
+def _vias(world, target, rel_pre):
+    return np.vstack([world[0], compose_pose7(target, rel_pre), target])
+
+
+def test_adapted_trajectory_meets_the_via_points_it_was_conditioned_on(approach):
+    _, rp, world, target0, rel_pre = approach
+    via = _vias(world, _moved(target0, (0.03, -0.02, 0.02), 0.17), rel_pre)
+    for phase, anchor in ((0.0, world[0]), (rp.t_grid[20], world[20] + [0.01, 0, 0, 0, 0, 0, 0]),
+                          (rp.t_grid[70], world[70])):
+        poses, k = rp.condition(via, phase, anchor)
+        idx = [int(np.argmin(np.abs(rp.t_grid - t))) for t in rp.via_times[k:]]
+        assert np.abs(poses[idx, :3] - via[k:, :3]).max() < 1e-9
+        assert rotation_angle_between(poses[idx, 3:], via[k:, 3:]).max() < 1e-9
+        ia = int(np.argmin(np.abs(rp.t_grid - phase)))  # the anchor (on a grid time here)
+        assert np.abs(poses[ia, :3] - anchor[:3]).max() < 1e-9
+
+
+def test_vectorized_update_equals_the_library_bordered_update(approach):
+    _, rp, world, target0, rel_pre = approach
+    via = _vias(world, _moved(target0, (-0.02, 0.04, 0.01), -0.2), rel_pre)
+    for phase in (0.0, 0.5, 1.7, 2.5, rp.t_grasp - 0.5 * DT):
+        anchor = world[int(phase * 30)] + [0.005, -0.004, 0.003, 0, 0, 0, 0]
+        a, k = rp.condition(via, phase, anchor)
+        b, k2 = rp.condition(via, phase, anchor, reference=True)
+        assert k == k2 and np.abs(a - b).max() < 1e-9
+
+
+def test_base_kernel_does_not_amplify_a_correction(approach):
+    """With the learned amplitude the correction between the via-points exceeds the via-points' own."""
+    from drake_lfd.perception.follower import ApproachReplanner
+
+    pp, rp, world, target0, rel_pre = approach
+    via = _vias(world, _moved(target0, (0.03, -0.02, 0.02), 0.0), rel_pre)
+    need = np.linalg.norm(via[1:, :3] - rp.prior[[int(np.argmin(np.abs(rp.t_grid - t))) for t in rp.via_times[1:]],
+                                                  :3], axis=1).max()
+    dev = np.linalg.norm(rp.condition(via, 0.0, world[0])[0][:, :3] - rp.prior[:, :3], axis=1).max()
+    assert dev <= 1.1 * need
+    ad = pp.adapter(rp.t_grid, rp.via_times)
+    dev_learned = np.linalg.norm(ad.condition(via)[:, :3] - rp.prior[:, :3], axis=1).max()
+    assert dev_learned > 1.3 * need, dev_learned / need
+
+
+def _run(rp, via_of_tick, scale_of_tick, n):
+    from drake_lfd.perception.follower import rate_limit_pose7
+
+    phase, cmd, out = 0.0, via_of_tick(0)[0].copy(), []
+    for i in range(n):
+        s = min(phase + scale_of_tick(i) * DT, rp.t_grasp)
+        if s >= rp.t_grasp - 1e-9:
+            new = via_of_tick(i)[-1].copy()
+        else:
+            new = rp.step(via_of_tick(i), phase, cmd, s)[2]
+        new, limited = rate_limit_pose7(cmd, new, np.inf, np.inf)
+        out.append((i, s, new, limited))
+        phase, cmd = s, new
+    return out
+
+
+def test_per_tick_reconditioning_is_smooth_and_ends_on_the_moving_grasp(approach):
+    _, rp, world, target0, rel_pre = approach
+    # The grasp target sways by 2 cm and 6 degrees at 0.5 Hz, slower than the filter's limits.
+    tgt = [_moved(target0, (0.02 * np.sin(np.pi * i * DT), 0.01 * np.cos(np.pi * i * DT), 0.0),
+                  0.1 * np.sin(np.pi * i * DT)) for i in range(200)]
+    out = _run(rp, lambda i: _vias(world, tgt[i], rel_pre), lambda i: 1.0, 100)
+    cmds = np.array([o[2] for o in out])
+    speed = np.linalg.norm(np.diff(cmds[:, :3], axis=0), axis=1) / DT
+    ang = rotation_angle_between(cmds[1:, 3:], cmds[:-1, 3:]) / DT
+    assert speed.max() < 0.5 and ang.max() < 0.8
+    last = next(o for o in out if o[1] >= rp.t_grasp - 1e-9)
+    # No tick's speed differs from the last one's by more than 0.15 m/s (measured: 0.10 where the passed
+    # pre-grasp via-point leaves the conditioning set, 0.11 at the grasp tick closing the last sway).
+    assert np.abs(np.diff(speed[:last[0]])).max() < 0.15
+    assert np.allclose(last[2], tgt[last[0]], atol=1e-12)
+
+
+def test_frozen_phase_holds_the_command_exactly_and_resume_is_gradual(approach):
+    _, rp, world, target0, rel_pre = approach
+    via = _vias(world, _moved(target0, (0.01, 0.0, 0.0), 0.05), rel_pre)
+    ramp = lambda i: 1.0 if i < 20 else (0.0 if i < 40 else min(1.0, (i - 40) / 15.0))  # noqa: E731
+    out = _run(rp, lambda i: via, ramp, 70)
+    cmds = np.array([o[2] for o in out])
+    steps = np.linalg.norm(np.diff(cmds[:, :3], axis=0), axis=1)
+    assert steps[20:39].max() == 0.0  # stopped: the command does not creep
+    assert steps[39] < 0.2 * steps[18] and steps[41] < steps[45] < steps[52]
+
+
+def test_carry_window_meets_its_rows_and_commands_the_coupled_via_point(approach):
+    from drake_lfd.perception.follower import CarryWindow
+
+    pp = approach[0]
+    cw = CarryWindow(pp.gmp.kernel, pp.gmp.hyperparameters, DT)
+    before = np.array([0.4, 0.1, 0.8, 0, 0, 0, 1.0])
+    last = compose_pose7(before, np.array([0.005, 0, 0.002, 0, 0, np.sin(0.01), np.cos(0.01)]))
+    target = compose_pose7(last, np.array([0.006, -0.001, 0.002, np.sin(0.012), 0, 0, np.cos(0.012)]))
+    win = cw.condition(before, last, target)
+    rows = [int(np.argmin(np.abs(cw.tau - t))) for t in cw.via_times]
+    P = np.vstack([before, last, target])
+    assert np.abs(win[rows, :3] - P[:, :3]).max() < 1e-9
+    assert rotation_angle_between(win[rows, 3:], P[:, 3:]).max() < 1e-9
+    assert cw.tau[cw.i_next] == pytest.approx(DT)
+
+
+def test_rate_limit_cuts_position_and_rotation_separately():
+    from drake_lfd.perception.follower import rate_limit_pose7
+
+    a = np.array([0, 0, 0, 0, 0, 0, 1.0])
+    b = np.array([0.1, 0, 0, 0, 0, np.sin(0.25), np.cos(0.25)])  # 10 cm, 0.5 rad
+    c, lim = rate_limit_pose7(a, b, 0.01, 0.1)
+    assert lim and np.linalg.norm(c[:3]) == pytest.approx(0.01)
+    assert rotation_angle_between(c[3:], a[3:]) == pytest.approx(0.1)
+    c2, lim2 = rate_limit_pose7(a, b, 1.0, 1.0)
+    assert not lim2 and np.array_equal(c2, b)
