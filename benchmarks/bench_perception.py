@@ -11,8 +11,10 @@ measures per frame, on at most 2 cores (CPU affinity and OpenCV threads):
 
 and the tracking error against the true hand poses.  With ``--loop`` it also
 runs the whole human-robot transport diagram (vision + filter + LfD + IK +
-kinematic station, no Meshcat) on a 9 s synthetic carry and reports its
-ticks per second of wall time: the 30 Hz target of the issue is for that loop.
+kinematic station, no Meshcat) on a 9 s synthetic carry, ``--loop-repeat``
+times per source, and prints per-stage p50 / p99 wall times next to the
+33.3 ms budget of a 30 Hz tick, and ticks/s: the 30 Hz target of the issue is
+for that loop.
 
 Usage::
 
@@ -50,6 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="passes over the frames for the timings")
     ap.add_argument("--cores", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--loop-repeat", type=int, default=3, help="runs of the whole loop per source")
     ap.add_argument("--loop", action="store_true",
                     help="also time the whole transport diagram (vision + LfD + IK), source video and keypoints")
     args = ap.parse_args(argv)
@@ -133,7 +136,7 @@ def main(argv=None) -> int:
 
 
 def _loop(args):
-    """Ticks per second of the whole diagram, per source (fit and set-up excluded)."""
+    """Per-stage wall and CPU time of the whole diagram, per source, against the 33.3 ms budget of a 30 Hz tick."""
     import importlib.util
     import json
     from pathlib import Path
@@ -142,23 +145,41 @@ def _loop(args):
     spec = importlib.util.spec_from_file_location("human_robot_transport", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    print()
-    print("| loop (9 s carry, no Meshcat)      | ticks | wall s | ticks/s | tick p50 ms | tick p99 ms | "
-          "vision p99 ms | LfD p99 ms | follower max mm |")
-    print("|-----------------------------------|-------|--------|---------|-------------|-------------|"
-          "---------------|------------|-----------------|")
+    budget = 1000.0 / 30.0
+    names = {"decode": "decode (MJPG 640x480)", "track": "track (ArUco + PnP)", "keypoint_row": "keypoint row",
+             "filter": "safety filter", "leader_adapter": "leader adapter (eq. 10)",
+             "follower_adapter": "follower adapter (eq. 10)", "ik_station_rest": "IK + station + framework",
+             "tick": "whole tick"}
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SynthConfig(duration=9.0, hold_start=4.0, long_occlusion=0.8, seed=args.seed)
         out = write_synthetic(tmp, cfg, progress=None)
         for source, inp in (("video", out.video), ("keypoints", out.keypoints)):
-            summ = Path(tmp) / f"{source}.json"
-            mod.main(["--source", source, "--input", str(inp), "--no-meshcat", "--summary", str(summ)])
-            s = json.loads(summ.read_text())
-            ticks = int(round(s["duration_s"] * 30))
-            wall = s["duration_s"] / s["realtime_factor"]
-            print(f"| {source + ' (vision+filter+LfD+IK)':<33} | {ticks:5d} | {wall:6.2f} | {ticks / wall:7.1f} | "
-                  f"{s['tick_latency_ms_p50']:11.2f} | {s['tick_latency_ms_p99']:11.2f} | {s['vision_ms_p99']:13.2f} | "
-                  f"{s['lfd_latency_ms_p99']:10.2f} | {1e3 * s['follower_error_max_m']:15.2f} |")
+            runs = []
+            for rep in range(args.loop_repeat):
+                summ = Path(tmp) / f"{source}_{rep}.json"
+                c0 = time.process_time()
+                mod.main(["--source", source, "--input", str(inp), "--no-meshcat", "--summary", str(summ)])
+                cpu = time.process_time() - c0
+                runs.append((json.loads(summ.read_text()), cpu))
+            print()
+            print(f"loop, source {source}: 9 s carry, 20 % frames lost + 0.8 s occlusion, no Meshcat, "
+                  f"{args.loop_repeat} runs (per-stage over all their ticks: median of the runs' p50 / p99)")
+            print(f"| {'stage':<27} | p50 ms | p99 ms | budget 33.3 ms: p99 share |")
+            print(f"|{'-' * 29}|--------|--------|---------------------------|")
+            for key, label in names.items():
+                vals = [r[0]["stage_ms"][key] for r in runs if key in r[0]["stage_ms"]]
+                if not vals:
+                    continue
+                p50 = float(np.median([v["p50"] for v in vals]))
+                p99 = float(np.median([v["p99"] for v in vals]))
+                print(f"| {label:<27} | {p50:6.2f} | {p99:6.2f} | {100 * p99 / budget:24.1f}% |")
+            for s, cpu in runs:
+                ticks = int(round(s["duration_s"] * 30))
+                wall = s["duration_s"] / s["realtime_factor"]
+                print(f"  run: {ticks} ticks in {wall:.2f} s wall = {ticks / wall:.0f} ticks/s (need 30); CPU "
+                      f"{cpu:.2f} s for the whole run incl. fit and set-up; follower max "
+                      f"{1e3 * s['follower_error_max_m']:.2f} mm; command max "
+                      f"{s['command_speed_max_m_s']:.3f} m/s / {s['command_angular_speed_max_rad_s']:.3f} rad/s")
 
 
 if __name__ == "__main__":

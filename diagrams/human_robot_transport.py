@@ -300,6 +300,7 @@ def run(args) -> dict:
 
     summary = compute_summary(args, src, safety, command, ik, q_log.FindLog(simulator.get_context()), T_obj,
                               duration, wall, step_wall, latency, messages, filt, followers, limits)
+    summary["stage_ms"] = stage_times(source, src, safety, latency, step_wall)
     if args.html is not None and meshcat is not None:
         args.html.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.html.with_suffix(args.html.suffix + ".tmp")
@@ -313,6 +314,26 @@ def run(args) -> dict:
         tmp.replace(args.summary)
         print(f"wrote {args.summary}", file=sys.stderr)
     return summary
+
+
+def stage_times(source, src, safety, latency, step_wall) -> dict:
+    """p50 / p99 wall time (ms) per stage of the tick; ``ik_station_rest`` is the tick minus the Python stages
+    (the C++ differential IK, the kinematic station, the framework's own work)."""
+    per = {}
+    if hasattr(source, "decode_ms"):
+        per["decode"] = np.array(source.decode_ms[:len(source.track_ms)])
+        per["track"] = np.array(source.track_ms)
+    else:
+        per["keypoint_row"] = np.array(src.frame_ms[1:])
+    per["filter"] = np.array(safety.step_ms)
+    for stage in ("leader_adapter", "follower_adapter"):
+        per[stage] = np.array(list(latency.per_stage.get(stage, {}).values())) * 1e3
+    per["tick"] = np.array(step_wall[1:])
+    n = min(v.size for v in per.values())
+    if n:
+        per["ik_station_rest"] = per["tick"][:n] - sum(v[:n] for k, v in per.items() if k != "tick")
+    return {k: {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "n": int(v.size)}
+            for k, v in per.items() if v.size}
 
 
 def _transitions(modes, into):

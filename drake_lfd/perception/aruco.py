@@ -10,6 +10,7 @@ previous pose of that hand (the classic planar-pose flip of small markers).
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import cv2
@@ -165,15 +166,19 @@ class VideoHandSource:
         if not self.fps > 0:
             raise DrakeLfdError(f"fps: expected a positive frame rate, got {self.fps!r}")
         self.report = TrackingReport()
+        self.decode_ms, self.track_ms = [], []  # wall time per frame of the last iteration
 
     def __iter__(self):
         cap, _, _ = open_video(self.path)
         self.tracker.reset()
         self.report = TrackingReport()
+        self.decode_ms, self.track_ms = [], []
         try:
             k = 0
             while True:
+                t0 = time.perf_counter()
                 ok, img = cap.read()
+                self.decode_ms.append((time.perf_counter() - t0) * 1e3)
                 if not ok:
                     break
                 t = k / self.fps
@@ -181,7 +186,9 @@ class VideoHandSource:
                     raise DrakeLfdError(f"input: {str(self.path)!r} frame {k} is {img.shape[1]}x{img.shape[0]}, "
                                         f"the camera file says {self.tracker.camera.width}x"
                                         f"{self.tracker.camera.height}")
+                t0 = time.perf_counter()
                 obs = self.tracker.track(img, t, k)
+                self.track_ms.append((time.perf_counter() - t0) * 1e3)
                 self.report.add(obs)
                 yield obs
                 k += 1

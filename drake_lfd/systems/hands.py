@@ -143,6 +143,7 @@ class HandSafetyFilterSystem(LeafSystem):
         super().__init__()
         self.filter = filt
         self.history = []  # every FilterOutput, for summaries
+        self.step_ms = []  # wall time of each filter step
         first = FilterOutput(0.0, filt.initial.copy(), False, "waiting", 0.0, np.inf)
         self._obs = self.DeclareAbstractInputPort("observation", AbstractValue.Make(
             HandObservation.invalid(0.0)))
@@ -161,7 +162,9 @@ class HandSafetyFilterSystem(LeafSystem):
         if self.history and t <= self.history[-1].time:
             return  # one filter step per tick (initialization may run the event at t = 0 twice)
         fresh = obs.valid & (abs(t - obs.time) <= 1.5 / TICK_HZ)
+        t0 = _time.perf_counter()
         out = self.filter.step(t, obs.poses, fresh)
+        self.step_ms.append((_time.perf_counter() - t0) * 1e3)
         self.history.append(out)
         state.get_mutable_abstract_state(self._state).set_value(out)
 
@@ -400,11 +403,13 @@ class PalmFollower(LeafSystem):
                           np.vstack([st.before, st.command, target]), cw.tau, win, cmd)
 
     def _calc_traj(self, context, out):
-        t0 = _time.perf_counter()
         tick = int(round(context.get_time() * TICK_HZ))
         st = FollowerState.from_vector(context.get_discrete_state(self._state).value())
-        a = self.plan(st, self._via.Eval(context).poses, np.asarray(self._target.Eval(context), float),
-                      float(self._phase.Eval(context)[0]), tick)
+        # Evaluating the inputs runs the upstream stages (targets from the hands); only this one is timed.
+        via, target = self._via.Eval(context).poses, np.asarray(self._target.Eval(context), float)
+        phase = float(self._phase.Eval(context)[0])
+        t0 = _time.perf_counter()
+        a = self.plan(st, via, target, phase, tick)
         if a.mode == "approach":
             traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance(
                 self.replanner.via_times.size - a.via_times.size), label=self.label, meta={"command": a.command})
