@@ -94,3 +94,39 @@ def test_no_marker_ever_is_a_reported_stop_with_finite_commands(tmp_path):
 def test_missing_input_is_a_clear_error(tmp_path, capsys):
     assert _diagram().main(["--source", "video", "--input", str(tmp_path / "none.avi"), "--no-meshcat"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_keypoint_source_end_to_end_and_its_bad_inputs(transport, tmp_path, capsys):
+    import csv
+
+    _, out = transport
+    with open(out.keypoints, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+
+    def write(name, head, data):
+        with open(tmp_path / name, "w", newline="") as f:
+            csv.writer(f).writerows([head] + data)
+
+    path = tmp_path / "s.json"
+    assert _diagram().main(["--source", "keypoints", "--input", str(out.keypoints), "--no-meshcat",
+                            "--summary", str(path)]) == 0
+    s = json.loads(path.read_text())
+    assert s["follower_error_max_m"] < 0.01 and s["closed_chain_position_error_max_m"] < 0.01
+    assert s["command_speed_max_m_s"] <= s["command_speed_limit_m_s"] + 1e-9
+    assert not s["nonfinite_joint_commands"]
+    # Every wrist depth NaN: nothing is ever measured -- a reported stop, finite commands, no crash.
+    depth = [i for i, c in enumerate(header) if c.endswith("_depth")]
+    write("nan.csv", header, [[("nan" if i in depth else v) for i, v in enumerate(r)] for r in body])
+    assert _diagram().main(["--source", "keypoints", "--input", str(tmp_path / "nan.csv"), "--no-meshcat",
+                            "--summary", str(path)]) == 0
+    s = json.loads(path.read_text())
+    assert s["stopped"] and s["grasped_ticks"] == 0 and not s["nonfinite_joint_commands"]
+    assert s["follower_error_max_any_m"] < 1e-4
+    # A wrong column and an out-of-range keypoint index: clear errors naming the file, before the run.
+    write("cols.csv", [("wrist_x" if c == "kp9_x" else c) for c in header], body)
+    write("idx.csv", [("kp17_x" if c == "kp16_x" else c) for c in header], body)
+    for name, msg in (("cols.csv", "unknown column"), ("idx.csv", "out of range")):
+        assert _diagram().main(["--source", "keypoints", "--input", str(tmp_path / name), "--no-meshcat"]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and name in err
