@@ -101,7 +101,22 @@ def stationary_pose_primitive(pp: PosePrimitive) -> PosePrimitive:
 
 
 class ApproachReplanner:
-    """World-frame approach re-conditioned on the via-poses ahead and a value anchor at the last command.
+    """World-frame approach re-conditioned every tick on the hand-given via-poses and the last command.
+
+    On a tick whose last command was sampled at phase ``s0``:
+
+    * a via-point more than a tick ahead of ``s0`` takes its value from the
+      hands now; one closer than that (or passed) keeps the value it had
+      when it came within a tick (*frozen*): the trajectory keeps passing
+      through it, so nothing is dropped from the conditioning set on the way
+      (dropping a passed via-point changed the velocity by 0.1 m/s in one
+      tick), and no via-point moves while it is less than a tick ahead (two
+      constraints that close, moved apart since the last plan, bend the
+      command by their difference per gap: a spike);
+    * the value anchor at ``(s0, last command)`` is added unless ``s0`` is
+      within a tick of a via time (the frozen via-point pins the trajectory
+      there already, and a nearly coincident pair of rows would amplify the
+      grid's interpolation error).
 
     Parameters
     ----------
@@ -111,12 +126,10 @@ class ApproachReplanner:
         Via times, the first 0 (start), the last the grasp.
     t_grid : (Q,) array
         Query grid, containing the via times.
-    stationary : bool
-        Adapt with the base kernel (:class:`StationaryKernelView`), default True.
     """
 
-    def __init__(self, primitive: PosePrimitive, via_times, t_grid, stationary: bool = True):
-        self.primitive = stationary_pose_primitive(primitive) if stationary else primitive
+    def __init__(self, primitive: PosePrimitive, via_times, t_grid):
+        self.primitive = stationary_pose_primitive(primitive)
         self.via_times = np.asarray(via_times, float)
         self.t_grid = np.asarray(t_grid, float)
         if self.via_times.ndim != 1 or self.via_times.size < 2 or self.via_times[0] != 0.0:
@@ -125,109 +138,94 @@ class ApproachReplanner:
         if missing:
             raise DrakeLfdError(f"t_grid: must contain the via times, missing {missing}")
         self.t_grasp = float(self.via_times[-1])
-        #: via-points less than a tick ahead of the anchor are dropped: two constraints that close, with
-        #: values that moved apart since the last plan, would bend the command by their difference per
-        #: gap (a spike), where at a tick it moves at about the via-point's own speed
+        #: one tick of the grid: via-points closer than this ahead of the anchor are frozen
         self.min_gap = float(np.median(np.diff(self.t_grid)))
-        # One adapter per suffix of the via times (k = 1..V: the via-points from k on), factored now.
-        self._suffix = {k: self.primitive.adapter(self.t_grid, self.via_times[k:])
-                        for k in range(1, self.via_times.size + 1)}
-        self.prior = self._suffix[1].prior
-        self._fast, self._prior_consts = {}, None
-        if not stationary:
-            raise DrakeLfdError("stationary: only the base-kernel adaptation is implemented here")
+        self._pad = self.primitive.adapter(self.t_grid, self.via_times)  # factored once
+        self.prior = self._pad.prior
+        self.variance = self._pad.variance
+        self._fast, self._prior_consts = None, None
 
-    def first_ahead(self, phase: float) -> int:
-        """Index of the first via-point ahead of ``phase`` by more than :attr:`min_gap`."""
-        return int(np.searchsorted(self.via_times, phase + self.min_gap, side="right"))
+    def live(self, anchor_phase: float) -> np.ndarray:
+        """Which via-points (V,) take the hands' current value on a tick anchored at ``anchor_phase``."""
+        return self.via_times > anchor_phase + self.min_gap
 
-    def condition(self, via_poses, phase: float, anchor_pose, reference: bool = False) -> tuple[np.ndarray, int]:
-        """Adapted poses (Q, 7) through ``anchor_pose`` at ``phase`` and the via-poses ahead of it.
+    def anchored(self, anchor_phase: float) -> bool:
+        """Whether the anchor is far enough (a tick) from every via time to be conditioned on."""
+        return bool(np.min(np.abs(self.via_times - anchor_phase)) >= self.min_gap)
 
-        Parameters
-        ----------
-        via_poses : (V, 7) world via-poses at :attr:`via_times` (the start one is ignored once passed)
-        phase : float, the anchor's time (where the last command was sampled)
-        anchor_pose : (7,) the last command
-        reference : bool
-            Use the library's bordered update (:meth:`drake_lfd.gp.PoseAdapter.condition_six`)
-            instead of the vectorized one here (same result to rounding; for tests).
+    def condition(self, via_poses, anchor_phase=None, anchor_pose=None, reference: bool = False) -> np.ndarray:
+        """Adapted poses (Q, 7) through the via-poses (V, 7), and ``anchor_pose`` at ``anchor_phase`` if given.
 
-        Returns
-        -------
-        poses : (Q, 7)
-        k : index of the first via-point used
+        An anchor within a tick of a via time is left out (see :meth:`anchored`).  ``reference`` uses the library's bordered update
+        (:meth:`drake_lfd.gp.PoseAdapter.condition_six`) instead of the
+        vectorized one here (the same to rounding; for tests).
         """
         via_poses = np.asarray(via_poses, float)
         if via_poses.shape != (self.via_times.size, 7):
             raise DrakeLfdError(f"via_poses: expected shape ({self.via_times.size}, 7), got {via_poses.shape}")
-        phase = float(np.clip(phase, 0.0, self.t_grasp))
-        k = max(self.first_ahead(phase), 1)
-        six = self.primitive.to_tangent(np.vstack([via_poses[k:], np.asarray(anchor_pose, float)[None]]),
-                                        "via_poses")
+        if anchor_phase is None or not self.anchored(anchor_phase):
+            six = self.primitive.to_tangent(via_poses, "via_poses")
+            return self.primitive.to_pose7(self._pad._ad.condition(six)) if not reference else \
+                self._pad.condition_six(six)
+        ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
+        six = self.primitive.to_tangent(np.vstack([via_poses, np.asarray(anchor_pose, float)[None]]), "via_poses")
         if reference:
-            return self._suffix[k].condition_six(six[:-1], Anchor(phase, six[-1])), k
-        return self.primitive.to_pose7(self._anchored(k, six[:-1], phase, six[-1])), k
+            return self._pad.condition_six(six[:-1], Anchor(ta, six[-1]))
+        return self.primitive.to_pose7(self._anchored(six[:-1], ta, six[-1]))
 
-    def step(self, via_poses, anchor_phase: float, anchor_pose, phase: float):
-        """One tick: the adapted trajectory from the last command and the command at ``phase``.
+    def step(self, live_vias, used_vias, anchor_phase: float, anchor_pose, phase: float):
+        """One tick: the via-poses used, the adapted trajectory, and the command at ``phase``.
 
-        The command is the last one moved by the new trajectory's increment
-        from ``anchor_phase`` to ``phase`` (so a frozen phase holds it exactly,
-        and the grid's interpolation error does not creep in).  In the last
-        tick before the grasp (the grasp via-point less than a tick ahead of
-        the anchor, so not conditioned on) the command closes the rest of the
-        way to the grasp via-point in proportion to the phase.
+        Parameters
+        ----------
+        live_vias : (V, 7) the via-poses the hands give now
+        used_vias : (V, 7) the via-poses used on the last tick (the frozen values)
+        anchor_phase, anchor_pose : where the last command was sampled, and that command
+        phase : the phase to command now
 
         Returns
         -------
-        poses : (Q, 7), k : first via-point index used, command : (7,)
+        used : (V, 7) the via-poses conditioned on (met exactly by ``poses``)
+        poses : (Q, 7)
+        anchored : bool
+        command : (7,) the last command moved by the trajectory's increment from
+            ``anchor_phase`` to ``phase`` (a frozen phase holds it exactly, and the
+            grid's interpolation error does not creep in)
         """
         anchor_pose = np.asarray(anchor_pose, float)
-        poses, k = self.condition(via_poses, anchor_phase, anchor_pose)
-        if k >= self.via_times.size:
-            f = min(1.0, max(phase - anchor_phase, 0.0) / max(self.t_grasp - anchor_phase, 1e-12))
-            return poses, k, interpolate_pose7(anchor_pose, np.asarray(via_poses, float)[-1], f)
+        used = np.where(self.live(anchor_phase)[:, None], np.asarray(live_vias, float), np.asarray(used_vias, float))
+        anchored = self.anchored(anchor_phase)
+        poses = self.condition(used, anchor_phase if anchored else None, anchor_pose)
         traj = PoseTrajectory(self.t_grid, poses)
-        return poses, k, increment_pose7(anchor_pose, traj.at(anchor_phase), traj.at(phase))
+        return used, poses, anchored, increment_pose7(anchor_pose, traj.at(anchor_phase), traj.at(phase))
 
-    def _anchored(self, k: int, via_six: np.ndarray, ta: float, value: np.ndarray) -> np.ndarray:
-        """eq. 7-8 with a value anchor bordering the suffix factorization, all dimensions at once.
+    def _anchored(self, via_six: np.ndarray, ta: float, value: np.ndarray) -> np.ndarray:
+        """eq. 7-8 with a value anchor bordering the via-points' factorization, all dimensions at once.
 
         The same algebra as :meth:`drake_lfd.gp.PathwiseAdapter.condition` with an
         anchor (a Schur complement of one row), specialised to the base kernel
         (``K(t, s) = sigma_f^2 k_b(t - s)``): per tick a few (M, Q) array
         operations instead of a Python loop over dimensions.
         """
-        ad = self._suffix[k]._ad
-        c = self._fast.get(k)
-        if c is None:
-            c = self._fast[k] = self._fast_constants(ad)
+        ad = self._pad._ad
+        if self._fast is None:
+            rt = ad._rows[0][0]
+            self._fast = {"rt": rt, "Kinv": np.stack([np.linalg.inv(L @ L.T) for L in ad._L]),
+                          "k0": float(base_kernel(self.primitive.gmp.kernel, np.zeros(1), 1.0)[0]),
+                          "order": np.argsort(self.via_times, kind="stable")}
+        c = self._fast
         view = self.primitive.gmp
         hp = view.hyperparameters
         ell, sf2 = hp.length_scale[:, None], hp.signal_variance
-        r = via_six.shape[0]
-        resid = via_six.T - ad._base_rows[:, :r]                                    # (M, r)
-        out = ad._base_q + np.einsum("mqr,mr->qm", ad._G[:, :, :r], resid)
+        resid = via_six[c["order"]].T - ad._base_rows                              # (M, V), rows in time order
+        out = ad._base_q + np.einsum("mqr,mr->qm", ad._G, resid)
         kqa = sf2[:, None] * base_kernel(view.kernel, self.t_grid[None, :] - ta, ell)        # (M, Q)
-        if r:
-            kta = sf2[:, None] * base_kernel(view.kernel, c["rt"][None, :] - ta, ell)        # (M, r)
-            B = np.einsum("mij,mj->mi", c["Kinv"], kta)
-            S = sf2 * c["k0"] - np.sum(kta * B, axis=1)
-            geff = kqa - np.einsum("mqr,mr->mq", ad._G[:, :, :r], kta)
-            rA = value - self._prior_at(ta) - np.sum(B * resid, axis=1)
-        else:
-            S, geff = sf2 * c["k0"], kqa
-            rA = value - self._prior_at(ta)
+        kta = sf2[:, None] * base_kernel(view.kernel, c["rt"][None, :] - ta, ell)            # (M, V)
+        B = np.einsum("mij,mj->mi", c["Kinv"], kta)
+        S = sf2 * c["k0"] - np.sum(kta * B, axis=1)
+        geff = kqa - np.einsum("mqr,mr->mq", ad._G, kta)
+        rA = value - self._prior_at(ta) - np.sum(B * resid, axis=1)
         return out + (geff * (rA / S)[:, None]).T
-
-    def _fast_constants(self, ad):
-        view = self.primitive.gmp
-        rt = ad._rows[0][0]
-        r = rt.size
-        Kinv = (np.stack([np.linalg.inv(ad._L[m] @ ad._L[m].T) for m in range(view.n_dims)]) if r
-                else np.zeros((view.n_dims, 0, 0)))
-        return {"rt": rt, "Kinv": Kinv, "k0": float(base_kernel(view.kernel, np.zeros(1), 1.0)[0])}
 
     def _prior_at(self, t: float) -> np.ndarray:
         """The learned primitive's mean (M,) at one time, all dimensions at once."""
@@ -248,8 +246,6 @@ class ApproachReplanner:
         kb = base_kernel(base.kernel, t - c["x"][None, :], hp.length_scale[:, None])
         return base._mean_spline(t) + hp.signal_variance * a_t * np.sum(c["ax"] * kb * c["alpha"], axis=1)
 
-    def variance(self, k: int) -> np.ndarray:
-        return self._suffix[k].variance
 
 
 def increment_pose7(anchor, a_at, b_at) -> np.ndarray:
@@ -257,12 +253,6 @@ def increment_pose7(anchor, a_at, b_at) -> np.ndarray:
     dq = quat_multiply(b_at[None, 3:], quat_conjugate(a_at[3:])[None])
     q = quat_multiply(dq, anchor[None, 3:])[0]
     return np.concatenate([anchor[:3] + (b_at[:3] - a_at[:3]), q / np.linalg.norm(q)])
-
-
-def interpolate_pose7(a, b, f: float) -> np.ndarray:
-    """The pose a fraction ``f`` of the way from ``a`` to ``b`` (straight line, geodesic rotation)."""
-    v = log_map(b[None, 3:], a[3:])[0]
-    return np.concatenate([a[:3] + f * (b[:3] - a[:3]), exp_map((f * v)[None], a[3:])[0]])
 
 
 def rate_limit_pose7(prev, cmd, max_step_m: float, max_step_rad: float) -> tuple[np.ndarray, bool]:

@@ -278,19 +278,21 @@ class PhaseClock(LeafSystem):
 
 @dataclass(frozen=True)
 class FollowerState:
-    """What a :class:`PalmFollower` keeps between ticks: the last command, the phase it was sampled at, the one before."""
+    """What a :class:`PalmFollower` keeps between ticks: the last command, the phase it was sampled at,
+    the command before it, and the approach's via-poses as last used (V, 7) (the frozen ones keep theirs)."""
 
     phase: float
     command: np.ndarray
     before: np.ndarray
+    used_vias: np.ndarray
 
     @classmethod
     def from_vector(cls, x) -> "FollowerState":
         x = np.asarray(x, float)
-        return cls(float(x[0]), x[1:8].copy(), x[8:15].copy())
+        return cls(float(x[0]), x[1:8].copy(), x[8:15].copy(), x[15:].reshape(-1, 7).copy())
 
     def vector(self) -> np.ndarray:
-        return np.concatenate([[self.phase], self.command, self.before])
+        return np.concatenate([[self.phase], self.command, self.before, self.used_vias.ravel()])
 
 
 @dataclass
@@ -298,13 +300,15 @@ class Adaptation:
     """One tick's adaptation of a :class:`PalmFollower`, for tests and summaries.
 
     ``via_times`` / ``via_poses`` are exactly the via-points the adapter was
-    conditioned on (approach: those ahead of the anchor; carry: the window's
-    rows in window time), ``trajectory`` its output on ``times``.
+    conditioned on (approach: live and frozen ones; carry: the window's rows
+    in window time), ``trajectory`` its output on ``times``; ``anchored``
+    whether the value anchor was a row too.
     """
 
     tick: int
     mode: str
     limited: bool
+    anchored: bool
     anchor_phase: float
     anchor: np.ndarray
     via_times: np.ndarray
@@ -377,7 +381,8 @@ class PalmFollower(LeafSystem):
             ViaPoses(-1, replanner.via_times, np.tile(start, (replanner.via_times.size, 1)))))
         self._target = self.DeclareAbstractInputPort("target", AbstractValue.Make(start.copy()))
         self._phase = self.DeclareVectorInputPort("phase", 1)
-        self._state = self.DeclareDiscreteState(FollowerState(0.0, start, start).vector())
+        V = replanner.via_times.size
+        self._state = self.DeclareDiscreteState(FollowerState(0.0, start, start, np.tile(start, (V, 1))).vector())
         nominal = PoseTrajectory(replanner.t_grid, replanner.prior, -1, label=label)
         self._traj_port = self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(nominal),
                                                          self._calc_traj)
@@ -392,14 +397,14 @@ class PalmFollower(LeafSystem):
         """This tick's adaptation from the state, the via-poses (V, 7), the coupled target (7,) and the phase."""
         if phase < self.t_grasp - 1e-9:
             rp = self.replanner
-            poses, k, cmd = rp.step(via, st.phase, st.command, phase)
+            used, poses, anchored, cmd = rp.step(via, st.used_vias, st.phase, st.command, phase)
             cmd, lim = rate_limit_pose7(st.command, cmd, *self.max_step)
-            return Adaptation(tick, "approach", lim, st.phase, st.command, rp.via_times[k:], via[k:], rp.t_grid,
+            return Adaptation(tick, "approach", lim, anchored, st.phase, st.command, rp.via_times, used, rp.t_grid,
                               poses, cmd)
         win = self.carry.condition(st.before, st.command, target)
         cw = self.carry
         cmd, lim = rate_limit_pose7(st.command, win[cw.i_next], *self.max_step)
-        return Adaptation(tick, "carry", lim, 0.0, st.command, cw.via_times,
+        return Adaptation(tick, "carry", lim, True, 0.0, st.command, cw.via_times,
                           np.vstack([st.before, st.command, target]), cw.tau, win, cmd)
 
     def _calc_traj(self, context, out):
@@ -411,8 +416,8 @@ class PalmFollower(LeafSystem):
         t0 = _time.perf_counter()
         a = self.plan(st, via, target, phase, tick)
         if a.mode == "approach":
-            traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance(
-                self.replanner.via_times.size - a.via_times.size), label=self.label, meta={"command": a.command})
+            traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance, label=self.label,
+                                  meta={"command": a.command, "used_vias": a.via_poses})
         else:
             traj = PoseTrajectory(context.get_time() + a.times, a.trajectory, tick, self.carry.variance,
                                   label=self.label, meta={"command": a.command})
@@ -423,10 +428,11 @@ class PalmFollower(LeafSystem):
             self._latency.add(context.get_time(), _time.perf_counter() - t0, f"{self.label}_adapter")
 
     def _latch(self, context, state):
-        cmd = self._traj_port.Eval(context).meta["command"]
-        before = context.get_discrete_state(self._state).value()[1:8]
-        state.get_mutable_vector(self._state).SetFromVector(
-            np.concatenate([[self._phase.Eval(context)[0]], cmd, before]))
+        traj = self._traj_port.Eval(context)
+        st = FollowerState.from_vector(context.get_discrete_state(self._state).value())
+        used = traj.meta.get("used_vias", st.used_vias)
+        state.get_mutable_vector(self._state).SetFromVector(FollowerState(
+            float(self._phase.Eval(context)[0]), traj.meta["command"], st.command, used).vector())
 
 
 class CarryCommand(LeafSystem):

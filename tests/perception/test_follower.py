@@ -39,12 +39,12 @@ def _vias(world, target, rel_pre):
 def test_adapted_trajectory_meets_the_via_points_it_was_conditioned_on(approach):
     _, rp, world, target0, rel_pre = approach
     via = _vias(world, _moved(target0, (0.03, -0.02, 0.02), 0.17), rel_pre)
+    idx = [int(np.argmin(np.abs(rp.t_grid - t))) for t in rp.via_times]
     for phase, anchor in ((0.0, world[0]), (rp.t_grid[20], world[20] + [0.01, 0, 0, 0, 0, 0, 0]),
-                          (rp.t_grid[70], world[70])):
-        poses, k = rp.condition(via, phase, anchor)
-        idx = [int(np.argmin(np.abs(rp.t_grid - t))) for t in rp.via_times[k:]]
-        assert np.abs(poses[idx, :3] - via[k:, :3]).max() < 1e-9
-        assert rotation_angle_between(poses[idx, 3:], via[k:, 3:]).max() < 1e-9
+                          (rp.t_grid[70], world[70] + [0, 0.01, -0.005, 0, 0, 0, 0])):
+        poses = rp.condition(via, phase, anchor)
+        assert np.abs(poses[idx, :3] - via[:, :3]).max() < 1e-9
+        assert rotation_angle_between(poses[idx, 3:], via[:, 3:]).max() < 1e-9
         ia = int(np.argmin(np.abs(rp.t_grid - phase)))  # the anchor (on a grid time here)
         assert np.abs(poses[ia, :3] - anchor[:3]).max() < 1e-9
 
@@ -54,9 +54,9 @@ def test_vectorized_update_equals_the_library_bordered_update(approach):
     via = _vias(world, _moved(target0, (-0.02, 0.04, 0.01), -0.2), rel_pre)
     for phase in (0.0, 0.5, 1.7, 2.5, rp.t_grasp - 0.5 * DT):
         anchor = world[int(phase * 30)] + [0.005, -0.004, 0.003, 0, 0, 0, 0]
-        a, k = rp.condition(via, phase, anchor)
-        b, k2 = rp.condition(via, phase, anchor, reference=True)
-        assert k == k2 and np.abs(a - b).max() < 1e-9
+        a = rp.condition(via, phase, anchor)
+        b = rp.condition(via, phase, anchor, reference=True)
+        assert np.abs(a - b).max() < 1e-9
 
 
 def test_base_kernel_does_not_amplify_a_correction(approach):
@@ -67,7 +67,7 @@ def test_base_kernel_does_not_amplify_a_correction(approach):
     via = _vias(world, _moved(target0, (0.03, -0.02, 0.02), 0.0), rel_pre)
     need = np.linalg.norm(via[1:, :3] - rp.prior[[int(np.argmin(np.abs(rp.t_grid - t))) for t in rp.via_times[1:]],
                                                   :3], axis=1).max()
-    dev = np.linalg.norm(rp.condition(via, 0.0, world[0])[0][:, :3] - rp.prior[:, :3], axis=1).max()
+    dev = np.linalg.norm(rp.condition(via)[:, :3] - rp.prior[:, :3], axis=1).max()
     assert dev <= 1.1 * need
     ad = pp.adapter(rp.t_grid, rp.via_times)
     dev_learned = np.linalg.norm(ad.condition(via)[:, :3] - rp.prior[:, :3], axis=1).max()
@@ -75,17 +75,17 @@ def test_base_kernel_does_not_amplify_a_correction(approach):
 
 
 def _run(rp, via_of_tick, scale_of_tick, n):
-    from drake_lfd.perception.follower import rate_limit_pose7
-
-    phase, cmd, out = 0.0, via_of_tick(0)[0].copy(), []
+    """The follower's approach loop without Drake: (tick, phase, command, used via-poses) per tick."""
+    phase, cmd, used, out = 0.0, via_of_tick(0)[0].copy(), via_of_tick(0), []
     for i in range(n):
         s = min(phase + scale_of_tick(i) * DT, rp.t_grasp)
         if s >= rp.t_grasp - 1e-9:
             new = via_of_tick(i)[-1].copy()
         else:
-            new = rp.step(via_of_tick(i), phase, cmd, s)[2]
-        new, limited = rate_limit_pose7(cmd, new, np.inf, np.inf)
-        out.append((i, s, new, limited))
+            used, poses, _, new = rp.step(via_of_tick(i), used, phase, cmd, s)
+            idx = [int(np.argmin(np.abs(rp.t_grid - t))) for t in rp.via_times]
+            assert np.abs(poses[idx, :3] - used[:, :3]).max() < 1e-9  # met, every tick
+        out.append((i, s, new, used))
         phase, cmd = s, new
     return out
 
@@ -101,10 +101,23 @@ def test_per_tick_reconditioning_is_smooth_and_ends_on_the_moving_grasp(approach
     ang = rotation_angle_between(cmds[1:, 3:], cmds[:-1, 3:]) / DT
     assert speed.max() < 0.5 and ang.max() < 0.8
     last = next(o for o in out if o[1] >= rp.t_grasp - 1e-9)
-    # No tick's speed differs from the last one's by more than 0.15 m/s (measured: 0.10 where the passed
-    # pre-grasp via-point leaves the conditioning set, 0.11 at the grasp tick closing the last sway).
-    assert np.abs(np.diff(speed[:last[0]])).max() < 0.15
+    # No tick's speed differs from the last one's by more than 0.12 m/s (measured: 0.10 around the
+    # pre-grasp, where the command catches up with a via-point that moved while the demonstrated
+    # approach slows down there; 0.02 with the target still).
+    assert np.abs(np.diff(speed[:last[0]])).max() < 0.12
+    # A via-point less than a tick ahead no longer moves with the hands (frozen).
+    i_pre = next(o[0] for o in out if o[1] > rp.via_times[1] - DT)
+    assert np.array_equal(out[i_pre][3][1], out[-1][3][1]) and not np.array_equal(out[i_pre - 3][3][1],
+                                                                                     out[i_pre][3][1])
     assert np.allclose(last[2], tgt[last[0]], atol=1e-12)
+
+
+def test_still_target_approach_is_smooth(approach):
+    _, rp, world, target0, rel_pre = approach
+    via = _vias(world, _moved(target0, (0.03, -0.02, 0.01), 0.1), rel_pre)
+    cmds = np.array([o[2] for o in _run(rp, lambda i: via, lambda i: 1.0, 100)])
+    speed = np.linalg.norm(np.diff(cmds[:, :3], axis=0), axis=1) / DT
+    assert np.abs(np.diff(speed)).max() < 0.03 and np.allclose(cmds[-1], via[-1], atol=1e-12)
 
 
 def test_frozen_phase_holds_the_command_exactly_and_resume_is_gradual(approach):
