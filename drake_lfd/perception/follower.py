@@ -48,7 +48,7 @@ import numpy as np
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor, GaussianMovementPrimitive, PosePrimitive
 from drake_lfd.kernels import base_kernel
-from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply
+from drake_lfd.perception.quat import from_rotvec, qconj, qmul, relative_rotvec
 from drake_lfd.trajectory import PoseTrajectory
 
 
@@ -164,14 +164,22 @@ class ApproachReplanner:
         if via_poses.shape != (self.via_times.size, 7):
             raise DrakeLfdError(f"via_poses: expected shape ({self.via_times.size}, 7), got {via_poses.shape}")
         if anchor_phase is None or not self.anchored(anchor_phase):
-            six = self.primitive.to_tangent(via_poses, "via_poses")
-            return self.primitive.to_pose7(self._pad._ad.condition(six)) if not reference else \
-                self._pad.condition_six(six)
+            six = self._tangent(via_poses)
+            return self._pose7(self._pad._ad.condition(six)) if not reference else self._pad.condition_six(six)
         ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
-        six = self.primitive.to_tangent(np.vstack([via_poses, np.asarray(anchor_pose, float)[None]]), "via_poses")
+        six = self._tangent(np.vstack([via_poses, np.asarray(anchor_pose, float)[None]]))
         if reference:
             return self._pad.condition_six(six[:-1], Anchor(ta, six[-1]))
-        return self.primitive.to_pose7(self._anchored(six[:-1], ta, six[-1]))
+        return self._pose7(self._anchored(six[:-1], ta, six[-1]))
+
+    def _tangent(self, poses):
+        """As :meth:`PosePrimitive.to_tangent` for the tick's own (finite, unit) poses, without its overhead."""
+        if not np.all(np.isfinite(poses)):
+            raise DrakeLfdError("via_poses: contains NaN or inf")
+        return np.concatenate([poses[:, :3], relative_rotvec(poses[:, 3:], self.primitive.q_ref)], axis=1)
+
+    def _pose7(self, six):
+        return np.concatenate([six[:, :3], from_rotvec(six[:, 3:], self.primitive.q_ref)], axis=1)
 
     def step(self, live_vias, used_vias, anchor_phase: float, anchor_pose, phase: float):
         """One tick: the via-poses used, the adapted trajectory, and the command at ``phase``.
@@ -250,8 +258,7 @@ class ApproachReplanner:
 
 def increment_pose7(anchor, a_at, b_at) -> np.ndarray:
     """``anchor`` moved by the increment from ``a_at`` to ``b_at`` (pose7 each; rotation applied in the world)."""
-    dq = quat_multiply(b_at[None, 3:], quat_conjugate(a_at[3:])[None])
-    q = quat_multiply(dq, anchor[None, 3:])[0]
+    q = qmul(qmul(b_at[3:], qconj(a_at[3:])), anchor[3:])
     return np.concatenate([anchor[:3] + (b_at[:3] - a_at[:3]), q / np.linalg.norm(q)])
 
 
@@ -262,13 +269,13 @@ def rate_limit_pose7(prev, cmd, max_step_m: float, max_step_rad: float) -> tuple
     """
     prev, cmd = np.asarray(prev, float), np.asarray(cmd, float)
     dp = float(np.linalg.norm(cmd[:3] - prev[:3]))
-    v = log_map(cmd[None, 3:], prev[3:])[0]
+    v = relative_rotvec(cmd[3:], prev[3:])
     da = float(np.linalg.norm(v))
     fp = 1.0 if dp <= max_step_m else max_step_m / dp
     fr = 1.0 if da <= max_step_rad else max_step_rad / da
     if fp == 1.0 and fr == 1.0:
         return cmd, False
-    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), exp_map((fr * v)[None], prev[3:])[0]]), True
+    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), from_rotvec(fr * v, prev[3:])]), True
 
 
 class CarryWindow:
@@ -301,9 +308,9 @@ class CarryWindow:
         """Window poses (len(tau), 7) through ``before`` (-dt), ``last`` (0) and ``target`` (dt)."""
         P = np.vstack([before, last, target]).astype(float)
         q0 = last[3:] / np.linalg.norm(last[3:])
-        rel = np.concatenate([P[:, :3] - last[:3], log_map(P[:, 3:], q0)], axis=1)
+        rel = np.concatenate([P[:, :3] - last[:3], relative_rotvec(P[:, 3:], q0)], axis=1)
         six = self._ad.condition(rel)
-        out = np.concatenate([six[:, :3] + last[:3], exp_map(six[:, 3:], q0)], axis=1)
+        out = np.concatenate([six[:, :3] + last[:3], from_rotvec(six[:, 3:], q0)], axis=1)
         return out
 
     @property

@@ -39,6 +39,9 @@ class HandObservation:
     frame: int = -1
     reason: tuple = field(default_factory=lambda: ("", ""))
 
+    def __deepcopy__(self, memo):  # never mutated once made: Drake's value copies need not copy it
+        return self
+
     @classmethod
     def invalid(cls, time: float, frame: int = -1, reason: str = "not seen", has_orientation=True):
         return cls(float(time), np.tile(IDENTITY_POSE7, (2, 1)), np.zeros(2, bool), has_orientation, frame,

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.se3 import exp_map, log_map
+from drake_lfd.perception.quat import slerp
 
 TRACKING, HOLDING, STOPPING, STOPPED, WAITING = "tracking", "holding", "stopping", "stopped", "waiting"
 
@@ -51,11 +51,7 @@ def _angle(q_a, q_b):
 
 def _slerp(q_a, q_b, f):
     """Per-row slerp from q_a to q_b by fractions f (K,), the short way."""
-    out = np.empty_like(q_a)
-    for k in range(q_a.shape[0]):
-        v = log_map(q_b[k:k + 1], q_a[k])[0]
-        out[k] = exp_map((f[k] * v)[None], q_a[k])[0]
-    return out
+    return slerp(q_a, q_b, np.asarray(f, float))
 
 
 @dataclass
@@ -85,6 +81,9 @@ class FilterOutput:
     speed_scale: float
     time_since_valid: float
     rejected: bool = False
+
+    def __deepcopy__(self, memo):  # never mutated once made: Drake's value copies need not copy it
+        return self
 
 
 class ViaPointSafetyFilter:

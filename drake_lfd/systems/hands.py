@@ -44,10 +44,11 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.perception import quat
 from drake_lfd.perception.follower import rate_limit_pose7
 from drake_lfd.perception.observation import HandObservation
 from drake_lfd.perception.safety import FilterOutput, ViaPointSafetyFilter
-from drake_lfd.se3 import compose_pose7, relative_pose7
+from drake_lfd.se3 import relative_pose7
 from drake_lfd.systems.lfd import TICK_HZ, LatencyLog, ViaPoses, pose7_to_rigid_transform, rigid_transform_to_pose7
 from drake_lfd.systems.station import KinematicBox
 from drake_lfd.trajectory import PoseTrajectory
@@ -171,7 +172,7 @@ class HandSafetyFilterSystem(LeafSystem):
 
 def box_from_hands(hands, X_B_hands) -> np.ndarray:
     """Box pose7 from the two hand poses (2, 7) and their grasps in the box frame (2, 7): the mean estimate."""
-    est = np.array([compose_pose7(hands[k], relative_pose7(X_B_hands[k], _IDENTITY)) for k in range(2)])
+    est = quat.compose(hands, relative_pose7(X_B_hands, _IDENTITY))
     q = est[:, 3:].copy()
     if q[0] @ q[1] < 0:
         q[1] = -q[1]
@@ -213,6 +214,7 @@ class HumanLedGraspTargets(LeafSystem):
         self.via_times = np.asarray(via_times, float)
         self.starts = np.asarray(starts, float)
         self.via_rel = np.asarray(via_rel, float)
+        self._X_B_palms = np.array([self.X_B_leader, couple(self.X_B_leader, self.T_obj)])
         V = self.via_times.size
         if self.via_rel.shape != (2, V - 1, 7) or self.starts.shape != (2, 7):
             raise DrakeLfdError(f"via_rel, starts: expected shapes (2, {V - 1}, 7) and (2, 7), got "
@@ -231,12 +233,12 @@ class HumanLedGraspTargets(LeafSystem):
     def compute(self, hands: np.ndarray):
         """(box, leader, follower) pose7 rows for hand poses (2, 7)."""
         box = box_from_hands(hands, self.X_B_hands)
-        leader = compose_pose7(box, self.X_B_leader)
-        return box, leader, couple(leader, self.T_obj)
+        leader, follower = quat.compose(box, self._X_B_palms)  # eq. 9: X_W2 = X_WB X_B1 T_obj
+        return box, leader, follower
 
     def via_poses(self, k: int, target: np.ndarray) -> np.ndarray:
         """World via-poses (V, 7) of palm k (0 leader, 1 follower) for its grasp target."""
-        later = compose_pose7(np.broadcast_to(target, self.via_rel[k].shape), self.via_rel[k])
+        later = quat.compose(target, self.via_rel[k])
         return np.vstack([self.starts[k], later])
 
     def targets(self, context):
