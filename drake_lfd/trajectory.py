@@ -61,3 +61,53 @@ class PoseTrajectory:
 
     def positions(self) -> np.ndarray:
         return self.poses[:, :3]
+
+    def sample(self, times) -> np.ndarray:
+        """pose7 rows (N, 7) at ``times`` (N,): :meth:`at` for many times at once (vectorized)."""
+        times = np.clip(np.asarray(times, float), self.t[0], self.t[-1])
+        k = np.clip(np.searchsorted(self.t, times, side="right") - 1, 0, self.t.size - 2)
+        s = np.clip((times - self.t[k]) / (self.t[k + 1] - self.t[k]), 0.0, 1.0)[:, None]
+        a, b = self.poses[k], self.poses[k + 1]
+        out = (1.0 - s) * a + s * b
+        flip = np.einsum("ij,ij->i", a[:, 3:], b[:, 3:]) < 0  # the shorter way round
+        out[flip, 3:] = (1.0 - s[flip]) * a[flip, 3:] - s[flip] * b[flip, 3:]
+        out[:, 3:] /= np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
+        return out
+
+
+@dataclass(frozen=True)
+class CoupledPoseTrajectory(PoseTrajectory):
+    """A follower's command: its own trajectory, and ``leader * T_obj`` inside the hold interval.
+
+    ``poses`` holds the composition on the grid (for drawing and metrics); in
+    between grid points :meth:`at` and :meth:`sample` compose the leader's
+    *interpolated* pose with ``T_obj``, so the closed chain holds at every
+    time the command is read, not only on the grid (interpolating the two
+    arms' poses separately bends the chain by the square of the rotation
+    between grid points: about 1e-6 m at the carry's speed).
+    """
+
+    leader: PoseTrajectory | None = None
+    T_obj: np.ndarray | None = None
+    hold: tuple = (0.0, -1.0)
+
+    def _held(self, time):
+        return self.hold[0] - 1e-9 <= time <= self.hold[1] + 1e-9
+
+    def at(self, time: float) -> np.ndarray:
+        if self.leader is not None and self._held(float(time)):
+            from drake_lfd.coupling import couple
+
+            return couple(self.leader.at(time), self.T_obj)
+        return super().at(time)
+
+    def sample(self, times) -> np.ndarray:
+        out = super().sample(times)
+        if self.leader is not None:
+            times = np.asarray(times, float)
+            held = (times >= self.hold[0] - 1e-9) & (times <= self.hold[1] + 1e-9)
+            if held.any():
+                from drake_lfd.coupling import couple
+
+                out[held] = couple(self.leader.sample(times[held]), self.T_obj)
+        return out

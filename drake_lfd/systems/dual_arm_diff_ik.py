@@ -41,7 +41,7 @@ class DualArmDiffIK(LeafSystem):
     Args:
         q0: initial joint angles (12,).
         period: update period (s).
-        velocity_scale: fraction of the joint velocity limits used.
+        velocity_scale: fraction of the joint velocity limits used (in (0, 1]).
         iterations: linearize-and-solve passes per tick (>= 1).
     """
 
@@ -54,6 +54,8 @@ class DualArmDiffIK(LeafSystem):
         q0 = np.asarray(q0, float)
         if q0.shape != (12,) or not np.all(np.isfinite(q0)):
             raise DrakeLfdError(f"q0: expected 12 finite joint angles, got shape {q0.shape}")
+        if not 0.0 < velocity_scale <= 1.0:
+            raise DrakeLfdError(f"velocity_scale: expected a fraction in (0, 1], got {velocity_scale}")
         self.period = float(period)
         self._idx = {s: arm_joint_indices(self.plant, self.adam, s) for s in ARM_SIDES}
         self._vidx = {s: np.array([self.plant.GetJointByName(n, self.adam).velocity_start()
@@ -72,6 +74,9 @@ class DualArmDiffIK(LeafSystem):
             p.set_nominal_joint_position(q0[self._slice(s)])
             self._params[s] = p
             self.limits[s] = (lo[self._idx[s]], hi[self._idx[s]], v)
+        #: the joints' own velocity limits (12,), left then right (``limits`` holds the scaled ones the IK uses)
+        self.joint_velocity_limits = np.concatenate([vmax[self._vidx[s]] for s in ARM_SIDES])
+        self.velocity_scale = float(velocity_scale)
         self._desired = {s: self.DeclareAbstractInputPort(f"{s}_pose_desired", AbstractValue.Make(RigidTransform()))
                          for s in ARM_SIDES}
         self._q = self.DeclareDiscreteState(BasicVector(q0))
@@ -233,6 +238,10 @@ class DualArmDiffIKIntegrators:
     @property
     def limits(self):
         return self.helper.limits
+
+    @property
+    def joint_velocity_limits(self):
+        return self.helper.joint_velocity_limits
 
     def tcp_poses(self, q):
         return self.helper.tcp_poses(q)

@@ -31,7 +31,7 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.se3 import as_unit_quaternions
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
-from drake_lfd.trajectory import PoseTrajectory
+from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
 TICK_HZ = 30.0
 
@@ -295,7 +295,8 @@ class PathwiseAdapter(LeafSystem):
         latency: a :class:`LatencyLog`, optional.
     """
 
-    def __init__(self, primitive, via_times, t_grid, label="", latency: LatencyLog | None = None):
+    def __init__(self, primitive, via_times, t_grid, label="", latency: LatencyLog | None = None,
+                 phase_input: bool = False):
         super().__init__()
         self.primitive = primitive
         self.label = label
@@ -304,13 +305,18 @@ class PathwiseAdapter(LeafSystem):
         self._adapter = primitive.adapter(self.t_grid, self.via_times)
         self._warm_up()
         self._latency = latency
-        self.history = []  # (time, PoseTrajectory) of every adaptation, for replays and metrics
+        #: (clock time, PoseTrajectory) of every adaptation, for replays and metrics; the trajectory's
+        #: ``meta["anchor_time"]`` is where on its own time axis (the phase) it was anchored
+        self.history = []
         nominal = PoseTrajectory(self.t_grid, self._adapter.prior, -1, label=label)
         self._via = self.DeclareAbstractInputPort(
             "via_poses", AbstractValue.Make(ViaPoses(-1, self.via_times, np.zeros((self.via_times.size, 7)))))
         self._state = self.DeclareAbstractState(AbstractValue.Make(nominal))
         self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(nominal), self._calc,
                                        prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        # With a phase input (a SpeedGovernor's), the anchor of a re-adaptation is the phase the
+        # trajectories are being read at, not the clock.
+        self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # lets tests and tools step it by hand
@@ -344,10 +350,11 @@ class PathwiseAdapter(LeafSystem):
         # The variance carried along is the adapted GP's own (the learned kernel conditioned on
         # the via-points): zero at the via-points, growing between them -- how tightly the task
         # pins the motion, which is what the replay's uncertainty tube shows.
-        return PoseTrajectory(self.t_grid, poses, via.revision, self._adapter.variance, label=self.label)
+        return PoseTrajectory(self.t_grid, poses, via.revision, self._adapter.variance, label=self.label,
+                              meta={"anchor_time": float(now)})
 
     def _update(self, context, state):
-        now = context.get_time()
+        now = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])
         t0 = _time.perf_counter()
         # Evaluating the input runs the upstream LfD stages (task via-points, coupling) when
         # their inputs changed; they time themselves, so only this stage's own work is added here.
@@ -356,7 +363,7 @@ class PathwiseAdapter(LeafSystem):
         current = context.get_abstract_state(self._state).get_value()
         if via.revision != current.revision:
             traj = self.adapt(via, now, current)
-            self.history.append((now, traj))
+            self.history.append((context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
         if self._latency is not None:
             self._latency.add(now, _time.perf_counter() - t1, f"{self.label}_adapter")
@@ -428,8 +435,9 @@ class Se3Coupling(LeafSystem):
         held = (leader.t >= t_a - 1e-9) & (leader.t <= t_b + 1e-9)
         poses = follower.poses.copy()
         poses[held] = couple(leader.poses[held], self.T_obj)
-        return PoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
-                              meta={"leader_revision": leader.revision})
+        return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
+                                     meta={"leader_revision": leader.revision}, leader=leader, T_obj=self.T_obj,
+                                     hold=(float(t_a), float(t_b)))
 
     # Both outputs are recomputed only when an input's revision changed, not on every tick.
     def _calc_via(self, context, out):
@@ -470,17 +478,22 @@ class PoseSampler(LeafSystem):
         latency: a :class:`LatencyLog`, optional.
     """
 
-    def __init__(self, lookahead: float = 1.0 / TICK_HZ, latency: LatencyLog | None = None):
+    def __init__(self, lookahead: float = 1.0 / TICK_HZ, latency: LatencyLog | None = None,
+                 phase_input: bool = False):
         super().__init__()
         self.lookahead = float(lookahead)
         self._latency = latency
         empty = PoseTrajectory(np.array([0.0, 1.0]), np.tile([0, 0, 0, 0, 0, 0, 1.0], (2, 1)), -1)
         self._traj = self.DeclareAbstractInputPort("trajectory", AbstractValue.Make(empty))
+        # With a phase input the trajectory is read at that phase (a SpeedGovernor's
+        # ``phase_ahead``: the next tick's phase), not at the clock plus the look-ahead.
+        self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
         self.DeclareAbstractOutputPort("pose", lambda: AbstractValue.Make(RigidTransform()), self._calc)
 
     def _calc(self, context, out):
         traj = self._traj.Eval(context)
         t0 = _time.perf_counter()
-        out.set_value(pose7_to_rigid_transform(traj.at(context.get_time() + self.lookahead)))
+        at = context.get_time() + self.lookahead if self._phase is None else float(self._phase.Eval(context)[0])
+        out.set_value(pose7_to_rigid_transform(traj.at(at)))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, "samplers")

@@ -73,7 +73,7 @@ class KinematicBox(LeafSystem):
         holder: which tcp the box rides with ("left" or "right").
     """
 
-    def __init__(self, plant, adam, box_body, X_WO0, hold_interval, holder="left"):
+    def __init__(self, plant, adam, box_body, X_WO0, hold_interval, holder="left", phase_input: bool = False):
         super().__init__()
         self.plant = plant
         self._ctx = plant.CreateDefaultContext()
@@ -82,6 +82,8 @@ class KinematicBox(LeafSystem):
         self._frame = plant.GetFrameByName(tcp_frame_name(holder), adam)
         self.hold_interval = tuple(float(x) for x in hold_interval)
         self._q = self.DeclareVectorInputPort("arm_positions", 12)
+        # With a phase input (a SpeedGovernor's), the hold interval is on the phase, not the clock.
+        self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
         # state: [held flag, X_1O (7), X_WO (7)]
         self._state = self.DeclareDiscreteState(BasicVector(np.r_[0.0, np.zeros(6), 1.0, np.asarray(X_WO0, float)]))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
@@ -102,7 +104,7 @@ class KinematicBox(LeafSystem):
 
     def _update(self, context, state):
         s = context.get_discrete_state(self._state).get_value().copy()
-        t = context.get_time()
+        t = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])
         held = self.hold_interval[0] - 1e-9 <= t < self.hold_interval[1] - 1e-9
         if not held and s[0] < 0.5:
             return  # resting: nothing moves
@@ -131,8 +133,13 @@ class KinematicBox(LeafSystem):
         out.SetFromVector(full)
 
 
-def add_kinematic_station(builder, scenario, hold_interval, holder="left") -> Station:
-    """Add ADAM, the scene and the box in kinematic mode (see the module doc)."""
+def add_kinematic_station(builder, scenario, hold_interval, holder="left", phase_input: bool = False) -> Station:
+    """Add ADAM, the scene and the box in kinematic mode (see the module doc).
+
+    With ``phase_input`` the box's hold interval is on the phase of a
+    :class:`~drake_lfd.systems.governor.SpeedGovernor`: connect its ``phase``
+    output to ``station.systems["box"].GetInputPort("phase")``.
+    """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     scene_graph = builder.AddSystem(SceneGraph())
@@ -147,7 +154,7 @@ def add_kinematic_station(builder, scenario, hold_interval, holder="left") -> St
     plant.Finalize()
     set_default_arm_positions(plant, adam, scenario.initial_arm_q)
     X_WO0 = rigid_transform_to_pose7(scenario.pick.X_WO.to_rigid_transform())
-    box = builder.AddSystem(KinematicBox(plant, adam, box_body, X_WO0, hold_interval, holder))
+    box = builder.AddSystem(KinematicBox(plant, adam, box_body, X_WO0, hold_interval, holder, phase_input))
     box.set_name("kinematic_box")
     to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
     to_pose.set_name("plant_geometry")

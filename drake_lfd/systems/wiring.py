@@ -77,12 +77,13 @@ class LfdStages:
 
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
-                   T_obj=None, coupling_cls=None) -> LfdStages:
+                   T_obj=None, coupling_cls=None, phased: bool = False) -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
     ``coupling_cls`` replaces :class:`Se3Coupling` (same constructor and ports),
-    e.g. with an uncoupled follower for comparison.
+    e.g. with an uncoupled follower for comparison.  ``phased`` gives the
+    adapters and samplers a ``phase`` input, for :func:`add_speed_governor`.
     """
     t_grid = np.unique(np.r_[np.arange(0.0, max(duration, skill.t_end) + 1e-9, 1.0 / TICK_HZ), skill.via_times])
     t_grid = t_grid[t_grid <= skill.t_end + 1e-9]
@@ -92,13 +93,13 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     task.prepare([g for _, g in goal_events])
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
-                                                                      "leader", latency))
+                                                                      "leader", latency, phased))
     follower = builder.AddNamedSystem("follower_adapter", PathwiseAdapter(skill.follower, skill.via_times, t_grid,
-                                                                          "follower", latency))
+                                                                          "follower", latency, phased))
     coupling = builder.AddNamedSystem("se3_coupling", (coupling_cls or Se3Coupling)(
         skill, leader_start, follower_start, T_obj, latency))
-    ls = builder.AddNamedSystem("leader_sampler", PoseSampler(latency=latency))
-    fs = builder.AddNamedSystem("follower_sampler", PoseSampler(latency=latency))
+    ls = builder.AddNamedSystem("leader_sampler", PoseSampler(latency=latency, phase_input=phased))
+    fs = builder.AddNamedSystem("follower_sampler", PoseSampler(latency=latency, phase_input=phased))
     builder.Connect(goals.GetOutputPort("goal"), task.GetInputPort("goal"))
     builder.Connect(goals.GetOutputPort("goal"), coupling.GetInputPort("goal"))
     builder.Connect(task.GetOutputPort("leader_via_poses"), leader.GetInputPort("via_poses"))
@@ -110,20 +111,49 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     return LfdStages(prim, goals, task, leader, follower, coupling, ls, fs, latency, t_grid)
 
 
-def add_dual_arm_diff_ik(builder, stages: LfdStages, q0, leader_side="left", cpp: bool = True):
+def add_dual_arm_diff_ik(builder, stages: LfdStages, q0, leader_side="left", cpp: bool = True,
+                         velocity_scale: float = 1.0):
     """Dual-arm differential IK fed by the samplers (leader/follower mapped to left/right).
 
     ``cpp`` selects Drake's C++ integrators (:class:`DualArmDiffIKIntegrators`,
     the default) or the Python :class:`DualArmDiffIK` (several passes per tick).
+    ``velocity_scale``: the fraction of the joints' velocity limits the IK may command.
     """
     if cpp:
-        ik = DualArmDiffIKIntegrators(builder, q0)
+        ik = DualArmDiffIKIntegrators(builder, q0, velocity_scale=velocity_scale)
     else:
-        ik = builder.AddNamedSystem("dual_arm_diff_ik", DualArmDiffIK(q0))
+        ik = builder.AddNamedSystem("dual_arm_diff_ik", DualArmDiffIK(q0, velocity_scale=velocity_scale))
     follower_side = "right" if leader_side == "left" else "left"
     builder.Connect(stages.leader_sampler.GetOutputPort("pose"), ik.GetInputPort(f"{leader_side}_pose_desired"))
     builder.Connect(stages.follower_sampler.GetOutputPort("pose"), ik.GetInputPort(f"{follower_side}_pose_desired"))
     return ik
+
+
+def add_speed_governor(builder, stages: LfdStages, ik, leader_side: str = "left", speed_fraction: float = 0.85,
+                       held_speed_limit: float | None = None):
+    # speed_fraction is of the joints' own velocity limits (not of the IK's scaled ones)
+    """A :class:`~drake_lfd.systems.governor.SpeedGovernor` driving the phase of ``phased`` LfD stages.
+
+    Its ``phase`` goes to both adapters (their anchors), its ``phase_ahead`` to
+    both samplers; it reads the leader's trajectory, the follower's command
+    and the IK's joint angles.  Returns the governor (connect its ``phase`` to
+    anything else that keys on the skill's time, e.g. a kinematic box).
+    """
+    from drake_lfd.systems.governor import SpeedGovernor
+
+    skill = stages.task.skill
+    gov = builder.AddNamedSystem("speed_governor", SpeedGovernor(
+        ik.joint_velocity_limits, leader_side, speed_fraction,
+        held_interval=skill.hold_interval if held_speed_limit is not None else None,
+        held_speed_limit=held_speed_limit))
+    builder.Connect(stages.leader.GetOutputPort("trajectory"), gov.GetInputPort("leader_trajectory"))
+    builder.Connect(stages.coupling.GetOutputPort("follower_command"), gov.GetInputPort("follower_trajectory"))
+    builder.Connect(ik.GetOutputPort("arm_positions"), gov.GetInputPort("arm_positions"))
+    for adapter in (stages.leader, stages.follower):
+        builder.Connect(gov.GetOutputPort("phase"), adapter.GetInputPort("phase"))
+    for sampler in (stages.leader_sampler, stages.follower_sampler):
+        builder.Connect(gov.GetOutputPort("phase_ahead"), sampler.GetInputPort("phase"))
+    return gov
 
 
 class Telemetry:
@@ -136,15 +166,26 @@ class Telemetry:
     from those with the same coupling the diagram used.
     """
 
-    def __init__(self, builder, arm_positions_port, box_pose_port, stages: "LfdStages"):
+    def __init__(self, builder, arm_positions_port, box_pose_port, stages: "LfdStages", governor=None):
         from pydrake.systems.primitives import LogVectorOutput
 
         self._q = LogVectorOutput(arm_positions_port, builder, 1.0 / TICK_HZ)
         self._box = LogVectorOutput(box_pose_port, builder, 1.0 / TICK_HZ)
         self.stages = stages
+        self.governor = governor
+
+    def phase_at(self, t):
+        """The skill's time (the governor's phase) at clock times ``t``; the clock itself without a governor."""
+        t = np.asarray(t, float)
+        if self.governor is None or not self.governor.log:
+            return t.copy()
+        log = np.asarray(self.governor.log, float)
+        # Past the last tick the phase goes on at the last scale.
+        return np.where(t <= log[-1, 0], np.interp(t, log[:, 0], log[:, 1]),
+                        log[-1, 1] + (t - log[-1, 0]) * log[-1, 2])
 
     def rows(self, root_context):
-        """One dict per tick: t, q (12,), box (7,), leader_cmd (7,), follower_cmd (7,)."""
+        """One dict per tick: t, phase, q (12,), box (7,), leader_cmd (7,), follower_cmd (7,) (at the phase)."""
         ql = self._q.FindLog(root_context)
         bl = self._box.FindLog(root_context)
         t = ql.sample_times()
@@ -161,9 +202,10 @@ class Telemetry:
             return cur
 
         out = []
+        phase = self.phase_at(t)
         for k, tk in enumerate(t):
             lt, ft = in_effect(lead_hist, tk), in_effect(foll_hist, tk)
             cmd = self.stages.coupling.command(lt, ft)
-            out.append({"t": float(tk), "q": q[k], "box": box[min(k, len(box) - 1)],
-                        "leader_cmd": lt.at(tk), "follower_cmd": cmd.at(tk)})
+            out.append({"t": float(tk), "phase": float(phase[k]), "q": q[k], "box": box[min(k, len(box) - 1)],
+                        "leader_cmd": lt.at(phase[k]), "follower_cmd": cmd.at(phase[k])})
         return out

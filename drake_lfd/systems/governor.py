@@ -1,0 +1,222 @@
+"""Time scaling of the adapted motion so that both arms stay within their joint-velocity limits.
+
+A goal that changes late in the carry leaves the adapted trajectories little
+time to reach it: followed at the clock's rate, they can ask the arms for more
+joint speed than the motors have.  Each arm's differential IK then saturates
+on its own, the two arms fall behind by *different* amounts, and the closed
+chain through the carried box opens (seen in the physical carry: 20 mm
+between the palms, joint velocities 6 % over their limits).
+
+The :class:`SpeedGovernor` keeps the chain closed by slowing the *phase* --
+the time at which every trajectory is read -- instead of the arms: both arms,
+the adapters' anchors, the coupling and the grasp all follow the same phase,
+so slowing it is a time re-parametrization of the whole closed-chain motion,
+which leaves the geometric paths (and the via-poses) exactly as adapted.
+
+Each tick, for the next ``horizon`` ticks of both commanded trajectories at
+full speed, the governor maps each arm's commanded tool-centre twist to joint
+velocities through the arm's Jacobian at the current joint angles, and takes
+the largest fraction of a joint's velocity limit.  The speed scale is the
+largest that keeps that fraction below ``speed_fraction``, and it changes by
+at most ``max_scale_step`` per tick (so the arms slow down and speed up
+smoothly); the phase advances by ``scale * dt``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.se3 import quat_conjugate, quat_multiply
+from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, load_adam_plant, tcp_frame_name
+from drake_lfd.systems.lfd import TICK_HZ
+from drake_lfd.trajectory import PoseTrajectory
+
+
+def twists(poses: np.ndarray, dt: float) -> np.ndarray:
+    """World-frame spatial velocities [w, v] (K-1, 6) between consecutive pose7 rows (K, 7), over ``dt``."""
+    poses = np.asarray(poses, float)
+    v = np.diff(poses[:, :3], axis=0) / dt
+    qa, qb = poses[:-1, 3:], poses[1:, 3:]
+    # R_b R_a^T as a quaternion: the rotation between the rows, in the world frame.
+    rel = quat_multiply(qb, quat_conjugate(qa))
+    rel = np.where(rel[:, 3:] < 0, -rel, rel)
+    s = np.linalg.norm(rel[:, :3], axis=1)
+    angle = 2.0 * np.arctan2(s, rel[:, 3])
+    factor = np.where(s < 1e-12, 2.0, angle / np.maximum(s, 1e-12))
+    return np.hstack([rel[:, :3] * factor[:, None] / dt, v])
+
+
+class SpeedGovernor(LeafSystem):
+    """The phase clock of the adapted motion, slowed where the arms would exceed their joint speeds.
+
+    Input ports
+    -----------
+    leader_trajectory, follower_trajectory : PoseTrajectory
+        What each arm will execute (leader = ``leader_side``), on the phase.
+    arm_positions : BasicVector (12)
+        The commanded joint angles (left then right), for the Jacobians.
+
+    Output ports
+    ------------
+    phase : BasicVector (1), s -- the phase of this tick.
+    phase_ahead : BasicVector (1), s -- the phase of the next tick (what the IK should reach).
+    speed_scale : BasicVector (1), in [min_scale, 1].
+
+    Args:
+        velocity_limits: (12,) joint-velocity limits, rad/s (left then right).
+        leader_side: which arm the leader trajectory drives.
+        speed_fraction: the largest fraction of a velocity limit the plan may ask for.
+        horizon: how many ticks ahead the demand is looked at (the slowing starts that early).
+        max_scale_step: the largest fall of the speed scale per tick.
+        max_scale_rise: the largest rise of the speed scale per tick (back to full speed gently).
+        min_scale: the scale never drops below this (the motion always progresses).
+        held_interval, held_speed_limit: optionally, the tool-centre speed (m/s) is also kept
+            below ``held_speed_limit`` between the skill times ``held_interval`` (the carry).
+        period: the tick, s.
+    """
+
+    def __init__(self, velocity_limits, leader_side: str = "left", speed_fraction: float = 0.85,
+                 horizon: int = 15, max_scale_step: float = 0.2, max_scale_rise: float = 0.05,
+                 min_scale: float = 0.1, held_interval=None, held_speed_limit: float | None = None,
+                 period: float = 1.0 / TICK_HZ):
+        super().__init__()
+        vmax = np.asarray(velocity_limits, float)
+        if vmax.shape != (12,) or not np.all(vmax > 0):
+            raise DrakeLfdError(f"velocity_limits: expected 12 positive joint-velocity limits, got {vmax}")
+        if leader_side not in ARM_SIDES:
+            raise DrakeLfdError(f"leader_side: expected one of {ARM_SIDES}, got {leader_side!r}")
+        if not 0.0 < speed_fraction <= 1.0:
+            raise DrakeLfdError(f"speed_fraction: expected a value in (0, 1], got {speed_fraction}")
+        if int(horizon) < 1:
+            raise DrakeLfdError(f"horizon: expected at least 1 tick, got {horizon}")
+        if not 0.0 < max_scale_step <= 1.0 or not 0.0 < min_scale <= 1.0:
+            raise DrakeLfdError(f"max_scale_step, min_scale: expected values in (0, 1], got {max_scale_step}, "
+                                f"{min_scale}")
+        self.vmax = vmax
+        self.leader_side = leader_side
+        self.speed_fraction, self.horizon = float(speed_fraction), int(horizon)
+        if not 0.0 < max_scale_rise <= 1.0:
+            raise DrakeLfdError(f"max_scale_rise: expected a value in (0, 1], got {max_scale_rise}")
+        self.max_scale_step, self.min_scale, self.period = float(max_scale_step), float(min_scale), float(period)
+        self.max_scale_rise = float(max_scale_rise)
+        if held_speed_limit is not None and not (held_speed_limit > 0 and held_interval is not None):
+            raise DrakeLfdError(f"held_speed_limit: expected a speed > 0 m/s with a held_interval, got "
+                                f"{held_speed_limit}, {held_interval}")
+        self.held_speed_limit = None if held_speed_limit is None else float(held_speed_limit) / self.speed_fraction
+        self.held_interval = None if held_interval is None else tuple(float(x) for x in held_interval)
+        self.jacobian_every = 3
+        self._profile = None  # (trajectory ids, phases, demand, trajectories) of the current revisions
+        self.plant, self.adam = load_adam_plant()
+        self._ctx = self.plant.CreateDefaultContext()
+        self._q_idx = {s: arm_joint_indices(self.plant, self.adam, s) for s in ARM_SIDES}
+        self._v_idx = {s: np.array([self.plant.GetJointByName(n, self.adam).velocity_start()
+                                    for n in arm_joint_names(s)]) for s in ARM_SIDES}
+        self._frames = {s: self.plant.GetFrameByName(tcp_frame_name(s), self.adam) for s in ARM_SIDES}
+        #: per tick (t, phase, speed scale, next tick's demand at full speed), for summaries and plots
+        self.log = []
+        empty = PoseTrajectory(np.array([0.0, 1.0]), np.tile([0, 0, 0, 0, 0, 0, 1.0], (2, 1)), -1)
+        self._traj = {r: self.DeclareAbstractInputPort(f"{r}_trajectory", AbstractValue.Make(empty))
+                      for r in ("leader", "follower")}
+        self._q = self.DeclareVectorInputPort("arm_positions", 12)
+        # state: [phase, scale]
+        self._state = self.DeclareDiscreteState(BasicVector([0.0, 1.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetFromVector(
+            c.get_discrete_state(self._state).get_value()[:1]), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("phase_ahead", 1, self._calc_ahead, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("speed_scale", 1, lambda c, o: o.SetFromVector(
+            c.get_discrete_state(self._state).get_value()[1:]), prerequisites_of_calc={self.xd_ticket()})
+
+    def _calc_ahead(self, context, out):
+        phase, scale = context.get_discrete_state(self._state).get_value()
+        out.SetFromVector([phase + scale * self.period])
+
+    def demand(self, q, trajectories: dict, phase: float, n_ticks: int | None = None) -> np.ndarray:
+        """Per tick ahead (``n_ticks``,): largest |joint velocity| / limit of both arms at full speed.
+
+        Tick k is the motion from ``phase + k dt`` to ``phase + (k + 1) dt``.
+        The joint velocities come from each arm's Jacobian along the way: the
+        joint angles are carried forward from ``q`` by the predicted steps,
+        and the Jacobian is re-evaluated every ``jacobian_every`` ticks (near
+        a singularity it changes fast enough that the current one alone
+        under-estimates the demand a few ticks ahead).
+        """
+        n = self.horizon if n_ticks is None else int(n_ticks)
+        q = np.asarray(q, float)
+        times = phase + self.period * np.arange(n + 1)
+        worst = np.zeros(n)
+        world = self.plant.world_frame()
+        full = np.zeros(self.plant.num_positions())
+        for s in ARM_SIDES:
+            full[self._q_idx[s]] = q[:6] if s == "left" else q[6:]
+        for s in ARM_SIDES:
+            V = twists(trajectories[s].sample(times), self.period)  # (n, 6); zero past the trajectory's end
+            vmax = self.vmax[:6] if s == "left" else self.vmax[6:]
+            if self.held_speed_limit is not None:
+                # While the object is held its speed is limited too (friction holds it, not a latch).
+                t_a, t_b = self.held_interval
+                held = (times[:-1] >= t_a) & (times[:-1] <= t_b)
+                worst = np.maximum(worst, np.where(held, np.linalg.norm(V[:, 3:], axis=1) / self.held_speed_limit,
+                                                   0.0))
+            qs = full.copy()
+            for k0 in range(0, n, self.jacobian_every):
+                self.plant.SetPositions(self._ctx, qs)
+                J = self.plant.CalcJacobianSpatialVelocity(self._ctx, JacobianWrtVariable.kV, self._frames[s],
+                                                           np.zeros(3), world, world)[:, self._v_idx[s]]
+                block = V[k0:k0 + self.jacobian_every]
+                # Damped least squares: near a singularity the demand is large but finite.
+                dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), block.T)  # (6, block)
+                worst[k0:k0 + block.shape[0]] = np.maximum(worst[k0:k0 + block.shape[0]],
+                                                           np.max(np.abs(dq) / vmax[:, None], axis=0))
+                qs[self._q_idx[s]] += dq.sum(axis=1) * self.period
+        return worst
+
+    def profile(self, q, trajectories: dict, phase: float):
+        """(phases, demand): the demand along the rest of the trajectories from ``phase``, at full speed.
+
+        Computed once per pair of trajectory revisions (a goal change), from the
+        joint angles at that tick; a tick then only reads it.
+        """
+        end = max(tr.t[-1] for tr in trajectories.values())
+        n = max(int(np.ceil((end - phase) / self.period)), 1)
+        return phase + self.period * np.arange(n), self.demand(q, trajectories, phase, n)
+
+    def scale_target(self, demand: np.ndarray) -> float:
+        """The largest scale now from which every tick ahead can still be slowed to its own limit.
+
+        Tick k ahead needs a scale <= ``speed_fraction / demand[k]``; the scale
+        falls by at most ``max_scale_step`` per tick, so it must be no more
+        than that plus ``k * max_scale_step`` now.
+        """
+        need = self.speed_fraction / np.maximum(demand, 1e-12)
+        # One tick of slack: the scale chosen now is first applied one tick later (seen: the
+        # commanded joint speeds followed the demand of the tick before with the scale of this one).
+        slack = np.maximum(np.arange(demand.size) - 1, 0)
+        return float(min(1.0, need[0], np.min(need + self.max_scale_step * slack)))
+
+    def _update(self, context, state):
+        phase_now, scale_now = context.get_discrete_state(self._state).get_value()
+        phase = phase_now + scale_now * self.period  # the next tick's phase, at the scale this one has
+        follower_side = "right" if self.leader_side == "left" else "left"
+        trajectories = {self.leader_side: self._traj["leader"].Eval(context),
+                        follower_side: self._traj["follower"].Eval(context)}
+        if min(tr.revision for tr in trajectories.values()) < 0:
+            demand = np.zeros(self.horizon)  # nothing adapted yet: run at full speed
+        else:
+            key = tuple(id(tr) for tr in trajectories.values())
+            # New trajectories, or a second since the last profile (its joint angles were predicted
+            # open loop): profile the rest of the motion from the joint angles of this tick.
+            if self._profile is None or self._profile[0] != key or phase > self._profile[1][0] + 1.0:
+                self._profile = (key, *self.profile(self._q.Eval(context), trajectories, phase), trajectories)
+            _, phases, table = self._profile[:3]
+            ahead = phase + self.period * np.arange(self.horizon)
+            demand = np.interp(ahead, phases, table, right=0.0)
+        target = self.scale_target(demand)
+        new = float(np.clip(target, scale_now - self.max_scale_step, scale_now + self.max_scale_rise))
+        new = float(np.clip(new, self.min_scale, 1.0))
+        self.log.append((context.get_time(), phase_now, scale_now, float(demand[0])))
+        state.get_mutable_vector(self._state).SetFromVector([phase, new])
