@@ -32,6 +32,8 @@ import numpy as np  # noqa: E402
 DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 #: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
+#: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
+KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.85, 0.8, 0.92
 PHYSICAL_KEYS = ("box_slip_max_m", "box_tilt_max_rad", "squeeze_force_n_mean", "squeeze_force_n_max", "box_dropped",
                  "commanded_joint_limit_violations", "joint_velocity_max_fraction_of_limit", "box_touched_while_held")
 
@@ -74,10 +76,19 @@ def build_parser():
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the demo's length + 0.5)")
     ap.add_argument("--html", type=Path, default=None, help="write the Meshcat replay to this HTML file")
     ap.add_argument("--summary", type=Path, default=None, help="write the run's metrics to this JSON file")
+    ap.add_argument("--trace", type=Path, default=None,
+                    help="with --physical: write per-tick phase, closed-chain error, slip, tilt and box position (CSV)")
     ap.add_argument("--realtime", action="store_true", help="pace to the wall clock (live Meshcat)")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
+    ap.add_argument("--no-governor", action="store_true",
+                    help="for comparison: follow the adapted trajectories at the clock's rate, however fast they "
+                         "ask the joints to move (default: a speed governor slows the phase where they would "
+                         "exceed 85 %% of a joint's velocity limit)")
+    ap.add_argument("--carry-speed-limit", type=float, default=None,
+                    help="the speed governor also keeps the palms below this speed (m/s) while the box is held "
+                         "(physical default: the scenario's grasp.carry_speed_limit)")
     ap.add_argument("--python-ik", action="store_true",
                     help="use the Python dual-arm IK (several passes per tick) instead of Drake's C++ integrators")
     return ap
@@ -118,8 +129,8 @@ def run(args) -> dict:
     from drake_lfd.systems.replay import TrajectoryDrawer
     from drake_lfd.systems.scenario import load_scenario
     from drake_lfd.systems.station import add_kinematic_station
-    from drake_lfd.systems.wiring import (Telemetry, add_dual_arm_diff_ik, add_lfd_stages, goal_keyframes,
-                                          slot_pose)
+    from drake_lfd.systems.wiring import (Telemetry, add_dual_arm_diff_ik, add_lfd_stages, add_speed_governor,
+                                          goal_keyframes, slot_pose)
 
     scenario = load_scenario(args.scenario)
     demo_dir = models_dir() / "demos"
@@ -199,19 +210,40 @@ def run(args) -> dict:
     if args.uncoupled:
         coupling_cls = make_uncoupled_follower(args.follower_goal_yaw)
         messages.append(f"uncoupled follower (its own goal, turned {args.follower_goal_yaw:g} deg)")
+    governed = not args.no_governor
+    carry_speed_limit = args.carry_speed_limit
+    if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
+        carry_speed_limit = scenario.grasp.carry_speed_limit
+    if carry_speed_limit is not None and not carry_speed_limit > 0:
+        raise DrakeLfdError(f"--carry-speed-limit: expected a speed > 0 m/s, got {carry_speed_limit}")
     stages = add_lfd_stages(builder, skill, goal_events, leader_start, follower_start, duration, T_obj=T_obj,
-                            coupling_cls=coupling_cls)
-    ik = add_dual_arm_diff_ik(builder, stages, q0, "left", cpp=not args.python_ik)
+                            coupling_cls=coupling_cls, phased=governed)
+    # Physical: the PD overshoots a commanded joint speed by up to ~6 %, so the IK commands at most
+    # 92 % of a joint's limit, and the governor plans for at most 80 %.
+    ik = add_dual_arm_diff_ik(builder, stages, q0, "left", cpp=not args.python_ik,
+                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0)
+    governor = (add_speed_governor(builder, stages, ik, "left",
+                                   PHYSICAL_SPEED_FRACTION if physical else KINEMATIC_SPEED_FRACTION,
+                                   held_speed_limit=carry_speed_limit)
+                if governed else None)
     if physical:
         from drake_lfd.systems.physical_station import add_physical_station
         from pydrake.systems.primitives import LogVectorOutput
 
-        station = add_physical_station(builder, scenario)
+        names = list(skill.via_names)
+        grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")],
+                      skill.hold_interval[1])
+        station = add_physical_station(builder, scenario, grip_times=grip_times, phase_input=governed)
+        if governed and station.systems["grasp_feedforward"] is not None:
+            builder.Connect(governor.GetOutputPort("phase"),
+                            station.systems["grasp_feedforward"].GetInputPort("phase"))
         measured_log = LogVectorOutput(station.arm_positions_output, builder, 1.0 / 30.0)
     else:
-        station = add_kinematic_station(builder, scenario, skill.hold_interval, holder="left")
+        station = add_kinematic_station(builder, scenario, skill.hold_interval, holder="left", phase_input=governed)
+        if governed:
+            builder.Connect(governor.GetOutputPort("phase"), station.systems["box"].GetInputPort("phase"))
     builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
-    telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages)
+    telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
 
     meshcat = visualizer = None
     if not args.no_meshcat:
@@ -252,6 +284,12 @@ def run(args) -> dict:
     print(f"simulating {duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
     w0, c0 = time.perf_counter(), time.process_time()
     simulator.AdvanceTo(duration)
+    planned = duration
+    if governor is not None:
+        # Where the governor slowed the phase, run on until the motion is done (at most 10 s more).
+        while telemetry.phase_at(simulator.get_context().get_time()) < planned - 1e-6 and duration < planned + 10:
+            duration = min(duration + 0.5, planned + 10)
+            simulator.AdvanceTo(duration)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     if visualizer is not None and not args.realtime:
         visualizer.StopRecording()
@@ -263,7 +301,23 @@ def run(args) -> dict:
                                            station, goal_events, scenario, duration, wall, messages)
     else:
         summary = compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages)
+    series = summary.pop("_series", None)
+    if args.trace is not None and series is not None:
+        args.trace.parent.mkdir(parents=True, exist_ok=True)
+        cols = list(series)
+        np.savetxt(args.trace, np.column_stack([series[c] for c in cols]), delimiter=",", header=",".join(cols),
+                   comments="", fmt="%.6g")
+        print(f"wrote {args.trace}", file=sys.stderr)
     summary["box_width_m"] = scenario.box.width
+    summary["speed_governor"] = governed
+    if governor is not None:
+        glog = np.asarray(governor.log, float)
+        summary["speed_scale_min"] = float(glog[:, 2].min())
+        summary["time_scaling_extra_s"] = float(duration - planned)
+        if summary["speed_scale_min"] < 1.0:
+            messages.append(f"the speed governor slowed the motion to {summary['speed_scale_min']:.2f} of its pace "
+                            f"(the adapted plan asked up to {glog[:, 3].max():.2f} of a joint's velocity limit); "
+                            f"the run took {duration - planned:.2f} s longer")
     summary["coupled"] = not args.uncoupled
     # CPU time as well: on a shared machine wall time also measures the neighbours.
     summary["realtime_factor_cpu"] = float(duration / cpu) if cpu > 0 else float("inf")
@@ -308,9 +362,10 @@ def compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wa
     from drake_lfd.coupling import closed_chain_error
 
     t = np.array([r["t"] for r in rows])
+    ph = np.array([r.get("phase", r["t"]) for r in rows])  # the skill's time (the governor's phase)
     q = np.array([r["q"] for r in rows])
     t_a, t_b = skill.hold_interval
-    transport = (t >= t_a + 1.0 / 15) & (t <= t_b - 1.0 / 30)
+    transport = (ph >= t_a + 1.0 / 15) & (ph <= t_b - 1.0 / 30)
     T_obj = stages.coupling.T_obj
     # Commanded closed chain: the follower command vs X_W1 * T_obj (eq. 9).
     lc = np.array([r["leader_cmd"] for r in rows])
@@ -325,18 +380,16 @@ def compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wa
     ep, erot = closed_chain_error(el[transport], er[transport], T_obj)
     # Via-points of every adaptation that lie ahead of it.
     via_err = 0.0
-    for adapter in (stages.leader, stages.follower):
-        for t_adapt, traj in adapter.history:
-            pass
     for t_adapt, traj in stages.leader.history:
         goal = [g for te, g in goal_events if g.revision == traj.revision][0]
         plan = stages.task.plan(goal)
+        anchor = traj.meta.get("anchor_time", t_adapt)  # on the trajectory's own time axis
         for tv, pv in zip(plan.times, plan.leader):
-            if tv >= t_adapt - 1e-9:
+            if tv >= anchor - 1e-9:
                 via_err = max(via_err, float(np.linalg.norm(traj.at(tv)[:3] - pv[:3])))
     lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
     hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
-    vmax = np.concatenate([ik.limits["left"][2], ik.limits["right"][2]])
+    vmax = ik.joint_velocity_limits
     dq = np.abs(np.diff(q, axis=0)) / np.maximum(np.diff(t)[:, None], 1e-9)
     violations = int(np.sum(np.any((q < lo - 1e-9) | (q > hi + 1e-9), axis=1)) +
                      np.sum(np.any(dq > vmax * (1 + 1e-6) + 1e-9, axis=1)))
@@ -414,26 +467,33 @@ def compute_physical_summary(skill, stages, ik, rows, measured, station, goal_ev
     # Which limit: positions, or velocities (30 Hz differences of the measured angles) and by how much.
     lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
     hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
-    vmax = np.concatenate([ik.limits["left"][2], ik.limits["right"][2]])
+    vmax = ik.joint_velocity_limits
     qm = q_meas[:n]
     dt = np.maximum(np.diff(t_meas[:n]), 1e-9)[:, None]
     summary["joint_position_limit_violations"] = int(np.sum(np.any((qm < lo - 1e-9) | (qm > hi + 1e-9), axis=1)))
-    summary["joint_velocity_max_fraction_of_limit"] = float((np.abs(np.diff(qm, axis=0)) / dt / vmax).max())
+    vfrac = (np.abs(np.diff(qm, axis=0)) / dt / vmax).max(axis=1)
+    summary["joint_velocity_max_fraction_of_limit"] = float(vfrac.max())
+    summary["joint_velocity_max_at_s"] = float(t_meas[1:n][np.argmax(vfrac)])
     q_cmd = np.array([r["q"] for r in rows])
     summary["commanded_joint_velocity_max_fraction_of_limit"] = float(
         (np.abs(np.diff(q_cmd, axis=0)) / dt / vmax).max())
     t = np.array([r["t"] for r in rows])
+    ph = np.array([r.get("phase", r["t"]) for r in rows])
     box = np.array([r["box"] for r in rows])
     box[:, 3:] /= np.linalg.norm(box[:, 3:], axis=1, keepdims=True)  # the plant's quaternion drifts ~1e-6
     t_a, t_b = skill.hold_interval
-    held = (t >= t_a) & (t <= t_b - 1.0 / 30)
-    transport = (t >= t_a + 1.0 / 15) & (t <= t_b - 1.0 / 30)
+    held = (ph >= t_a) & (ph <= t_b - 1.0 / 30)
+    transport = (ph >= t_a + 1.0 / 15) & (ph <= t_b - 1.0 / 30)
     ex = [ik.tcp_poses(qi) for qi in q_meas[:n]]
     el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
     er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
     # Box in the leader palm's measured frame, and its distance from the palms' midpoint.
-    X_1O = np.array([np.linalg.solve(pose7_to_matrix(el[k]), pose7_to_matrix(box[k]))[:3, 3]
-                     for k in np.flatnonzero(held)]).reshape(-1, 3)
+    X_1O_all = np.array([np.linalg.solve(pose7_to_matrix(el[k]), pose7_to_matrix(box[k]))
+                         for k in np.flatnonzero(held)]).reshape(-1, 4, 4)
+    X_1O = X_1O_all[:, :3, 3]
+    # How far the box turned in the leader palm's frame since the grasp (pivoting in the grip).
+    turn = (np.array([np.arccos(np.clip((np.trace(X_1O_all[0, :3, :3].T @ X[:3, :3]) - 1) / 2, -1, 1))
+                      for X in X_1O_all]) if len(X_1O_all) else np.zeros(0))
     mid_gap = np.linalg.norm(box[held, :3] - 0.5 * (el[held, :3] + er[held, :3]), axis=1)
     slip_t = np.linalg.norm(X_1O - X_1O[0], axis=1) if len(X_1O) else np.zeros(0)
 
@@ -446,9 +506,23 @@ def compute_physical_summary(skill, stages, ik, rows, measured, station, goal_ev
     T_faces = grasp_transform_from_size(scenario.box.width, skill.leader_side, 0.0,
                                         np.deg2rad(scenario.grasp.palm_roll_deg))
     ep_faces, _ = closed_chain_error(el[transport], er[transport], T_faces)
+    # Per-tick series over the hold, for --trace (plots and diagnosis).
+    ep_all, er_all = closed_chain_error(el, er, stages.coupling.T_obj)
+    series = {"t": t, "phase": ph, "held": held.astype(float), "transport": transport.astype(float),
+              "closed_chain_m": ep_all, "closed_chain_rad": er_all,
+              "slip_m": np.where(held, 0.0, np.nan), "tilt_rad": np.array([tilt(b) for b in box]),
+              "box_x": box[:, 0], "box_y": box[:, 1], "box_z": box[:, 2]}
+    series["slip_m"][held] = slip_t
+    series["turn_in_palm_rad"] = np.where(held, 0.0, np.nan)
+    series["turn_in_palm_rad"][held] = turn
+    for i, axis in enumerate("xyz"):  # the slip's components in the leader palm's frame
+        series[f"slip_{axis}_m"] = np.full(len(t), np.nan)
+        if len(X_1O):
+            series[f"slip_{axis}_m"][held] = X_1O[:, i] - X_1O[0, i]
     log = station.systems["squeeze_monitor"].log
     ts, sq, _ = log.arrays()
-    in_hold = (ts >= t_a) & (ts <= t_b - 1.0 / 30)
+    ph_s = np.interp(ts, t, ph)
+    in_hold = (ph_s >= t_a) & (ph_s <= t_b - 1.0 / 30)
     per_tick = sq[in_hold].mean(axis=1) if in_hold.any() else np.zeros(1)
     touched = sorted({name for k in np.flatnonzero(in_hold) for name in log.touching[k]
                       if name not in [m.name for m in scenario.fixed_models]})
@@ -462,6 +536,7 @@ def compute_physical_summary(skill, stages, ik, rows, measured, station, goal_ev
         "box_slip_max_m": float(slip_t.max()) if slip_t.size else float("nan"),
         "box_slip_max_at_s": float(t[held][np.argmax(slip_t)]) if slip_t.size else float("nan"),
         "box_tilt_max_rad": float(max(tilts)),
+        "box_turn_in_palms_max_rad": float(turn.max()) if turn.size else float("nan"),
         "box_palm_midpoint_offset_max_m": float(mid_gap.max()) if mid_gap.size else float("nan"),
         "box_touched_while_held": touched,
         "squeeze_force_n_mean": float(per_tick.mean()),
@@ -476,6 +551,7 @@ def compute_physical_summary(skill, stages, ik, rows, measured, station, goal_ev
         "discrete_contact_approximation": scenario.simulation.discrete_contact_approximation,
         "time_step_s": scenario.simulation.time_step,
     })
+    summary["_series"] = series
     if touched:
         messages.append(f"while held the box touched {', '.join(touched)}: the arms' path to the goal runs "
                         "into the box")

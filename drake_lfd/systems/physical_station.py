@@ -35,7 +35,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import ContactResults
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import LeafSystem
-from pydrake.systems.primitives import MatrixGain, StateInterpolatorWithDiscreteDerivative
+from pydrake.systems.primitives import Adder, MatrixGain, StateInterpolatorWithDiscreteDerivative
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ARM_SIDES, load_adam_plant
@@ -117,6 +117,14 @@ def check_physical_scenario(scenario: Scenario) -> None:
         raise PhysicalSetupError(f"{src}: box width (size[1]) {width:.3f} m is too narrow: the palms, pressing "
                                  f"{scenario.grasp.press_depth * 1e3:.1f} mm into each face, would meet inside it "
                                  f"(needs >= {min_width:.3f} m)")
+    # Friction must hold the weight: two palms, each pressing with the squeeze force.
+    weight = box.mass * 9.81
+    squeeze = scenario.grasp.squeeze_force
+    if not 2.0 * box.friction * squeeze >= weight:
+        need = weight / (2.0 * box.friction)
+        raise PhysicalSetupError(f"{src}: grasp.squeeze_force {squeeze:g} N cannot hold the {box.mass:g} kg box by "
+                                 f"friction {box.friction:g}: two palms need >= {need:.1f} N each (about "
+                                 f"{2 * need:.0f} N for a safety factor of 2)")
     if not 0.0 <= scenario.grasp.press_depth <= PAD_RADIUS:
         raise PhysicalSetupError(f"{src}: grasp.press_depth {scenario.grasp.press_depth} m must be in "
                                  f"[0, {PAD_RADIUS}] (deeper and the palm plate, not the pads, meets the box)")
@@ -216,8 +224,111 @@ class SqueezeMonitor(LeafSystem):
         self.log.touching.append(sorted(self.plant.get_body(b).name() for b in touching) if touching else [])
 
 
+def _smoothstep(x):
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+class GraspFeedforward(LeafSystem):
+    """Joint torques that squeeze the box between the palms and carry its weight, at the tick.
+
+    While the box is held, each palm pushes towards the other palm with
+    ``squeeze_force`` (the box's width axis, the direction of ``T_obj``'s
+    translation) and, with payload compensation, up with half the box's
+    weight; the torques are ``J_v(q)^T f`` of each tool-centre point.  They
+    ramp in smoothly around the grasp, the weight ramps out as the box is set
+    on the slot, the squeeze ramps out before the release.  Computed at the
+    30 Hz tick and held (a state output port, so the plant's steps in between
+    call no Python).
+
+    Input ports
+    -----------
+    arm_positions : BasicVector (12), the measured joint angles (left then right)
+    phase : BasicVector (1), the skill's time (when ``phase_input``; else the clock)
+
+    Output ports
+    ------------
+    generalized_force : BasicVector (nv of the ADAM-only plant)
+
+    Args:
+        controller_plant, adam: the ADAM-only plant (the gravity compensation's).
+        squeeze_force: N per palm.
+        payload_mass: kg carried (0: no payload compensation).
+        t_grasp, t_slot, t_release: the skill's grasp, on-the-slot and release times.
+        ramp: the squeeze's ramp-in time around the grasp, s.
+    """
+
+    def __init__(self, controller_plant, adam, squeeze_force: float, payload_mass: float, t_grasp: float,
+                 t_slot: float, t_release: float, ramp: float = 0.2, phase_input: bool = True,
+                 period: float = 1.0 / TICK_HZ):
+        super().__init__()
+        from drake_lfd.systems.adam import arm_joint_indices, arm_joint_names, tcp_frame_name
+
+        if not (t_grasp < t_slot <= t_release):
+            raise DrakeLfdError(f"t_grasp, t_slot, t_release: expected increasing times, got "
+                                f"{t_grasp}, {t_slot}, {t_release}")
+        self.plant, self.adam = controller_plant, adam
+        self._ctx = controller_plant.CreateDefaultContext()
+        self.squeeze_force, self.payload_mass = float(squeeze_force), float(payload_mass)
+        self.t_grasp, self.t_slot, self.t_release, self.ramp = (float(t_grasp), float(t_slot), float(t_release),
+                                                                 float(ramp))
+        self._q_idx = {s: arm_joint_indices(controller_plant, adam, s) for s in ARM_SIDES}
+        self._v_idx = {s: np.array([controller_plant.GetJointByName(n, adam).velocity_start()
+                                    for n in arm_joint_names(s)]) for s in ARM_SIDES}
+        self._frames = {s: controller_plant.GetFrameByName(tcp_frame_name(s), adam) for s in ARM_SIDES}
+        nv = controller_plant.num_velocities()
+        self._q = self.DeclareVectorInputPort("arm_positions", 12)
+        self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
+        self._tau = self.DeclareDiscreteState(nv)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("generalized_force", self._tau)
+        self.log = []  # (t, squeeze weight, payload weight) per tick
+
+    def weights(self, phase: float):
+        """(squeeze, payload) ramp weights in [0, 1] at the skill's time ``phase``."""
+        r = self.ramp
+        squeeze = _smoothstep((phase - (self.t_grasp - r)) / (2 * r)) * (
+            1.0 - _smoothstep((phase - (self.t_release - r)) / r))
+        payload = 0.0
+        if self.payload_mass > 0.0:
+            payload = _smoothstep((phase - self.t_grasp) / (2 * r)) * (
+                1.0 - _smoothstep((phase - (self.t_slot - 1.5 * r)) / (1.5 * r)))
+        return squeeze, payload
+
+    def torques(self, q, phase: float) -> np.ndarray:
+        """The feed-forward generalized forces for joint angles q (12,) at ``phase``."""
+        from pydrake.multibody.tree import JacobianWrtVariable
+
+        squeeze, payload = self.weights(phase)
+        tau = np.zeros(self.plant.num_velocities())
+        if squeeze == 0.0 and payload == 0.0:
+            return tau
+        full = np.zeros(self.plant.num_positions())
+        full[self._q_idx["left"]], full[self._q_idx["right"]] = q[:6], q[6:]
+        self.plant.SetPositions(self._ctx, full)
+        world = self.plant.world_frame()
+        p = {s: self._frames[s].CalcPoseInWorld(self._ctx).translation() for s in ARM_SIDES}
+        axis = p["right"] - p["left"]
+        axis /= max(np.linalg.norm(axis), 1e-9)
+        lift = np.array([0.0, 0.0, 0.5 * self.payload_mass * 9.81 * payload])
+        for s, sign in (("left", 1.0), ("right", -1.0)):
+            f = sign * squeeze * self.squeeze_force * axis + lift
+            Jv = self.plant.CalcJacobianTranslationalVelocity(self._ctx, JacobianWrtVariable.kV, self._frames[s],
+                                                             np.zeros(3), world, world)
+            tau[self._v_idx[s]] += Jv[:, self._v_idx[s]].T @ f
+        return tau
+
+    def _update(self, context, state):
+        phase = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])
+        q = np.asarray(self._q.Eval(context), float)
+        tau = self.torques(q, phase) if np.all(np.isfinite(q)) else np.zeros(self.plant.num_velocities())
+        self.log.append((context.get_time(), *self.weights(phase)))
+        state.get_mutable_vector(self._tau).SetFromVector(tau)
+
+
 def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TICK_HZ,
-                         command_period: float = 1.0 / TICK_HZ) -> Station:
+                         command_period: float = 1.0 / TICK_HZ, grip_times=None,
+                         phase_input: bool = False) -> Station:
     """Add the physically simulated ADAM, the scene and the free box (see the module doc).
 
     Parameters
@@ -229,12 +340,19 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
     command_period : float
         Sampling period of ``arm_positions`` (the LfD tick): the desired
         velocities are its finite differences over this period.
+    grip_times : (t_grasp, t_slot, t_release), optional
+        The skill's grasp, on-the-slot and release times: with them (and a
+        ``grasp.squeeze_force`` or ``grasp.payload_compensation``) a
+        :class:`GraspFeedforward` adds its torques to the gravity compensation.
+    phase_input : bool
+        The feed-forward reads the skill's time from its ``phase`` input
+        (connect a speed governor's ``phase``), not from the clock.
 
     Returns
     -------
     Station
         ``mode == "physical"``; ``systems`` holds ``interpolator``,
-        ``gravity_compensation``, ``squeeze_monitor`` and ``scene``
+        ``gravity_compensation``, ``grasp_feedforward`` (or None), ``squeeze_monitor`` and ``scene``
         (the :class:`~drake_lfd.systems.scenario.SceneHandles`).
     """
     if not isinstance(scenario, Scenario):
@@ -247,11 +365,23 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
         raise DrakeLfdError(f"ADAM must have 12 actuated joints, got {n} positions")
     interp = builder.AddNamedSystem("desired_state", StateInterpolatorWithDiscreteDerivative(n, command_period, True))
     builder.Connect(interp.GetOutputPort("state"), plant.get_desired_state_input_port(adam))
-    controller_plant, _ = load_adam_plant()
+    controller_plant, controller_adam = load_adam_plant()
     gravity = builder.AddNamedSystem("gravity_compensation", InverseDynamics(
         controller_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation))
     builder.Connect(plant.get_state_output_port(adam), gravity.get_input_port_estimated_state())
-    builder.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(adam))
+    feedforward = None
+    if grip_times is not None and (scenario.grasp.squeeze_force > 0.0 or scenario.grasp.payload_compensation):
+        # Gravity compensation (C++, every plant step) plus the grasp's feed-forward (Python, at the tick).
+        feedforward = builder.AddNamedSystem("grasp_feedforward", GraspFeedforward(
+            controller_plant, controller_adam, scenario.grasp.squeeze_force,
+            scenario.box.mass if scenario.grasp.payload_compensation else 0.0, *grip_times,
+            phase_input=phase_input))
+        total = builder.AddNamedSystem("actuation", Adder(2, controller_plant.num_velocities()))
+        builder.Connect(gravity.get_output_port_generalized_force(), total.get_input_port(0))
+        builder.Connect(feedforward.GetOutputPort("generalized_force"), total.get_input_port(1))
+        builder.Connect(total.get_output_port(), plant.get_actuation_input_port(adam))
+    else:
+        builder.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(adam))
     # Drake's free-body state is (qw, qx, qy, qz, x, y, z, w, v): pose7 is a fixed permutation of it.
     P = np.zeros((7, plant.get_state_output_port(scene.box).size()))
     for row, col in enumerate((4, 5, 6, 1, 2, 3, 0)):
@@ -261,6 +391,8 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
     S = np.hstack([np.eye(n), np.zeros((n, plant.num_velocities(adam)))])
     measured = builder.AddNamedSystem("arm_positions_measured", MatrixGain(S))
     builder.Connect(plant.get_state_output_port(adam), measured.get_input_port())
+    if feedforward is not None:
+        builder.Connect(measured.get_output_port(), feedforward.GetInputPort("arm_positions"))
     monitor = builder.AddNamedSystem("squeeze_monitor", SqueezeMonitor(plant, scene.scene_graph, adam, scene.box_body,
                                                                              monitor_period))
     builder.Connect(plant.get_contact_results_output_port(), monitor.GetInputPort("contact_results"))
@@ -268,7 +400,7 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
     return Station("physical", plant, scene.scene_graph, adam, scene.box_body, scenario,
                    interp.GetInputPort("position"), measured.get_output_port(), box_pose.get_output_port(),
                    {"interpolator": interp, "gravity_compensation": gravity, "squeeze_monitor": monitor,
-                    "scene": scene, "plant": plant,
+                    "scene": scene, "plant": plant, "grasp_feedforward": feedforward,
                     "controller_plant": controller_plant})  # InverseDynamics keeps only a reference to it
 
 

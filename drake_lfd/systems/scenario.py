@@ -155,11 +155,25 @@ class GraspSpec:
     approach_clearance : float
         Gap between each palm and its box face before grasping and after
         releasing, m.
+    squeeze_force : float
+        Physical runs: the force each palm adds towards the other while the
+        box is held, N (a joint-torque feed-forward J^T f on top of the PD's
+        press); 0 squeezes by the press depth alone.
+    payload_compensation : bool
+        Physical runs: while the box is lifted, each arm's feed-forward also
+        carries half the box's weight (the box's mass is known).
+    carry_speed_limit : float
+        Physical runs: the largest palm speed while the box is held, m/s
+        (the speed governor slows the motion to it; 0: no limit).  Friction,
+        not a latch, holds the box: the faster the carry, the more it slips.
     """
 
     press_depth: float = 0.004
     palm_roll_deg: float = 0.0
     approach_clearance: float = 0.06
+    squeeze_force: float = 0.0
+    payload_compensation: bool = False
+    carry_speed_limit: float = 0.0
 
 
 @dataclasses.dataclass
@@ -193,6 +207,8 @@ class SimulationSpec:
     contact_model: str = "hydroelastic_with_fallback"
     discrete_contact_approximation: str = "sap"
     penetration_allowance: float = 0.001
+    #: SAP's near-rigid regularization (Drake's default 1.0; 0 switches it off)
+    sap_near_rigid_threshold: float = 1.0
 
 
 @dataclasses.dataclass
@@ -440,6 +456,11 @@ def validate_scenario(scenario):
     if not 0.0 <= grasp.press_depth < 0.5 * scenario.box.width:
         raise ScenarioError(f"{src} grasp.press_depth must be in [0, half "
                             f"the box width), got {grasp.press_depth}")
+    if not (np.isfinite(grasp.squeeze_force) and grasp.squeeze_force >= 0.0):
+        raise ScenarioError(f"{src} grasp.squeeze_force must be a force >= 0 N, got {grasp.squeeze_force}")
+    if not (np.isfinite(grasp.carry_speed_limit) and grasp.carry_speed_limit >= 0.0):
+        raise ScenarioError(f"{src} grasp.carry_speed_limit must be a speed >= 0 m/s (0: none), got "
+                            f"{grasp.carry_speed_limit}")
     if grasp.approach_clearance <= 0.0:
         raise ScenarioError(f"{src} grasp.approach_clearance must be > 0, "
                             f"got {grasp.approach_clearance}")
@@ -473,6 +494,8 @@ def validate_simulation(sim, where):
     if sim.time_step < 0.0:
         raise ScenarioError(f"{where}.time_step must be >= 0, got "
                             f"{sim.time_step}")
+    if not (np.isfinite(sim.sap_near_rigid_threshold) and sim.sap_near_rigid_threshold >= 0.0):
+        raise ScenarioError(f"{where}.sap_near_rigid_threshold must be >= 0, got {sim.sap_near_rigid_threshold}")
     if sim.contact_model not in CONTACT_MODELS:
         raise ScenarioError(f"{where}.contact_model must be one of "
                             f"{CONTACT_MODELS}, got {sim.contact_model!r}")
@@ -535,7 +558,8 @@ def plant_config(simulation, time_step=None):
         time_step=step,
         contact_model=simulation.contact_model,
         discrete_contact_approximation=approximation if step > 0 else "",
-        penetration_allowance=simulation.penetration_allowance)
+        penetration_allowance=simulation.penetration_allowance,
+        sap_near_rigid_threshold=simulation.sap_near_rigid_threshold)
 
 
 def add_box(plant, box, name="box"):

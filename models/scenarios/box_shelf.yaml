@@ -45,6 +45,9 @@ grasp:
   press_depth: 0.004
   palm_roll_deg: 0.0
   approach_clearance: 0.06
+  squeeze_force: 12.0            # physical runs: N per palm (about 2x what friction 0.8 needs)
+  payload_compensation: true    # physical runs: the arms' feed-forward carries the box's weight while lifted
+  carry_speed_limit: 0.25       # physical runs: palm speed while held, m/s (faster carries slip more)
 simulation:
   time_step: 0.004
   contact_model: hydroelastic_with_fallback

@@ -150,10 +150,11 @@ def replay(tmp_path_factory):
     # The whole animation, then some: the page's clock passes its end, and the
     # screenshot equals the frame that seeking the animator to its end gives
     # (checked once with Playwright; same pixel counts).
-    budget = int(1000 * (REPLAY_SECONDS + 1.0))
+    out = {"summary": json.loads(summary.read_text())}
+    # The run lasts longer than asked where the speed governor slowed the motion.
+    budget = int(1000 * (out["summary"]["duration_s"] + 1.0))
     render = dict(virtual_time_ms=budget, camera=REPLAY_CAMERA)
     empty = _write_scene(tmp / "empty.html")
-    out = {"summary": json.loads(summary.read_text())}
     for name, page, hide in [("full", html, ()), ("no_lfd", html, ("/lfd",)),
                              ("empty", empty, ())]:
         result = check_html(page, png_path=tmp / f"{name}.png", hide=hide, **render)
@@ -165,7 +166,9 @@ def replay(tmp_path_factory):
 
 @needs_chromium
 def test_replay_renders_without_page_errors(replay):
-    assert replay["summary"]["duration_s"] == pytest.approx(REPLAY_SECONDS)
+    # At least as long as asked; longer by whole half-seconds where the speed governor slowed the motion.
+    extra = replay["summary"]["duration_s"] - REPLAY_SECONDS
+    assert extra >= -1e-9 and extra == pytest.approx(replay["summary"].get("time_scaling_extra_s", 0.0))
     assert replay["full"]["page_errors"] == []
 
 
