@@ -149,7 +149,7 @@ def _loop(args):
     names = {"decode": "decode (MJPG 640x480)", "track": "track (ArUco + PnP)", "keypoint_row": "keypoint row",
              "filter": "safety filter", "leader_adapter": "leader adapter (eq. 10)",
              "follower_adapter": "follower adapter (eq. 10)", "ik_station_rest": "IK + station + framework",
-             "tick": "whole tick"}
+             "tick": "whole tick (wall)", "tick_cpu": "whole tick (CPU, all threads)"}
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SynthConfig(duration=9.0, hold_start=4.0, long_occlusion=0.8, seed=args.seed)
         out = write_synthetic(tmp, cfg, progress=None)

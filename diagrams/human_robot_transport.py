@@ -66,6 +66,8 @@ def build_parser():
                     help="seconds of lost tracking before the smooth stop (default: %(default)s)")
     ap.add_argument("--demo", default="box_demo", help="demonstration in models/demos (default: box_demo)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="write a figure of the run (follower error, speeds vs limits, filter mode) to this PNG")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
     return ap
@@ -276,13 +278,14 @@ def run(args) -> dict:
     diagram.set_name("human_robot_transport")
     simulator = Simulator(diagram)
     ik.initialize(simulator.get_mutable_context(), diagram)
-    step_wall = []
-    last = [time.perf_counter()]
+    step_wall, step_cpu = [], []
+    last = [time.perf_counter(), time.process_time()]
 
     def monitor(context):
-        now = time.perf_counter()
+        now, cpu = time.perf_counter(), time.process_time()
         step_wall.append((now - last[0]) * 1e3)
-        last[0] = now
+        step_cpu.append((cpu - last[1]) * 1e3)  # all threads of the process (OpenCV's too)
+        last[0], last[1] = now, cpu
         return EventStatus.Succeeded()
 
     if visualizer is not None:
@@ -291,7 +294,7 @@ def run(args) -> dict:
     simulator.set_monitor(monitor)
     print(f"simulating {duration:.2f} s at 30 Hz ...", file=sys.stderr, flush=True)
     w0 = time.perf_counter()
-    last[0] = w0
+    last[0], last[1] = w0, time.process_time()
     simulator.AdvanceTo(duration)
     wall = time.perf_counter() - w0
     if visualizer is not None:
@@ -301,12 +304,18 @@ def run(args) -> dict:
     summary = compute_summary(args, src, safety, command, ik, q_log.FindLog(simulator.get_context()), T_obj,
                               duration, wall, step_wall, latency, messages, filt, followers, limits)
     summary["stage_ms"] = stage_times(source, src, safety, latency, step_wall)
+    sc = np.array(step_cpu[1:] or [0.0])
+    summary["stage_ms"]["tick_cpu"] = {"p50": float(np.percentile(sc, 50)), "p99": float(np.percentile(sc, 99)),
+                                       "n": int(sc.size)}
     if args.html is not None and meshcat is not None:
         args.html.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.html.with_suffix(args.html.suffix + ".tmp")
         tmp.write_text(meshcat.StaticHtml())
         tmp.replace(args.html)
         print(f"wrote {args.html}", file=sys.stderr)
+    if args.plot is not None:
+        plot_run(args.plot, safety, command, ik, q_log.FindLog(simulator.get_context()), limits, summary)
+        print(f"wrote {args.plot}", file=sys.stderr)
     if args.summary is not None:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.summary.with_suffix(args.summary.suffix + ".tmp")
@@ -314,6 +323,65 @@ def run(args) -> dict:
         tmp.replace(args.summary)
         print(f"wrote {args.summary}", file=sys.stderr)
     return summary
+
+
+def plot_run(path: Path, safety, command, ik, q_log, limits, summary):
+    """Three panels over time: palm error vs the commanded coupled via-point, via-point and command
+    speeds vs their limits, the filter's mode and speed scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
+
+    t_q, q = q_log.sample_times(), q_log.data().T
+    ticks = np.round(t_q * TICK_HZ).astype(int)
+    fk = [ik.tcp_poses(qi) for qi in q]
+    palms = np.array([[rigid_transform_to_pose7(f["left"]), rigid_transform_to_pose7(f["right"])] for f in fk])
+    err_t, err = [], []
+    for j in range(1, len(ticks)):
+        cmd = command.log.get(int(ticks[j - 1]))
+        if cmd is not None:
+            err_t.append(t_q[j])
+            err.append([np.linalg.norm(palms[j, 0, :3] - cmd[0][:3]), np.linalg.norm(palms[j, 1, :3] - cmd[1][:3])])
+    err = np.array(err) * 1e3
+    hist = safety.history
+    ft = np.array([h.time for h in hist])
+    fp = np.array([h.poses for h in hist])
+    vs = np.linalg.norm(np.diff(fp[..., :3], axis=0), axis=2).max(axis=1) * TICK_HZ
+    ct = sorted(command.log)
+    cp = np.array([[command.log[k][0][:3], command.log[k][1][:3]] for k in ct])
+    cs = np.linalg.norm(np.diff(cp, axis=0), axis=2).max(axis=1) * TICK_HZ
+    fig, ax = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    grasp = summary.get("grasp_time_s")
+    ax[0].plot(err_t, err[:, 0], label="left palm (leader)")
+    ax[0].plot(err_t, err[:, 1], label="right palm (follower)")
+    ax[0].axhline(10.0, color="r", ls="--", lw=1, label="1 cm")
+    ax[0].set_ylabel("palm vs command, mm")
+    ax[0].legend(loc="upper right", fontsize=8)
+    ax[1].plot(ft[1:], vs, label="hand via-points (filter)")
+    ax[1].plot(np.array(ct[1:]) / TICK_HZ, cs, label="palm commands")
+    ax[1].axhline(safety.filter.max_speed, color="C0", ls="--", lw=1, label="hand limit")
+    ax[1].axhline(limits[0], color="C1", ls="--", lw=1, label="palm limit")
+    ax[1].set_ylabel("speed, m/s")
+    ax[1].legend(loc="upper right", fontsize=8)
+    modes = ["waiting", "tracking", "holding", "stopping", "stopped"]
+    ax[2].step(ft, [modes.index(h.mode) for h in hist], where="post", label="filter mode")
+    ax2 = ax[2].twinx()
+    ax2.plot(ft, [h.speed_scale for h in hist], color="C2", label="speed scale")
+    ax2.set_ylabel("speed scale")
+    ax[2].set_yticks(range(len(modes)), modes)
+    ax[2].set_xlabel("time, s")
+    for a in ax:
+        if grasp is not None:
+            a.axvline(grasp, color="k", lw=0.8, ls=":")
+    ax[0].set_title(f"human-robot transport, {summary['source']}: {summary['frames_lost']} of {summary['frames']} "
+                    f"frames lost; grasp at {grasp} s (dotted)", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def stage_times(source, src, safety, latency, step_wall) -> dict:
