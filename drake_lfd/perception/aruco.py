@@ -161,7 +161,13 @@ class VideoHandSource:
         self.path = Path(path)
         self.tracker = tracker
         cap, file_fps, self.frame_count = open_video(self.path)
+        size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
         cap.release()
+        cam = tracker.camera
+        if size != (0, 0) and size != (cam.width, cam.height):
+            # Refused here, before a run starts, not at the first frame inside it.
+            raise DrakeLfdError(f"input: {str(self.path)!r} is {size[0]}x{size[1]}, the camera file says "
+                                f"{cam.width}x{cam.height}")
         self.fps = float(fps) if fps else file_fps
         if not self.fps > 0:
             raise DrakeLfdError(f"fps: expected a positive frame rate, got {self.fps!r}")

@@ -74,3 +74,14 @@ def test_wrong_image_size_and_bad_arguments(camera):
         ArucoHandTracker(camera, marker_ids=(1, 1))
     with pytest.raises(DrakeLfdError, match="marker_length"):
         ArucoHandTracker(camera, marker_length=0.0)
+
+
+def test_video_of_the_wrong_size_is_refused_before_reading(tmp_path, camera):
+    path = tmp_path / "small.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (320, 240))
+    for _ in range(3):
+        w.write(np.zeros((240, 320, 3), np.uint8))
+    w.release()
+    with pytest.raises(DrakeLfdError, match="320x240, the camera file says 640x480") as e:
+        VideoHandSource(path, ArucoHandTracker(camera))
+    assert "small.avi" in str(e.value)
