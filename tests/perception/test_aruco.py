@@ -77,6 +77,8 @@ def test_wrong_image_size_and_bad_arguments(camera):
 
 
 def test_video_of_the_wrong_size_is_refused_before_reading(tmp_path, camera):
+    import cv2
+
     path = tmp_path / "small.avi"
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (320, 240))
     for _ in range(3):
