@@ -271,8 +271,9 @@ def rate_limit_pose7(prev, cmd, max_step_m: float, max_step_rad: float) -> tuple
     dp = float(np.linalg.norm(cmd[:3] - prev[:3]))
     v = relative_rotvec(cmd[3:], prev[3:])
     da = float(np.linalg.norm(v))
-    fp = 1.0 if dp <= max_step_m else max_step_m / dp
-    fr = 1.0 if da <= max_step_rad else max_step_rad / da
+    # A via-point that moves at exactly the filter's limit must pass: rounding is not a violation.
+    fp = 1.0 if dp <= max_step_m * (1.0 + 1e-9) else max_step_m / dp
+    fr = 1.0 if da <= max_step_rad * (1.0 + 1e-9) else max_step_rad / da
     if fp == 1.0 and fr == 1.0:
         return cmd, False
     return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), from_rotvec(fr * v, prev[3:])]), True
