@@ -118,3 +118,19 @@ def test_perception_layer_does_not_import_pydrake():
             "print(any(m.split('.')[0] == 'pydrake' for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.xfail(strict=True, reason="models/adam/generate_adam_urdf.py tilts the head by Ry(-pi/4) (looking up); "
+                                       "the camera YAML looks down (Ry(+pi/4)). Remove this mark once the URDF is fixed.")
+def test_urdf_head_camera_frame_agrees_with_the_camera_yaml():
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from drake_lfd.perception.camera import camera_pose7, load_camera
+    from drake_lfd.se3 import pose7_to_matrix
+    from drake_lfd.systems.adam import add_adam, make_parser
+
+    plant = MultibodyPlant(0.0)
+    adam = add_adam(plant, make_parser(plant))
+    plant.Finalize()
+    X = plant.GetFrameByName("head_camera_optical", adam).CalcPoseInWorld(plant.CreateDefaultContext()).GetAsMatrix4()
+    assert np.abs(X - pose7_to_matrix(camera_pose7(load_camera()))).max() < 1e-9
