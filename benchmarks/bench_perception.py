@@ -164,15 +164,15 @@ def _loop(args):
             print()
             print(f"loop, source {source}: 9 s carry, 20 % frames lost + 0.8 s occlusion, no Meshcat, "
                   f"{args.loop_repeat} runs (per-stage over all their ticks: median of the runs' p50 / p99)")
-            print(f"| {'stage':<27} | p50 ms | p99 ms | budget 33.3 ms: p99 share |")
-            print(f"|{'-' * 29}|--------|--------|---------------------------|")
+            print(f"| {'stage':<30} | p50 ms | p99 ms | budget 33.3 ms: p99 share |")
+            print(f"|{'-' * 32}|--------|--------|---------------------------|")
             for key, label in names.items():
                 vals = [r[0]["stage_ms"][key] for r in runs if key in r[0]["stage_ms"]]
                 if not vals:
                     continue
                 p50 = float(np.median([v["p50"] for v in vals]))
                 p99 = float(np.median([v["p99"] for v in vals]))
-                print(f"| {label:<27} | {p50:6.2f} | {p99:6.2f} | {100 * p99 / budget:24.1f}% |")
+                print(f"| {label:<30} | {p50:6.2f} | {p99:6.2f} | {100 * p99 / budget:24.1f}% |")
             for s, cpu in runs:
                 ticks = int(round(s["duration_s"] * 30))
                 wall = s["duration_s"] / s["realtime_factor"]

@@ -3,10 +3,13 @@
 
 The Diagram: hand source (ArUco markers in a video, or COCO-17 wrist keypoints
 with depth) -> via-point safety filter -> box pose and palm targets from the
-hands (eq. 9) -> approach GP primitives (learned from the demonstration's
-approach) adapted to the grasp via-points every tick (eq. 10) on a clock that
-runs at the filter's speed scale -> carry command (approach, then the coupled
-via-points) -> dual-arm differential IK -> ADAM station (kinematic) -> Meshcat.
+hands (eq. 9) -> one PalmFollower per palm: on every tick the approach GP
+primitive (learned from the demonstration's approach, in the world frame on
+the nominal box) is conditioned on the hand-given pre-grasp and grasp
+via-points and a value anchor at the last command (eq. 10), on a clock that
+runs at the filter's speed scale; from the grasp on the coupled via-point is
+conditioned into a receding window and commanded -> dual-arm differential IK
+-> ADAM station (kinematic) -> Meshcat.  See docs/human_robot_transport.md.
 
     drake-lfd synth-hands --out synth --duration 8 --hold-start 4 --long-occlusion 0.8
     python diagrams/human_robot_transport.py --source video --input synth/hands.avi \\
@@ -27,7 +30,15 @@ leader palm * T_obj after the grasp), ``frames_lost`` (frames with a hand
 invalid), ``holds`` / ``stops`` / ``resumes`` (entries into those filter
 modes), ``via_point_speed_max_m_s`` and the limit, ``realtime_factor``,
 ``tick_latency_ms_p50/p99`` (wall time per 30 Hz step of the whole diagram),
-``vision_ms_p99``, ``lfd_latency_ms_p99``, ``stopped`` (no hand ever seen).
+``vision_ms_p99``, ``lfd_latency_ms_p99``, ``stopped`` (no hand ever seen);
+per follower ``*_adaptations_approach/_carry`` (adaptations, one a tick),
+``*_adapter_via_error_max_m/_rad`` (each adaptation's trajectory at its via
+times vs the via-points it was conditioned on), ``*_rate_limited_ticks``;
+``command_speed_max_m_s`` / ``command_angular_speed_max_rad_s`` (palm
+commands, tick to tick) and their limits, ``command_step_while_stopped_max_m``,
+``follower_to_coupled_via_point_max_m`` (palms vs the coupled via-point of the
+carry adaptation), ``stage_ms`` (p50/p99 per stage of the tick, wall; and
+``tick_cpu``).
 """
 
 from __future__ import annotations

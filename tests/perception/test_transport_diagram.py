@@ -74,6 +74,9 @@ def test_commands_never_step_faster_than_the_palm_limits(transport):
     s, _ = transport
     assert s["command_speed_max_m_s"] <= s["command_speed_limit_m_s"] + 1e-9
     assert s["command_angular_speed_max_rad_s"] <= s["command_angular_speed_limit_rad_s"] + 1e-9
+    # The command limiter is a net, not the mechanism: here it binds only where the person already
+    # moves the box while the approach closes on it (2 ticks measured).
+    assert s["leader_rate_limited_ticks"] + s["follower_rate_limited_ticks"] <= 4
 
 
 def test_no_marker_ever_is_a_reported_stop_with_finite_commands(tmp_path):
