@@ -168,10 +168,12 @@ def run(args) -> dict:
     T_obj = None
     messages = [f"simulated demonstration '{args.demo}' (slot {demo_slot}); fit {t_fit:.1f} s"]
     demo_press = float(meta.get("press_depth", demo_scenario.grasp.press_depth))
-    if abs(scenario.box.width - demo_width) > 1e-9 or abs(scenario.grasp.press_depth - demo_press) > 1e-9:
+    demo_clearance = float(meta.get("approach_clearance", demo_scenario.grasp.approach_clearance))
+    if (abs(scenario.box.width - demo_width) > 1e-9 or abs(scenario.grasp.press_depth - demo_press) > 1e-9
+            or abs(scenario.grasp.approach_clearance - demo_clearance) > 1e-9):
         # A box of another size: T_obj and the grasp offsets from its width, the GPs unchanged (no retraining).
         skill, T_obj = skill_for_box_width(skill, demo_width, scenario.box.width, scenario.grasp.press_depth,
-                                           demo_press)
+                                           demo_press, scenario.grasp.approach_clearance, demo_clearance)
         messages.append(f"box width {scenario.box.width:.3f} m, press {scenario.grasp.press_depth * 1e3:.1f} mm "
                         f"(demo {demo_width:.3f} m, {demo_press * 1e3:.1f} mm): T_obj from the size")
 
@@ -513,6 +515,8 @@ def compute_physical_summary(skill, stages, ik, rows, measured, station, goal_ev
               "slip_m": np.where(held, 0.0, np.nan), "tilt_rad": np.array([tilt(b) for b in box]),
               "box_x": box[:, 0], "box_y": box[:, 1], "box_z": box[:, 2]}
     series["slip_m"][held] = slip_t
+    series["joint_speed_fraction"] = np.r_[0.0, vfrac][:len(t)]
+    series["commanded_joint_speed_fraction"] = np.r_[0.0, (np.abs(np.diff(q_cmd, axis=0)) / dt / vmax).max(axis=1)][:len(t)]
     series["turn_in_palm_rad"] = np.where(held, 0.0, np.nan)
     series["turn_in_palm_rad"][held] = turn
     for i, axis in enumerate("xyz"):  # the slip's components in the leader palm's frame

@@ -15,6 +15,22 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, load_adam_arm_plant, load_adam_plant, tcp_frame_name
 
 
+#: How far from straight (rad) the IK keeps each elbow, on the side it starts on: a straight
+#: elbow is a singularity, where the IK's joint speeds flip from tick to tick at their limits.
+ELBOW_MARGIN = 0.15
+ELBOW_INDEX = 2  # base, shoulder, elbow, wrist 1-3
+
+
+def elbow_limited(lo, hi, q_elbow, margin=ELBOW_MARGIN):
+    """(lo, hi) of one arm's six joints with the elbow kept ``margin`` away from 0 on q_elbow's side."""
+    lo, hi = np.array(lo, float), np.array(hi, float)
+    if q_elbow >= 0.0:
+        lo[ELBOW_INDEX] = max(lo[ELBOW_INDEX], min(margin, q_elbow))
+    else:
+        hi[ELBOW_INDEX] = min(hi[ELBOW_INDEX], max(-margin, q_elbow))
+    return lo, hi
+
+
 class DualArmDiffIK(LeafSystem):
     """Steps both arms' joints towards their desired tool-centre poses at a fixed rate.
 
@@ -68,7 +84,9 @@ class DualArmDiffIK(LeafSystem):
         for s in ARM_SIDES:
             p = DifferentialInverseKinematicsParameters(6, 6)
             p.set_time_step(self.period)
-            p.set_joint_position_limits((lo[self._idx[s]], hi[self._idx[s]]))
+            # The IK's own position limits: the joints', with the elbow kept off straight.
+            p.set_joint_position_limits(elbow_limited(lo[self._idx[s]], hi[self._idx[s]],
+                                                      q0[self._slice(s)][ELBOW_INDEX]))
             v = velocity_scale * vmax[self._vidx[s]]
             p.set_joint_velocity_limits((-v, v))
             p.set_nominal_joint_position(q0[self._slice(s)])
@@ -200,7 +218,9 @@ class DualArmDiffIKIntegrators:
             idx = arm_joint_indices(plant, adam, s)
             p = DifferentialInverseKinematicsParameters(plant.num_positions(), plant.num_velocities())
             p.set_time_step(period)
-            p.set_joint_position_limits((plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()))
+            lo_arm, hi_arm = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+            lo_arm[idx], hi_arm[idx] = elbow_limited(lo_arm[idx], hi_arm[idx], q0[DualArmDiffIK._slice(s)][ELBOW_INDEX])
+            p.set_joint_position_limits((lo_arm, hi_arm))
             v = velocity_scale * plant.GetVelocityUpperLimits()
             p.set_joint_velocity_limits((-v, v))
             q_arm0 = np.zeros(plant.num_positions())

@@ -109,6 +109,8 @@ class SpeedGovernor(LeafSystem):
         self.held_speed_limit = None if held_speed_limit is None else float(held_speed_limit) / self.speed_fraction
         self.held_interval = None if held_interval is None else tuple(float(x) for x in held_interval)
         self.jacobian_every = 3
+        #: tracking lag (m) up to which the phase runs freely, and at which it waits for the IK
+        self.lag_ok, self.lag_stop = 0.005, 0.03
         self._profile = None  # (trajectory ids, phases, demand, trajectories) of the current revisions
         self.plant, self.adam = load_adam_plant()
         self._ctx = self.plant.CreateDefaultContext()
@@ -185,6 +187,16 @@ class SpeedGovernor(LeafSystem):
         n = max(int(np.ceil((end - phase) / self.period)), 1)
         return phase + self.period * np.arange(n), self.demand(q, trajectories, phase, n)
 
+    def tracking_lag(self, q, trajectories: dict, phase: float) -> float:
+        """How far (m) either tool-centre point at joint angles q is from its trajectory at ``phase``."""
+        q = np.asarray(q, float)
+        full = np.zeros(self.plant.num_positions())
+        for s in ARM_SIDES:
+            full[self._q_idx[s]] = q[:6] if s == "left" else q[6:]
+        self.plant.SetPositions(self._ctx, full)
+        return max(float(np.linalg.norm(self._frames[s].CalcPoseInWorld(self._ctx).translation()
+                                        - trajectories[s].at(phase)[:3])) for s in ARM_SIDES)
+
     def scale_target(self, demand: np.ndarray) -> float:
         """The largest scale now from which every tick ahead can still be slowed to its own limit.
 
@@ -216,6 +228,11 @@ class SpeedGovernor(LeafSystem):
             ahead = phase + self.period * np.arange(self.horizon)
             demand = np.interp(ahead, phases, table, right=0.0)
         target = self.scale_target(demand)
+        lag = self.tracking_lag(self._q.Eval(context), trajectories, phase_now) if demand.any() else 0.0
+        if lag > self.lag_ok:
+            # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for
+            # it, so that it is not caught up at full joint speed when it comes back into reach.
+            target = min(target, max(0.0, (self.lag_stop - lag) / (self.lag_stop - self.lag_ok)))
         new = float(np.clip(target, scale_now - self.max_scale_step, scale_now + self.max_scale_rise))
         new = float(np.clip(new, self.min_scale, 1.0))
         self.log.append((context.get_time(), phase_now, scale_now, float(demand[0])))

@@ -413,7 +413,8 @@ def initialize_physical_station(station: Station, root_context, diagram, q0) -> 
     interp.set_initial_position(interp.GetMyMutableContextFromRoot(root_context), q0)
 
 
-def skill_for_box_width(skill, demo_width: float, width: float, press_depth: float, demo_press_depth=None):
+def skill_for_box_width(skill, demo_width: float, width: float, press_depth: float, demo_press_depth=None,
+                        clearance=None, demo_clearance=None):
     """The skill for a box of another width (or squeeze): grasp offsets and T_obj from the size, GPs unchanged.
 
     Each hand's offsets in the object frame (grasp, pre-grasp, release) move
@@ -432,6 +433,11 @@ def skill_for_box_width(skill, demo_width: float, width: float, press_depth: flo
         How far the palm targets lie inside the new box's faces, m.
     demo_press_depth : float, optional
         The demonstration's press depth (default: the same as ``press_depth``).
+    clearance, demo_clearance : float, optional
+        The gap between palm and face before the grasp and after the release,
+        for the new box and in the demonstration: the pre-grasp and release
+        poses move out by the width change plus the clearance change (default:
+        the demonstration's clearance).
     """
     import copy
 
@@ -443,12 +449,15 @@ def skill_for_box_width(skill, demo_width: float, width: float, press_depth: flo
     new = copy.copy(skill)
     new.__dict__.pop("_plan_cache", None)  # plans of the old size must not be reused
     shift = (0.5 * float(width) - press_depth) - (0.5 * float(demo_width) - demo_press)
+    extra = 0.0 if clearance is None or demo_clearance is None else float(clearance) - float(demo_clearance)
     sides = {"leader": skill.leader_side, "follower": skill.follower_side}
     for attr in ("X_O_leader", "X_O_leader_pre", "X_O_leader_rel", "X_O_follower_pre", "X_O_follower_rel"):
         side = sides["leader" if "leader" in attr else "follower"]
         pose = np.array(getattr(skill, attr), float)
-        # Pre-grasp and release poses keep their clearance from the (moved) face: the same shift.
-        pose[1] += shift if side == "left" else -shift
+        # Pre-grasp and release poses keep their clearance from the (moved) face: the same shift
+        # (plus the change of clearance, if the new box asks for another).
+        d = shift + (extra if attr != "X_O_leader" else 0.0)
+        pose[1] += d if side == "left" else -d
         setattr(new, attr, pose)
     T_obj = grasp_transform_from_size(width, skill.leader_side, press_depth)
     new.T_obj = T_obj

@@ -46,7 +46,7 @@ transport:                      # the carry path of the recorded demo
 grasp:
   press_depth: 0.004
   palm_roll_deg: 0.0
-  approach_clearance: 0.06
+  approach_clearance: 0.04           # 2 cm less than the demo's: the back slots' release poses stay nearer reach
   squeeze_force: 18.0            # physical runs: N per palm (about 2x what friction 0.8 needs)
   payload_compensation: true    # physical runs: the arms' feed-forward carries the box's weight while lifted
   carry_speed_limit: 0.25       # physical runs: palm speed while held, m/s (faster carries slip more)
