@@ -34,6 +34,7 @@ Systems (each small; ports by name):
 
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 from dataclasses import dataclass
 
@@ -359,7 +360,8 @@ class PalmFollower(LeafSystem):
         start: (7,) the palm's pose at time 0.
         label: name in logs.
         latency: a :class:`~drake_lfd.systems.lfd.LatencyLog`, optional.
-        keep_history: keep every tick's :class:`Adaptation` in ``history``.
+        keep_history: keep every tick's :class:`Adaptation` in ``history`` (its trajectory
+            at the via times only).
         max_speed, max_angular_speed: the command's last safety net (m/s, rad/s): a
             step beyond them is cut back (``Adaptation.limited``), and the next tick
             re-plans from where the command is.  Binds only when the person moves
@@ -374,6 +376,8 @@ class PalmFollower(LeafSystem):
         self.max_step = (float(max_speed) / TICK_HZ, float(max_angular_speed) / TICK_HZ)
         self.replanner, self.carry = replanner, carry
         self.t_grasp = replanner.t_grasp
+        self._via_rows = {"approach": [int(np.argmin(np.abs(replanner.t_grid - t))) for t in replanner.via_times],
+                          "carry": [int(np.argmin(np.abs(carry.tau - t))) for t in carry.via_times]}
         self.label = label
         self._latency = latency
         self.keep_history = keep_history
@@ -425,7 +429,9 @@ class PalmFollower(LeafSystem):
                                   label=self.label, meta={"command": a.command})
         out.set_value(traj)
         if self.keep_history and (not self.history or self.history[-1].tick != tick):
-            self.history.append(a)
+            # Kept at the via times only (a live run is long): enough to check they were met.
+            idx = self._via_rows[a.mode]
+            self.history.append(dataclasses.replace(a, times=a.times[idx], trajectory=a.trajectory[idx]))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, f"{self.label}_adapter")
 
