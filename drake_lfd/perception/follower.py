@@ -5,12 +5,15 @@ are thin adapters around :class:`ApproachReplanner` and :class:`CarryWindow`.
 
 Approach (before the grasp).  The prior is the demonstration's approach of
 the palm placed on the *nominal* grasp target (where the person is expected
-to present the box), in the world frame.  On every tick the via-points still
-ahead -- the pre-grasp ``X_W,target * X_target,pre`` and the grasp
-``X_W,target`` that the tracked hands give through the box (eq. 9) -- and a
-value anchor at the last command (position and orientation, no rate) condition
-it by the pathwise rule (eq. 7-8).  Each via-point time has its own suffix
-adapter, factored once, so a tick is matrix-vector work.
+to present the box), in the world frame.  On every tick the via-points -- the
+pre-grasp ``X_W,target * X_target,pre`` and the grasp ``X_W,target`` that the
+tracked hands give through the box (eq. 9), frozen once less than a tick
+ahead -- and a value anchor at the last command (position and orientation, no
+rate) condition it by the pathwise rule (eq. 7-8).  The via times are fixed,
+so their factorization is computed once and a tick is matrix-vector work
+plus a one-row border for the anchor (see :class:`ApproachReplanner`).
+Measured on the box demonstration: a 4 cm correction bends the approach by
+4.3 cm with the base kernel and by 6.3 cm with the learned one.
 
 Why the stationary base kernel for the approach (:class:`StationaryKernelView`):
 the learned heteroscedastic kernel ``K = (a a^T) o K_base`` (eq. 3) makes the
