@@ -17,13 +17,18 @@ their finite-difference velocities), gravity compensation by
 and ``arm_positions_measured``.  The only Python system, :class:`SqueezeMonitor`,
 reads the contact results at the 30 Hz tick, not every plant step.
 
-Contact: each palm carries a 3 x 3 grid of 1 cm rigid-hydroelastic pads
+Contact: each palm carries a 3 x 3 grid of 1 cm point-contact pads
 (``models/adam/adam.urdf``) and the box is compliant-hydroelastic, so with
-``hydroelastic_with_fallback`` each palm makes nine small contact patches: the
+``hydroelastic_with_fallback`` each palm touches the box at nine points: the
 box cannot spin about the palm-to-palm line, which a single flat face with
-point contact lets it do (``ADAM_MODEL.md``).  The squeeze is kinematic: the
-commanded palm poses while held lie ``grasp.press_depth`` inside the box
-faces (the skill's grasp offsets and ``T_obj``), and the PD pushes the pads in.
+point contact lets it do (``ADAM_MODEL.md``), and nine point constraints cost
+SAP far less than nine meshed hydroelastic patches.  The box rests on the
+table and shelf by hydroelastic contact.  The squeeze is a force: a
+:class:`GraspFeedforward` adds ``J^T f`` joint torques (the scenario's
+``grasp.squeeze_force`` along the palm-to-palm line, and half the box's
+weight per arm while lifted) to the gravity compensation, and the commanded
+palm poses lie only ``grasp.press_depth`` inside the faces (the skill's grasp
+offsets and ``T_obj``).
 """
 
 from __future__ import annotations

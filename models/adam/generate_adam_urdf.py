@@ -83,6 +83,15 @@ PALM_DISSIPATION = 10.0
 #: Point-contact stiffness of palm shapes, N/m (used by point contact; the
 #: default derived from the plant's penetration allowance is far softer).
 PALM_POINT_STIFFNESS = 1e5
+#: Whether the palm shapes are rigid-hydroelastic.  They are not: with
+#: ``hydroelastic_with_fallback`` the nine pads then make nine point contacts
+#: with the compliant box (nine SAP constraints instead of nine meshed contact
+#: patches of tens of polygons each), which ran the physical carry 3.3x faster
+#: at the same 1/60 s step, and with the squeeze as a force feed-forward
+#: (not a deep press) slip, tilt and closed chain stayed as small (measured with
+#: benchmarks/bench_physical.py).  The box stays compliant-hydroelastic against
+#: the table and shelf.
+PALM_HYDROELASTIC = False
 
 ALONG_X = (0.0, PI / 2, 0.0)
 ALONG_Y = (PI / 2, 0.0, 0.0)
@@ -429,10 +438,11 @@ def geometry_xml(shape):
 def palm_proximity_xml(shape):
     """Drake contact properties for a palm collision shape."""
     hint = ""
-    if shape.kind == "sphere":
+    if PALM_HYDROELASTIC and shape.kind == "sphere":
         # Rigid hydroelastic spheres are meshed; the hint sets the edge size.
         hint = f'<drake:mesh_resolution_hint value="{PALM_PAD_RADIUS}"/>'
-    return ("<drake:proximity_properties><drake:rigid_hydroelastic/>"
+    hydro = "<drake:rigid_hydroelastic/>" if PALM_HYDROELASTIC else ""
+    return (f"<drake:proximity_properties>{hydro}"
             f"{hint}<drake:mu_dynamic value=\"{PALM_FRICTION}\"/>"
             f"<drake:mu_static value=\"{PALM_FRICTION}\"/>"
             "<drake:point_contact_stiffness "

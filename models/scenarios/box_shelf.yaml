@@ -42,7 +42,7 @@ transport:                      # the carry path of the recorded demo
   carry_x: 0.29                 # box x while carried in front of the rack
   carry_above_slot: 0.015       # height above the slot when sliding in, m
 grasp:
-  press_depth: 0.004
+  press_depth: 0.001            # palm targets 1 mm inside the faces; the squeeze is the force below
   palm_roll_deg: 0.0
   approach_clearance: 0.06
   squeeze_force: 12.0            # physical runs: N per palm (about 2x what friction 0.8 needs)

@@ -2,17 +2,21 @@
 # --physical), applied over the scene's own `simulation` block (a
 # SimulationSpec: see drake_lfd/systems/scenario.py).
 #
-# Hydroelastic contact: each palm's 3 x 3 grid of rigid 1 cm pads sinks into
-# the compliant box (box.hydroelastic_modulus), so the squeeze stays small
-# (about 8 N per palm) and the wrists barely deflect; with point contact the
-# same press depth squeezes about 55 N and the palms turn 2-4 deg against each
-# other (closed chain out of tolerance), see benchmarks/bench_physical.py.
-# Time step 1/60 s (two plant steps per 30 Hz tick): SAP stays stable, and
-# placement, slip, tilt and closed chain stay within a few mm / tenths of a
-# degree of the 4 ms results (4 ms: real-time factor 1.8; 1/60 s: 4.6-6.0
-# without recording, 4.1-5.3 with, on 2 cores). 1/50 s is faster still but the
-# measured joint velocities then overshoot their limits by up to 13 %. Point
-# contact with the `lagged` solver is *not* stable at 1/60 s (keep 4 ms for it).
+# Contact: hydroelastic_with_fallback.  The box is compliant-hydroelastic, so
+# it rests on the table and the shelf boards on pressure patches; each palm's
+# 3 x 3 grid of 1 cm pads is point contact (models/adam: PALM_HYDROELASTIC),
+# nine SAP constraints per palm instead of nine meshed patches of tens of
+# polygons each: the run is about 3.3x faster (real-time factor 3.8 -> 12.7 on
+# the same loaded machine) at equal slip, tilt and closed chain.  The squeeze
+# is a force (the scenario's grasp.squeeze_force, a joint-torque feed-forward)
+# and the palm targets lie only grasp.press_depth = 1 mm inside the faces:
+# with stiff point contact a deep press would squeeze ~40 N and bend the
+# wrists (closed chain 6.9 mm / 1.8 deg at 4 mm).
+# Time step 1/60 s (two plant steps per 30 Hz tick).  With the rigid-
+# hydroelastic pads tried first, slip grew with the step (wide box: 4.2 mm at
+# 4 ms, 6.1 mm at 1/120 s, 11.6 mm at 1/60 s); the carry speed limit
+# (grasp.carry_speed_limit) keeps it under 10 mm at 1/60 s.  Everything
+# point contact (the box too) is not stable at 1/60 s: the box is thrown.
 time_step: 0.016666667
 contact_model: hydroelastic_with_fallback
 discrete_contact_approximation: sap

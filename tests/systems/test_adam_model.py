@@ -237,9 +237,15 @@ def test_palm_plate_and_pad_grid_geometry():
         ((size, p),) = plates
         np.testing.assert_allclose(size, [0.12, 0.12, 0.02])
         assert p[2] + size[2] / 2 == pytest.approx(-0.005)  # plate face
+        # Point-contact pads (see PALM_HYDROELASTIC in the generator), with
+        # their own stiffness and friction.
         props = inspector.GetProximityProperties(
             plant.GetCollisionGeometriesForBody(palm)[-1])
-        assert props.HasProperty("hydroelastic", "compliance_type")
+        assert not props.HasProperty("hydroelastic", "compliance_type")
+        assert props.GetProperty("material", "point_contact_stiffness") == \
+            pytest.approx(1e5)
+        assert props.GetProperty("material", "coulomb_friction") \
+            .static_friction() == pytest.approx(0.8)
     assert inspector.NumGeometriesWithRole(Role.kProximity) > 0
 
 

@@ -1,5 +1,6 @@
 """The shipped dual-arm box-carry demonstrations (models/demos)."""
 
+import copy
 import csv
 import importlib.util
 import itertools
@@ -90,9 +91,10 @@ def test_closed_chain_through_the_box_while_holding(demos, tag):
                for X in rel)
     assert drift < 2e-3
     assert turn < np.deg2rad(0.5)
-    # The palms are the squeezed width apart, facing each other.
-    scenario = load_scenario()
-    width = scenario.box.width - 2 * scenario.grasp.press_depth
+    # The palms are the squeezed width apart (the press the demo was
+    # recorded with), facing each other.
+    meta = yaml.safe_load((DEMOS / f"box_demo{tag}.yaml").read_text())
+    width = meta["box_size"][1] - 2 * meta["press_depth"]
     np.testing.assert_allclose(p0, [0.0, 0.0, width], atol=5e-4)
 
 
@@ -151,7 +153,11 @@ def test_recording_is_reproducible_from_its_seed(tmp_path, ik):
     module = importlib.util.module_from_spec(spec)
     sys.modules["record_box_demo"] = module
     spec.loader.exec_module(module)
-    recording = module.record(ik.scenario, "low_front", seed=1, ik=ik)
+    # Recorded with the press depth the shipped demo was recorded with.
+    meta = yaml.safe_load((DEMOS / "box_demo_2.yaml").read_text())
+    scenario = copy.deepcopy(ik.scenario)
+    scenario.grasp.press_depth = meta["press_depth"]
+    recording = module.record(scenario, "low_front", seed=1, ik=ik)
     module.write_csvs(recording, tmp_path, "_2")
     for side in ARM_SIDES:
         fresh, _ = read_demo_from(tmp_path / f"box_demo_2_{side}.csv")

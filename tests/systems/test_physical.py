@@ -141,7 +141,7 @@ def test_box_smaller_than_the_pads_or_too_narrow_is_refused():
     scenario.box.size = [0.06, 0.20, 0.16]
     with pytest.raises(PhysicalSetupError, match="smaller than the palm pads"):
         check_physical_scenario(scenario)
-    scenario.box.size = [0.16, 0.015, 0.16]
+    scenario.box.size = [0.16, 0.010, 0.16]
     with pytest.raises(PhysicalSetupError, match="too narrow"):
         check_physical_scenario(scenario)
     scenario = load_scenario()
@@ -152,7 +152,7 @@ def test_box_smaller_than_the_pads_or_too_narrow_is_refused():
 
 @pytest.mark.parametrize("extra, reason", [
     (["--box-width", "0.5"], "too wide or too narrow"),
-    (["--box-width", "0.015"], "too narrow"),
+    (["--box-width", "0.010"], "too narrow"),
     (["--goal", "high_front@0,high_back+dx0.6@4.5"], "unreachable"),
 ])
 def test_bad_box_or_goal_is_refused_before_the_run(pick_and_place, extra, reason, capsys):
