@@ -240,7 +240,7 @@
   <joint name="head_tilt_joint" type="fixed">
     <parent link="torso_link"/>
     <child link="head_camera_link"/>
-    <origin xyz="0.107 0.0 1.006" rpy="0.0 -0.785398163397448 0.0"/>
+    <origin xyz="0.107 0.0 1.006" rpy="0.0 0.785398163397448 0.0"/>
   </joint>
   <joint name="left_arm_mount_joint" type="fixed">
     <parent link="torso_link"/>

@@ -69,9 +69,9 @@ PALM_FACE_Z = 0.055
 TCP_Z = PALM_FACE_Z + PALM_PAD_RADIUS
 PALM_MASS = 0.4
 
-#: Head camera (RealSense D435i): tilt-joint origin in base_footprint, tilt
-#: about -y (fixed here at its default), optical-centre offset in the tilted
-#: head frame.
+#: Head camera (RealSense D435i): tilt-joint origin in base_footprint, the
+#: downward tilt (fixed here at its default), optical-centre offset in the
+#: tilted head frame.
 HEAD_XYZ = (0.007, 0.0, 1.254)
 HEAD_TILT = PI / 4
 HEAD_OPTICAL_OFFSET = (0.115, 0.0, 0.03)
@@ -300,11 +300,12 @@ def base_and_torso():
     joints = [
         Joint("torso_joint", "fixed", "base_footprint", "torso_link",
               TORSO_XYZ),
-        # The real head has a tilt joint (0..pi/2 about -y); here it is fixed
-        # at its default so the robot has exactly the 12 arm degrees of
-        # freedom. Rotation about -y by theta is Ry(-theta).
+        # The real head has a tilt joint (0..pi/2, pitching the camera
+        # down); here it is fixed at its default so the robot has exactly the
+        # 12 arm degrees of freedom. With x forward and z up, pitching the
+        # view (x) down by theta is Ry(+theta); models/cameras' YAML agrees.
         Joint("head_tilt_joint", "fixed", "torso_link", "head_camera_link",
-              head_in_torso, (0.0, -HEAD_TILT, 0.0)),
+              head_in_torso, (0.0, HEAD_TILT, 0.0)),
     ]
     return [base, torso, head], joints
 

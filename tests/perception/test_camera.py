@@ -120,8 +120,6 @@ def test_perception_layer_does_not_import_pydrake():
     assert out.stdout.strip() == "False"
 
 
-@pytest.mark.xfail(strict=True, reason="models/adam/generate_adam_urdf.py tilts the head by Ry(-pi/4) (looking up); "
-                                       "the camera YAML looks down (Ry(+pi/4)). Remove this mark once the URDF is fixed.")
 def test_urdf_head_camera_frame_agrees_with_the_camera_yaml():
     from pydrake.multibody.plant import MultibodyPlant
 

@@ -338,13 +338,16 @@ def test_head_camera_frames(plant_and_context):
     X = plant.CalcRelativeTransform(
         context, plant.GetFrameByName("base_footprint"),
         plant.GetFrameByName("head_camera_optical"))
-    # Tilt joint at (0.007, 0, 1.254), fixed at pi/4 about -y; optical
-    # centre 0.115 ahead and 0.03 above the tilt axis in the tilted frame.
-    R_tilt = RotationMatrix.MakeYRotation(-np.pi / 4)
+    # Tilt joint at (0.007, 0, 1.254), fixed at pi/4 pitching the view down
+    # (towards the table and the person's hands: Ry(+pi/4), the view
+    # direction (0.707, 0, -0.707)); optical centre 0.115 ahead and 0.03
+    # above the tilt axis in the tilted frame.
+    R_tilt = RotationMatrix.MakeYRotation(np.pi / 4)
     expected = np.array([0.007, 0.0, 1.254]) + R_tilt @ [0.115, 0.0, 0.03]
     np.testing.assert_allclose(X.translation(), expected, atol=1e-12)
     # Optical convention: z along the view direction, x to the image right.
     np.testing.assert_allclose(X.rotation().matrix()[:, 2],
                                R_tilt @ [1.0, 0.0, 0.0], atol=1e-12)
+    assert X.rotation().matrix()[2, 2] < -0.7  # looks down
     np.testing.assert_allclose(X.rotation().matrix()[:, 0], [0, -1, 0],
                                atol=1e-12)
