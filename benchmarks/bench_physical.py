@@ -108,7 +108,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--matrix", action="store_true", help="run the 3 x 2 x 2 test matrix (recording off)")
     ap.add_argument("--sim", default=None, help="plant settings YAML (default: the physical run's own)")
-    ap.add_argument("--repeat", type=int, default=1, help="runs per RTF row (the best is kept)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per RTF row (the median is shown)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows to this file")
     args = ap.parse_args(argv)
     mod = load_diagram()
@@ -130,10 +130,11 @@ def main(argv=None):
             for _ in range(args.repeat):
                 runs.append(run_one(mod, extra, recording))
                 n_runs += 1
-            best = max(runs, key=lambda r: r.get("realtime_factor", 0))
-            rtfs = sorted(r.get("realtime_factor", 0) for r in runs)
-            best["realtime_factor_all"] = rtfs
-            rows.append((f"default, recording {'on' if recording else 'off'} (best of {len(runs)})", best))
+            # The median run (a shared machine's neighbours only ever slow a run down).
+            ordered = sorted(runs, key=lambda r: r.get("realtime_factor", 0))
+            median = ordered[len(ordered) // 2]
+            median["realtime_factor_all"] = [r.get("realtime_factor", 0) for r in ordered]
+            rows.append((f"default, recording {'on' if recording else 'off'} (median of {len(runs)})", median))
     print_table(rows)
     for name, s in rows:
         if "realtime_factor_all" in s:

@@ -1,6 +1,6 @@
 """Real-time factor and LfD tick latency of the pick-and-place diagram.
 
-Runs the diagram (kinematic mode, default goal schedule) several times in each
+Runs the diagram (``--kinematic``, default goal schedule) several times in each
 configuration, in one process, after one shared fit:
 
 * with Meshcat recording (what ``--html`` costs) and without any visualization;
@@ -70,7 +70,7 @@ def main(argv=None):
             runs = []
             for i in range(args.runs):
                 out = Path(tmp) / "summary.json"
-                argv = [a.format(tmp=tmp) for a in extra] + ["--summary", str(out)]
+                argv = ["--kinematic"] + [a.format(tmp=tmp) for a in extra] + ["--summary", str(out)]
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                     rc = mod.main(argv)
                 if rc != 0:

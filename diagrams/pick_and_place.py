@@ -3,14 +3,24 @@
 
 The Diagram: demo source -> GP primitive (both arms' pose primitives) -> goal
 source -> task via-points -> leader pathwise adapter -> SE(3) coupling ->
-follower pathwise adapter -> pose samplers -> dual-arm differential IK ->
-ADAM station (MultibodyPlant + SceneGraph) -> Meshcat, all at 30 Hz.
+follower pathwise adapter -> speed governor (the phase) -> pose samplers ->
+dual-arm differential IK -> ADAM station -> Meshcat, all at 30 Hz.
 
     python diagrams/pick_and_place.py --html out/pick_and_place.html --summary out/summary.json
 
+By default the station is physical: a discrete MultibodyPlant (hydroelastic
+box, point-contact palm pads, SAP, 1/60 s), the arms PD-controlled through
+the desired-state port with C++ gravity compensation plus the grasp's
+squeeze / payload feed-forward, the box held by friction.  ``--kinematic``
+runs the kinematic station instead (the IK's joint angles are the robot's).
+
 The goal slot changes during the carry (``--goal``: ``SLOT@TIME`` items, a
-slot may be turned about the vertical with ``+yawDEG``).  ``--realtime``
-paces the run to the wall clock and serves live Meshcat on localhost.
+slot may be turned about the vertical with ``+yawDEG``); ``--box-width``
+carries a box of another size (T_obj from the size, no retraining).  Where
+the adapted plan would ask the joints for more than 80 % (physical; 85 %
+kinematic) of their speed, the speed governor slows the phase of the whole
+closed-chain motion and the run lasts longer.  ``--realtime`` paces the run
+to the wall clock and serves live Meshcat on localhost.
 """
 
 from __future__ import annotations
@@ -57,12 +67,14 @@ def build_parser():
                     help=f"goal schedule, comma-separated SLOT[+yawDEG]@TIME (default: {DEFAULT_GOALS}; "
                          f"physical: {PHYSICAL_DEFAULT_GOALS})")
     mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--kinematic", action="store_true", help="kinematic execution (the default for now)")
+    mode.add_argument("--kinematic", action="store_true",
+                      help="kinematic execution: the IK's joint angles are the robot's, the box rides with the palm")
     mode.add_argument("--physical", action="store_true",
-                      help="physical execution: discrete plant, PD + gravity compensation, the box held by contact")
+                      help="physical execution (the default): discrete plant, PD + gravity compensation and the grasp's "
+                           "feed-forward, the box held by contact and friction")
     ap.add_argument("--scenario", default=None, help="scenario YAML (default: models/scenarios/box_shelf.yaml)")
     ap.add_argument("--sim", default=None,
-                    help="with --physical: plant settings YAML (default: models/scenarios/physical_simulation.yaml; "
+                    help="physical mode: plant settings YAML (default: models/scenarios/physical_simulation.yaml; "
                          "'scenario' keeps the scenario's own simulation block)")
     ap.add_argument("--box-width", type=float, default=None,
                     help="override the scenario box's width (m); T_obj and the grasp offsets follow from it")
@@ -77,7 +89,7 @@ def build_parser():
     ap.add_argument("--html", type=Path, default=None, help="write the Meshcat replay to this HTML file")
     ap.add_argument("--summary", type=Path, default=None, help="write the run's metrics to this JSON file")
     ap.add_argument("--trace", type=Path, default=None,
-                    help="with --physical: write per-tick phase, closed-chain error, slip, tilt and box position (CSV)")
+                    help="physical mode: write per-tick phase, closed-chain error, slip, tilt and box position (CSV)")
     ap.add_argument("--realtime", action="store_true", help="pace to the wall clock (live Meshcat)")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
@@ -150,7 +162,7 @@ def run(args) -> dict:
         from drake_lfd.systems.scenario import validate_scenario
 
         validate_scenario(scenario)
-    physical = bool(args.physical)
+    physical = not args.kinematic
     if physical:
         from drake_lfd.systems.physical_station import check_physical_scenario, load_simulation_spec
 

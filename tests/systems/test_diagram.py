@@ -38,7 +38,7 @@ def monkeypatch_module():
 
 def _run(mod, tmp_path, *extra):
     out = tmp_path / "summary.json"
-    rc = mod.main(["--no-meshcat", "--summary", str(out), *extra])
+    rc = mod.main(["--kinematic", "--no-meshcat", "--summary", str(out), *extra])
     assert rc == 0
     return json.loads(out.read_text())
 
@@ -66,7 +66,7 @@ def test_unreachable_goal_is_reported_and_the_arms_stay_within_limits(pick_and_p
 
 
 def test_bad_goal_name_is_a_clear_error(pick_and_place, tmp_path, capsys):
-    rc = pick_and_place.main(["--no-meshcat", "--goal", "no_such_slot@0"])
+    rc = pick_and_place.main(["--kinematic", "--no-meshcat", "--goal", "no_such_slot@0"])
     assert rc == 2
     assert "no_such_slot" in capsys.readouterr().err
 
