@@ -181,3 +181,61 @@ def test_box_width_moves_the_grasp_offsets_and_T_obj(box_skill):
     # Palm to palm: the new width less twice the press depth, and nothing refitted.
     assert np.linalg.norm(T_obj[:3]) == pytest.approx(0.26 - 0.008)
     assert wide.leader is skill.leader and wide.follower is skill.follower
+
+
+def test_grasp_feedforward_is_the_squeeze_and_the_weight_through_the_jacobians():
+    """tau = sum_palms J_v^T f: its power for any joint velocity equals the palm forces' power."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from drake_lfd.systems.adam import ARM_SIDES, load_adam_plant, tcp_frame_name
+    from drake_lfd.systems.physical_station import GraspFeedforward
+
+    plant, adam = load_adam_plant()
+    ff = GraspFeedforward(plant, adam, squeeze_force=12.0, payload_mass=1.0, t_grasp=3.0, t_slot=8.0,
+                          t_release=9.0)
+    # The ramps: nothing before the grasp or after the release, the full squeeze and weight while carried,
+    # the weight gone once the box is on the slot.
+    assert ff.weights(2.0) == (0.0, 0.0) and ff.weights(9.5) == (0.0, 0.0)
+    assert ff.weights(5.0) == pytest.approx((1.0, 1.0))
+    assert ff.weights(8.5)[1] == 0.0 and ff.weights(8.5)[0] == pytest.approx(1.0)
+    q = DEMO_Q0
+    tau = ff.torques(q, 5.0)
+    assert np.all(np.isfinite(tau)) and np.abs(tau).max() > 0.1
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    world = plant.world_frame()
+    p = {s: plant.GetFrameByName(tcp_frame_name(s), adam).CalcPoseInWorld(ctx).translation() for s in ARM_SIDES}
+    axis = (p["right"] - p["left"]) / np.linalg.norm(p["right"] - p["left"])
+    forces = {"left": 12.0 * axis + [0, 0, 0.5 * 9.81], "right": -12.0 * axis + [0, 0, 0.5 * 9.81]}
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        v = rng.normal(size=plant.num_velocities())
+        power = sum(forces[s] @ (plant.CalcJacobianTranslationalVelocity(
+            ctx, JacobianWrtVariable.kV, plant.GetFrameByName(tcp_frame_name(s), adam), np.zeros(3), world,
+            world) @ v) for s in ARM_SIDES)
+        assert tau @ v == pytest.approx(power, rel=1e-9)
+    assert not np.any(ff.torques(q, 1.0))  # no squeeze before the grasp
+
+
+def test_squeeze_that_friction_cannot_hold_the_box_with_is_refused():
+    scenario = load_scenario()
+    scenario.grasp.squeeze_force = 5.0  # 2 x 0.8 x 5 N = 8 N < 9.8 N of a 1 kg box
+    with pytest.raises(PhysicalSetupError, match="grasp.squeeze_force 5 N cannot hold"):
+        check_physical_scenario(scenario)
+
+
+def test_governor_keeps_a_late_goal_change_within_the_joint_limits(pick_and_place, tmp_path):
+    """The same late change (5.0 s / 6.5 s to high_back) with and without the speed governor."""
+    goals = ["--goal", "high_front@0,low_back@5.0,high_back@6.5"]
+    governed = _run(pick_and_place, tmp_path, *goals)
+    free = _run(pick_and_place, tmp_path, *goals, "--no-governor")
+    assert governed["speed_governor"] and not free["speed_governor"]
+    assert governed["speed_scale_min"] < 0.9 and governed["time_scaling_extra_s"] > 0
+    # At the clock's pace the IK runs into its speed cap, and the PD past the joints' limits...
+    assert free["commanded_joint_velocity_max_fraction_of_limit"] >= 0.92 - 1e-6
+    assert free["joint_velocity_max_fraction_of_limit"] > 1.0 and free["joint_limit_violations"] > 0
+    assert free["joint_velocity_max_fraction_of_limit"] > governed["joint_velocity_max_fraction_of_limit"]
+    # (measured: without the governor 1.05 x the limit and the box lost; with it 0.88, nothing lost)
+    # ... governed, every target holds.
+    assert governed["joint_limit_violations"] == 0 and not governed["box_dropped"]
+    assert governed["box_slip_max_m"] <= 0.010 and governed["closed_chain_position_error_max_m"] <= 0.005
