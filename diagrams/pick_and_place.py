@@ -328,10 +328,16 @@ def run(args) -> dict:
         glog = np.asarray(governor.log, float)
         summary["speed_scale_min"] = float(glog[:, 2].min())
         summary["time_scaling_extra_s"] = float(duration - planned)
+        summary["ik_lag_max_m"] = float(glog[:, 4].max())
         if summary["speed_scale_min"] < 1.0:
             messages.append(f"the speed governor slowed the motion to {summary['speed_scale_min']:.2f} of its pace "
                             f"(the adapted plan asked up to {glog[:, 3].max():.2f} of a joint's velocity limit); "
                             f"the run took {duration - planned:.2f} s longer")
+        waited = glog[glog[:, 4] > governor.lag_ok]
+        if len(waited):
+            messages.append(f"the IK fell up to {glog[:, 4].max() * 1e3:.0f} mm behind its target between skill times "
+                            f"{waited[0, 1]:.2f} and {waited[-1, 1]:.2f} s (out of reach or at a joint limit): the "
+                            "phase waited for it")
     summary["coupled"] = not args.uncoupled
     # CPU time as well: on a shared machine wall time also measures the neighbours.
     summary["realtime_factor_cpu"] = float(duration / cpu) if cpu > 0 else float("inf")

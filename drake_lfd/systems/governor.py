@@ -118,7 +118,7 @@ class SpeedGovernor(LeafSystem):
         self._v_idx = {s: np.array([self.plant.GetJointByName(n, self.adam).velocity_start()
                                     for n in arm_joint_names(s)]) for s in ARM_SIDES}
         self._frames = {s: self.plant.GetFrameByName(tcp_frame_name(s), self.adam) for s in ARM_SIDES}
-        #: per tick (t, phase, speed scale, next tick's demand at full speed), for summaries and plots
+        #: per tick (t, phase, speed scale, next tick's demand at full speed, IK lag in m), for summaries and plots
         self.log = []
         empty = PoseTrajectory(np.array([0.0, 1.0]), np.tile([0, 0, 0, 0, 0, 0, 1.0], (2, 1)), -1)
         self._traj = {r: self.DeclareAbstractInputPort(f"{r}_trajectory", AbstractValue.Make(empty))
@@ -235,5 +235,5 @@ class SpeedGovernor(LeafSystem):
             target = min(target, max(0.0, (self.lag_stop - lag) / (self.lag_stop - self.lag_ok)))
         new = float(np.clip(target, scale_now - self.max_scale_step, scale_now + self.max_scale_rise))
         new = float(np.clip(new, self.min_scale, 1.0))
-        self.log.append((context.get_time(), phase_now, scale_now, float(demand[0])))
+        self.log.append((context.get_time(), phase_now, scale_now, float(demand[0]), float(lag)))
         state.get_mutable_vector(self._state).SetFromVector([phase, new])
