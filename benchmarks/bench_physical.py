@@ -13,6 +13,7 @@ real-time factor).  Prints a table; ``--json`` also writes the rows.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib.util
 import json
 import os
@@ -73,6 +74,7 @@ def run_one(mod, extra, recording):
         import contextlib
         import io
 
+        gc.collect()  # the last run's garbage, collected outside this run's timing
         with contextlib.redirect_stdout(io.StringIO()):  # the diagram's own printout
             rc = mod.main(argv)
         if rc != 0:

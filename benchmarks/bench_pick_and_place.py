@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import importlib.util
 import io
 import json
@@ -60,27 +61,32 @@ def main(argv=None):
     skill_mod.DualArmSkill.fit = classmethod(fit_once)
     configs = [
         ("recording, C++ IK", ["--html", "{tmp}/replay.html"]),
+        ("recording, C++ IK, no speed governor", ["--html", "{tmp}/replay.html", "--no-governor"]),
         ("no visualization, C++ IK", ["--no-meshcat"]),
         ("recording, Python IK", ["--html", "{tmp}/replay.html", "--python-ik"]),
         ("no visualization, Python IK", ["--no-meshcat", "--python-ik"]),
     ]
-    rows = []
+    runs = {name: [] for name, _ in configs}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, extra in configs:
-            runs = []
-            for i in range(args.runs):
+        # Round robin over the configurations, so that a busy spell of a shared machine
+        # slows them all alike rather than one of them.
+        for i in range(args.runs):
+            for name, extra in configs:
                 out = Path(tmp) / "summary.json"
                 argv = ["--kinematic"] + [a.format(tmp=tmp) for a in extra] + ["--summary", str(out)]
+                gc.collect()  # the last run's garbage, collected outside this run's timing
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                     rc = mod.main(argv)
                 if rc != 0:
                     raise SystemExit(f"{name}: the diagram failed (exit {rc})")
-                runs.append(json.loads(out.read_text()))
-                print(f"  {name}: run {i + 1}/{args.runs}", file=sys.stderr, flush=True)
-            med = lambda k: float(np.median([r[k] for r in runs]))  # noqa: E731
-            rows.append((name, med("realtime_factor"), med("realtime_factor_cpu"), med("tick_latency_ms_p50"),
-                         med("tick_latency_ms_p99"), max(r["closed_chain_position_error_max_m"] for r in runs),
-                         runs[0]["ticks"]))
+                runs[name].append(json.loads(out.read_text()))
+            print(f"  round {i + 1}/{args.runs}", file=sys.stderr, flush=True)
+    rows = []
+    for name, _ in configs:
+        med = lambda k: float(np.median([r[k] for r in runs[name]]))  # noqa: E731
+        rows.append((name, med("realtime_factor"), med("realtime_factor_cpu"), med("tick_latency_ms_p50"),
+                     med("tick_latency_ms_p99"), max(r["closed_chain_position_error_max_m"] for r in runs[name]),
+                     runs[name][0]["ticks"]))
     print(f"\n{args.runs} runs per configuration, default goal schedule, kinematic mode; medians over runs\n")
     print("| configuration | real-time factor | RTF (CPU time) | LfD p50 ms | LfD p99 ms | executed chain max mm | ticks |")
     print("|---|---|---|---|---|---|---|")

@@ -296,6 +296,9 @@ def run(args) -> dict:
         visualizer.StartRecording(False)
     simulator.Initialize()
     print(f"simulating {duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
+    import gc
+
+    gc.collect()  # the set-up's garbage now, not as a pause in some tick of the 30 Hz loop
     w0, c0 = time.perf_counter(), time.process_time()
     simulator.AdvanceTo(duration)
     planned = duration

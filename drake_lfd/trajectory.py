@@ -96,9 +96,7 @@ class CoupledPoseTrajectory(PoseTrajectory):
 
     def at(self, time: float) -> np.ndarray:
         if self.leader is not None and self._held(float(time)):
-            from drake_lfd.coupling import couple
-
-            return couple(self.leader.at(time), self.T_obj)
+            return _compose_one(self.leader.at(time), self.T_obj)
         return super().at(time)
 
     def sample(self, times) -> np.ndarray:
@@ -111,3 +109,21 @@ class CoupledPoseTrajectory(PoseTrajectory):
 
                 out[held] = couple(self.leader.sample(times[held]), self.T_obj)
         return out
+
+
+def _compose_one(a, b) -> np.ndarray:
+    """pose7 of X_a @ X_b for two single unit-quaternion poses (plain float arithmetic: this is on the tick)."""
+    ax, ay, az, qx, qy, qz, qw = (float(v) for v in a)
+    bx, by, bz, rx, ry, rz, rw = (float(v) for v in b)
+    # p = p_a + R_a p_b, with R_a v = v + 2 w (u x v) + 2 u x (u x v)
+    tx, ty, tz = 2 * (qy * bz - qz * by), 2 * (qz * bx - qx * bz), 2 * (qx * by - qy * bx)
+    px = ax + bx + qw * tx + (qy * tz - qz * ty)
+    py = ay + by + qw * ty + (qz * tx - qx * tz)
+    pz = az + bz + qw * tz + (qx * ty - qy * tx)
+    # q = q_a q_b
+    x = qw * rx + qx * rw + qy * rz - qz * ry
+    y = qw * ry - qx * rz + qy * rw + qz * rx
+    z = qw * rz + qx * ry - qy * rx + qz * rw
+    w = qw * rw - qx * rx - qy * ry - qz * rz
+    n = (x * x + y * y + z * z + w * w) ** 0.5
+    return np.array([px, py, pz, x / n, y / n, z / n, w / n])

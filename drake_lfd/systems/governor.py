@@ -108,12 +108,17 @@ class SpeedGovernor(LeafSystem):
                                 f"{held_speed_limit}, {held_interval}")
         self.held_speed_limit = None if held_speed_limit is None else float(held_speed_limit) / self.speed_fraction
         self.held_interval = None if held_interval is None else tuple(float(x) for x in held_interval)
-        self.jacobian_every = 3
+        self.jacobian_every = 4
+        #: the demand profile covers this far ahead (s) and is renewed this often (s)
+        self.profile_window, self.profile_every = 2.0, 1.0
         #: tracking lag (m) up to which the phase runs freely, and at which it waits for the IK
         self.lag_ok, self.lag_stop = 0.005, 0.03
-        self._profile = None  # (trajectory ids, phases, demand, trajectories) of the current revisions
+        #: (trajectory ids, phases, demand, trajectories, clear-until phase) of the current revisions
+        self._profile = None
+        self._tick, self._last_lag = 0, 0.0
         self.plant, self.adam = load_adam_plant()
         self._ctx = self.plant.CreateDefaultContext()
+        self._full = np.zeros(self.plant.num_positions())
         self._q_idx = {s: arm_joint_indices(self.plant, self.adam, s) for s in ARM_SIDES}
         self._v_idx = {s: np.array([self.plant.GetJointByName(n, self.adam).velocity_start()
                                     for n in arm_joint_names(s)]) for s in ARM_SIDES}
@@ -178,24 +183,27 @@ class SpeedGovernor(LeafSystem):
         return worst
 
     def profile(self, q, trajectories: dict, phase: float):
-        """(phases, demand): the demand along the rest of the trajectories from ``phase``, at full speed.
+        """(phases, demand): the demand along the trajectories from ``phase``, at full speed.
 
-        Computed once per pair of trajectory revisions (a goal change), from the
-        joint angles at that tick; a tick then only reads it.
+        Over ``profile_window`` s ahead, computed once per pair of trajectory
+        revisions (a goal change) and again every ``profile_every`` s, from the
+        joint angles at that tick; a tick in between only reads it.
         """
-        end = max(tr.t[-1] for tr in trajectories.values())
+        end = min(max(tr.t[-1] for tr in trajectories.values()), phase + self.profile_window)
         n = max(int(np.ceil((end - phase) / self.period)), 1)
         return phase + self.period * np.arange(n), self.demand(q, trajectories, phase, n)
 
     def tracking_lag(self, q, trajectories: dict, phase: float) -> float:
         """How far (m) either tool-centre point at joint angles q is from its trajectory at ``phase``."""
         q = np.asarray(q, float)
-        full = np.zeros(self.plant.num_positions())
-        for s in ARM_SIDES:
-            full[self._q_idx[s]] = q[:6] if s == "left" else q[6:]
+        full = self._full
+        full[self._q_idx["left"]], full[self._q_idx["right"]] = q[:6], q[6:]
         self.plant.SetPositions(self._ctx, full)
-        return max(float(np.linalg.norm(self._frames[s].CalcPoseInWorld(self._ctx).translation()
-                                        - trajectories[s].at(phase)[:3])) for s in ARM_SIDES)
+        lag = 0.0
+        for s in ARM_SIDES:
+            d = self._frames[s].CalcPoseInWorld(self._ctx).translation() - trajectories[s].at(phase)[:3]
+            lag = max(lag, float(np.sqrt(d @ d)))
+        return lag
 
     def scale_target(self, demand: np.ndarray) -> float:
         """The largest scale now from which every tick ahead can still be slowed to its own limit.
@@ -217,23 +225,36 @@ class SpeedGovernor(LeafSystem):
         trajectories = {self.leader_side: self._traj["leader"].Eval(context),
                         follower_side: self._traj["follower"].Eval(context)}
         if min(tr.revision for tr in trajectories.values()) < 0:
-            demand = np.zeros(self.horizon)  # nothing adapted yet: run at full speed
-        else:
-            key = tuple(id(tr) for tr in trajectories.values())
-            # New trajectories, or a second since the last profile (its joint angles were predicted
-            # open loop): profile the rest of the motion from the joint angles of this tick.
-            if self._profile is None or self._profile[0] != key or phase > self._profile[1][0] + 1.0:
-                self._profile = (key, *self.profile(self._q.Eval(context), trajectories, phase), trajectories)
-            _, phases, table = self._profile[:3]
-            ahead = phase + self.period * np.arange(self.horizon)
-            demand = np.interp(ahead, phases, table, right=0.0)
+            self.log.append((context.get_time(), phase_now, scale_now, 0.0, 0.0))
+            state.get_mutable_vector(self._state).SetFromVector([phase, 1.0])  # nothing adapted yet
+            return
+        key = tuple(id(tr) for tr in trajectories.values())
+        # New trajectories, or a second since the last profile (its joint angles were predicted
+        # open loop): profile the motion ahead from the joint angles of this tick.
+        if self._profile is None or self._profile[0] != key or phase > self._profile[1][0] + self.profile_every:
+            phases, table = self.profile(self._q.Eval(context), trajectories, phase)
+            # Until this phase the horizon ahead asks for well under the fraction: a tick at full
+            # speed there need not look at the profile.
+            busy = np.flatnonzero(table > 0.9 * self.speed_fraction)
+            clear = phases[busy[0]] if busy.size else phases[-1]
+            self._profile = (key, phases, table, trajectories, clear - self.horizon * self.period)
+        _, phases, table, _, clear_until = self._profile
+        self._tick += 1
+        if scale_now == 1.0 and phase < clear_until and self._last_lag < 0.5 * self.lag_ok and self._tick % 3:
+            # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
+            # (checked every third tick).
+            self.log.append((context.get_time(), phase_now, 1.0, float(np.interp(phase, phases, table)),
+                             self._last_lag))
+            state.get_mutable_vector(self._state).SetFromVector([phase, 1.0])
+            return
+        demand = np.interp(phase + self.period * np.arange(self.horizon), phases, table, right=0.0)
         target = self.scale_target(demand)
-        lag = self.tracking_lag(self._q.Eval(context), trajectories, phase_now) if demand.any() else 0.0
+        lag = self._last_lag = self.tracking_lag(self._q.Eval(context), trajectories, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for
             # it, so that it is not caught up at full joint speed when it comes back into reach.
             target = min(target, max(0.0, (self.lag_stop - lag) / (self.lag_stop - self.lag_ok)))
-        new = float(np.clip(target, scale_now - self.max_scale_step, scale_now + self.max_scale_rise))
-        new = float(np.clip(new, self.min_scale, 1.0))
+        new = min(max(target, scale_now - self.max_scale_step), scale_now + self.max_scale_rise)
+        new = min(max(new, self.min_scale), 1.0)
         self.log.append((context.get_time(), phase_now, scale_now, float(demand[0]), float(lag)))
         state.get_mutable_vector(self._state).SetFromVector([phase, new])
