@@ -106,16 +106,69 @@ def print_table(rows):
         print(f"{name:44s} {vals}  {str(s['box_dropped'])[0]:>4s}  {'yes' if passes(s) else 'NO'}")
 
 
+def plot_governor(mod, extra, png):
+    """The 5.0 s / 6.5 s change to high_back, governed and not: joint speed, closed chain, slip over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    goals = ["--goal", schedule("high_back", MATRIX_TIMES[1])]
+    traces, summaries = {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, flag in (("speed governor", []), ("no governor", ["--no-governor"])):
+            trace = Path(tmp) / f"{len(traces)}.csv"
+            summaries[name] = run_one(mod, [*extra, *goals, *flag, "--trace", str(trace)], False)
+            traces[name] = np.genfromtxt(trace, delimiter=",", names=True)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    colors = {"speed governor": "tab:blue", "no governor": "tab:red"}
+    for name, d in traces.items():
+        c = colors[name]
+        axes[0].plot(d["t"], d["joint_speed_fraction"], color=c, label=f"{name}: measured")
+        axes[0].plot(d["t"], d["commanded_joint_speed_fraction"], color=c, ls=":", lw=1, label=f"{name}: commanded")
+        axes[1].plot(d["t"], 1e3 * d["closed_chain_m"] * d["transport"] / np.where(d["transport"] > 0, 1, np.nan),
+                     color=c, label=name)
+        axes[2].plot(d["t"], 1e3 * d["slip_m"], color=c, label=name)
+    axes[0].axhline(1.0, color="k", lw=0.8)
+    axes[0].set_ylabel("fastest joint /\nits speed limit")
+    axes[0].set_ylim(0, 1.4)
+    axes[1].axhline(5.0, color="k", lw=0.8)
+    axes[1].set_ylabel("closed-chain error\nwhile held, mm")
+    axes[1].set_ylim(0, 30)
+    axes[2].axhline(10.0, color="k", lw=0.8)
+    axes[2].set_ylabel("box slip in the\npalms, mm")
+    axes[2].set_ylim(0, 30)
+    axes[2].set_xlabel("time, s (goal changes at 5.0 s and 6.5 s; black lines: the targets)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=2, loc="upper left")
+    g, f = summaries["speed governor"], summaries["no governor"]
+    lost = "box lost" if f["box_dropped"] else f"slip {f['box_slip_max_m'] * 1e3:.1f} mm"
+    fig.suptitle(f"Physical carry, late goal change: governed {g['joint_limit_violations']} limit violations, "
+                 f"slip {g['box_slip_max_m'] * 1e3:.1f} mm; ungoverned {f['joint_limit_violations']}, {lost}",
+                 fontsize=9)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110)
+    print(f"wrote {png}")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--matrix", action="store_true", help="run the 3 x 2 x 2 test matrix (recording off)")
     ap.add_argument("--sim", default=None, help="plant settings YAML (default: the physical run's own)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per RTF row (the median is shown)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows to this file")
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="write a figure of a late goal change with and without the speed governor (PNG) and exit")
     args = ap.parse_args(argv)
     mod = load_diagram()
     reuse_one_fit(mod)
     extra = ["--sim", args.sim] if args.sim else []
+    if args.plot is not None:
+        return plot_governor(mod, extra, args.plot)
     rows = []
     n_runs = 0
     t0 = time.perf_counter()
