@@ -81,6 +81,9 @@ def build_parser():
                     help="write a figure of the run (follower error, speeds vs limits, filter mode) to this PNG")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
+    ap.add_argument("--cv-threads", type=int, default=1,
+                    help="OpenCV worker threads (default: %(default)s; on 2 cores its worker threads made the tick "
+                         "wait: p99 21 ms with OpenCV's default against 10 ms with one)")
     return ap
 
 
@@ -128,6 +131,11 @@ def _truth(path: Path):
 
 
 def run(args) -> dict:
+    import cv2
+
+    if args.cv_threads < 0:
+        raise SystemExit(f"--cv-threads: expected a count >= 0, got {args.cv_threads}")
+    cv2.setNumThreads(args.cv_threads)
     from pydrake.common.value import AbstractValue
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder, EventStatus
@@ -304,9 +312,19 @@ def run(args) -> dict:
     simulator.Initialize()
     simulator.set_monitor(monitor)
     print(f"simulating {duration:.2f} s at 30 Hz ...", file=sys.stderr, flush=True)
+    import gc
+
+    # The set-up's objects (plants, the fitted primitives, OpenCV) are collected and frozen
+    # now: a collection in the loop then traverses only what the ticks allocate, instead of
+    # pausing a tick for tens of ms to walk the whole heap.
+    gc.collect()
+    gc.freeze()
     w0 = time.perf_counter()
     last[0], last[1] = w0, time.process_time()
-    simulator.AdvanceTo(duration)
+    try:
+        simulator.AdvanceTo(duration)
+    finally:
+        gc.unfreeze()
     wall = time.perf_counter() - w0
     if visualizer is not None:
         visualizer.StopRecording()

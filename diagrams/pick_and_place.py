@@ -298,15 +298,21 @@ def run(args) -> dict:
     print(f"simulating {duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
     import gc
 
-    gc.collect()  # the set-up's garbage now, not as a pause in some tick of the 30 Hz loop
+    # The set-up's objects are collected and frozen now: a collection in the loop then walks only
+    # what the ticks allocate, not the whole heap (a pause of tens of ms in some tick).
+    gc.collect()
+    gc.freeze()
     w0, c0 = time.perf_counter(), time.process_time()
-    simulator.AdvanceTo(duration)
     planned = duration
-    if governor is not None:
-        # Where the governor slowed the phase, run on until the motion is done (at most 10 s more).
-        while telemetry.phase_at(simulator.get_context().get_time()) < planned - 1e-6 and duration < planned + 10:
-            duration = min(duration + 0.5, planned + 10)
-            simulator.AdvanceTo(duration)
+    try:
+        simulator.AdvanceTo(duration)
+        if governor is not None:
+            # Where the governor slowed the phase, run on until the motion is done (at most 10 s more).
+            while telemetry.phase_at(simulator.get_context().get_time()) < planned - 1e-6 and duration < planned + 10:
+                duration = min(duration + 0.5, planned + 10)
+                simulator.AdvanceTo(duration)
+    finally:
+        gc.unfreeze()
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     if visualizer is not None and not args.realtime:
         visualizer.StopRecording()
