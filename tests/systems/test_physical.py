@@ -235,7 +235,7 @@ def test_governor_keeps_a_late_goal_change_within_the_joint_limits(pick_and_plac
     assert free["commanded_joint_velocity_max_fraction_of_limit"] >= 0.92 - 1e-6
     assert free["joint_velocity_max_fraction_of_limit"] > 1.0 and free["joint_limit_violations"] > 0
     assert free["joint_velocity_max_fraction_of_limit"] > governed["joint_velocity_max_fraction_of_limit"]
-    # (measured: without the governor 1.05 x the limit and the box lost; with it 0.88, nothing lost)
+    # (measured: without the governor 1.05 x the limit and the box lost; with it 0.83, nothing lost)
     # ... governed, every target holds.
     assert governed["joint_limit_violations"] == 0 and not governed["box_dropped"]
     assert governed["box_slip_max_m"] <= 0.010 and governed["closed_chain_position_error_max_m"] <= 0.005
