@@ -1,6 +1,9 @@
 # Wide-box variant of box_shelf.yaml: a 0.26 m wide, 1.5 kg box (the palms
-# stand 6 cm further apart), picked 3 cm further right, and the rack 2 cm
-# further out so that the wider arms keep their clearance while carrying.
+# stand 6 cm further apart), picked 3 cm further right, and the rack 1 cm
+# further out so that the wider arms keep their clearance while carrying (at
+# the same rack position the left upper arm meets the box on the carry to
+# low_front; 2 cm further out, the left palm's release pose at the turned
+# back slot lay 45 mm out of reach).
 # The arms hold the box from its sides with elbows out and sweep ~0.3 m
 # beside it, so the rack's boards are narrower than the box and sit above the
 # arms at the pick pose; the box is carried in front of the rack, slid in and
@@ -21,7 +24,7 @@ fixed_models:
   - name: shelf
     file: package://drake_lfd_models/scene/shelf.sdf
     frame: shelf
-    X_WF: {xyz: [0.40, 0.13, 0.0]}
+    X_WF: {xyz: [0.39, 0.13, 0.0]}
 box:
   size: [0.16, 0.26, 0.16]     # [depth x, width y (squeezed), height z]
   mass: 1.5
@@ -35,13 +38,13 @@ pick:                           # resting on the table top (z = 0.70)
   name: pick
   X_WO: {xyz: [0.40, -0.16, 0.78]}
 slots:                          # resting on the boards (tops 0.98 and 1.20)
-  - {name: low_front, X_WO: {xyz: [0.485, 0.13, 1.06]}}
-  - {name: low_back, X_WO: {xyz: [0.525, 0.13, 1.06]}}
-  - {name: high_front, X_WO: {xyz: [0.485, 0.13, 1.28]}}
-  - {name: high_back, X_WO: {xyz: [0.52, 0.13, 1.28]}}
+  - {name: low_front, X_WO: {xyz: [0.475, 0.13, 1.06]}}
+  - {name: low_back, X_WO: {xyz: [0.515, 0.13, 1.06]}}
+  - {name: high_front, X_WO: {xyz: [0.475, 0.13, 1.28]}}
+  - {name: high_back, X_WO: {xyz: [0.51, 0.13, 1.28]}}
 transport:                      # the carry path of the recorded demo
   lift: 0.03                    # first lift off the table, m
-  carry_x: 0.31                 # box x while carried in front of the rack
+  carry_x: 0.30                 # box x while carried in front of the rack
   carry_above_slot: 0.015       # height above the slot when sliding in, m
 grasp:
   press_depth: 0.001            # palm targets 1 mm inside the faces; the squeeze is the force below
