@@ -61,7 +61,7 @@ def main(argv=None):
     skill_mod.DualArmSkill.fit = classmethod(fit_once)
     configs = [
         ("recording, C++ IK", ["--html", "{tmp}/replay.html"]),
-        ("recording, C++ IK, no speed governor", ["--html", "{tmp}/replay.html", "--no-governor"]),
+        ("recording, C++ IK, with the speed governor", ["--html", "{tmp}/replay.html", "--governor"]),
         ("no visualization, C++ IK", ["--no-meshcat"]),
         ("recording, Python IK", ["--html", "{tmp}/replay.html", "--python-ik"]),
         ("no visualization, Python IK", ["--no-meshcat", "--python-ik"]),

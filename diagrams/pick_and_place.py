@@ -17,10 +17,10 @@ runs the kinematic station instead (the IK's joint angles are the robot's).
 The goal slot changes during the carry (``--goal``: ``SLOT@TIME`` items, a
 slot may be turned about the vertical with ``+yawDEG``); ``--box-width``
 carries a box of another size (T_obj from the size, no retraining).  Where
-the adapted plan would ask the joints for more than 80 % (physical; 85 %
-kinematic) of their speed, the speed governor slows the phase of the whole
-closed-chain motion and the run lasts longer.  ``--realtime`` paces the run
-to the wall clock and serves live Meshcat on localhost.
+the adapted plan would ask the joints for more than 80 % of their speed, the
+speed governor (physical mode; ``--governor`` in kinematic mode, at 85 %)
+slows the phase of the whole closed-chain motion and the run lasts longer.
+``--realtime`` paces the run to the wall clock and serves live Meshcat on localhost.
 """
 
 from __future__ import annotations
@@ -94,10 +94,14 @@ def build_parser():
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
-    ap.add_argument("--no-governor", action="store_true",
-                    help="for comparison: follow the adapted trajectories at the clock's rate, however fast they "
-                         "ask the joints to move (default: a speed governor slows the phase where they would "
-                         "exceed 85 %% of a joint's velocity limit)")
+    gov = ap.add_mutually_exclusive_group()
+    gov.add_argument("--governor", action="store_true",
+                     help="the speed governor in kinematic mode too (physical mode always has it unless "
+                          "--no-governor): it slows the phase where the adapted plan would ask a joint for more "
+                          "than 85 %% of its speed (physical: 80 %%)")
+    gov.add_argument("--no-governor", action="store_true",
+                     help="for comparison: follow the adapted trajectories at the clock's rate, however fast they "
+                          "ask the joints to move")
     ap.add_argument("--carry-speed-limit", type=float, default=None,
                     help="the speed governor also keeps the palms below this speed (m/s) while the box is held "
                          "(physical default: the scenario's grasp.carry_speed_limit)")
@@ -224,7 +228,10 @@ def run(args) -> dict:
     if args.uncoupled:
         coupling_cls = make_uncoupled_follower(args.follower_goal_yaw)
         messages.append(f"uncoupled follower (its own goal, turned {args.follower_goal_yaw:g} deg)")
-    governed = not args.no_governor
+    # Physical: the governor keeps the PD within the joints' speed limits and the chain closed on late
+    # goal changes. Kinematic: the IK's own velocity clamp already keeps the joints within their limits
+    # and the chain within 0.5 mm, and the governor's Python tick would cost ~15 % of the real-time factor.
+    governed = (physical or args.governor) and not args.no_governor
     carry_speed_limit = args.carry_speed_limit
     if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
         carry_speed_limit = scenario.grasp.carry_speed_limit
@@ -340,7 +347,7 @@ def run(args) -> dict:
         summary["ik_lag_max_m"] = float(glog[:, 4].max())
         if summary["speed_scale_min"] < 1.0:
             messages.append(f"the speed governor slowed the motion to {summary['speed_scale_min']:.2f} of its pace "
-                            f"(the adapted plan asked up to {glog[:, 3].max():.2f} of a joint's velocity limit); "
+                            f"(the adapted plan asked up to {np.nanmax(glog[:, 3]):.2f} of a joint's velocity limit); "
                             f"the run took {duration - planned:.2f} s longer")
         waited = glog[glog[:, 4] > governor.lag_ok]
         if len(waited):

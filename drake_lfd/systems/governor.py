@@ -116,6 +116,7 @@ class SpeedGovernor(LeafSystem):
         #: (trajectory ids, phases, demand, trajectories, clear-until phase) of the current revisions
         self._profile = None
         self._tick, self._last_lag = 0, 0.0
+        self.cheap_ticks = 0  # how many ticks took the cheap path
         self.plant, self.adam = load_adam_plant()
         self._ctx = self.plant.CreateDefaultContext()
         self._full = np.zeros(self.plant.num_positions())
@@ -123,7 +124,7 @@ class SpeedGovernor(LeafSystem):
         self._v_idx = {s: np.array([self.plant.GetJointByName(n, self.adam).velocity_start()
                                     for n in arm_joint_names(s)]) for s in ARM_SIDES}
         self._frames = {s: self.plant.GetFrameByName(tcp_frame_name(s), self.adam) for s in ARM_SIDES}
-        #: per tick (t, phase, speed scale, next tick's demand at full speed, IK lag in m), for summaries and plots
+        #: per tick (t, phase, speed scale, next tick's demand at full speed (nan on a cheap tick), IK lag in m)
         self.log = []
         empty = PoseTrajectory(np.array([0.0, 1.0]), np.tile([0, 0, 0, 0, 0, 0, 1.0], (2, 1)), -1)
         self._traj = {r: self.DeclareAbstractInputPort(f"{r}_trajectory", AbstractValue.Make(empty))
@@ -243,9 +244,9 @@ class SpeedGovernor(LeafSystem):
         if scale_now == 1.0 and phase < clear_until and self._last_lag < 0.5 * self.lag_ok and self._tick % 3:
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
             # (checked every third tick).
-            self.log.append((context.get_time(), phase_now, 1.0, float(np.interp(phase, phases, table)),
-                             self._last_lag))
+            self.log.append((context.get_time(), phase_now, 1.0, float("nan"), self._last_lag))
             state.get_mutable_vector(self._state).SetFromVector([phase, 1.0])
+            self.cheap_ticks += 1
             return
         demand = np.interp(phase + self.period * np.arange(self.horizon), phases, table, right=0.0)
         target = self.scale_target(demand)
