@@ -87,10 +87,10 @@ PALM_POINT_STIFFNESS = 1e5
 #: ``hydroelastic_with_fallback`` the nine pads then make nine point contacts
 #: with the compliant box (nine SAP constraints instead of nine meshed contact
 #: patches of tens of polygons each), which ran the physical carry 3.3x faster
-#: at the same 1/60 s step, and with the squeeze as a force feed-forward
-#: (not a deep press) slip, tilt and closed chain stayed as small (measured with
-#: benchmarks/bench_physical.py).  The box stays compliant-hydroelastic against
-#: the table and shelf.
+#: at the same 1/60 s step, and with the squeeze as a force feed-forward and a
+#: 1 mm press (not a deep press) slip and closed chain stayed close (default
+#: run: 6.0 vs 6.2 mm, 3.0 vs 2.3 mm; benchmarks/bench_physical.py).  The box
+#: stays compliant-hydroelastic against the table and shelf.
 PALM_HYDROELASTIC = False
 
 ALONG_X = (0.0, PI / 2, 0.0)

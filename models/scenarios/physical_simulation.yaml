@@ -7,7 +7,8 @@
 # 3 x 3 grid of 1 cm pads is point contact (models/adam: PALM_HYDROELASTIC),
 # nine SAP constraints per palm instead of nine meshed patches of tens of
 # polygons each: the run is about 3.3x faster (real-time factor 3.8 -> 12.7 on
-# the same loaded machine) at equal slip, tilt and closed chain.  The squeeze
+# the same loaded machine), and with the 1 mm press the default run's slip and
+# closed chain stay close (6.0 vs 6.2 mm, 3.0 vs 2.3 mm).  The squeeze
 # is a force (the scenario's grasp.squeeze_force, a joint-torque feed-forward)
 # and the palm targets lie only grasp.press_depth = 1 mm inside the faces:
 # with stiff point contact a deep press would squeeze ~40 N and bend the
