@@ -1,0 +1,431 @@
+"""Zero-shot pathwise adaptation of a primitive to via-points (paper eq. 7-8).
+
+The pathwise (Matheron) update
+``h_post(t) = h(t) + K(t, T) K(T, T)^-1 (y - h(T))`` moves the primitive's
+trajectory ``h`` (its mean, or a sample) with ``K`` the *learned* kernel.
+Only the via-point *times* enter the factorization, so it is computed once
+per set of times and every new target costs a matrix-vector product.  The
+demonstrations' posterior covariance is deliberately not used as ``K``:
+along a densely sampled demo it is nearly singular and its correlations are
+short, so every correction would become a spike at the via-point.
+
+Via-points may constrain any subset of dimensions and may constrain the time
+derivative (a velocity, i.e. a heading and speed) through the kernel's
+derivatives (:mod:`drake_lfd.kernels`).  The adapter works on any object with
+the primitive's kernel interface (:class:`~drake_lfd.primitive.GaussianMovementPrimitive`
+and its variants); it does not import it.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.kernels import base_kernel
+from drake_lfd.linalg import robust_cholesky
+
+#: via-points closer than this many length-scales are merged (the kernel cannot separate them)
+MERGE_LENGTHSCALES = 1e-2
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """A via-point at a time chosen at run time (see :meth:`PathwiseAdapter.condition`).
+
+    Attributes
+    ----------
+    time : float
+    value : ndarray (M,)
+    velocity : ndarray (M,), optional
+    """
+
+    time: float
+    value: np.ndarray
+    velocity: np.ndarray | None = None
+
+
+
+def check_times_in_span(mp, times, name):
+    times = np.asarray(times, dtype=float).reshape(-1)
+    if not np.all(np.isfinite(times)):
+        raise DrakeLfdError(f"{name}: contains NaN or inf")
+    t0, t1 = mp.t_span
+    tol = 1e-9 * max(1.0, abs(t1 - t0))
+    bad = (times < t0 - tol) | (times > t1 + tol)
+    if bad.any():
+        raise DrakeLfdError(f"{name}: time {times[bad][0]:.6g} is outside the demonstration's time span [{t0:.6g}, {t1:.6g}]")
+    return np.clip(times, t0, t1)
+
+
+def check_values(values, n, M, name, allow_nan=False):
+    if values is None:
+        values = np.full((n, M), np.nan) if allow_nan else None
+        if values is None:
+            raise DrakeLfdError(f"{name}: missing; expected shape ({n}, {M})")
+        return values
+    values = np.asarray(values, dtype=float)
+    if values.shape != (n, M):
+        raise DrakeLfdError(f"{name}: expected shape ({n}, {M}) (one row per via time, one column per dimension), got {values.shape}")
+    if not allow_nan and not np.all(np.isfinite(values)):
+        raise DrakeLfdError(f"{name}: contains NaN or inf")
+    if np.any(np.isinf(values)):
+        raise DrakeLfdError(f"{name}: contains inf")
+    return values
+
+
+def check_via(mp, via_times, via_values, velocity_times, velocity_values):
+    vt = check_times_in_span(mp, via_times, "via_times")
+    wt = check_times_in_span(mp, velocity_times, "velocity_times")
+    vv = check_values(via_values, vt.size, mp.n_dims, "via_values", allow_nan=True)
+    wv = check_values(velocity_values, wt.size, mp.n_dims, "velocity_values", allow_nan=True)
+    return vt, vv, wt, wv
+
+
+class PathwiseAdapter:
+    """Zero-shot adaptation of a primitive to via-points at fixed times (eq. 7-8).
+
+    Everything that depends only on the query grid and the via-point times --
+    the Cholesky factor of ``K'(T, T)``, the cross-covariance ``K(t, T)`` and
+    their product, the gain ``G = K(t, T) K'(T, T)^-1`` -- is computed here,
+    once.  :meth:`condition` is then ``h(t) + G (y - h(T))``: a
+    matrix-vector product per dimension.
+
+    Parameters
+    ----------
+    mp : GaussianMovementPrimitive
+    t_query : ndarray (Q,)
+        Times at which adapted trajectories are returned.
+    via_times : ndarray (V,)
+        Times of position via-points, inside ``mp.t_span``.
+    velocity_times : ndarray (W,)
+        Times of velocity (derivative) via-points.
+    via_mask, velocity_mask : ndarray of bool (V, M) / (W, M), optional
+        Which dimensions each via-point constrains (all by default).
+
+    Notes
+    -----
+    Via-points closer in time than ``MERGE_LENGTHSCALES`` length-scales are
+    merged into one at their mean time (their values are averaged), with a
+    warning: the kernel cannot tell them apart and their covariance would be
+    singular.  Two via-points at exactly the same time must then be given the
+    same value.
+    """
+
+    def __init__(self, mp, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None):
+        self.mp = mp
+        M = mp.n_dims
+        self.t_query = mp._check_query(t_query)
+        vt = check_times_in_span(mp, via_times, "via_times")
+        wt = check_times_in_span(mp, velocity_times, "velocity_times")
+        self.via_times, self.velocity_times = vt, wt
+        self.via_mask = self._mask(via_mask, vt.size, M, "via_mask")
+        self.velocity_mask = self._mask(velocity_mask, wt.size, M, "velocity_mask")
+        tol = MERGE_LENGTHSCALES * float(np.min(mp.hyperparameters.length_scale))
+        self._pos_groups = _group_times(vt, tol, "via_times")
+        self._vel_groups = _group_times(wt, tol, "velocity_times")
+        Q = self.t_query.size
+        zq = np.zeros(Q, int)
+        rows_t, rows_o, rows_src = [], [], []  # per dim: times, orders, (kind, group)
+        for m in range(M):
+            rt, ro, rs = [], [], []
+            for gi, members in enumerate(self._pos_groups):
+                if self.via_mask[members, m].any():
+                    rt.append(vt[members].mean()), ro.append(0), rs.append((0, gi))
+            for gi, members in enumerate(self._vel_groups):
+                if self.velocity_mask[members, m].any():
+                    rt.append(wt[members].mean()), ro.append(1), rs.append((1, gi))
+            rows_t.append(np.array(rt, float)), rows_o.append(np.array(ro, int)), rows_src.append(rs)
+        r_max = max([len(r) for r in rows_t] + [0])
+        self._G = np.zeros((M, Q, r_max))
+        self._base_rows = np.zeros((M, r_max))
+        self._base_q = np.zeros((Q, M))
+        self._var = np.zeros((Q, M))
+        self._prior_var = np.zeros((Q, M))
+        self._rows = list(zip(rows_t, rows_o))
+        self._src = rows_src
+        self.regularized = []
+        self._L = [None] * M
+        self._merge_tol = tol
+        for m in range(M):
+            self._base_q[:, m] = mp._post_mean(m, self.t_query, zq)
+            var_q = mp._prior_var(m, self.t_query, zq)
+            self._prior_var[:, m] = var_q
+            r = rows_t[m].size
+            if r == 0:
+                self._var[:, m] = var_q
+                continue
+            # eq. 7-8 with the learned kernel K (not the demos' posterior covariance, which is
+            # nearly singular along a densely sampled demo and would turn every correction into a spike).
+            Krr = mp._prior_cov(m, rows_t[m], rows_o[m], rows_t[m], rows_o[m])
+            Kqr = mp._prior_cov(m, self.t_query, zq, rows_t[m], rows_o[m])
+            L, eps = robust_cholesky(0.5 * (Krr + Krr.T), f"via-point covariance of dimension {m}")
+            if eps > 0:
+                self.regularized.append(m)
+                warnings.warn(f"via_times: the via-point covariance of dimension {m} needed jitter {eps:.2e} to "
+                              "factorize; via-points are met to that tolerance only", stacklevel=3)
+            G = scipy.linalg.cho_solve((L, True), Kqr.T, check_finite=False).T
+            self._L[m] = L
+            self._G[m, :, :r] = G
+            self._base_rows[m, :r] = mp._post_mean(m, rows_t[m], rows_o[m])
+            self._var[:, m] = np.maximum(var_q - np.sum(G * Kqr, axis=1), 0.0)
+        # Gather indices for condition(): value row = mean over the group's masked members.
+        self._gather = []
+        for m in range(M):
+            g = []
+            for kind, gi in self._src[m]:
+                members = (self._pos_groups if kind == 0 else self._vel_groups)[gi]
+                mask = (self.via_mask if kind == 0 else self.velocity_mask)[members, m]
+                g.append((kind, np.asarray(members)[mask]))
+            self._gather.append(g)
+        # What a run-time anchor needs that depends on the via times only, computed now
+        # rather than on the tick that first uses it.
+        r0 = self._rows[0][0].size if M else 0
+        self._Kinv = (np.stack([scipy.linalg.cho_solve((L, True), np.eye(r0)) for L in self._L])
+                      if r0 and all(L is not None and L.shape[0] == r0 for L in self._L) else None)
+        self._rows_amp = mp._amp(self._rows[0][0])[0] if r0 else None
+        mp._amp(self.t_query)
+        self._pos_order = np.array([g[0] for g in self._pos_groups], int)
+        self._vel_order = np.array([g[0] for g in self._vel_groups], int)
+        self._simple = all(len(gr) == 1 for gr in self._pos_groups + self._vel_groups) and \
+            self.via_mask.all() and self.velocity_mask.all()
+
+    @staticmethod
+    def _mask(mask, n, M, name):
+        if mask is None:
+            return np.ones((n, M), bool)
+        mask = np.asarray(mask)
+        if mask.shape != (n, M) or mask.dtype != bool:
+            raise DrakeLfdError(f"{name}: expected a boolean array of shape ({n}, {M}), got {mask.dtype} {mask.shape}")
+        return mask
+
+    @property
+    def variance(self) -> np.ndarray:
+        """Posterior variance (Q, M) of the latent trajectory given the via-points."""
+        return self._var.copy()
+
+    @property
+    def band_variance(self) -> np.ndarray:
+        """A display band (Q, M): the primitive's predictive variance (the
+        demonstrations' variability, :meth:`GaussianMovementPrimitive.predict`)
+        times the fraction of the learned kernel's variance the via-points
+        leave, so it pinches to zero at the via-points."""
+        if getattr(self, "_predict_var", None) is None:
+            self._predict_var = self.mp.predict(self.t_query)[1]
+        v = self._predict_var
+        frac = np.divide(self._var, self._prior_var, out=np.ones_like(self._var), where=self._prior_var > 0)
+        return v * np.clip(frac, 0.0, 1.0)
+
+    @property
+    def prior_mean(self) -> np.ndarray:
+        """The unadapted trajectory h(t) on the query grid (Q, M)."""
+        return self._base_q.copy()
+
+    def _targets(self, via_values, velocity_values):
+        M = self.mp.n_dims
+        vv = check_values(via_values, self.via_times.size, M, "via_values", allow_nan=True)
+        wv = check_values(velocity_values, self.velocity_times.size, M, "velocity_values", allow_nan=True)
+        for vals, mask, name in ((vv, self.via_mask, "via_values"), (wv, self.velocity_mask, "velocity_values")):
+            bad = mask & ~np.isfinite(vals)
+            if bad.any():
+                r, c = np.argwhere(bad)[0]
+                raise DrakeLfdError(f"{name}: NaN at row {r}, column {c}, which the mask constrains")
+        if self._simple:
+            y = np.zeros_like(self._base_rows)
+            nv = self.via_times.size
+            # Rows are in time order (the groups'), not in the caller's order.
+            y[:, :nv] = vv[self._pos_order].T
+            y[:, nv:nv + self.velocity_times.size] = wv[self._vel_order].T
+            return y
+        y = np.zeros_like(self._base_rows)
+        for m in range(M):
+            for j, (kind, members) in enumerate(self._gather[m]):
+                vals = (vv if kind == 0 else wv)[members, m]
+                times = (self.via_times if kind == 0 else self.velocity_times)[members]
+                same = times == times[0]
+                if same.sum() > 1 and np.ptp(vals[same]) > 1e-9 * max(1.0, float(np.abs(vals[same]).max())):
+                    which = "via_values" if kind == 0 else "velocity_values"
+                    raise DrakeLfdError(f"{which}: two via-points at the same time {times[0]:.6g} have different values "
+                                        f"{vals[same].min():.6g} and {vals[same].max():.6g} in dimension {m}")
+                y[m, j] = vals.mean()
+        return y
+
+    def condition(self, via_values, velocity_values=None, anchor: "Anchor | None" = None) -> np.ndarray:
+        """The adapted trajectory (Q, M) through the given via-point values (eq. 7).
+
+        Parameters
+        ----------
+        via_values : ndarray (V, M)
+            Target values at ``via_times``; entries outside ``via_mask`` are ignored.
+        velocity_values : ndarray (W, M), optional
+            Target time derivatives at ``velocity_times``.
+        anchor : Anchor, optional
+            An extra via-point (value, and velocity if given) at a time that is
+            not known in advance -- the current time when a goal changes
+            mid-motion, so the new trajectory leaves from where the old one is,
+            at its velocity.  It borders the precomputed factorization (a
+            Schur complement of one or two rows), so no refactorization.
+        """
+        y = self._targets(via_values, velocity_values)
+        resid = y - self._base_rows
+        out = self._base_q + np.einsum("mqr,mr->qm", self._G, resid)
+        if anchor is not None:
+            out += self._anchor_correction(anchor, resid)
+        return out
+
+    def _anchor_correction(self, anchor, resid):
+        mp = self.mp
+        M = mp.n_dims
+        ta = float(check_times_in_span(mp, [anchor.time], "anchor.time")[0])
+        val = check_values(np.asarray(anchor.value, float).reshape(1, -1), 1, M, "anchor.value")[0]
+        vel = None
+        if anchor.velocity is not None:
+            vel = check_values(np.asarray(anchor.velocity, float).reshape(1, -1), 1, M, "anchor.velocity")[0]
+        rt0, ro0 = self._rows[0]
+        same_rows = all(rt.size == rt0.size and np.array_equal(rt, rt0) and np.array_equal(ro, ro0)
+                        for rt, ro in self._rows)
+        near = np.abs(rt0 - ta) <= self._merge_tol
+        if same_rows and vel is not None and not near.any() and mp._mean_is_kernel_sum():
+            return self._anchor_correction_batched(ta, val, vel, resid)
+        Q = self.t_query.size
+        zq = np.zeros(Q, int)
+        out = np.zeros((Q, M))
+        for m in range(M):
+            rt, ro = self._rows[m]
+            # Rows the kernel cannot tell apart from an existing one add nothing but ill-conditioning.
+            orders = [o for o in ((0,) if vel is None else (0, 1))
+                      if not np.any((ro == o) & (np.abs(rt - ta) <= self._merge_tol))]
+            if not orders:
+                continue
+            at = np.full(len(orders), ta)
+            ao = np.array(orders, int)
+            yA = np.array([val[m] if o == 0 else vel[m] for o in orders])
+            rA = yA - mp._post_mean(m, at, ao)
+            KqA = mp._prior_cov(m, self.t_query, zq, at, ao)
+            KAA = mp._prior_cov(m, at, ao, at, ao)
+            r = rt.size
+            if r:
+                KTA = mp._prior_cov(m, rt, ro, at, ao)
+                B = scipy.linalg.cho_solve((self._L[m], True), KTA, check_finite=False)
+                S = KAA - KTA.T @ B
+                Geff = KqA - self._G[m, :, :r] @ KTA
+                rA = rA - B.T @ resid[m, :r]
+            else:
+                S, Geff = KAA, KqA
+            out[:, m] = Geff @ np.linalg.solve(S, rA)
+        return out
+
+    def _anchor_correction_batched(self, ta, val, vel, resid):
+        """The same bordered update, all dimensions at once (common case: the
+        same via rows in every dimension, a position + velocity anchor)."""
+        mp = self.mp
+        hp = mp.hyperparameters
+        name = mp.kernel
+        ell = hp.length_scale[:, None]
+        sf2 = hp.signal_variance
+        aq, daq = mp._amp(self.t_query)                      # (Q, M)
+        aA, daA = (x[0] for x in mp._amp(np.array([ta])))    # (M,)
+        rq = (self.t_query - ta)[None, :]
+        k0, k1 = base_kernel(name, rq, ell, 0), base_kernel(name, rq, ell, 1)   # (M, Q)
+        KqA = np.stack([sf2[:, None] * aq.T * aA[:, None] * k0,
+                        sf2[:, None] * (aq.T * daA[:, None] * k0 - aq.T * aA[:, None] * k1)], axis=2)  # (M,Q,2)
+        k2_0 = base_kernel(name, np.zeros(1), hp.length_scale, 2)
+        KAA = sf2[:, None, None] * np.stack([
+            np.stack([aA**2, aA * daA], -1),
+            np.stack([aA * daA, daA**2 - aA**2 * k2_0], -1)], axis=1)                          # (M,2,2)
+        # h(A): the primitive's mean and its derivative at the anchor time.
+        ob = mp._obs[0]
+        ax = mp._amp(ob.t)[0]                                                                   # (n, M)
+        rx = (ta - ob.t)[None, :]
+        x0, x1 = base_kernel(name, rx, ell, 0), base_kernel(name, rx, ell, 1)                  # (M, n)
+        alpha = np.array(mp._alpha)                                                             # (M, n)
+        m0 = mp._mean_spline(ta)
+        m1 = mp._mean_spline(ta, 1)
+        h0 = m0 + sf2 * aA * np.sum(ax.T * x0 * alpha, axis=1)
+        h1 = m1 + sf2 * np.sum((daA[:, None] * ax.T * x0 + aA[:, None] * ax.T * x1) * alpha, axis=1)
+        rA = np.stack([val - h0, vel - h1], axis=1)                                             # (M, 2)
+        r = self._rows[0][0].size
+        if r:
+            rt, ro = self._rows[0]
+            if not ro.any():
+                # Value rows only (the usual case): same closed form as K_qA, on the row times.
+                aT = self._rows_amp                                                             # (r, M)
+                rr = (rt - ta)[None, :]
+                t0_, t1_ = base_kernel(name, rr, ell, 0), base_kernel(name, rr, ell, 1)         # (M, r)
+                KTA = np.stack([sf2[:, None] * aT.T * aA[:, None] * t0_,
+                                sf2[:, None] * (aT.T * daA[:, None] * t0_ - aT.T * aA[:, None] * t1_)], axis=2)
+            else:
+                KTA = np.stack([mp._prior_cov(m, rt, ro, np.array([ta, ta]), np.array([0, 1]))
+                                for m in range(mp.n_dims)])
+            if getattr(self, "_Kinv", None) is None:
+                self._Kinv = np.stack([scipy.linalg.cho_solve((L, True), np.eye(r)) for L in self._L])
+            B = self._Kinv @ KTA                                                                # (M, r, 2)
+            S = KAA - np.swapaxes(KTA, 1, 2) @ B
+            Geff = KqA - self._G[:, :, :r] @ KTA
+            rA = rA - np.einsum("mrk,mr->mk", B, resid[:, :r])
+        else:
+            S, Geff = KAA, KqA
+        coef = np.linalg.solve(S, rA[..., None])[..., 0]                                        # (M, 2)
+        return np.einsum("mqk,mk->qm", Geff, coef)
+
+    def sample(self, via_values, velocity_values=None, n_samples: int = 1, seed: int = 0) -> np.ndarray:
+        """Pathwise samples through the via-points (Matheron's rule), (n_samples, Q, M).
+
+        A joint sample f of GP(h, K) over the query grid and the via rows is
+        moved by ``G (y - f(T))``, so every sample meets the via-points
+        exactly and the samples are distributed as the closed-form posterior.
+        """
+        y = self._targets(via_values, velocity_values)
+        rng = np.random.default_rng(seed)
+        mp = self.mp
+        Q = self.t_query.size
+        out = np.empty((n_samples, Q, mp.n_dims))
+        zq = np.zeros(Q, int)
+        for m in range(mp.n_dims):
+            rt, ro = self._rows[m]
+            # Sample the joint over the distinct points only: a via time that is also a query
+            # time must be one random variable, not two that jitter would make differ.
+            pts = np.unique(np.concatenate([np.stack([self.t_query, zq], 1), np.stack([rt, ro], 1)]), axis=0)
+            t_all, o_all = pts[:, 0], pts[:, 1].astype(int)
+            C = mp._prior_cov(m, t_all, o_all, t_all, o_all)
+            L, _ = robust_cholesky(0.5 * (C + C.T), "sample covariance")
+            f = mp._post_mean(m, t_all, o_all) + rng.standard_normal((n_samples, t_all.size)) @ L.T
+            iq = _index_of(pts, self.t_query, zq)
+            ir = _index_of(pts, rt, ro)
+            r = rt.size
+            out[:, :, m] = f[:, iq] + (y[m, :r] - f[:, ir]) @ self._G[m, :, :r].T
+        return out
+
+
+def _index_of(pts, t, o):
+    """Row of each (t, o) in the sorted unique array pts."""
+    keys = pts[:, 0] * 0.0 + pts[:, 0]
+    idx = np.empty(t.size, int)
+    for k, (ti, oi) in enumerate(zip(t, o)):
+        hit = np.flatnonzero((keys == ti) & (pts[:, 1] == oi))
+        idx[k] = hit[0]
+    return idx
+
+
+def _group_times(times, tol, name):
+    """Group indices of times closer than tol (chained), in time order."""
+    if times.size == 0:
+        return []
+    order = np.argsort(times, kind="stable")
+    groups = [[order[0]]]
+    for a, b in zip(order[:-1], order[1:]):
+        if times[b] - times[a] <= tol:
+            groups[-1].append(b)
+        else:
+            groups.append([b])
+    for g in groups:
+        ts = times[g]
+        if len(g) > 1 and np.ptp(ts) > 0:
+            warnings.warn(f"{name}: via-points at times {np.array2string(ts, precision=6)} are closer than the kernel can "
+                          f"separate ({MERGE_LENGTHSCALES:g} length-scales); merged into one at their mean time, values "
+                          "averaged", stacklevel=4)
+    return [np.array(g) for g in groups]
+

@@ -1,0 +1,466 @@
+"""Gaussian-process movement primitives (paper eq. 2-6).
+
+Shapes, stated once: times are ``(N,)``; trajectories are ``(N, M)`` with one
+column per output dimension.
+
+* eq. 2-3 -- a GP per output dimension with prior mean ``mu_in(t)`` and the
+  heteroscedastic kernel ``K = (a a^T) o K_base`` whose amplitude ``a(t)``
+  follows the demonstrations' local standard deviation ``sigma_in(t)``, plus
+  noise ``R(t) = gamma * sigma_in(t)^2`` on the demonstration samples;
+* eq. 4 -- hyperparameters by ABC-SMC (:mod:`drake_lfd.abc_smc`);
+* eq. 5-6 -- exact via-points by refitting
+  (:meth:`GaussianMovementPrimitive.condition`): the via-points become
+  zero-noise rows next to the demonstrations.  The zero-shot route, eq. 7-8,
+  is :mod:`drake_lfd.pathwise`.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from scipy.interpolate import CubicSpline
+from scipy.ndimage import gaussian_filter1d, uniform_filter1d
+from scipy.signal import savgol_filter
+
+from drake_lfd.abc_smc import ABCSettings, ScoringData, abc_smc
+from drake_lfd.demos import validate_demo
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.kernels import KERNEL_NAMES, base_kernel, typed_cov
+from drake_lfd.linalg import robust_cholesky
+from drake_lfd.pathwise import PathwiseAdapter, check_via
+from drake_lfd.preprocess import align_to_reference, envelope_mask
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """Per-dimension GP hyperparameters, each an array of shape (M,)."""
+
+    length_scale: np.ndarray
+    signal_variance: np.ndarray
+    noise_scale: np.ndarray
+
+
+def _as_demo_list(t, demos):
+    """Normalize (t, demos) into a list of validated (t_i, Y_i) pairs."""
+    if isinstance(demos, np.ndarray) or not isinstance(demos, (list, tuple)):
+        arr = np.asarray(demos, dtype=float)
+        if arr.ndim == 3:
+            demos = list(arr)
+        elif arr.ndim in (1, 2):
+            t_arr = np.asarray(t, dtype=float)
+            if arr.ndim == 2 and t_arr.ndim == 1 and arr.shape[0] != t_arr.size and arr.shape[1] == t_arr.size:
+                raise DrakeLfdError(
+                    f"demos: array of shape {arr.shape} has {t_arr.size} columns, matching len(t), not rows. "
+                    "It is ambiguous: pass one demo as an (N, M) array (transpose it), or several demos as a list "
+                    "of (N, M) arrays"
+                )
+            demos = [arr]
+        else:
+            raise DrakeLfdError(f"demos: expected (N, M), a list of (N_i, M) arrays or (D, N, M); got shape {arr.shape}")
+    if len(demos) == 0:
+        raise DrakeLfdError("demos: no demonstration given")
+    if isinstance(t, (list, tuple)) and len(t) == len(demos) and np.ndim(t[0]) == 1:
+        ts = list(t)
+    else:
+        ts = [t] * len(demos)
+    out = []
+    for i, (ti, yi) in enumerate(zip(ts, demos)):
+        out.append(validate_demo(ti, yi, name=f"demos[{i}]"))
+    dims = {y.shape[1] for _, y in out}
+    if len(dims) > 1:
+        raise DrakeLfdError(f"demos: demonstrations have different dimensions {sorted(dims)}; they must all have the same M")
+    return out
+
+
+def _local_window(n: int, window: int | None) -> int:
+    w = max(5, int(round(n / 20))) if window is None else int(window)
+    w = min(w, n if n % 2 == 1 else n - 1)
+    w = max(w, 3 if n >= 3 else 1)
+    return w if w % 2 == 1 else w - 1
+
+
+def _local_stats(aligned: np.ndarray, keep: np.ndarray, window: int):
+    """mu_in, sigma_in (N, M) over the kept samples of aligned demos (D, N, M)."""
+    D, N, M = aligned.shape
+    if D == 1 or keep.sum(axis=0).min() < 2:
+        y = aligned[0] if D == 1 else np.nanmean(np.where(keep[..., None], aligned, np.nan), axis=0)
+        if N >= 3 and window >= 3:
+            mu = savgol_filter(y, window, 1, axis=0, mode="interp")
+        else:
+            mu = y.copy()
+        # One demonstration: the spread of the samples in a local window.
+        var = uniform_filter1d((y - mu) ** 2, size=window, axis=0, mode="nearest")
+        var += uniform_filter1d(np.gradient(y, axis=0) ** 2, size=window, axis=0, mode="nearest") * window**2 / 12.0
+        var = gaussian_filter1d(var, sigma=0.5 * window, axis=0, mode="nearest")
+    else:
+        w = keep[..., None].astype(float)
+        cnt = w.sum(axis=0)
+        mu = (w * aligned).sum(axis=0) / cnt
+        var = (w * (aligned - mu) ** 2).sum(axis=0) / cnt
+        # The spread of a handful of demos fluctuates from sample to sample; the amplitude
+        # a(t) built from it scales every adaptation, so it must be smooth on the kernel's scale.
+        var = gaussian_filter1d(var, sigma=window, axis=0, mode="nearest")
+        # The across-demo mean still carries each demo's sensor noise / D: smooth it over
+        # twice the window so the prior mean is smooth on the kernel's scale.
+        w2 = min(2 * window + 1, N if N % 2 else N - 1)
+        mu = savgol_filter(mu, w2, 2, axis=0, mode="interp") if w2 > 3 else mu
+    return mu, var
+
+
+class GaussianMovementPrimitive:
+    """A movement primitive learned by heteroscedastic GP regression.
+
+    Build it with :meth:`fit`; it is immutable afterwards: :meth:`condition`
+    returns a new primitive and :meth:`adapter` a new adapter.
+
+    Attributes
+    ----------
+    t_span : tuple of float
+        First and last demonstrated time; via-points must lie inside it.
+    n_dims : int
+        M, the number of output dimensions.
+    hyperparameters : Hyperparameters
+    abc_results : list of ABCResult
+        The ABC-SMC search of each dimension.
+    """
+
+    # ------------------------------------------------------------------ fit
+    @classmethod
+    def fit(cls, t, demos, *, seed: int = 0, kernel: str = "matern52", abc: ABCSettings | None = None,
+            reference: int = 0, envelope: float = 5.0, window: int | None = None, n_train_max: int = 400,
+            hyperparameters: Hyperparameters | None = None, progress: bool = False):
+        """Learn a primitive from one or several demonstrations.
+
+        Parameters
+        ----------
+        t : ndarray (N,) or list of ndarray
+            Sample times, shared, or one array per demonstration.
+        demos : ndarray (N, M), list of (N_i, M) ndarrays, or ndarray (D, N, M)
+        seed : int
+            Seeds the ABC search and the training subsample.
+        kernel : {"matern52", "se"}
+            Base kernel.
+        abc : ABCSettings, optional
+            Search settings; the defaults of :class:`ABCSettings` otherwise.
+        reference : int
+            Index of the demonstration the others are DTW-aligned to.
+        envelope : float
+            Envelope half-width in robust standard deviations (outlier filter).
+        window : int, optional
+            Local window (samples) for sigma_in; about N/20 by default.
+        n_train_max : int
+            Training samples kept for the GP (evenly in time).
+        hyperparameters : Hyperparameters, optional
+            Skip the search and use these.
+        progress : bool
+            Print the search's progress to stderr.
+        """
+        if kernel not in KERNEL_NAMES:
+            raise DrakeLfdError(f"kernel: {kernel!r} is not one of {KERNEL_NAMES}")
+        pairs = _as_demo_list(t, demos)
+        if not 0 <= reference < len(pairs):
+            raise DrakeLfdError(f"reference: index {reference} out of range for {len(pairs)} demonstrations")
+        t_ref, y_ref = pairs[reference]
+        N, M = y_ref.shape
+        aligned = []
+        for i, (ti, yi) in enumerate(pairs):
+            if i == reference:
+                aligned.append(y_ref)
+                continue
+            # Uniform resampling to the reference's length, then DTW onto its samples.
+            u = np.linspace(ti[0], ti[-1], N)
+            yi_u = np.stack([np.interp(u, ti, yi[:, j]) for j in range(M)], axis=1)
+            aligned.append(align_to_reference(y_ref, yi_u))
+        aligned = np.stack(aligned)
+        keep, _, _ = envelope_mask(aligned, envelope)
+        w = _local_window(N, window)
+        mu, var = _local_stats(aligned, keep, w)
+
+        # Scale per dimension, and the floor that keeps sigma_in > 0 (also for a constant column).
+        scale = aligned.reshape(-1, M).std(axis=0)
+        scale = np.maximum(scale, max(1e-3 * scale.max(), 1e-9))
+        sigma = np.sqrt(var + (1e-3 * scale) ** 2)
+
+        d_idx, i_idx = np.nonzero(keep)
+        if d_idx.size > n_train_max:
+            rng_sub = np.random.default_rng(seed)
+            sel = np.sort(rng_sub.choice(d_idx.size, n_train_max, replace=False))
+            d_idx, i_idx = d_idx[sel], i_idx[sel]
+        order = np.argsort(t_ref[i_idx], kind="stable")
+        d_idx, i_idx = d_idx[order], i_idx[order]
+
+        self = cls.__new__(cls)
+        self._kernel = kernel
+        self._t_ref = t_ref.copy()
+        self._mu_ref = mu
+        self._sigma_ref = sigma
+        self._scale = scale
+        self._mean_spline = CubicSpline(t_ref, mu, axis=0)
+        # eq. 3: amplitude from sigma_in, normalized to mean 1 and blended with 1 so it never vanishes.
+        s2 = sigma**2 / np.mean(sigma**2, axis=0)
+        a_ref = np.sqrt(0.5 * (1.0 + s2))
+        self._amp_spline = CubicSpline(t_ref, a_ref, axis=0)
+        self._amp_floor = 0.5 * a_ref.min(axis=0)
+        self._sigma_spline = CubicSpline(t_ref, sigma, axis=0)
+        x = t_ref[i_idx]
+        y = aligned[d_idx, i_idx]
+        noise_base = sigma[i_idx] ** 2
+
+        rng = np.random.default_rng(seed)
+        abc = abc or ABCSettings()
+        if hyperparameters is None:
+            amp_x = self._amp(x)[0]
+            results = []
+            for m in range(M):
+                # Scored on the motion about its mean value, so the kernel describes the motion
+                # itself (time scale, amplitude): the scale on which an adaptation deforms it.
+                data = ScoringData(x, y[:, m] - y[:, m].mean(), noise_base[:, m], amp_x[:, m], kernel)
+                results.append(abc_smc(data, abc, rng, label=f"dim {m}", progress=progress))
+            th = np.array([r.theta for r in results])
+            hyperparameters = Hyperparameters(np.exp(th[:, 0]), np.exp(th[:, 1]), np.exp(th[:, 2]))
+            self.abc_results = results
+        else:
+            self.abc_results = []
+            hp = hyperparameters
+            hyperparameters = Hyperparameters(*(np.broadcast_to(np.asarray(v, float), (M,)).copy() for v in
+                                                (hp.length_scale, hp.signal_variance, hp.noise_scale)))
+        self.hyperparameters = hyperparameters
+        self._obs = [
+            _Observations(x, np.zeros(x.size, int), y[:, m], hyperparameters.noise_scale[m] * noise_base[:, m])
+            for m in range(M)
+        ]
+        self._factorize()
+        if progress:
+            print(f"  fitted {len(pairs)} demo(s), {N} samples, {M} dims; length-scales "
+                  f"{np.array2string(hyperparameters.length_scale, precision=3)}", file=sys.stderr, flush=True)
+        return self
+
+    def _factorize(self):
+        self._L, self._alpha, self.jitter = [], [], []
+        for m, ob in enumerate(self._obs):
+            K = self._prior_cov(m, ob.t, ob.order, ob.t, ob.order)
+            K[np.diag_indices_from(K)] += ob.noise
+            L, eps = robust_cholesky(K, f"dimension {m} covariance", where=ob.noise > 0)
+            resid = ob.y - self._prior_mean(m, ob.t, ob.order)
+            self._L.append(L)
+            self._alpha.append(scipy.linalg.cho_solve((L, True), resid, check_finite=False))
+            self.jitter.append(eps)
+
+    # ------------------------------------------------------------ internals
+    @property
+    def t_span(self) -> tuple[float, float]:
+        return float(self._t_ref[0]), float(self._t_ref[-1])
+
+    @property
+    def n_dims(self) -> int:
+        return self._mu_ref.shape[1]
+
+    @property
+    def kernel(self) -> str:
+        return self._kernel
+
+    def _mean_is_kernel_sum(self) -> bool:
+        """Whether the mean is the spline plus one kernel sum over shared value rows (the closed form
+        the adapter's batched anchor update evaluates); False for the variants that override the mean."""
+        return type(self) is GaussianMovementPrimitive and all(
+            ob.t is self._obs[0].t and not ob.order.any() for ob in self._obs)
+
+    def _amp(self, t):
+        """a(t), a'(t), each (Q, M); constant outside the demonstrated span.
+
+        Memoized for the few long, never-mutated time arrays the primitive and
+        its adapters evaluate again and again (query grids, training times).
+        """
+        memo = self.__dict__.setdefault("_amp_memo", {})
+        if isinstance(t, np.ndarray) and t.size > 16:
+            hit = memo.get(id(t))
+            if hit is not None and hit[0] is t:
+                return hit[1]
+            out = self._amp_eval(t)
+            if len(memo) > 64:
+                memo.clear()
+            memo[id(t)] = (t, out)
+            return out
+        return self._amp_eval(np.asarray(t, float))
+
+    def _amp_eval(self, t):
+        t0, t1 = self.t_span
+        tc = np.clip(t, t0, t1)
+        a = np.maximum(self._amp_spline(tc), self._amp_floor)
+        da = self._amp_spline(tc, 1) * ((t >= t0) & (t <= t1))[:, None]
+        return a, da
+
+    def _prior_mean(self, m, t, order):
+        t = np.asarray(t, float)
+        out = self._mean_spline(t)[:, m]
+        if np.any(order):
+            out = np.where(np.asarray(order) == 1, self._mean_spline(t, 1)[:, m], out)
+        return out
+
+    def _prior_cov(self, m, t, ot, s, os_):
+        at, dat = self._amp(t)
+        as_, das = self._amp(s)
+        hp = self.hyperparameters
+        return hp.signal_variance[m] * typed_cov(self._kernel, hp.length_scale[m], t, ot, s, os_,
+                                                 at[:, m], dat[:, m], as_[:, m], das[:, m])
+
+    def _whitened(self, m, t, order):
+        """L^-1 k(X, t) for dimension m (n, Q)."""
+        ob = self._obs[m]
+        return scipy.linalg.solve_triangular(self._L[m], self._prior_cov(m, ob.t, ob.order, t, order),
+                                             lower=True, check_finite=False)
+
+    def _post_mean(self, m, t, order):
+        ob = self._obs[m]
+        return self._prior_mean(m, t, order) + self._prior_cov(m, t, order, ob.t, ob.order) @ self._alpha[m]
+
+    def _post_cov(self, m, t, ot, s, os_, Wt=None, Ws=None):
+        Wt = self._whitened(m, t, ot) if Wt is None else Wt
+        Ws = self._whitened(m, s, os_) if Ws is None else Ws
+        return self._prior_cov(m, t, ot, s, os_) - Wt.T @ Ws
+
+    def _post_var(self, m, t, order, Wt=None):
+        """Diagonal of the posterior covariance (Q,) for dimension m."""
+        Wt = self._whitened(m, t, order) if Wt is None else Wt
+        return np.maximum(self._prior_var(m, t, order) - np.sum(Wt**2, axis=0), 0.0)
+
+    def _prior_var(self, m, t, order):
+        """Diagonal of the prior covariance (Q,) for dimension m."""
+        a, da = self._amp(t)
+        a, da = a[:, m], da[:, m]
+        hp = self.hyperparameters
+        zero = np.zeros(1)
+        k0 = base_kernel(self._kernel, zero, hp.length_scale[m], 0)[0]
+        k2 = base_kernel(self._kernel, zero, hp.length_scale[m], 2)[0]
+        # typed_cov at r = 0, where kb'(0) = 0: var f = a^2 kb(0), var f' = a'^2 kb(0) - a^2 kb''(0).
+        return hp.signal_variance[m] * np.where(np.asarray(order) == 1, da**2 * k0 - a**2 * k2, a**2 * k0)
+
+    def _check_query(self, t_query, name="t_query"):
+        t_query = np.asarray(t_query, dtype=float)
+        if t_query.ndim != 1 or t_query.size == 0:
+            raise DrakeLfdError(f"{name}: expected a non-empty 1-D array of times, got shape {t_query.shape}")
+        if not np.all(np.isfinite(t_query)):
+            raise DrakeLfdError(f"{name}: contains NaN or inf")
+        return t_query
+
+    # --------------------------------------------------------------- public
+    def predict(self, t_query, include_noise: bool = True):
+        """Mean and variance of the primitive at t_query.
+
+        Parameters
+        ----------
+        t_query : ndarray (Q,)
+        include_noise : bool
+            Add R(t), so the band is that of a new demonstration (the
+            demonstrations' variability); False for the latent trajectory.
+
+        Returns
+        -------
+        mean : ndarray (Q, M)
+        var : ndarray (Q, M)
+        """
+        t_query = self._check_query(t_query)
+        z = np.zeros(t_query.size, int)
+        mean = np.stack([self._post_mean(m, t_query, z) for m in range(self.n_dims)], axis=1)
+        var = np.stack([self._post_var(m, t_query, z) for m in range(self.n_dims)], axis=1)
+        if include_noise:
+            t0, t1 = self.t_span
+            sig = self._sigma_spline(np.clip(t_query, t0, t1))
+            var = var + self.hyperparameters.noise_scale * sig**2
+        return mean, var
+
+    def predict_derivative(self, t_query):
+        """Time derivative of the mean (Q, M)."""
+        t_query = self._check_query(t_query)
+        o = np.ones(t_query.size, int)
+        return np.stack([self._post_mean(m, t_query, o) for m in range(self.n_dims)], axis=1)
+
+    def sample(self, t_query, n_samples: int = 1, seed: int = 0):
+        """Draw trajectories from the (latent) primitive, shape (n_samples, Q, M)."""
+        t_query = self._check_query(t_query)
+        rng = np.random.default_rng(seed)
+        z = np.zeros(t_query.size, int)
+        out = np.empty((n_samples, t_query.size, self.n_dims))
+        for m in range(self.n_dims):
+            C = self._post_cov(m, t_query, z, t_query, z)
+            L, _ = robust_cholesky(0.5 * (C + C.T), "sample covariance")
+            out[:, :, m] = self._post_mean(m, t_query, z) + rng.standard_normal((n_samples, t_query.size)) @ L.T
+        return out
+
+    def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None):
+        """Precompute the pathwise update for via-points at fixed times (eq. 7-8).
+
+        See :class:`PathwiseAdapter`.
+        """
+        return PathwiseAdapter(self, t_query, via_times, velocity_times, via_mask, velocity_mask)
+
+    def condition(self, via_times, via_values, velocity_times=(), velocity_values=None):
+        """A new primitive with the via-points added as zero-noise rows (eq. 5-6).
+
+        The closed form the pathwise adapter avoids: the joint posterior given
+        the demonstrations *and* the exact via rows.  It is computed as the
+        demonstrations' posterior conditioned on the via rows (the Schur
+        complement of the joint covariance, mathematically the same as one
+        joint solve, but without mixing zero-noise rows into the nearly
+        singular demo block).  NaN entries leave a dimension unconstrained.
+        """
+        vt, vv, wt, wv = check_via(self, via_times, via_values, velocity_times, velocity_values)
+        return _ConditionedPrimitive(self, vt, vv, wt, wv)
+
+
+class _ConditionedPrimitive(GaussianMovementPrimitive):
+    """A primitive's posterior further conditioned on exact via rows (eq. 5-6)."""
+
+    def __init__(self, base, vt, vv, wt, wv):
+        self.__dict__.update(base.__dict__)
+        self._base = base
+        self._via = []
+        for m in range(base.n_dims):
+            pm, vm = np.isfinite(vv[:, m]), np.isfinite(wv[:, m])
+            t = np.concatenate([vt[pm], wt[vm]])
+            o = np.concatenate([np.zeros(pm.sum(), int), np.ones(vm.sum(), int)])
+            y = np.concatenate([vv[pm, m], wv[vm, m]])
+            if t.size == 0:
+                self._via.append(None)
+                continue
+            C = base._post_cov(m, t, o, t, o)
+            L, _ = robust_cholesky(0.5 * (C + C.T), f"via-point posterior covariance of dimension {m}")
+            beta = scipy.linalg.cho_solve((L, True), y - base._post_mean(m, t, o), check_finite=False)
+            self._via.append((t, o, L, beta))
+
+    def _post_mean(self, m, t, order):
+        out = self._base._post_mean(m, t, order)
+        if self._via[m] is not None:
+            vt, vo, _, beta = self._via[m]
+            out = out + self._base._post_cov(m, t, order, vt, vo) @ beta
+        return out
+
+    def _post_var(self, m, t, order, Wt=None):
+        out = self._base._post_var(m, t, order)
+        if self._via[m] is not None:
+            vt, vo, L, _ = self._via[m]
+            A = scipy.linalg.solve_triangular(L, self._base._post_cov(m, vt, vo, t, order), lower=True)
+            out = np.maximum(out - np.sum(A**2, axis=0), 0.0)
+        return out
+
+    def _post_cov(self, m, t, ot, s, os_, Wt=None, Ws=None):
+        out = self._base._post_cov(m, t, ot, s, os_)
+        if self._via[m] is not None:
+            vt, vo, L, _ = self._via[m]
+            At = scipy.linalg.solve_triangular(L, self._base._post_cov(m, vt, vo, t, ot), lower=True)
+            As = scipy.linalg.solve_triangular(L, self._base._post_cov(m, vt, vo, s, os_), lower=True)
+            out = out - At.T @ As
+        return out
+
+
+
+@dataclass
+class _Observations:
+    t: np.ndarray
+    order: np.ndarray
+    y: np.ndarray
+    noise: np.ndarray
+
