@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take, write_model
 from drake_lfd.pathwise import Anchor, PathwiseAdapter
 from drake_lfd.primitive import GaussianMovementPrimitive
 from drake_lfd.se3 import as_unit_quaternions, exp_map, hemisphere_continuous, log_map, mean_rotation
@@ -61,6 +63,30 @@ class PosePrimitive:
     @property
     def t_span(self):
         return self.gmp.t_span
+
+    def save(self, path) -> Path:
+        """Write the fitted pose primitive to ``path`` (versioned ``.npz``, see :mod:`drake_lfd.model_file`)."""
+        return write_model(path, "PosePrimitive", self._to_arrays())
+
+    @classmethod
+    def load(cls, path) -> PosePrimitive:
+        """Read a pose primitive written by :meth:`save` (:class:`~drake_lfd.model_file.ModelFileError` if unusable)."""
+        return cls._from_arrays(read_model(path, "PosePrimitive"), path)
+
+    def _to_arrays(self) -> dict:
+        return {"q_ref": self.q_ref, **prefixed("gmp", self.gmp._to_arrays())}
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict, path) -> PosePrimitive:
+        gmp = GaussianMovementPrimitive._from_arrays(sub(arrays, "gmp"), path)
+        if gmp.n_dims != 6:
+            raise ModelFileError(f"{path}: a pose primitive needs 6 dimensions (position + tangent), got {gmp.n_dims}")
+        return cls(gmp, take(arrays, path, "q_ref", (4,)))
+
+    def with_base_kernel(self) -> PosePrimitive:
+        """The same mean and chart, adapted with the stationary base kernel
+        (:meth:`GaussianMovementPrimitive.with_base_kernel`)."""
+        return PosePrimitive(self.gmp.with_base_kernel(), self.q_ref)
 
     def to_pose7(self, six: np.ndarray) -> np.ndarray:
         """(Q, 6) position + tangent rows -> (Q, 7) pose rows."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import scipy.linalg
@@ -30,6 +31,7 @@ from drake_lfd.demos import validate_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.kernels import KERNEL_NAMES, base_kernel, typed_cov
 from drake_lfd.linalg import robust_cholesky
+from drake_lfd.model_file import ModelFileError, read_model, take, write_model
 from drake_lfd.pathwise import PathwiseAdapter, check_via
 from drake_lfd.preprocess import align_to_reference, envelope_mask
 
@@ -110,11 +112,105 @@ def _local_stats(aligned: np.ndarray, keep: np.ndarray, window: int):
     return mu, var
 
 
+def align_demonstrations(pairs, reference: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Time-align validated ``(t_i, Y_i)`` demonstrations to the reference's samples.
+
+    Each other demonstration is resampled uniformly to the reference's length
+    and warped onto its samples by DTW (DESIGN.md step 1).
+
+    Returns
+    -------
+    t_ref : ndarray (N,)
+    aligned : ndarray (D, N, M)
+    """
+    if not 0 <= reference < len(pairs):
+        raise DrakeLfdError(f"reference: index {reference} out of range for {len(pairs)} demonstrations")
+    t_ref, y_ref = pairs[reference]
+    N, M = y_ref.shape
+    aligned = []
+    for i, (ti, yi) in enumerate(pairs):
+        if i == reference:
+            aligned.append(y_ref)
+            continue
+        u = np.linspace(ti[0], ti[-1], N)
+        yi_u = np.stack([np.interp(u, ti, yi[:, j]) for j in range(M)], axis=1)
+        aligned.append(align_to_reference(y_ref, yi_u))
+    return t_ref, np.stack(aligned)
+
+
+def local_statistics(aligned: np.ndarray, keep: np.ndarray, window: int | None = None):
+    """Local mean ``mu_in`` and standard deviation ``sigma_in`` (N, M) of aligned demos (D, N, M).
+
+    ``keep`` (D, N) marks the samples inside the envelope.  ``sigma_in`` is
+    floored at 1e-3 of each dimension's spread so it never vanishes, also on
+    a constant column (DESIGN.md step 2).
+    """
+    N, M = aligned.shape[1:]
+    mu, var = _local_stats(aligned, keep, _local_window(N, window))
+    scale = aligned.reshape(-1, M).std(axis=0)
+    scale = np.maximum(scale, max(1e-3 * scale.max(), 1e-9))
+    return mu, np.sqrt(var + (1e-3 * scale) ** 2)
+
+
+def _training_rows(aligned, keep, n_max: int, seed: int):
+    """(demo, sample) indices of the kept samples, at most ``n_max`` (random, seeded), in time order."""
+    d_idx, i_idx = np.nonzero(keep)
+    if d_idx.size > n_max:
+        sel = np.sort(np.random.default_rng(seed).choice(d_idx.size, n_max, replace=False))
+        d_idx, i_idx = d_idx[sel], i_idx[sel]
+    order = np.argsort(i_idx, kind="stable")
+    return d_idx[order], i_idx[order]
+
+
+def _amplitude(t_ref, sigma):
+    """eq. 3: a(t) from sigma_in, normalized to mean 1 and blended with 1 so it never vanishes.
+
+    Returns the spline of a(t) and its floor (M,).
+    """
+    s2 = sigma**2 / np.mean(sigma**2, axis=0)
+    a_ref = np.sqrt(0.5 * (1.0 + s2))
+    return CubicSpline(t_ref, a_ref, axis=0), 0.5 * a_ref.min(axis=0)
+
+
+def search_hyperparameters(x, y, noise_base, amp, kernel: str, settings: ABCSettings, rng, progress: bool = False):
+    """eq. 4: ABC-SMC per output dimension on training rows ``x`` (n,), ``y`` (n, M).
+
+    Each dimension is scored on the motion about its mean value, so the kernel
+    describes the motion itself (time scale, amplitude): the scale on which an
+    adaptation deforms it.  ``noise_base`` and ``amp`` (n, M) are
+    ``sigma_in(x)^2`` and ``a(x)``.
+
+    Returns
+    -------
+    Hyperparameters, list of ABCResult
+    """
+    results = []
+    for m in range(y.shape[1]):
+        data = ScoringData(x, y[:, m] - y[:, m].mean(), noise_base[:, m], amp[:, m], kernel)
+        results.append(abc_smc(data, settings, rng, label=f"dim {m}", progress=progress))
+    th = np.array([r.theta for r in results])
+    return Hyperparameters(np.exp(th[:, 0]), np.exp(th[:, 1]), np.exp(th[:, 2])), results
+
+
 class GaussianMovementPrimitive:
     """A movement primitive learned by heteroscedastic GP regression.
 
-    Build it with :meth:`fit`; it is immutable afterwards: :meth:`condition`
-    returns a new primitive and :meth:`adapter` a new adapter.
+    Build it with :meth:`fit` (or :meth:`load`); it is immutable afterwards:
+    :meth:`condition` returns a new primitive and :meth:`adapter` a new adapter.
+
+    Parameters
+    ----------
+    kernel : {"matern52", "se"}
+    t_ref : ndarray (N,)
+        The reference demonstration's sample times.
+    mean, sigma : ndarray (N, M)
+        ``mu_in`` and ``sigma_in`` on ``t_ref`` (the prior mean and the noise/amplitude source).
+    hyperparameters : Hyperparameters
+    x : ndarray (n,)
+        Training times, shared by all dimensions.
+    y, noise : ndarray (n, M)
+        Training values and their noise variances ``R``.
+    abc_results : list of ABCResult, optional
 
     Attributes
     ----------
@@ -124,8 +220,48 @@ class GaussianMovementPrimitive:
         M, the number of output dimensions.
     hyperparameters : Hyperparameters
     abc_results : list of ABCResult
-        The ABC-SMC search of each dimension.
+        The ABC-SMC search of each dimension (empty when the hyperparameters were given or loaded).
     """
+
+    def __init__(self, kernel: str, t_ref, mean, sigma, hyperparameters: Hyperparameters, x, y, noise,
+                 abc_results=(), *, _factors=None):
+        if kernel not in KERNEL_NAMES:
+            raise DrakeLfdError(f"kernel: {kernel!r} is not one of {KERNEL_NAMES}")
+        self._kernel = kernel
+        self._t_ref = np.asarray(t_ref, float)
+        self._mu_ref = np.asarray(mean, float)
+        self._sigma_ref = np.asarray(sigma, float)
+        M = self._mu_ref.shape[1]
+        hp = hyperparameters
+        self.hyperparameters = Hyperparameters(*(np.broadcast_to(np.asarray(v, float), (M,)).copy() for v in
+                                                 (hp.length_scale, hp.signal_variance, hp.noise_scale)))
+        self.abc_results = list(abc_results)
+        self._mean_spline = CubicSpline(self._t_ref, self._mu_ref, axis=0)
+        self._amp_spline, self._amp_floor = _amplitude(self._t_ref, self._sigma_ref)
+        self._sigma_spline = CubicSpline(self._t_ref, self._sigma_ref, axis=0)
+        self._amp_memo = {}
+        x = np.asarray(x, float)
+        y, noise = np.asarray(y, float), np.asarray(noise, float)
+        # One times array shared by every dimension: the adapter's batched updates rely on it.
+        order = np.zeros(x.size, int)
+        self._obs = [_Observations(x, order, y[:, m], noise[:, m]) for m in range(M)]
+        if _factors is None:
+            self._factorize()
+        else:
+            self._L, self._alpha, self.jitter = _factors
+
+    def _init_args(self) -> dict:
+        """Constructor arguments that rebuild this primitive's learned state (factors shared, not recomputed)."""
+        x, y, noise = self.training_data
+        return dict(kernel=self._kernel, t_ref=self._t_ref, mean=self._mu_ref, sigma=self._sigma_ref,
+                    hyperparameters=self.hyperparameters, x=x, y=y, noise=noise, abc_results=self.abc_results,
+                    _factors=(self._L, self._alpha, self.jitter))
+
+    @property
+    def training_data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows the GP is conditioned on: times (n,), values (n, M), noise variances (n, M)."""
+        return (self._obs[0].t, np.stack([ob.y for ob in self._obs], axis=1),
+                np.stack([ob.noise for ob in self._obs], axis=1))
 
     # ------------------------------------------------------------------ fit
     @classmethod
@@ -161,82 +297,65 @@ class GaussianMovementPrimitive:
         if kernel not in KERNEL_NAMES:
             raise DrakeLfdError(f"kernel: {kernel!r} is not one of {KERNEL_NAMES}")
         pairs = _as_demo_list(t, demos)
-        if not 0 <= reference < len(pairs):
-            raise DrakeLfdError(f"reference: index {reference} out of range for {len(pairs)} demonstrations")
-        t_ref, y_ref = pairs[reference]
-        N, M = y_ref.shape
-        aligned = []
-        for i, (ti, yi) in enumerate(pairs):
-            if i == reference:
-                aligned.append(y_ref)
-                continue
-            # Uniform resampling to the reference's length, then DTW onto its samples.
-            u = np.linspace(ti[0], ti[-1], N)
-            yi_u = np.stack([np.interp(u, ti, yi[:, j]) for j in range(M)], axis=1)
-            aligned.append(align_to_reference(y_ref, yi_u))
-        aligned = np.stack(aligned)
+        t_ref, aligned = align_demonstrations(pairs, reference)
         keep, _, _ = envelope_mask(aligned, envelope)
-        w = _local_window(N, window)
-        mu, var = _local_stats(aligned, keep, w)
-
-        # Scale per dimension, and the floor that keeps sigma_in > 0 (also for a constant column).
-        scale = aligned.reshape(-1, M).std(axis=0)
-        scale = np.maximum(scale, max(1e-3 * scale.max(), 1e-9))
-        sigma = np.sqrt(var + (1e-3 * scale) ** 2)
-
-        d_idx, i_idx = np.nonzero(keep)
-        if d_idx.size > n_train_max:
-            rng_sub = np.random.default_rng(seed)
-            sel = np.sort(rng_sub.choice(d_idx.size, n_train_max, replace=False))
-            d_idx, i_idx = d_idx[sel], i_idx[sel]
-        order = np.argsort(t_ref[i_idx], kind="stable")
-        d_idx, i_idx = d_idx[order], i_idx[order]
-
-        self = cls.__new__(cls)
-        self._kernel = kernel
-        self._t_ref = t_ref.copy()
-        self._mu_ref = mu
-        self._sigma_ref = sigma
-        self._scale = scale
-        self._mean_spline = CubicSpline(t_ref, mu, axis=0)
-        # eq. 3: amplitude from sigma_in, normalized to mean 1 and blended with 1 so it never vanishes.
-        s2 = sigma**2 / np.mean(sigma**2, axis=0)
-        a_ref = np.sqrt(0.5 * (1.0 + s2))
-        self._amp_spline = CubicSpline(t_ref, a_ref, axis=0)
-        self._amp_floor = 0.5 * a_ref.min(axis=0)
-        self._sigma_spline = CubicSpline(t_ref, sigma, axis=0)
-        x = t_ref[i_idx]
-        y = aligned[d_idx, i_idx]
-        noise_base = sigma[i_idx] ** 2
-
-        rng = np.random.default_rng(seed)
-        abc = abc or ABCSettings()
+        mu, sigma = local_statistics(aligned, keep, window)
+        d_idx, i_idx = _training_rows(aligned, keep, n_train_max, seed)
+        x, y, noise_base = t_ref[i_idx], aligned[d_idx, i_idx], sigma[i_idx] ** 2
+        results = []
         if hyperparameters is None:
-            amp_x = self._amp(x)[0]
-            results = []
-            for m in range(M):
-                # Scored on the motion about its mean value, so the kernel describes the motion
-                # itself (time scale, amplitude): the scale on which an adaptation deforms it.
-                data = ScoringData(x, y[:, m] - y[:, m].mean(), noise_base[:, m], amp_x[:, m], kernel)
-                results.append(abc_smc(data, abc, rng, label=f"dim {m}", progress=progress))
-            th = np.array([r.theta for r in results])
-            hyperparameters = Hyperparameters(np.exp(th[:, 0]), np.exp(th[:, 1]), np.exp(th[:, 2]))
-            self.abc_results = results
-        else:
-            self.abc_results = []
-            hp = hyperparameters
-            hyperparameters = Hyperparameters(*(np.broadcast_to(np.asarray(v, float), (M,)).copy() for v in
-                                                (hp.length_scale, hp.signal_variance, hp.noise_scale)))
-        self.hyperparameters = hyperparameters
-        self._obs = [
-            _Observations(x, np.zeros(x.size, int), y[:, m], hyperparameters.noise_scale[m] * noise_base[:, m])
-            for m in range(M)
-        ]
-        self._factorize()
+            amp_spline, amp_floor = _amplitude(t_ref, sigma)
+            hyperparameters, results = search_hyperparameters(
+                x, y, noise_base, np.maximum(amp_spline(x), amp_floor), kernel, abc or ABCSettings(),
+                np.random.default_rng(seed), progress)
+        M = y.shape[1]
+        noise_scale = np.broadcast_to(np.asarray(hyperparameters.noise_scale, float), (M,))
+        self = cls(kernel, t_ref.copy(), mu, sigma, hyperparameters, x, y, noise_scale * noise_base, results)
         if progress:
-            print(f"  fitted {len(pairs)} demo(s), {N} samples, {M} dims; length-scales "
-                  f"{np.array2string(hyperparameters.length_scale, precision=3)}", file=sys.stderr, flush=True)
+            print(f"  fitted {len(pairs)} demo(s), {t_ref.size} samples, {M} dims; length-scales "
+                  f"{np.array2string(self.hyperparameters.length_scale, precision=3)}", file=sys.stderr, flush=True)
         return self
+
+    # ---------------------------------------------------------- persistence
+    def save(self, path) -> Path:
+        """Write the fitted primitive to ``path`` (a versioned ``.npz``, see :mod:`drake_lfd.model_file`).
+
+        :meth:`load` of the file predicts and adapts bit-identically; the ABC
+        search's diagnostics (:attr:`abc_results`) are not stored.
+        """
+        return write_model(path, "GaussianMovementPrimitive", self._to_arrays())
+
+    @classmethod
+    def load(cls, path) -> GaussianMovementPrimitive:
+        """Read a primitive written by :meth:`save`; :class:`~drake_lfd.model_file.ModelFileError` if it
+        is missing, corrupt, of another format version or another kind."""
+        return cls._from_arrays(read_model(path, "GaussianMovementPrimitive"), path)
+
+    def _to_arrays(self) -> dict:
+        if type(self) is not GaussianMovementPrimitive:
+            raise DrakeLfdError(f"save: a {type(self).__name__} is a view of a fitted primitive; save the fitted one")
+        x, y, noise = self.training_data
+        hp = self.hyperparameters
+        return {"kernel": np.array(self._kernel), "t_ref": self._t_ref, "mean": self._mu_ref, "sigma": self._sigma_ref,
+                "length_scale": hp.length_scale, "signal_variance": hp.signal_variance, "noise_scale": hp.noise_scale,
+                "x": x, "y": y, "noise": noise}
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict, path) -> GaussianMovementPrimitive:
+        t_ref = take(arrays, path, "t_ref", (None,))
+        N = t_ref.size
+        mean = take(arrays, path, "mean", (N, None))
+        M = mean.shape[1]
+        x = take(arrays, path, "x", (None,))
+        try:
+            return cls(str(take(arrays, path, "kernel", ())), t_ref, mean, take(arrays, path, "sigma", (N, M)),
+                       Hyperparameters(*(take(arrays, path, k, (M,)) for k in
+                                         ("length_scale", "signal_variance", "noise_scale"))),
+                       x, take(arrays, path, "y", (x.size, M)), take(arrays, path, "noise", (x.size, M)))
+        except ModelFileError:
+            raise
+        except (DrakeLfdError, ValueError) as e:
+            raise ModelFileError(f"{path}: the stored primitive is inconsistent ({e})") from e
 
     def _factorize(self):
         self._L, self._alpha, self.jitter = [], [], []
@@ -274,7 +393,7 @@ class GaussianMovementPrimitive:
         Memoized for the few long, never-mutated time arrays the primitive and
         its adapters evaluate again and again (query grids, training times).
         """
-        memo = self.__dict__.setdefault("_amp_memo", {})
+        memo = self._amp_memo
         if isinstance(t, np.ndarray) and t.size > 16:
             hit = memo.get(id(t))
             if hit is not None and hit[0] is t:
@@ -390,6 +509,15 @@ class GaussianMovementPrimitive:
             out[:, :, m] = self._post_mean(m, t_query, z) + rng.standard_normal((n_samples, t_query.size)) @ L.T
         return out
 
+    def with_base_kernel(self) -> GaussianMovementPrimitive:
+        """This primitive's mean with its stationary base kernel for adaptation (a(t) = 1).
+
+        See :class:`BaseKernelView`: for run-time corrections that must decay
+        smoothly from their via-point and never be amplified by the demos'
+        local spread.
+        """
+        return BaseKernelView(self)
+
     def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None):
         """Precompute the pathwise update for via-points at fixed times (eq. 7-8).
 
@@ -415,7 +543,7 @@ class _ConditionedPrimitive(GaussianMovementPrimitive):
     """A primitive's posterior further conditioned on exact via rows (eq. 5-6)."""
 
     def __init__(self, base, vt, vv, wt, wv):
-        self.__dict__.update(base.__dict__)
+        super().__init__(**base._init_args())
         self._base = base
         self._via = []
         for m in range(base.n_dims):
@@ -464,3 +592,81 @@ class _Observations:
     y: np.ndarray
     noise: np.ndarray
 
+
+
+class BaseKernelView(GaussianMovementPrimitive):
+    """A fitted primitive's mean with its *base* kernel (amplitude 1) for adaptation.
+
+    The learned heteroscedastic kernel ``K = (a a^T) o K_base`` (eq. 3) makes
+    the gain of a correction at a via-point T on the query t proportional to
+    ``a(t) / a(T)``: where the demonstration stood still (small spread) and
+    then moved (large spread), a small correction there is amplified in
+    between.  This view keeps the learned length-scale and signal variance --
+    the time scale on which the motion may bend -- and drops only the
+    amplitude modulation; its mean is the base primitive's.
+
+    Parameters
+    ----------
+    base : GaussianMovementPrimitive
+    """
+
+    def __init__(self, base: GaussianMovementPrimitive):
+        super().__init__(**base._init_args())
+        self.base = base
+
+    def _amp_eval(self, t):
+        t = np.asarray(t, float).reshape(-1)
+        return np.ones((t.size, self.n_dims)), np.zeros((t.size, self.n_dims))
+
+    def _post_mean(self, m, t, order):
+        return self.base._post_mean(m, t, order)
+
+    def _post_var(self, m, t, order, Wt=None):
+        return self.base._post_var(m, t, order)
+
+    def _post_cov(self, m, t, ot, s, os_, Wt=None, Ws=None):
+        return self.base._post_cov(m, t, ot, s, os_)
+
+
+class ZeroMeanStationaryGP(GaussianMovementPrimitive):
+    """A zero-mean GP with a stationary base kernel on a time span, no demonstrations.
+
+    For adapting increments relative to a moving reference (the follower's
+    receding carry window): the prior is "no change", the kernel's
+    length-scale and signal variance those of a fitted primitive.
+
+    Parameters
+    ----------
+    kernel : {"matern52", "se"}
+    hyperparameters : Hyperparameters
+        Of shape (n_dims,) each.
+    t_span : (float, float)
+    n_dims : int
+    """
+
+    def __init__(self, kernel: str, hyperparameters: Hyperparameters, t_span, n_dims: int):
+        if kernel not in KERNEL_NAMES:
+            raise DrakeLfdError(f"kernel: {kernel!r} is not one of {KERNEL_NAMES}")
+        t0, t1 = (float(v) for v in t_span)
+        if not t1 > t0:
+            raise DrakeLfdError(f"t_span: expected (t0, t1) with t1 > t0, got {t_span}")
+        self._kernel = kernel
+        self.hyperparameters = hyperparameters
+        self._t_ref = np.array([t0, t1])
+        self._mu_ref = np.zeros((2, int(n_dims)))
+        self.abc_results = []
+        self._obs = []
+        self._amp_memo = {}
+
+    def _amp_eval(self, t):
+        t = np.asarray(t, float).reshape(-1)
+        return np.ones((t.size, self.n_dims)), np.zeros((t.size, self.n_dims))
+
+    def _post_mean(self, m, t, order):
+        return np.zeros(np.asarray(t).size)
+
+    def _post_var(self, m, t, order, Wt=None):
+        return self._prior_var(m, t, order)
+
+    def _post_cov(self, m, t, ot, s, os_, Wt=None, Ws=None):
+        return self._prior_cov(m, t, ot, s, os_)

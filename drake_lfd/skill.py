@@ -20,14 +20,16 @@ Object poses are pose7 rows of the object's centre in the world frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from drake_lfd.coupling import couple, grasp_transform_from_demo
+from drake_lfd.coupling import couple, grasp_transform_from_demo, grasp_transform_from_size
 from drake_lfd.demos import Demo
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.gp import PosePrimitive
-from drake_lfd.se3 import compose_pose7, relative_pose7
+from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take, write_model
+from drake_lfd.poses import PosePrimitive
+from drake_lfd.se3 import compose_pose7, quat_multiply, relative_pose7
 
 #: names of the carry keyframes, in order, after the pick pose
 CARRY_KEYS = ("lifted", "in_front", "above_slot", "slot")
@@ -55,8 +57,51 @@ class ViaPlan:
 class DualArmSkill:
     """Leader/follower pose primitives plus the task structure (see module doc).
 
-    Build with :meth:`fit`.
+    Build with :meth:`fit` (or :meth:`load`); a skill is not modified after
+    that: :meth:`for_box_width` returns a new one.  The constructor takes the
+    learned state, keyword by keyword (what :meth:`fit` measures and
+    :meth:`load` reads).
     """
+
+    #: the learned state besides the two primitives and demonstrations, as stored in a model file
+    _ARRAYS = ("T_obj", "object_keyframes_demo", "carry_times", "X_O_leader", "X_O_leader_pre", "X_O_leader_rel",
+               "X_O_follower_pre", "X_O_follower_rel")
+    _SCALARS = ("t_pregrasp", "t_grasp", "t_release", "t_released", "grasp_position_spread", "grasp_rotation_spread")
+    _plan_cache: dict | None = None
+
+    def __init__(self, *, leader: PosePrimitive, follower: PosePrimitive, leader_demo: Demo, follower_demo: Demo,
+                 object_keyframes_demo, T_obj, leader_side: str, t_pregrasp: float, t_grasp: float, t_release: float,
+                 t_released: float, carry_times, X_O_leader, X_O_leader_pre, X_O_leader_rel, X_O_follower_pre,
+                 X_O_follower_rel, grasp_position_spread: float = float("nan"),
+                 grasp_rotation_spread: float = float("nan")):
+        if leader_side not in ("left", "right"):
+            raise DrakeLfdError(f"leader_side: expected 'left' or 'right', got {leader_side!r}")
+        self.leader, self.follower = leader, follower
+        self.leader_demo, self.follower_demo = leader_demo, follower_demo
+        self.leader_side = leader_side
+        self.follower_side = "right" if leader_side == "left" else "left"
+        self.t = leader_demo.t
+        self.t_start, self.t_end = float(self.t[0]), float(self.t[-1])
+        self.object_keyframes_demo = np.asarray(object_keyframes_demo, float)
+        self.T_obj = np.asarray(T_obj, float)
+        self.carry_times = np.asarray(carry_times, float)
+        self.t_pregrasp, self.t_grasp = float(t_pregrasp), float(t_grasp)
+        self.t_release, self.t_released = float(t_release), float(t_released)
+        self.X_O_leader = np.asarray(X_O_leader, float)
+        self.X_O_leader_pre = np.asarray(X_O_leader_pre, float)
+        self.X_O_leader_rel = np.asarray(X_O_leader_rel, float)
+        self.X_O_follower_pre = np.asarray(X_O_follower_pre, float)
+        self.X_O_follower_rel = np.asarray(X_O_follower_rel, float)
+        self.grasp_position_spread = float(grasp_position_spread)
+        self.grasp_rotation_spread = float(grasp_rotation_spread)
+        self._plan_cache = {}
+
+    def _state(self) -> dict:
+        """The constructor's keyword arguments that rebuild this skill."""
+        out = {k: getattr(self, k) for k in self._ARRAYS + self._SCALARS}
+        out.update(leader=self.leader, follower=self.follower, leader_demo=self.leader_demo,
+                   follower_demo=self.follower_demo, leader_side=self.leader_side)
+        return out
 
     @classmethod
     def fit(cls, leader_demo: Demo, follower_demo: Demo, object_keyframes, *, seed: int = 0,
@@ -73,6 +118,8 @@ class DualArmSkill:
         T_obj : ndarray (7,), optional
             Grasp-to-grasp transform; measured from the demonstration if None.
         leader_side : {"left", "right"}
+        fit_kwargs
+            Passed to :meth:`PosePrimitive.fit` for both arms.
         """
         for name, d in (("leader_demo", leader_demo), ("follower_demo", follower_demo)):
             if not d.is_pose:
@@ -84,48 +131,157 @@ class DualArmSkill:
         keys = np.asarray(object_keyframes, float)
         if keys.shape != (1 + len(CARRY_KEYS), 7):
             raise DrakeLfdError(f"object_keyframes: expected shape ({1 + len(CARRY_KEYS)}, 7), got {keys.shape}")
-        self = cls.__new__(cls)
-        self.leader_side = leader_side
-        self.follower_side = "right" if leader_side == "left" else "left"
         t = leader_demo.t
-        self.t = t
         L, F = leader_demo.values, follower_demo.values
         held = np.isin(leader_demo.phases, HOLDING_PHASES)
+        spreads = {}
         if T_obj is None:
-            T_obj, self.grasp_position_spread, self.grasp_rotation_spread = grasp_transform_from_demo(L, F, held)
-        self.T_obj = np.asarray(T_obj, float)
-        self.t_start, self.t_end = float(t[0]), float(t[-1])
-        self.t_pregrasp = leader_demo.phase_span("approach")[1]
-        self.t_grasp = leader_demo.phase_span("lift")[0]
-        self.t_release = leader_demo.phase_span("release")[0]
-        self.t_released = leader_demo.phase_span("retreat")[0]
+            T_obj, spreads["grasp_position_spread"], spreads["grasp_rotation_spread"] = \
+                grasp_transform_from_demo(L, F, held)
+        times = {"t_pregrasp": leader_demo.phase_span("approach")[1], "t_grasp": leader_demo.phase_span("lift")[0],
+                 "t_release": leader_demo.phase_span("release")[0], "t_released": leader_demo.phase_span("retreat")[0]}
         pick, slot = keys[0], keys[-1]
-        at = lambda tt: int(np.argmin(np.abs(t - tt)))  # noqa: E731
+
+        def at(tt):
+            return int(np.argmin(np.abs(t - tt)))
+
         # Hand poses relative to the object, from the demonstration.
-        self.X_O_leader = relative_pose7(pick, L[at(self.t_grasp)])
-        self.X_O_leader_pre = relative_pose7(pick, L[at(self.t_pregrasp)])
-        self.X_O_leader_rel = relative_pose7(slot, L[at(self.t_released)])
-        self.X_O_follower_pre = relative_pose7(pick, F[at(self.t_pregrasp)])
-        self.X_O_follower_rel = relative_pose7(slot, F[at(self.t_released)])
+        offsets = {"X_O_leader": relative_pose7(pick, L[at(times["t_grasp"])]),
+                   "X_O_leader_pre": relative_pose7(pick, L[at(times["t_pregrasp"])]),
+                   "X_O_leader_rel": relative_pose7(slot, L[at(times["t_released"])]),
+                   "X_O_follower_pre": relative_pose7(pick, F[at(times["t_pregrasp"])]),
+                   "X_O_follower_rel": relative_pose7(slot, F[at(times["t_released"])])}
         # When the object passed each carry keyframe: the held sample nearest to it.
         hold_idx = np.flatnonzero(held)
         key_times = []
         last = hold_idx[0]
         for k in keys[1:]:
-            want = compose_pose7(k, self.X_O_leader)[:3]
+            want = compose_pose7(k, offsets["X_O_leader"])[:3]
             cand = hold_idx[hold_idx >= last]
             j = cand[np.argmin(np.linalg.norm(L[cand, :3] - want, axis=1))]
             key_times.append(float(t[j]))
             last = j
-        self.carry_times = np.array(key_times)
-        if np.any(np.diff(np.r_[self.t_grasp, self.carry_times, self.t_release]) <= 0):
+        carry_times = np.array(key_times)
+        if np.any(np.diff(np.r_[times["t_grasp"], carry_times, times["t_release"]]) <= 0):
             raise DrakeLfdError(f"object_keyframes: carry keyframes were not passed in order during the hold "
-                                f"(times {np.round(self.carry_times, 3)})")
-        self.leader = PosePrimitive.fit(t, L, seed=seed, **fit_kwargs)
-        self.follower = PosePrimitive.fit(t, F, seed=seed, **fit_kwargs)
-        self.leader_demo, self.follower_demo = leader_demo, follower_demo
-        self.object_keyframes_demo = keys
-        return self
+                                f"(times {np.round(carry_times, 3)})")
+        return cls(leader=PosePrimitive.fit(t, L, seed=seed, **fit_kwargs),
+                   follower=PosePrimitive.fit(t, F, seed=seed, **fit_kwargs),
+                   leader_demo=leader_demo, follower_demo=follower_demo, object_keyframes_demo=keys, T_obj=T_obj,
+                   leader_side=leader_side, carry_times=carry_times, **times, **offsets, **spreads)
+
+    # ---------------------------------------------------------- persistence
+    def save(self, path, metadata: dict | None = None) -> Path:
+        """Write the skill (both primitives, both demonstrations, the task structure) to a versioned ``.npz``.
+
+        :meth:`load` of it plans and adapts bit-identically (see :mod:`drake_lfd.model_file`);
+        ``metadata`` (name -> str) is stored beside it (:func:`~drake_lfd.model_file.read_metadata`).
+        """
+        arrays = {**prefixed("leader", self.leader._to_arrays()), **prefixed("follower", self.follower._to_arrays()),
+                  **prefixed("leader_demo", _demo_arrays(self.leader_demo)),
+                  **prefixed("follower_demo", _demo_arrays(self.follower_demo)),
+                  "leader_side": np.array(self.leader_side)}
+        arrays.update({k: np.asarray(getattr(self, k), float) for k in self._ARRAYS + self._SCALARS})
+        return write_model(path, "DualArmSkill", arrays, metadata)
+
+    @classmethod
+    def load(cls, path) -> DualArmSkill:
+        """Read a skill written by :meth:`save`.
+
+        Raises :class:`~drake_lfd.model_file.ModelFileError` for a missing or
+        corrupt file, another format version, or a file of another kind.
+        """
+        arrays = read_model(path, "DualArmSkill")
+        kw = {k: take(arrays, path, k) for k in cls._ARRAYS}
+        kw.update({k: float(take(arrays, path, k, ())) for k in cls._SCALARS})
+        try:
+            return cls(leader=PosePrimitive._from_arrays(sub(arrays, "leader"), path),
+                       follower=PosePrimitive._from_arrays(sub(arrays, "follower"), path),
+                       leader_demo=_demo_from_arrays(sub(arrays, "leader_demo"), path, "leader_demo"),
+                       follower_demo=_demo_from_arrays(sub(arrays, "follower_demo"), path, "follower_demo"),
+                       leader_side=str(take(arrays, path, "leader_side", ())), **kw)
+        except ModelFileError:
+            raise
+        except (DrakeLfdError, ValueError) as e:
+            raise ModelFileError(f"{path}: the stored skill is inconsistent ({e})") from e
+
+    # ------------------------------------------------------------- variants
+    def for_box_width(self, demo_width: float, width: float, press_depth: float, demo_press_depth=None,
+                      clearance=None, demo_clearance=None) -> DualArmSkill:
+        """The skill for a box of another width (or squeeze): grasp offsets and T_obj from the size, GPs unchanged.
+
+        Each hand's offsets in the object frame (grasp, pre-grasp, release)
+        move out along the box's y axis (left +y, right -y) by the change of
+        ``width / 2 - press_depth``; the new skill's ``T_obj`` is
+        :func:`~drake_lfd.coupling.grasp_transform_from_size` for the new width
+        and press depth.  Nothing is refitted (the new skill shares the
+        primitives); this skill is not modified.
+
+        Parameters
+        ----------
+        demo_width, width : float
+            The demonstration's box width and the new one, m.
+        press_depth : float
+            How far the palm targets lie inside the new box's faces, m.
+        demo_press_depth : float, optional
+            The demonstration's press depth (default: the same as ``press_depth``).
+        clearance, demo_clearance : float, optional
+            The gap between palm and face before the grasp and after the
+            release, for the new box and in the demonstration: the pre-grasp and
+            release poses move out by the width change plus the clearance
+            change (default: no change of clearance).
+        """
+        for name, v in (("demo_width", demo_width), ("width", width), ("press_depth", press_depth)):
+            if not np.isfinite(v) or v < 0:
+                raise DrakeLfdError(f"{name}: expected a finite length >= 0 in m, got {v}")
+        if not width > 2.0 * press_depth:
+            raise DrakeLfdError(f"width: box width {width} m must exceed twice the press depth {press_depth} m")
+        demo_press = press_depth if demo_press_depth is None else float(demo_press_depth)
+        shift = (0.5 * float(width) - press_depth) - (0.5 * float(demo_width) - demo_press)
+        extra = 0.0 if clearance is None or demo_clearance is None else float(clearance) - float(demo_clearance)
+        state = self._state()
+        for attr in ("X_O_leader", "X_O_leader_pre", "X_O_leader_rel", "X_O_follower_pre", "X_O_follower_rel"):
+            side = self.leader_side if "leader" in attr else self.follower_side
+            pose = np.array(state[attr], float)
+            # Pre-grasp and release poses keep their clearance from the (moved) face: the same shift
+            # (plus the change of clearance, if the new box asks for another).
+            d = shift + (extra if attr != "X_O_leader" else 0.0)
+            pose[1] += d if side == "left" else -d
+            state[attr] = pose
+        state["T_obj"] = grasp_transform_from_size(width, self.leader_side, press_depth)
+        return DualArmSkill(**state)
+
+    @property
+    def held_via_mask(self) -> np.ndarray:
+        """Which via-points (V,) are taken while both hands hold the object (grasp and carry keyframes)."""
+        return np.array([n in ("grasp",) + CARRY_KEYS for n in self.via_names])
+
+    def uncoupled_follower_via(self, object_keyframes, leader_start, follower_start, goal_yaw: float = 0.0,
+                               T_obj=None) -> np.ndarray:
+        """The follower's via-poses (V, 7) when it is adapted on its own, without the coupling (for comparison).
+
+        Its held via-poses are its own grasp offset in the object frame
+        (``X_O_leader * T_obj``) composed with the goal keyframes, the carry
+        keyframes after the first turned ``goal_yaw`` (rad) about the vertical
+        -- as an arm with its own, slightly wrong, goal estimate would see them.
+        """
+        keys = np.array(object_keyframes, float)
+        if keys.shape != (1 + len(CARRY_KEYS), 7) or not np.all(np.isfinite(keys)):
+            raise DrakeLfdError(f"object_keyframes: expected finite shape ({1 + len(CARRY_KEYS)}, 7), got {keys.shape}")
+        if not np.isfinite(goal_yaw):
+            raise DrakeLfdError(f"goal_yaw: expected a finite angle in rad, got {goal_yaw}")
+        q_yaw = np.array([0.0, 0.0, np.sin(0.5 * goal_yaw), np.cos(0.5 * goal_yaw)])
+        # Keyframes from the second carry keyframe on are in the slot's orientation: turn them.
+        keys[2:, 3:] = quat_multiply(np.broadcast_to(q_yaw, keys[2:, 3:].shape), keys[2:, 3:])
+        poses = self.plan(keys, leader_start, follower_start).follower.copy()
+        X_O_follower = compose_pose7(self.X_O_leader, self.T_obj if T_obj is None else np.asarray(T_obj, float))
+        poses[self.held_via_mask] = compose_pose7(keys, np.tile(X_O_follower, (len(keys), 1)))
+        return poses
+
+    def clear_plan_cache(self) -> None:
+        """Forget the plans :meth:`plan` memoized (they depend on the skill's state only, so this is
+        needed only to bound memory)."""
+        self._plan_cache.clear()
 
     @property
     def hold_interval(self) -> tuple[float, float]:
@@ -153,7 +309,9 @@ class DualArmSkill:
         key = (keys.tobytes(), np.asarray(leader_start, float).tobytes(), np.asarray(follower_start, float).tobytes(),
                None if leader_end is None else np.asarray(leader_end, float).tobytes(),
                None if follower_end is None else np.asarray(follower_end, float).tobytes())
-        cache = self.__dict__.setdefault("_plan_cache", {})
+        if self._plan_cache is None:  # a shallow copy that dropped the cache (it must not share the original's)
+            self._plan_cache = {}
+        cache = self._plan_cache
         if key in cache:
             return cache[key]
         if len(cache) > 32:
@@ -181,3 +339,17 @@ class DualArmSkill:
             fe,
         ])
         return ViaPlan(self.via_times, self.via_names, leader, follower)
+
+
+def _demo_arrays(demo: Demo) -> dict:
+    out = {"t": demo.t, "values": demo.values, "columns": np.array(demo.columns, dtype=str)}
+    if demo.phases is not None:
+        out["phases"] = np.asarray(demo.phases, dtype=str)
+    return out
+
+
+def _demo_from_arrays(arrays: dict, path, name: str) -> Demo:
+    t = take(arrays, path, "t", (None,))
+    return Demo(t, take(arrays, path, "values", (t.size, None)),
+                tuple(str(c) for c in take(arrays, path, "columns", (None,))),
+                arrays.get("phases"))

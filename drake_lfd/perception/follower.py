@@ -15,7 +15,7 @@ plus a one-row border for the anchor (see :class:`ApproachReplanner`).
 Measured on the box demonstration: a 4 cm correction bends the approach by
 4.3 cm with the base kernel and by 6.3 cm with the learned one.
 
-Why the stationary base kernel for the approach (:class:`StationaryKernelView`):
+Why the stationary base kernel for the approach (:class:`~drake_lfd.primitive.BaseKernelView`):
 the learned heteroscedastic kernel ``K = (a a^T) o K_base`` (eq. 3) makes the
 gain of a correction at a via-point T on the query t proportional to
 ``a(t) / a(T)``.  The demonstration's local spread ``a`` is small where the
@@ -49,58 +49,16 @@ from __future__ import annotations
 import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.gp import Anchor, GaussianMovementPrimitive, PosePrimitive
+from drake_lfd.gp import Anchor, PosePrimitive
 from drake_lfd.kernels import base_kernel
 from drake_lfd.perception.quat import from_rotvec, qconj, qmul, relative_rotvec
+from drake_lfd.primitive import ZeroMeanStationaryGP
 from drake_lfd.trajectory import PoseTrajectory
 
 
-class StationaryKernelView(GaussianMovementPrimitive):
-    """A fitted primitive's mean with its *base* kernel (amplitude 1) for adaptation.
-
-    ``_post_mean`` is the base primitive's (the learned prior trajectory);
-    ``_prior_cov`` / ``_prior_var`` use the learned length-scale and signal
-    variance with ``a(t) = 1``.  See the module docstring for why.
-
-    Parameters
-    ----------
-    base : GaussianMovementPrimitive
-    """
-
-    def __init__(self, base: GaussianMovementPrimitive):
-        self.__dict__.update(base.__dict__)
-        self._base = base
-        self._amp_memo = {}  # not the base's memo: its amplitudes differ
-
-    def _amp_eval(self, t):
-        t = np.asarray(t, float).reshape(-1)
-        return np.ones((t.size, self.n_dims)), np.zeros((t.size, self.n_dims))
-
-    def _post_mean(self, m, t, order):
-        return self._base._post_mean(m, t, order)
-
-
-class _ZeroMeanStationaryGP(GaussianMovementPrimitive):
-    """A zero-mean GP with a stationary base kernel on a time span (for :class:`CarryWindow`)."""
-
-    def __init__(self, kernel: str, hyperparameters, t_span, n_dims: int):
-        self._kernel = kernel
-        self.hyperparameters = hyperparameters
-        self._t_ref = np.asarray(t_span, float)
-        self._mu_ref = np.zeros((2, n_dims))
-        self._amp_memo = {}
-
-    def _amp_eval(self, t):
-        t = np.asarray(t, float).reshape(-1)
-        return np.ones((t.size, self.n_dims)), np.zeros((t.size, self.n_dims))
-
-    def _post_mean(self, m, t, order):
-        return np.zeros(np.asarray(t).size)
-
-
 def stationary_pose_primitive(pp: PosePrimitive) -> PosePrimitive:
-    """The pose primitive ``pp`` with :class:`StationaryKernelView` for adaptation (same mean, same chart)."""
-    return PosePrimitive(StationaryKernelView(pp.gmp), pp.q_ref)
+    """The pose primitive ``pp`` adapted with its base kernel (same mean, same chart), see the module doc."""
+    return pp.with_base_kernel()
 
 
 class ApproachReplanner:
@@ -240,7 +198,7 @@ class ApproachReplanner:
 
     def _prior_at(self, t: float) -> np.ndarray:
         """The learned primitive's mean (M,) at one time, all dimensions at once."""
-        base = self.primitive.gmp._base
+        base = self.primitive.gmp.base
         c = self._prior_consts
         if c is None:
             ob = base._obs[0]
@@ -303,7 +261,7 @@ class CarryWindow:
     def __init__(self, kernel, hyperparameters, dt: float, horizon: float = 0.5):
         self.dt = float(dt)
         self.tau = np.arange(-1, int(round(horizon / dt)) + 1) * self.dt
-        gp = _ZeroMeanStationaryGP(kernel, hyperparameters, (self.tau[0], self.tau[-1]), 6)
+        gp = ZeroMeanStationaryGP(kernel, hyperparameters, (self.tau[0], self.tau[-1]), 6)
         self.via_times = np.array([-self.dt, 0.0, self.dt])
         self._ad = gp.adapter(self.tau, self.via_times)
         self.i_next = int(np.argmin(np.abs(self.tau - self.dt)))
