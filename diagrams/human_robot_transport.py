@@ -243,7 +243,7 @@ def run(args) -> dict:
         followers[r] = builder.AddNamedSystem(f"{r}_follower", PalmFollower(
             replanner, carry, starts[k], r, latency, max_speed=limits[0], max_angular_speed=limits[1]))
     command = builder.AddNamedSystem("carry_command", CarryCommand(t_grasp))
-    ik = DualArmDiffIKIntegrators(builder, q0)
+    ik = builder.AddSystem(DualArmDiffIKIntegrators(q0, plant=helper.plant))
     station = add_transport_station(builder, scenario, X_WB0, holder="left")
     builder.Connect(src.GetOutputPort("observation"), safety.GetInputPort("observation"))
     builder.Connect(safety.GetOutputPort("status"), targets.GetInputPort("status"))
@@ -257,7 +257,7 @@ def run(args) -> dict:
     builder.Connect(command.GetOutputPort("left_pose_desired"), ik.GetInputPort("left_pose_desired"))
     builder.Connect(command.GetOutputPort("right_pose_desired"), ik.GetInputPort("right_pose_desired"))
     builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
-    builder.Connect(command.GetOutputPort("grasped"), station.systems["box"].GetInputPort("grasped"))
+    builder.Connect(command.GetOutputPort("grasped"), station.GetInputPort("grasped"))
     q_log = LogVectorOutput(ik.GetOutputPort("arm_positions"), builder, 1.0 / TICK_HZ)
 
     meshcat = visualizer = None
@@ -272,7 +272,7 @@ def run(args) -> dict:
         vis_params = MeshcatVisualizerParams()
         vis_params.publish_period = 1.0 / TICK_HZ
         vis_params.role = Role.kIllustration
-        visualizer = MeshcatVisualizer.AddToBuilder(builder, station.scene_graph, meshcat, vis_params)
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, station.GetOutputPort("query_object"), meshcat, vis_params)
         meshcat.SetCameraPose(np.array([1.4, -1.1, 1.5]), np.array([0.5, 0.0, 0.8]))
         markers = builder.AddNamedSystem("hand_markers", HandMarkers(meshcat, visualizer))
         builder.Connect(src.GetOutputPort("observation"), markers.GetInputPort("observation"))

@@ -144,7 +144,8 @@ def run(args) -> dict:
     from drake_lfd.systems.physical_station import make_uncoupled_follower, skill_for_box_width
     from drake_lfd.systems.replay import TrajectoryDrawer
     from drake_lfd.systems.scenario import load_scenario
-    from drake_lfd.systems.station import add_kinematic_station
+    from drake_lfd.systems.adam import load_adam_plant
+    from drake_lfd.systems.station import add_station
     from drake_lfd.systems.wiring import (Telemetry, add_dual_arm_diff_ik, add_lfd_stages, add_speed_governor,
                                           goal_keyframes, slot_pose)
 
@@ -222,7 +223,8 @@ def run(args) -> dict:
     demo_src = builder.AddNamedSystem("demo_source", DemoSource(left, right))
     from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 
-    X0 = DualArmDiffIK(q0).tcp_poses(q0)
+    control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
+    X0 = DualArmDiffIK(q0, plant=control_plant).tcp_poses(q0)
     leader_start, follower_start = rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])
     coupling_cls = None
     if args.uncoupled:
@@ -242,27 +244,21 @@ def run(args) -> dict:
     # Physical: the PD overshoots a commanded joint speed by up to ~6 %, so the IK commands at most
     # 92 % of a joint's limit, and the governor plans for at most 80 %.
     ik = add_dual_arm_diff_ik(builder, stages, q0, "left", cpp=not args.python_ik,
-                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0)
+                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0, plant=control_plant)
     governor = (add_speed_governor(builder, stages, ik, "left",
                                    PHYSICAL_SPEED_FRACTION if physical else KINEMATIC_SPEED_FRACTION,
                                    held_speed_limit=carry_speed_limit)
                 if governed else None)
+    names = list(skill.via_names)
+    grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
+    station = add_station(builder, scenario, "physical" if physical else "kinematic", grip_times, holder="left",
+                          phase_input=governed, controller_plant=control_plant)
+    if governed:
+        builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))
     if physical:
-        from drake_lfd.systems.physical_station import add_physical_station
         from pydrake.systems.primitives import LogVectorOutput
 
-        names = list(skill.via_names)
-        grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")],
-                      skill.hold_interval[1])
-        station = add_physical_station(builder, scenario, grip_times=grip_times, phase_input=governed)
-        if governed and station.systems["grasp_feedforward"] is not None:
-            builder.Connect(governor.GetOutputPort("phase"),
-                            station.systems["grasp_feedforward"].GetInputPort("phase"))
-        measured_log = LogVectorOutput(station.arm_positions_output, builder, 1.0 / 30.0)
-    else:
-        station = add_kinematic_station(builder, scenario, skill.hold_interval, holder="left", phase_input=governed)
-        if governed:
-            builder.Connect(governor.GetOutputPort("phase"), station.systems["box"].GetInputPort("phase"))
+        measured_log = LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / 30.0)
     builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
 
@@ -274,7 +270,7 @@ def run(args) -> dict:
         vis_params = MeshcatVisualizerParams()
         vis_params.publish_period = 1.0 / 30.0
         vis_params.role = Role.kIllustration
-        visualizer = MeshcatVisualizer.AddToBuilder(builder, station.scene_graph, meshcat, vis_params)
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, station.GetOutputPort("query_object"), meshcat, vis_params)
         # Open the replay looking at the robot, the table and the shelf from the front right.
         meshcat.SetCameraPose(np.array([1.35, -0.95, 1.55]), np.array([0.38, -0.02, 1.0]))
         drawer = builder.AddNamedSystem("trajectory_drawer", TrajectoryDrawer(meshcat, visualizer))

@@ -294,6 +294,27 @@ def load_adam_plant(time_step=0.0):
     return plant, instance
 
 
+def control_plant_instance(plant=None):
+    """``(plant, adam)`` of a run's ADAM-only control plant; a new one if ``plant`` is None.
+
+    The systems that need ADAM's kinematics or dynamics but not the scene
+    (the IK's forward kinematics and limits, the speed governor's Jacobians,
+    the gravity compensation and the grasp's feed-forward) share one such
+    plant, each with its own Context.
+
+    Raises
+    ------
+    DrakeLfdError
+        If ``plant`` is not finalized or has no model instance called ``adam``.
+    """
+    if plant is None:
+        return load_adam_plant()
+    if not isinstance(plant, MultibodyPlant) or not plant.is_finalized() or not plant.HasModelInstanceNamed("adam"):
+        raise DrakeLfdError(f"plant: expected a finalized MultibodyPlant with an 'adam' model instance "
+                            f"(load_adam_plant()), got {plant!r}")
+    return plant, plant.GetModelInstanceByName("adam")
+
+
 def load_adam_arm_plant(side, time_step=0.0):
     """A finalized plant of ADAM with only one arm's six joints free.
 
@@ -328,7 +349,7 @@ __all__ = [
     "load_adam_arm_plant",
     "ADAM_NOMINAL_ARM_Q", "ADAM_NOMINAL_Q", "ADAM_ROOT_LINK", "ADAM_URL",
     "ARM_JOINT_SUFFIXES", "ARM_SIDES", "MODELS_ENV_VAR", "MODELS_PACKAGE",
-    "add_adam", "arm_base_frame_name",
+    "add_adam", "arm_base_frame_name", "control_plant_instance",
     "arm_joint_indices", "arm_joint_names", "check_side", "load_adam_plant",
     "make_parser", "models_dir", "register_models_package",
     "resolve_model_url", "set_arm_positions", "tcp_frame_name",

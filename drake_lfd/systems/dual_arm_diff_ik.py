@@ -1,18 +1,22 @@
-"""Differential inverse kinematics for both of ADAM's arms, as one LeafSystem."""
+"""Differential inverse kinematics for both of ADAM's arms: a Python LeafSystem and a C++ sub-diagram."""
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.multibody.inverse_kinematics import (DifferentialInverseKinematicsParameters,
+from pydrake.multibody.inverse_kinematics import (DifferentialInverseKinematicsIntegrator,
+                                                  DifferentialInverseKinematicsParameters,
                                                   DifferentialInverseKinematicsStatus,
                                                   DoDifferentialInverseKinematics)
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Adder, MatrixGain
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, load_adam_arm_plant, load_adam_plant, tcp_frame_name
+from drake_lfd.systems.adam import (ARM_SIDES, arm_joint_indices, control_plant_instance, load_adam_arm_plant,
+                                    tcp_frame_name)
+from drake_lfd.systems.lfd import TICK_HZ
 
 
 #: How far from straight (rad) the IK keeps each elbow, on the side it starts on: a straight
@@ -59,13 +63,16 @@ class DualArmDiffIK(LeafSystem):
         period: update period (s).
         velocity_scale: fraction of the joint velocity limits used (in (0, 1]).
         iterations: linearize-and-solve passes per tick (>= 1).
+        plant: the run's ADAM-only control plant (:func:`~drake_lfd.systems.adam.load_adam_plant`);
+            one is loaded if omitted.
     """
 
-    def __init__(self, q0, period: float = 1.0 / 30.0, velocity_scale: float = 1.0, iterations: int = 3):
+    def __init__(self, q0, period: float = 1.0 / TICK_HZ, velocity_scale: float = 1.0, iterations: int = 3,
+                 plant=None):
         super().__init__()
         self.iterations = int(iterations)
         self.tolerance = 2e-5  # m and rad: below this the linearization error is not worth another pass
-        self.plant, self.adam = load_adam_plant()
+        self.plant, self.adam = control_plant_instance(plant)
         self._ctx = self.plant.CreateDefaultContext()
         q0 = np.asarray(q0, float)
         if q0.shape != (12,) or not np.all(np.isfinite(q0)):
@@ -183,85 +190,95 @@ class DualArmDiffIK(LeafSystem):
         state.get_mutable_abstract_state(self._status).set_value(status)
 
 
-class DualArmDiffIKIntegrators:
-    """Both arms' differential IK as Drake's own C++ systems.
+class DualArmDiffIKIntegrators(Diagram):
+    """Both arms' differential IK as a sub-diagram of Drake's own C++ systems.
 
-    One ``DifferentialInverseKinematicsIntegrator`` per arm, each on an
-    ADAM-only plant with the *other* arm's joint velocities limited to zero (so
-    its QP moves only its own arm), and C++ gains and an adder that assemble
-    the 12 commanded angles (left then right).  Nothing of it runs in Python
-    on the tick, which is what lets the kinematic diagram run far faster than
-    real time.  Accuracy: one linearized step per tick, like
-    :class:`DualArmDiffIK` with ``iterations=1``.
+    One ``DifferentialInverseKinematicsIntegrator`` per arm, each on a plant
+    of ADAM with only that arm's six joints free (so its QP has six
+    variables), and C++ gains and an adder that assemble the 12 commanded
+    angles (left then right).  Nothing of it runs in Python on the tick.
+    Accuracy: one linearized step per tick, like :class:`DualArmDiffIK` with
+    ``iterations=1``.  The integrators' default state is ``q0``, so a
+    simulator built on it starts (and resets) there.
 
-    Exported ports of the sub-diagram: inputs ``left_pose_desired``,
-    ``right_pose_desired`` (RigidTransform); output ``arm_positions`` (12).
+    Input ports
+    -----------
+    left_pose_desired, right_pose_desired : RigidTransform
+
+    Output ports
+    ------------
+    arm_positions : BasicVector (12)
+        Commanded joint angles, left arm then right arm.
+
+    Args:
+        q0: initial joint angles (12,).
+        period: the integrators' step, s.
+        velocity_scale: fraction of the joint velocity limits used (in (0, 1]).
+        plant: the run's ADAM-only control plant (:func:`~drake_lfd.systems.adam.load_adam_plant`)
+            for :meth:`tcp_poses` and the limits; one is loaded if omitted.
     """
 
-    def __init__(self, builder, q0, period: float = 1.0 / 30.0, velocity_scale: float = 1.0,
+    def __init__(self, q0, period: float = 1.0 / TICK_HZ, velocity_scale: float = 1.0, plant=None,
                  name: str = "dual_arm_diff_ik"):
-        from pydrake.multibody.inverse_kinematics import DifferentialInverseKinematicsIntegrator
-        from pydrake.systems.framework import DiagramBuilder
-        from pydrake.systems.primitives import Adder, MatrixGain
-
+        super().__init__()
         q0 = np.asarray(q0, float)
         if q0.shape != (12,) or not np.all(np.isfinite(q0)):
             raise DrakeLfdError(f"q0: expected 12 finite joint angles, got shape {q0.shape}")
-        self.helper = DualArmDiffIK(q0, period, velocity_scale)  # FK and limits, for callers
+        #: FK and limits on the control plant, for callers (its step is not used on the tick)
+        self.helper = DualArmDiffIK(q0, period, velocity_scale, plant=plant)
+        self.plant = self.helper.plant
         self.q0 = q0
-        inner = DiagramBuilder()
-        self.plants, self.integrators = {}, {}
-        adder = inner.AddNamedSystem("sum", Adder(2, 12))
+        builder = DiagramBuilder()
+        self._arm_plants, self.integrators = {}, {}
+        adder = builder.AddNamedSystem("sum", Adder(2, 12))
         for k, s in enumerate(ARM_SIDES):
-            # Each integrator sees only its arm (six joints), so its QP has six variables.
-            plant, adam = load_adam_arm_plant(s)
-            idx = arm_joint_indices(plant, adam, s)
-            p = DifferentialInverseKinematicsParameters(plant.num_positions(), plant.num_velocities())
+            plant_s, adam = load_adam_arm_plant(s)
+            idx = arm_joint_indices(plant_s, adam, s)
+            p = DifferentialInverseKinematicsParameters(plant_s.num_positions(), plant_s.num_velocities())
             p.set_time_step(period)
-            lo_arm, hi_arm = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+            lo_arm, hi_arm = plant_s.GetPositionLowerLimits(), plant_s.GetPositionUpperLimits()
             lo_arm[idx], hi_arm[idx] = elbow_limited(lo_arm[idx], hi_arm[idx], q0[DualArmDiffIK._slice(s)][ELBOW_INDEX])
             p.set_joint_position_limits((lo_arm, hi_arm))
-            v = velocity_scale * plant.GetVelocityUpperLimits()
+            v = velocity_scale * plant_s.GetVelocityUpperLimits()
             p.set_joint_velocity_limits((-v, v))
-            q_arm0 = np.zeros(plant.num_positions())
+            q_arm0 = np.zeros(plant_s.num_positions())
             q_arm0[idx] = q0[DualArmDiffIK._slice(s)]
             p.set_nominal_joint_position(q_arm0)
-            frame = plant.GetFrameByName(tcp_frame_name(s), adam)
-            integ = inner.AddNamedSystem(f"{s}_integrator", DifferentialInverseKinematicsIntegrator(
-                plant, frame, period, p, None, True))
+            # The integrator's default state is the positions of the context it is given.
+            robot_context = plant_s.CreateDefaultContext()
+            plant_s.SetPositions(robot_context, q_arm0)
+            frame = plant_s.GetFrameByName(tcp_frame_name(s), adam)
+            integ = builder.AddNamedSystem(f"{s}_integrator", DifferentialInverseKinematicsIntegrator(
+                plant_s, frame, period, p, robot_context, True))
             # Place this arm's six angles into its slots of the 12-vector.
-            S = np.zeros((12, plant.num_positions()))
+            S = np.zeros((12, plant_s.num_positions()))
             S[np.arange(6) + (0 if s == "left" else 6), idx] = 1.0
-            gain = inner.AddNamedSystem(f"{s}_select", MatrixGain(S))
-            inner.Connect(integ.GetOutputPort("joint_positions"), gain.get_input_port())
-            inner.Connect(gain.get_output_port(), adder.get_input_port(k))
-            inner.ExportInput(integ.GetInputPort("X_AE_desired"), f"{s}_pose_desired")
-            self.plants[s] = (plant, adam, q_arm0)
+            gain = builder.AddNamedSystem(f"{s}_select", MatrixGain(S))
+            builder.Connect(integ.GetOutputPort("joint_positions"), gain.get_input_port())
+            builder.Connect(gain.get_output_port(), adder.get_input_port(k))
+            builder.ExportInput(integ.GetInputPort("X_AE_desired"), f"{s}_pose_desired")
+            # The integrator keeps references to the plant and the context: they live as long as this diagram.
+            self._arm_plants[s] = (plant_s, adam, q_arm0, robot_context)
             self.integrators[s] = integ
-        inner.ExportOutput(adder.get_output_port(), "arm_positions")
-        sub = inner.Build()
-        sub.set_name(name)
-        self.system = builder.AddSystem(sub)
+        builder.ExportOutput(adder.get_output_port(), "arm_positions")
+        builder.BuildInto(self)
+        self.set_name(name)
 
-    def GetInputPort(self, name):
-        return self.system.GetInputPort(name)
-
-    def GetOutputPort(self, name):
-        return self.system.GetOutputPort(name)
-
-    def initialize(self, root_context, diagram):
-        """Set both integrators' joint positions to q0 (call before Simulator.Initialize)."""
-        sub_ctx = diagram.GetMutableSubsystemContext(self.system, root_context)
+    def initialize(self, root_context, diagram=None):
+        """Set both integrators' joint positions to q0 in ``root_context`` (their default already is q0)."""
         for s, integ in self.integrators.items():
-            integ.SetPositions(self.system.GetMutableSubsystemContext(integ, sub_ctx), self.plants[s][2])
+            integ.SetPositions(integ.GetMyMutableContextFromRoot(root_context), self._arm_plants[s][2])
 
     @property
     def limits(self):
+        """Per arm (lo, hi, scaled velocity limit), as :attr:`DualArmDiffIK.limits`."""
         return self.helper.limits
 
     @property
     def joint_velocity_limits(self):
+        """The joints' own velocity limits (12,), left then right."""
         return self.helper.joint_velocity_limits
 
     def tcp_poses(self, q):
+        """World poses (RigidTransform) of both tcps for joint angles q (12,)."""
         return self.helper.tcp_poses(q)

@@ -31,7 +31,8 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.se3 import quat_conjugate, quat_multiply
-from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, load_adam_plant, tcp_frame_name
+from drake_lfd.systems.adam import (ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance,
+                                    tcp_frame_name)
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.trajectory import PoseTrajectory
 
@@ -77,12 +78,13 @@ class SpeedGovernor(LeafSystem):
         held_interval, held_speed_limit: optionally, the tool-centre speed (m/s) is also kept
             below ``held_speed_limit`` between the skill times ``held_interval`` (the carry).
         period: the tick, s.
+        plant: the run's ADAM-only control plant, for the Jacobians (loaded if omitted).
     """
 
     def __init__(self, velocity_limits, leader_side: str = "left", speed_fraction: float = 0.85,
                  horizon: int = 15, max_scale_step: float = 0.2, max_scale_rise: float = 0.05,
                  min_scale: float = 0.1, held_interval=None, held_speed_limit: float | None = None,
-                 period: float = 1.0 / TICK_HZ):
+                 period: float = 1.0 / TICK_HZ, plant=None):
         super().__init__()
         vmax = np.asarray(velocity_limits, float)
         if vmax.shape != (12,) or not np.all(vmax > 0):
@@ -117,7 +119,7 @@ class SpeedGovernor(LeafSystem):
         self._profile = None
         self._tick, self._last_lag = 0, 0.0
         self.cheap_ticks = 0  # how many ticks took the cheap path
-        self.plant, self.adam = load_adam_plant()
+        self.plant, self.adam = control_plant_instance(plant)
         self._ctx = self.plant.CreateDefaultContext()
         self._full = np.zeros(self.plant.num_positions())
         self._q_idx = {s: arm_joint_indices(self.plant, self.adam, s) for s in ARM_SIDES}

@@ -588,35 +588,12 @@ class HandMarkers(LeafSystem):
 def add_transport_station(builder, scenario, X_WO0, holder: str = "left"):
     """ADAM, the scene and the box in kinematic mode, the box held from the ``grasped`` signal on.
 
-    As :func:`drake_lfd.systems.station.add_kinematic_station`, with
-    :class:`GraspTriggeredBox` for the box (the grasp time depends on the
-    tracking, so it is not known when the diagram is built).  Returns the
-    :class:`~drake_lfd.systems.station.Station`; the box system is
-    ``station.systems["box"]`` (input ``grasped``).
+    :func:`drake_lfd.systems.station.add_kinematic_station` with a
+    :class:`GraspTriggeredBox` (the grasp time depends on the tracking, so it
+    is not known when the diagram is built): the station's ports plus the
+    input ``grasped``.
     """
-    from pydrake.geometry import SceneGraph
-    from pydrake.multibody.plant import MultibodyPlant
-    from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+    from drake_lfd.systems.station import add_kinematic_station
 
-    from drake_lfd.systems.adam import add_adam, make_parser
-    from drake_lfd.systems.scenario import add_box, add_fixed_model, set_default_arm_positions
-    from drake_lfd.systems.station import Station
-
-    scene_graph = builder.AddSystem(SceneGraph())
-    scene_graph.set_name("scene_graph")
-    plant = MultibodyPlant(0.0)
-    plant.RegisterAsSourceForSceneGraph(scene_graph)
-    parser = make_parser(plant)
-    adam = add_adam(plant, parser, scenario.X_WRobot.to_rigid_transform())
-    for model in scenario.fixed_models:
-        add_fixed_model(plant, parser, model, scenario.source)
-    _, box_body = add_box(plant, scenario.box)
-    plant.Finalize()
-    set_default_arm_positions(plant, adam, scenario.initial_arm_q)
-    box = builder.AddNamedSystem("kinematic_box", GraspTriggeredBox(plant, adam, box_body, X_WO0, holder))
-    to_pose = builder.AddNamedSystem("plant_geometry", MultibodyPositionToGeometryPose(plant))
-    builder.Connect(box.GetOutputPort("plant_positions"), to_pose.get_input_port())
-    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
-    return Station("kinematic", plant, scene_graph, adam, box_body, scenario,
-                   box.GetInputPort("arm_positions"), None, box.GetOutputPort("box_pose"),
-                   {"box": box, "to_pose": to_pose, "plant": plant})
+    return add_kinematic_station(builder, scenario, None, holder, make_box=lambda plant, adam, box_body: (
+        GraspTriggeredBox(plant, adam, box_body, X_WO0, holder)))

@@ -39,14 +39,14 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import ContactResults
 from pydrake.systems.controllers import InverseDynamics
-from pydrake.systems.framework import LeafSystem
-from pydrake.systems.primitives import Adder, MatrixGain, StateInterpolatorWithDiscreteDerivative
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Adder, MatrixGain, PassThrough, StateInterpolatorWithDiscreteDerivative
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import ARM_SIDES, load_adam_plant
+from drake_lfd.systems.adam import ARM_SIDES, control_plant_instance
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.scenario import Scenario, build_scene, load_scenario
-from drake_lfd.systems.station import Station
+from drake_lfd.systems.station import Station, connect_phase
 
 #: Centres of a palm's contact pads span +-PAD_SPAN m about the tcp; pad radius PAD_RADIUS.
 PAD_SPAN, PAD_RADIUS = 0.045, 0.005
@@ -333,8 +333,12 @@ class GraspFeedforward(LeafSystem):
 
 def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TICK_HZ,
                          command_period: float = 1.0 / TICK_HZ, grip_times=None,
-                         phase_input: bool = False) -> Station:
-    """Add the physically simulated ADAM, the scene and the free box (see the module doc).
+                         phase_input: bool = False, controller_plant=None,
+                         name: str = "physical_station") -> Station:
+    """Add the physically simulated ADAM, the scene and the free box as a sub-diagram (see the module doc).
+
+    Its ports are the station contract of :mod:`drake_lfd.systems.station`,
+    plus ``adam_state_estimated`` (24) and ``contact_results``.
 
     Parameters
     ----------
@@ -343,15 +347,17 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
     monitor_period : float
         How often the squeeze is read from the contact results, s.
     command_period : float
-        Sampling period of ``arm_positions`` (the LfD tick): the desired
-        velocities are its finite differences over this period.
+        Sampling period of ``adam_position_command`` (the LfD tick): the
+        desired velocities are its finite differences over this period.
     grip_times : (t_grasp, t_slot, t_release), optional
         The skill's grasp, on-the-slot and release times: with them (and a
         ``grasp.squeeze_force`` or ``grasp.payload_compensation``) a
         :class:`GraspFeedforward` adds its torques to the gravity compensation.
     phase_input : bool
-        The feed-forward reads the skill's time from its ``phase`` input
-        (connect a speed governor's ``phase``), not from the clock.
+        The caller connects ``phase`` (a speed governor's); otherwise the clock drives it.
+    controller_plant : MultibodyPlant, optional
+        The run's ADAM-only control plant, for the gravity compensation and the
+        feed-forward (shared with the IK and the governor); one is loaded if omitted.
 
     Returns
     -------
@@ -363,53 +369,66 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     check_physical_scenario(scenario)
-    scene = build_scene(builder, scenario)
+    inner = DiagramBuilder()
+    scene = build_scene(inner, scenario)
     plant, adam = scene.plant, scene.adam
     n = plant.num_positions(adam)
     if n != 12 or plant.num_actuated_dofs(adam) != 12:
         raise DrakeLfdError(f"ADAM must have 12 actuated joints, got {n} positions")
-    interp = builder.AddNamedSystem("desired_state", StateInterpolatorWithDiscreteDerivative(n, command_period, True))
-    builder.Connect(interp.GetOutputPort("state"), plant.get_desired_state_input_port(adam))
-    controller_plant, controller_adam = load_adam_plant()
-    gravity = builder.AddNamedSystem("gravity_compensation", InverseDynamics(
+    interp = inner.AddNamedSystem("desired_state", StateInterpolatorWithDiscreteDerivative(n, command_period, True))
+    inner.Connect(interp.GetOutputPort("state"), plant.get_desired_state_input_port(adam))
+    controller_plant, controller_adam = control_plant_instance(controller_plant)
+    gravity = inner.AddNamedSystem("gravity_compensation", InverseDynamics(
         controller_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation))
-    builder.Connect(plant.get_state_output_port(adam), gravity.get_input_port_estimated_state())
+    inner.Connect(plant.get_state_output_port(adam), gravity.get_input_port_estimated_state())
+    # The phase enters through a pass-through, so the port exists whether or not the feed-forward reads it.
+    phase = inner.AddNamedSystem("phase", PassThrough(1))
     feedforward = None
     if grip_times is not None and (scenario.grasp.squeeze_force > 0.0 or scenario.grasp.payload_compensation):
         # Gravity compensation (C++, every plant step) plus the grasp's feed-forward (Python, at the tick).
-        feedforward = builder.AddNamedSystem("grasp_feedforward", GraspFeedforward(
+        feedforward = inner.AddNamedSystem("grasp_feedforward", GraspFeedforward(
             controller_plant, controller_adam, scenario.grasp.squeeze_force,
-            scenario.box.mass if scenario.grasp.payload_compensation else 0.0, *grip_times,
-            phase_input=phase_input))
-        total = builder.AddNamedSystem("actuation", Adder(2, controller_plant.num_velocities()))
-        builder.Connect(gravity.get_output_port_generalized_force(), total.get_input_port(0))
-        builder.Connect(feedforward.GetOutputPort("generalized_force"), total.get_input_port(1))
-        builder.Connect(total.get_output_port(), plant.get_actuation_input_port(adam))
+            scenario.box.mass if scenario.grasp.payload_compensation else 0.0, *grip_times))
+        inner.Connect(phase.get_output_port(), feedforward.GetInputPort("phase"))
+        total = inner.AddNamedSystem("actuation", Adder(2, controller_plant.num_velocities()))
+        inner.Connect(gravity.get_output_port_generalized_force(), total.get_input_port(0))
+        inner.Connect(feedforward.GetOutputPort("generalized_force"), total.get_input_port(1))
+        inner.Connect(total.get_output_port(), plant.get_actuation_input_port(adam))
     else:
-        builder.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(adam))
+        inner.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(adam))
     # Drake's free-body state is (qw, qx, qy, qz, x, y, z, w, v): pose7 is a fixed permutation of it.
     P = np.zeros((7, plant.get_state_output_port(scene.box).size()))
     for row, col in enumerate((4, 5, 6, 1, 2, 3, 0)):
         P[row, col] = 1.0
-    box_pose = builder.AddNamedSystem("box_pose", MatrixGain(P))
-    builder.Connect(plant.get_state_output_port(scene.box), box_pose.get_input_port())
+    box_pose = inner.AddNamedSystem("box_pose", MatrixGain(P))
+    inner.Connect(plant.get_state_output_port(scene.box), box_pose.get_input_port())
     S = np.hstack([np.eye(n), np.zeros((n, plant.num_velocities(adam)))])
-    measured = builder.AddNamedSystem("arm_positions_measured", MatrixGain(S))
-    builder.Connect(plant.get_state_output_port(adam), measured.get_input_port())
+    measured = inner.AddNamedSystem("arm_positions_measured", MatrixGain(S))
+    inner.Connect(plant.get_state_output_port(adam), measured.get_input_port())
     if feedforward is not None:
-        builder.Connect(measured.get_output_port(), feedforward.GetInputPort("arm_positions"))
-    monitor = builder.AddNamedSystem("squeeze_monitor", SqueezeMonitor(plant, scene.scene_graph, adam, scene.box_body,
-                                                                             monitor_period))
-    builder.Connect(plant.get_contact_results_output_port(), monitor.GetInputPort("contact_results"))
-    builder.Connect(box_pose.get_output_port(), monitor.GetInputPort("box_pose"))
-    return Station("physical", plant, scene.scene_graph, adam, scene.box_body, scenario,
-                   interp.GetInputPort("position"), measured.get_output_port(), box_pose.get_output_port(),
-                   {"interpolator": interp, "gravity_compensation": gravity, "squeeze_monitor": monitor,
-                    "scene": scene, "plant": plant, "grasp_feedforward": feedforward,
-                    "controller_plant": controller_plant})  # InverseDynamics keeps only a reference to it
+        inner.Connect(measured.get_output_port(), feedforward.GetInputPort("arm_positions"))
+    monitor = inner.AddNamedSystem("squeeze_monitor", SqueezeMonitor(plant, scene.scene_graph, adam, scene.box_body,
+                                                                     monitor_period))
+    inner.Connect(plant.get_contact_results_output_port(), monitor.GetInputPort("contact_results"))
+    inner.Connect(box_pose.get_output_port(), monitor.GetInputPort("box_pose"))
+    inner.ExportInput(interp.GetInputPort("position"), "adam_position_command")
+    inner.ExportInput(phase.get_input_port(), "phase")
+    inner.ExportOutput(measured.get_output_port(), "adam_position_measured")
+    inner.ExportOutput(box_pose.get_output_port(), "box_pose")
+    inner.ExportOutput(scene.scene_graph.get_query_output_port(), "query_object")
+    inner.ExportOutput(plant.get_state_output_port(adam), "adam_state_estimated")
+    inner.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    diagram = builder.AddNamedSystem(name, inner.Build())
+    station = Station("physical", diagram, plant, scene.scene_graph, adam, scene.box_body, scenario,
+                      {"interpolator": interp, "gravity_compensation": gravity, "squeeze_monitor": monitor,
+                       "scene": scene, "plant": plant, "grasp_feedforward": feedforward,
+                       "box_pose": box_pose, "arm_positions_measured": measured,
+                       "controller_plant": controller_plant})  # InverseDynamics keeps only a reference to it
+    connect_phase(builder, station, phase_input)
+    return station
 
 
-def initialize_physical_station(station: Station, root_context, diagram, q0) -> None:
+def initialize_physical_station(station: Station, root_context, diagram=None, q0=None) -> None:
     """Start the arms at rest at ``q0`` (12,), with the commanded state equal to it."""
     q0 = np.asarray(q0, float)
     plant = station.plant

@@ -598,7 +598,7 @@ def add_box(plant, box, name="box"):
 
 
 def build_scene(builder, scenario=None, time_step=None):
-    """Add ADAM, the fixed models and the box to a new plant in ``builder``.
+    """Add ADAM, the fixed models and the box to a new, simulated plant in ``builder``.
 
     Parameters
     ----------
@@ -613,13 +613,36 @@ def build_scene(builder, scenario=None, time_step=None):
     Returns
     -------
     SceneHandles
-        The plant is finalized; the box's default pose is the pick pose and
-        the arms' default positions are the scenario's ``initial_arm_q``.
+        As :func:`populate_scene`.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     plant, scene_graph = AddMultibodyPlant(
         plant_config(scenario.simulation, time_step), builder)
+    return populate_scene(plant, scenario, scene_graph)
+
+
+def populate_scene(plant, scenario, scene_graph=None):
+    """Add ADAM, the fixed models and the box to ``plant`` and finalize it.
+
+    The one place a scene is assembled: :func:`build_scene` (a simulated
+    plant) and the kinematic stations (a plant only posed from joint angles)
+    both call it.
+
+    Parameters
+    ----------
+    plant : MultibodyPlant
+        Empty, registered with ``scene_graph`` if it has one.
+    scenario : Scenario
+    scene_graph : SceneGraph, optional
+        Recorded in the handles.
+
+    Returns
+    -------
+    SceneHandles
+        The plant is finalized; the box's default pose is the pick pose and
+        the arms' default positions are the scenario's ``initial_arm_q``.
+    """
     parser = make_parser(plant)
     adam = add_adam(plant, parser, scenario.X_WRobot.to_rigid_transform())
     fixed = {model.name: add_fixed_model(plant, parser, model,
@@ -627,7 +650,7 @@ def build_scene(builder, scenario=None, time_step=None):
              for model in scenario.fixed_models}
     box, box_body = add_box(plant, scenario.box)
     plant.SetDefaultFloatingBaseBodyPose(box_body,
-                                 scenario.pick.X_WO.to_rigid_transform())
+                                         scenario.pick.X_WO.to_rigid_transform())
     plant.Finalize()
     set_default_arm_positions(plant, adam, scenario.initial_arm_q)
     return SceneHandles(

@@ -1,13 +1,33 @@
-"""ADAM's plant and scene as a station with a fixed set of ports.
+"""ADAM's plant and scene as a station: a sub-diagram with one port contract.
 
-The LfD stages talk to the robot only through these ports, so the kinematic
-station here and a physical one (discrete plant, PD, contact) are
-interchangeable without rewiring the LfD stages:
+The LfD stages and the IK talk to the robot only through the station's
+exported ports, the same for the kinematic station here and the physical one
+(:func:`drake_lfd.systems.physical_station.add_physical_station`), so a
+diagram is wired once and the station chosen by mode (:func:`add_station`):
 
-* input ``arm_positions`` (12): commanded joint angles, left then right;
-* output ``arm_positions_measured`` (12);
-* output ``box_pose`` (7): the carried box's pose7;
-* the station's SceneGraph, for visualizers.
+Input ports
+-----------
+adam_position_command : BasicVector (12)
+    Commanded joint angles, rad, left arm then right arm (base to wrist).
+phase : BasicVector (1)
+    The skill's time, s: a :class:`~drake_lfd.systems.governor.SpeedGovernor`'s
+    ``phase``, or the clock (:class:`Clock`, which the ``add_*`` functions
+    connect unless ``phase_input`` is set).  The grasp (the kinematic box's
+    hold, the physical grasp's feed-forward) keys on it.
+
+Output ports
+------------
+adam_position_measured : BasicVector (12)
+    The robot's joint angles (kinematic: the command itself).
+box_pose : BasicVector (7)
+    The carried box's pose7 (x, y, z, qx, qy, qz, qw) in the world.
+query_object : QueryObject
+    The station's SceneGraph query port, for visualizers
+    (``MeshcatVisualizer.AddToBuilder(builder, station.GetOutputPort("query_object"), ...)``).
+
+The physical station adds ``adam_state_estimated`` (24) and
+``contact_results``; :data:`STATION_INPUTS` and :data:`STATION_OUTPUTS` are
+what every station has.
 
 Kinematic mode: the commanded joint angles are the robot's (no dynamics);
 the box moves rigidly with the leader's grasp frame between the grasp and
@@ -21,45 +41,102 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import PassThrough
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from drake_lfd.systems.adam import ARM_SIDES, add_adam, arm_joint_indices, make_parser, tcp_frame_name
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ, pose7_to_rigid_transform, rigid_transform_to_pose7
-from drake_lfd.systems.scenario import (Scenario, add_box, add_fixed_model, load_scenario,
-                                        set_default_arm_positions)
+from drake_lfd.systems.scenario import Scenario, load_scenario, populate_scene
+
+#: The input ports every station exports.
+STATION_INPUTS = ("adam_position_command", "phase")
+#: The output ports every station exports.
+STATION_OUTPUTS = ("adam_position_measured", "box_pose", "query_object")
+#: The station modes :func:`add_station` knows.
+STATION_MODES = ("kinematic", "physical")
 
 
 @dataclass
 class Station:
-    """Handles of a station added to a builder."""
+    """Handles of a station added to a builder.
+
+    ``diagram`` is the station's sub-diagram (its ports are the contract in
+    the module doc); ``plant`` and ``scene_graph`` live inside it (reach
+    their contexts with ``GetMyContextFromRoot``).  ``systems`` holds the
+    station's inner systems by name.
+    """
 
     mode: str
+    diagram: Diagram
     plant: MultibodyPlant
     scene_graph: SceneGraph
     adam: object
     box_body: object
     scenario: Scenario
-    arm_positions_input: object
-    arm_positions_output: object
-    box_pose_output: object
     systems: dict
+
+    def GetInputPort(self, name):
+        """The station's exported input port ``name``."""
+        return self.diagram.GetInputPort(name)
+
+    def GetOutputPort(self, name):
+        """The station's exported output port ``name``."""
+        return self.diagram.GetOutputPort(name)
+
+    @property
+    def arm_positions_input(self):
+        """``adam_position_command``."""
+        return self.diagram.GetInputPort("adam_position_command")
+
+    @property
+    def arm_positions_output(self):
+        """``adam_position_measured``."""
+        return self.diagram.GetOutputPort("adam_position_measured")
+
+    @property
+    def box_pose_output(self):
+        """``box_pose``."""
+        return self.diagram.GetOutputPort("box_pose")
+
+
+class Clock(LeafSystem):
+    """The context time as a 1-vector: the phase of an ungoverned run.
+
+    Output ports
+    ------------
+    phase : BasicVector (1), s
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetAtIndex(0, c.get_time()),
+                                     prerequisites_of_calc={self.time_ticket()})
+
+
+def connect_phase(builder, station: Station, phase_input: bool) -> None:
+    """Drive the station's ``phase`` by a :class:`Clock` unless the caller connects it (``phase_input``)."""
+    if not phase_input:
+        clock = builder.AddNamedSystem(f"{station.diagram.get_name()}_clock", Clock())
+        builder.Connect(clock.GetOutputPort("phase"), station.GetInputPort("phase"))
 
 
 class KinematicBox(LeafSystem):
     """The box's pose in kinematic mode, and the full plant positions for drawing.
 
-    Between ``hold_interval[0]`` and ``hold_interval[1]`` the box keeps the
-    pose relative to the holding tcp it had when the hold began; otherwise it
-    stays where it is.
+    While the phase is in ``[hold_interval[0], hold_interval[1])`` the box
+    keeps the pose relative to the holding tcp it had when the hold began;
+    otherwise it stays where it is.  The held flag, that relative pose and
+    the box pose are discrete state, updated at the tick.
 
     Input ports
     -----------
     arm_positions : BasicVector (12)
+    phase : BasicVector (1), the skill's time, s
 
     Output ports
     ------------
@@ -69,11 +146,11 @@ class KinematicBox(LeafSystem):
     Args:
         plant, adam, box_body: the finalized plant and its ADAM instance and box.
         X_WO0: the box's initial pose7.
-        hold_interval: (t_grasp, t_release).
+        hold_interval: (t_grasp, t_release), on the phase.
         holder: which tcp the box rides with ("left" or "right").
     """
 
-    def __init__(self, plant, adam, box_body, X_WO0, hold_interval, holder="left", phase_input: bool = False):
+    def __init__(self, plant, adam, box_body, X_WO0, hold_interval, holder="left"):
         super().__init__()
         self.plant = plant
         self._ctx = plant.CreateDefaultContext()
@@ -82,8 +159,7 @@ class KinematicBox(LeafSystem):
         self._frame = plant.GetFrameByName(tcp_frame_name(holder), adam)
         self.hold_interval = tuple(float(x) for x in hold_interval)
         self._q = self.DeclareVectorInputPort("arm_positions", 12)
-        # With a phase input (a SpeedGovernor's), the hold interval is on the phase, not the clock.
-        self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
+        self._phase = self.DeclareVectorInputPort("phase", 1)
         # state: [held flag, X_1O (7), X_WO (7)]
         self._state = self.DeclareDiscreteState(BasicVector(np.r_[0.0, np.zeros(6), 1.0, np.asarray(X_WO0, float)]))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
@@ -104,7 +180,7 @@ class KinematicBox(LeafSystem):
 
     def _update(self, context, state):
         s = context.get_discrete_state(self._state).get_value().copy()
-        t = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])
+        t = float(self._phase.Eval(context)[0])
         held = self.hold_interval[0] - 1e-9 <= t < self.hold_interval[1] - 1e-9
         if not held and s[0] < 0.5:
             return  # resting: nothing moves
@@ -133,33 +209,99 @@ class KinematicBox(LeafSystem):
         out.SetFromVector(full)
 
 
-def add_kinematic_station(builder, scenario, hold_interval, holder="left", phase_input: bool = False) -> Station:
-    """Add ADAM, the scene and the box in kinematic mode (see the module doc).
+def add_kinematic_scene(builder, scenario: Scenario):
+    """The scene on a kinematic plant (not a simulated system) and its SceneGraph, in ``builder``.
 
-    With ``phase_input`` the box's hold interval is on the phase of a
-    :class:`~drake_lfd.systems.governor.SpeedGovernor`: connect its ``phase``
-    output to ``station.systems["box"].GetInputPort("phase")``.
+    Returns ``(scene, to_pose)``: the :class:`~drake_lfd.systems.scenario.SceneHandles`
+    and the :class:`MultibodyPositionToGeometryPose` whose input (the plant's
+    full positions) poses the geometry.
+    """
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    scene = populate_scene(plant, scenario, scene_graph)
+    to_pose = builder.AddNamedSystem("plant_geometry", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+    return scene, to_pose
+
+
+def add_kinematic_station(builder, scenario, hold_interval, holder="left", phase_input: bool = False,
+                          name: str = "kinematic_station", make_box=None) -> Station:
+    """Add ADAM, the scene and the box in kinematic mode, as a sub-diagram (see the module doc).
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+    scenario : Scenario or str or Path
+    hold_interval : (t_grasp, t_release)
+        On the phase: the box rides with the ``holder``'s tcp in between.
+    holder : {"left", "right"}
+    phase_input : bool
+        The caller connects ``phase`` (a speed governor's); otherwise a
+        :class:`Clock` drives it.
+    name : str
+        The sub-diagram's name.
+    make_box : callable, optional
+        ``make_box(plant, adam, box_body)`` returns the box system in place of
+        a :class:`KinematicBox` (same ports, e.g. another hold signal); its
+        other input ports are exported by their names.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    scene_graph = builder.AddSystem(SceneGraph())
-    scene_graph.set_name("scene_graph")
-    plant = MultibodyPlant(0.0)
-    plant.RegisterAsSourceForSceneGraph(scene_graph)
-    parser = make_parser(plant)
-    adam = add_adam(plant, parser, scenario.X_WRobot.to_rigid_transform())
-    for model in scenario.fixed_models:
-        add_fixed_model(plant, parser, model, scenario.source)
-    _, box_body = add_box(plant, scenario.box)
-    plant.Finalize()
-    set_default_arm_positions(plant, adam, scenario.initial_arm_q)
-    X_WO0 = rigid_transform_to_pose7(scenario.pick.X_WO.to_rigid_transform())
-    box = builder.AddSystem(KinematicBox(plant, adam, box_body, X_WO0, hold_interval, holder, phase_input))
-    box.set_name("kinematic_box")
-    to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
-    to_pose.set_name("plant_geometry")
-    builder.Connect(box.GetOutputPort("plant_positions"), to_pose.get_input_port())
-    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
-    return Station("kinematic", plant, scene_graph, adam, box_body, scenario,
-                   box.GetInputPort("arm_positions"), None, box.GetOutputPort("box_pose"),
-                   {"box": box, "to_pose": to_pose, "plant": plant})
+    inner = DiagramBuilder()
+    scene, to_pose = add_kinematic_scene(inner, scenario)
+    if make_box is None:
+        X_WO0 = rigid_transform_to_pose7(scenario.pick.X_WO.to_rigid_transform())
+        box = KinematicBox(scene.plant, scene.adam, scene.box_body, X_WO0, hold_interval, holder)
+    else:
+        box = make_box(scene.plant, scene.adam, scene.box_body)
+    box = inner.AddNamedSystem("kinematic_box", box)
+    command = inner.AddNamedSystem("adam_position_command", PassThrough(12))
+    inner.Connect(command.get_output_port(), box.GetInputPort("arm_positions"))
+    inner.Connect(box.GetOutputPort("plant_positions"), to_pose.get_input_port())
+    inner.ExportInput(command.get_input_port(), "adam_position_command")
+    for i in range(box.num_input_ports()):
+        port = box.get_input_port(i)
+        if port.get_name() != "arm_positions":
+            inner.ExportInput(port, port.get_name())
+    inner.ExportOutput(command.get_output_port(), "adam_position_measured")
+    inner.ExportOutput(box.GetOutputPort("box_pose"), "box_pose")
+    inner.ExportOutput(scene.scene_graph.get_query_output_port(), "query_object")
+    diagram = builder.AddNamedSystem(name, inner.Build())
+    station = Station("kinematic", diagram, scene.plant, scene.scene_graph, scene.adam, scene.box_body, scenario,
+                      {"box": box, "to_pose": to_pose, "plant": scene.plant, "scene": scene})
+    connect_phase(builder, station, phase_input)
+    return station
+
+
+def add_station(builder, scenario, mode: str, grip_times, holder: str = "left", phase_input: bool = False,
+                controller_plant=None) -> Station:
+    """The kinematic or the physical station (``mode``), behind the same ports.
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+    scenario : Scenario or str or Path
+    mode : {"kinematic", "physical"}
+    grip_times : (t_grasp, t_slot, t_release)
+        The skill's grasp, on-the-slot and release times (phase): the
+        kinematic box rides with the ``holder`` from the grasp to the
+        release; the physical grasp's feed-forward ramps on them.
+    holder : {"left", "right"}
+        Kinematic: the tcp the box rides with.
+    phase_input : bool
+        The caller connects ``phase`` (a speed governor's); otherwise the clock drives it.
+    controller_plant : MultibodyPlant, optional
+        Physical: the run's ADAM-only control plant (shared with the IK and the governor).
+    """
+    if mode not in STATION_MODES:
+        raise DrakeLfdError(f"mode: expected one of {STATION_MODES}, got {mode!r}")
+    grip_times = tuple(float(t) for t in grip_times)
+    if len(grip_times) != 3:
+        raise DrakeLfdError(f"grip_times: expected (t_grasp, t_slot, t_release), got {grip_times}")
+    if mode == "kinematic":
+        return add_kinematic_station(builder, scenario, (grip_times[0], grip_times[2]), holder, phase_input)
+    from drake_lfd.systems.physical_station import add_physical_station  # it builds on this module
+
+    return add_physical_station(builder, scenario, grip_times=grip_times, phase_input=phase_input,
+                                controller_plant=controller_plant)

@@ -112,17 +112,18 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
 
 
 def add_dual_arm_diff_ik(builder, stages: LfdStages, q0, leader_side="left", cpp: bool = True,
-                         velocity_scale: float = 1.0):
+                         velocity_scale: float = 1.0, plant=None):
     """Dual-arm differential IK fed by the samplers (leader/follower mapped to left/right).
 
     ``cpp`` selects Drake's C++ integrators (:class:`DualArmDiffIKIntegrators`,
     the default) or the Python :class:`DualArmDiffIK` (several passes per tick).
     ``velocity_scale``: the fraction of the joints' velocity limits the IK may command.
+    ``plant``: the run's ADAM-only control plant (``ik.plant``; loaded if omitted).
     """
     if cpp:
-        ik = DualArmDiffIKIntegrators(builder, q0, velocity_scale=velocity_scale)
+        ik = builder.AddSystem(DualArmDiffIKIntegrators(q0, velocity_scale=velocity_scale, plant=plant))
     else:
-        ik = builder.AddNamedSystem("dual_arm_diff_ik", DualArmDiffIK(q0, velocity_scale=velocity_scale))
+        ik = builder.AddNamedSystem("dual_arm_diff_ik", DualArmDiffIK(q0, velocity_scale=velocity_scale, plant=plant))
     follower_side = "right" if leader_side == "left" else "left"
     builder.Connect(stages.leader_sampler.GetOutputPort("pose"), ik.GetInputPort(f"{leader_side}_pose_desired"))
     builder.Connect(stages.follower_sampler.GetOutputPort("pose"), ik.GetInputPort(f"{follower_side}_pose_desired"))
@@ -145,7 +146,7 @@ def add_speed_governor(builder, stages: LfdStages, ik, leader_side: str = "left"
     gov = builder.AddNamedSystem("speed_governor", SpeedGovernor(
         ik.joint_velocity_limits, leader_side, speed_fraction,
         held_interval=skill.hold_interval if held_speed_limit is not None else None,
-        held_speed_limit=held_speed_limit))
+        held_speed_limit=held_speed_limit, plant=ik.plant))
     builder.Connect(stages.leader.GetOutputPort("trajectory"), gov.GetInputPort("leader_trajectory"))
     builder.Connect(stages.coupling.GetOutputPort("follower_command"), gov.GetInputPort("follower_trajectory"))
     builder.Connect(ik.GetOutputPort("arm_positions"), gov.GetInputPort("arm_positions"))

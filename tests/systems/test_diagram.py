@@ -82,7 +82,7 @@ def test_python_and_cpp_ik_reach_the_same_targets(box_skill):
         q, status = py.step(q, target)
     Xp = py.tcp_poses(q)
     b = DiagramBuilder()
-    cpp = DualArmDiffIKIntegrators(b, q0)
+    cpp = b.AddSystem(DualArmDiffIKIntegrators(q0))
     for s in ("left", "right"):
         src = b.AddSystem(ConstantValueSource(AbstractValue.Make(target[s])))
         b.Connect(src.get_output_port(), cpp.GetInputPort(f"{s}_pose_desired"))
@@ -90,9 +90,7 @@ def test_python_and_cpp_ik_reach_the_same_targets(box_skill):
     sim = Simulator(d)
     cpp.initialize(sim.get_mutable_context(), d)
     sim.AdvanceTo(10 / 30)
-    qc = d.GetOutputPort("dual_arm_diff_ik_arm_positions").Eval(sim.get_context()) if d.HasOutputPort(
-        "dual_arm_diff_ik_arm_positions") else cpp.system.GetOutputPort("arm_positions").Eval(
-        d.GetSubsystemContext(cpp.system, sim.get_context()))
+    qc = cpp.GetOutputPort("arm_positions").Eval(cpp.GetMyContextFromRoot(sim.get_context()))
     Xc = py.tcp_poses(qc)
     for s in ("left", "right"):
         assert np.linalg.norm(Xp[s].translation() - target[s].translation()) < 1e-5
@@ -131,7 +129,7 @@ def test_kinematic_box_rides_with_the_holder_during_the_hold(box_skill):
     d = b.Build()
     sim = Simulator(d)
     box = st.systems["box"]
-    ctx = lambda: d.GetSubsystemContext(box, sim.get_context())  # noqa: E731
+    ctx = lambda: box.GetMyContextFromRoot(sim.get_context())  # noqa: E731
     X_pick = rigid_transform_to_pose7(scenario.pick.X_WO.to_rigid_transform())
     sim.AdvanceTo(0.05)
     np.testing.assert_allclose(box.GetOutputPort("box_pose").Eval(ctx())[:3], X_pick[:3], atol=1e-12)

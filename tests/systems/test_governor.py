@@ -55,7 +55,7 @@ def run_lower_half(start, lead, foll, governed, duration=4.0, speed_fraction=0.8
     src = {r: builder.AddSystem(ConstantValueSource(AbstractValue.Make(tr))) for r, tr in
            (("leader", lead), ("follower", foll))}
     samplers = {r: builder.AddSystem(PoseSampler(phase_input=governed)) for r in src}
-    ik = DualArmDiffIKIntegrators(builder, q0)
+    ik = builder.AddSystem(DualArmDiffIKIntegrators(q0))
     for r, side in (("leader", "left"), ("follower", "right")):
         builder.Connect(src[r].get_output_port(), samplers[r].GetInputPort("trajectory"))
         builder.Connect(samplers[r].GetOutputPort("pose"), ik.GetInputPort(f"{side}_pose_desired"))

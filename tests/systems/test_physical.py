@@ -70,7 +70,7 @@ def test_station_ports_hold_still_and_report_the_box():
     for name in ("interpolator", "gravity_compensation"):
         assert type(station.systems[name]).__module__.startswith("pydrake")
     for name in ("box_pose", "arm_positions_measured"):
-        assert type(diagram.GetSubsystemByName(name)).__module__.startswith("pydrake")
+        assert type(station.systems[name]).__module__.startswith("pydrake")
     assert station.arm_positions_input.size() == 12
     assert station.arm_positions_output.size() == 12 and station.box_pose_output.size() == 7
     sim = Simulator(diagram)
@@ -78,7 +78,7 @@ def test_station_ports_hold_still_and_report_the_box():
     sim.AdvanceTo(1.0)
     ctx = sim.get_context()
     def read(port, name):
-        return port.Eval(diagram.GetSubsystemContext(diagram.GetSubsystemByName(name), ctx))
+        return port.Eval(station.diagram.GetMyContextFromRoot(ctx))
 
     q = read(station.arm_positions_output, "arm_positions_measured")
     # Gravity compensation + PD: the arms stay where commanded (without it they sag ~0.05 rad).
