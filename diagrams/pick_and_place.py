@@ -147,7 +147,7 @@ def run(args) -> dict:
     from drake_lfd.systems.adam import load_adam_plant
     from drake_lfd.systems.station import add_station
     from drake_lfd.systems.wiring import (Telemetry, add_dual_arm_diff_ik, add_lfd_stages, add_speed_governor,
-                                          goal_keyframes, slot_pose)
+                                          goal_keyframes, slot_keyframes, slot_pose)
 
     scenario = load_scenario(args.scenario)
     demo_dir = models_dir() / "demos"
@@ -201,7 +201,7 @@ def run(args) -> dict:
             X = slot_pose(scenario, spec)
         except DrakeLfdError as e:
             raise DrakeLfdError(f"--goal: {spec!r}: {e}") from e
-        goal_events.append((t, GoalCommand(i, spec, goal_keyframes(scenario, X))))
+        goal_events.append((t, GoalCommand(i, spec, slot_keyframes(scenario, spec))))
     duration = args.duration if args.duration is not None else skill.t_end + 0.5
     reach = reachability_report(scenario, [g for _, g in goal_events], check_pick=physical)
     if physical and reach:

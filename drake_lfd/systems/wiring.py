@@ -15,24 +15,40 @@ from drake_lfd.systems.lfd import (TICK_HZ, GoalCommand, GoalSchedule, GpPrimiti
                                    PoseSampler, Se3Coupling, TaskViaPoints, rigid_transform_to_pose7)
 
 
-def goal_keyframes(scenario, X_WO_slot: RigidTransform) -> np.ndarray:
+def goal_keyframes(scenario, X_WO_slot: RigidTransform, X_WO_in_front: RigidTransform | None = None) -> np.ndarray:
     """Box keyframes (5, 7) from the pick pose to a slot pose, along the scenario's carry path.
 
     The same path as :func:`drake_lfd.systems.scenario.carry_waypoints`, for
-    any slot pose (e.g. a slot rotated about the vertical).
+    any slot pose (e.g. a slot rotated about the vertical).  ``X_WO_in_front``
+    (default: the slot pose itself) gives the box's orientation and sideways
+    position where it is carried in front of the rack: for a slot turned or
+    shifted from a named one (:func:`slot_keyframes`), the box is carried in
+    front of the named slot as demonstrated and turned and shifted while it
+    slides in.  In front of the rack the box passes close to the shoulders, and
+    a turn or a sideways shift there swings its corners into an upper arm;
+    sliding in, it moves away from them.
     """
     X_pick = scenario.pick.X_WO.to_rigid_transform()
     path = scenario.transport
+    X_front = X_WO_slot if X_WO_in_front is None else X_WO_in_front
     p_pick, p_slot = X_pick.translation(), X_WO_slot.translation()
     z_carry = p_slot[2] + path.carry_above_slot
     Xs = [
         X_pick,
         RigidTransform(X_pick.rotation(), [path.carry_x, p_pick[1], p_pick[2] + path.lift]),
-        RigidTransform(X_WO_slot.rotation(), [path.carry_x, p_slot[1], z_carry]),
+        RigidTransform(X_front.rotation(), [path.carry_x, X_front.translation()[1], z_carry]),
         RigidTransform(X_WO_slot.rotation(), [p_slot[0], p_slot[1], z_carry]),
         X_WO_slot,
     ]
     return np.array([rigid_transform_to_pose7(X) for X in Xs])
+
+
+def slot_keyframes(scenario, spec: str) -> np.ndarray:
+    """:func:`goal_keyframes` for a goal ``NAME[+yawDEG][+dxM][+dyM][+dzM]`` (:func:`slot_pose`).
+
+    Carried in front of the named slot, turned and shifted while sliding in.
+    """
+    return goal_keyframes(scenario, slot_pose(scenario, spec), slot_pose(scenario, spec.split("+")[0]))
 
 
 def slot_pose(scenario, spec: str) -> RigidTransform:
