@@ -82,7 +82,8 @@ def typed_cov(name, ell, t, t_order, s, s_order, amp_t, damp_t, amp_s, damp_s):
     t_order, s_order : ndarray of {0, 1}, shape (n,), (m,)
         Derivative order of each point.
     amp_t, damp_t, amp_s, damp_s : ndarray
-        ``a`` and ``a'`` evaluated at ``t`` and ``s``.
+        ``a`` and ``a'`` evaluated at ``t`` and ``s``: shapes (n,) and (m,), or
+        (B, n) and (B, m) for a batch of amplitudes (one per length-scale).
 
     Returns
     -------
@@ -92,8 +93,8 @@ def typed_cov(name, ell, t, t_order, s, s_order, amp_t, damp_t, amp_s, damp_s):
     k0 = base_kernel(name, r, ell, 0)
     ot = np.asarray(t_order)[:, None]
     os_ = np.asarray(s_order)[None, :]
-    at, dat = amp_t[:, None], damp_t[:, None]
-    as_, das = amp_s[None, :], damp_s[None, :]
+    at, dat = amp_t[..., :, None], damp_t[..., :, None]
+    as_, das = amp_s[..., None, :], damp_s[..., None, :]
     if not (np.any(ot) or np.any(os_)):
         return (at * as_) * k0
     k1 = base_kernel(name, r, ell, 1)

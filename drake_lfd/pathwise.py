@@ -25,7 +25,6 @@ import numpy as np
 import scipy.linalg
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.kernels import base_kernel
 from drake_lfd.linalg import robust_cholesky
 
 #: via-points closer than this many length-scales are merged (the kernel cannot separate them)
@@ -182,11 +181,14 @@ class PathwiseAdapter:
                 g.append((kind, np.asarray(members)[mask]))
             self._gather.append(g)
         # What a run-time anchor needs that depends on the via times only, computed now
-        # rather than on the tick that first uses it.
-        r0 = self._rows[0][0].size if M else 0
-        self._Kinv = (np.stack([scipy.linalg.cho_solve((L, True), np.eye(r0)) for L in self._L])
-                      if r0 and all(L is not None and L.shape[0] == r0 for L in self._L) else None)
-        self._rows_amp = mp._amp(self._rows[0][0])[0] if r0 else None
+        # rather than on the tick that first uses it: K'(T, T)^-1 per dimension (zero-padded).
+        self._Kinv = np.zeros((M, r_max, r_max))
+        for m in range(M):
+            r = rows_t[m].size
+            if r:
+                self._Kinv[m, :r, :r] = scipy.linalg.cho_solve((self._L[m], True), np.eye(r), check_finite=False)
+        self._shared_rows = M > 0 and all(np.array_equal(rt, rows_t[0]) and np.array_equal(ro, rows_o[0])
+                                          for rt, ro in self._rows)
         mp._amp(self.t_query)
         self._pos_order = np.array([g[0] for g in self._pos_groups], int)
         self._vel_order = np.array([g[0] for g in self._vel_groups], int)
@@ -277,98 +279,57 @@ class PathwiseAdapter:
         return out
 
     def _anchor_correction(self, anchor, resid):
+        """The bordered update for a run-time anchor, all dimensions at once.
+
+        The anchor's rows A (a value, and a velocity if given) border the
+        via rows T: with ``B = K(T, T)^-1 K(T, A)`` and the Schur complement
+        ``S = K(A, A) - K(A, T) B``, the correction is
+        ``(K(t, A) - G K(T, A)) S^-1 (y_A - h(A) - B^T (y_T - h(T)))`` --
+        eq. 7-8 with the rows ``T + A``, without refactorizing ``K(T, T)``.
+        An anchor row the kernel cannot tell apart from an existing via row
+        (closer than the merge tolerance, same order) adds nothing but
+        ill-conditioning; it is left out in that dimension.
+        """
         mp = self.mp
         M = mp.n_dims
         ta = float(check_times_in_span(mp, [anchor.time], "anchor.time")[0])
-        val = check_values(np.asarray(anchor.value, float).reshape(1, -1), 1, M, "anchor.value")[0]
-        vel = None
+        values = [check_values(np.asarray(anchor.value, float).reshape(1, -1), 1, M, "anchor.value")[0]]
         if anchor.velocity is not None:
-            vel = check_values(np.asarray(anchor.velocity, float).reshape(1, -1), 1, M, "anchor.velocity")[0]
-        rt0, ro0 = self._rows[0]
-        same_rows = all(rt.size == rt0.size and np.array_equal(rt, rt0) and np.array_equal(ro, ro0)
-                        for rt, ro in self._rows)
-        near = np.abs(rt0 - ta) <= self._merge_tol
-        if same_rows and vel is not None and not near.any() and mp._mean_is_kernel_sum():
-            return self._anchor_correction_batched(ta, val, vel, resid)
-        Q = self.t_query.size
-        zq = np.zeros(Q, int)
-        out = np.zeros((Q, M))
-        for m in range(M):
-            rt, ro = self._rows[m]
-            # Rows the kernel cannot tell apart from an existing one add nothing but ill-conditioning.
-            orders = [o for o in ((0,) if vel is None else (0, 1))
-                      if not np.any((ro == o) & (np.abs(rt - ta) <= self._merge_tol))]
-            if not orders:
-                continue
-            at = np.full(len(orders), ta)
-            ao = np.array(orders, int)
-            yA = np.array([val[m] if o == 0 else vel[m] for o in orders])
-            rA = yA - mp._post_mean(m, at, ao)
-            KqA = mp._prior_cov(m, self.t_query, zq, at, ao)
-            KAA = mp._prior_cov(m, at, ao, at, ao)
-            r = rt.size
-            if r:
-                KTA = mp._prior_cov(m, rt, ro, at, ao)
-                B = scipy.linalg.cho_solve((self._L[m], True), KTA, check_finite=False)
-                S = KAA - KTA.T @ B
-                Geff = KqA - self._G[m, :, :r] @ KTA
-                rA = rA - B.T @ resid[m, :r]
+            values.append(check_values(np.asarray(anchor.velocity, float).reshape(1, -1), 1, M, "anchor.velocity")[0])
+        k = len(values)
+        at, ao = np.full(k, ta), np.arange(k)
+        zq = np.zeros(self.t_query.size, int)
+        KqA = mp._prior_cov_all(self.t_query, zq, at, ao)                       # (M, Q, k)
+        KAA = mp._prior_cov_all(at, ao, at, ao)                                 # (M, k, k)
+        rA = np.stack(values, axis=1) - mp._post_mean_all(at, ao).T             # (M, k)
+        r_max = self._G.shape[2]
+        if r_max:
+            if self._shared_rows:
+                KTA = mp._prior_cov_all(*self._rows[0], at, ao)                 # (M, r, k)
             else:
-                S, Geff = KAA, KqA
-            out[:, m] = Geff @ np.linalg.solve(S, rA)
-        return out
-
-    def _anchor_correction_batched(self, ta, val, vel, resid):
-        """The same bordered update, all dimensions at once (common case: the
-        same via rows in every dimension, a position + velocity anchor)."""
-        mp = self.mp
-        hp = mp.hyperparameters
-        name = mp.kernel
-        ell = hp.length_scale[:, None]
-        sf2 = hp.signal_variance
-        aq, daq = mp._amp(self.t_query)                      # (Q, M)
-        aA, daA = (x[0] for x in mp._amp(np.array([ta])))    # (M,)
-        rq = (self.t_query - ta)[None, :]
-        k0, k1 = base_kernel(name, rq, ell, 0), base_kernel(name, rq, ell, 1)   # (M, Q)
-        KqA = np.stack([sf2[:, None] * aq.T * aA[:, None] * k0,
-                        sf2[:, None] * (aq.T * daA[:, None] * k0 - aq.T * aA[:, None] * k1)], axis=2)  # (M,Q,2)
-        k2_0 = base_kernel(name, np.zeros(1), hp.length_scale, 2)
-        KAA = sf2[:, None, None] * np.stack([
-            np.stack([aA**2, aA * daA], -1),
-            np.stack([aA * daA, daA**2 - aA**2 * k2_0], -1)], axis=1)                          # (M,2,2)
-        # h(A): the primitive's mean and its derivative at the anchor time.
-        ob = mp._obs[0]
-        ax = mp._amp(ob.t)[0]                                                                   # (n, M)
-        rx = (ta - ob.t)[None, :]
-        x0, x1 = base_kernel(name, rx, ell, 0), base_kernel(name, rx, ell, 1)                  # (M, n)
-        alpha = np.array(mp._alpha)                                                             # (M, n)
-        m0 = mp._mean_spline(ta)
-        m1 = mp._mean_spline(ta, 1)
-        h0 = m0 + sf2 * aA * np.sum(ax.T * x0 * alpha, axis=1)
-        h1 = m1 + sf2 * np.sum((daA[:, None] * ax.T * x0 + aA[:, None] * ax.T * x1) * alpha, axis=1)
-        rA = np.stack([val - h0, vel - h1], axis=1)                                             # (M, 2)
-        r = self._rows[0][0].size
-        if r:
-            rt, ro = self._rows[0]
-            if not ro.any():
-                # Value rows only (the usual case): same closed form as K_qA, on the row times.
-                aT = self._rows_amp                                                             # (r, M)
-                rr = (rt - ta)[None, :]
-                t0_, t1_ = base_kernel(name, rr, ell, 0), base_kernel(name, rr, ell, 1)         # (M, r)
-                KTA = np.stack([sf2[:, None] * aT.T * aA[:, None] * t0_,
-                                sf2[:, None] * (aT.T * daA[:, None] * t0_ - aT.T * aA[:, None] * t1_)], axis=2)
-            else:
-                KTA = np.stack([mp._prior_cov(m, rt, ro, np.array([ta, ta]), np.array([0, 1]))
-                                for m in range(mp.n_dims)])
-            if getattr(self, "_Kinv", None) is None:
-                self._Kinv = np.stack([scipy.linalg.cho_solve((L, True), np.eye(r)) for L in self._L])
-            B = self._Kinv @ KTA                                                                # (M, r, 2)
+                KTA = np.zeros((M, r_max, k))
+                for m, (rt, ro) in enumerate(self._rows):
+                    if rt.size:
+                        KTA[m, :rt.size] = mp._prior_cov_all(rt, ro, at, ao)[m]
+            B = self._Kinv @ KTA
             S = KAA - np.swapaxes(KTA, 1, 2) @ B
-            Geff = KqA - self._G[:, :, :r] @ KTA
-            rA = rA - np.einsum("mrk,mr->mk", B, resid[:, :r])
+            Geff = KqA - self._G @ KTA
+            rA = rA - np.einsum("mrk,mr->mk", B, resid)
         else:
             S, Geff = KAA, KqA
-        coef = np.linalg.solve(S, rA[..., None])[..., 0]                                        # (M, 2)
+        drop = np.zeros((M, k), bool)
+        for m, (rt, ro) in enumerate(self._rows):
+            near = np.abs(rt - ta) <= self._merge_tol
+            for o in range(k):
+                drop[m, o] = bool(np.any(near & (ro == o)))
+        if drop.any():
+            S = S.copy()
+            for m, o in zip(*np.nonzero(drop)):
+                S[m, o, :] = S[m, :, o] = 0.0
+                S[m, o, o] = 1.0
+                rA[m, o] = 0.0
+                Geff[m, :, o] = 0.0
+        coef = np.linalg.solve(S, rA[..., None])[..., 0]                        # (M, k)
         return np.einsum("mqk,mk->qm", Geff, coef)
 
     def sample(self, via_values, velocity_values=None, n_samples: int = 1, seed: int = 0) -> np.ndarray:

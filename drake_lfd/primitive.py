@@ -426,6 +426,32 @@ class GaussianMovementPrimitive:
         return hp.signal_variance[m] * typed_cov(self._kernel, hp.length_scale[m], t, ot, s, os_,
                                                  at[:, m], dat[:, m], as_[:, m], das[:, m])
 
+    def _prior_cov_all(self, t, ot, s, os_):
+        """Prior covariances of every dimension at once, (M, len(t), len(s))."""
+        at, dat = self._amp(t)
+        as_, das = self._amp(s)
+        hp = self.hyperparameters
+        return hp.signal_variance[:, None, None] * typed_cov(
+            self._kernel, hp.length_scale[:, None, None], np.asarray(t, float), ot, np.asarray(s, float), os_,
+            at.T, dat.T, as_.T, das.T)
+
+    def _post_mean_all(self, t, order):
+        """Posterior means of every dimension at once, (len(t), M).
+
+        The plain primitive's mean is the spline plus one kernel sum over its
+        training rows, evaluated for all dimensions together; a variant that
+        changes the mean is evaluated dimension by dimension.
+        """
+        t = np.asarray(t, float)
+        order = np.asarray(order, int)
+        if not self._mean_is_kernel_sum():
+            return np.stack([self._post_mean(m, t, order) for m in range(self.n_dims)], axis=1)
+        ob = self._obs[0]
+        out = np.where(order[:, None] == 1, self._mean_spline(t, 1), self._mean_spline(t)) if order.any() \
+            else self._mean_spline(t)
+        K = self._prior_cov_all(t, order, ob.t, ob.order)                            # (M, n, n_obs)
+        return out + np.einsum("mij,mj->im", K, np.array(self._alpha))
+
     def _whitened(self, m, t, order):
         """L^-1 k(X, t) for dimension m (n, Q)."""
         ob = self._obs[m]
@@ -621,6 +647,9 @@ class BaseKernelView(GaussianMovementPrimitive):
     def _post_mean(self, m, t, order):
         return self.base._post_mean(m, t, order)
 
+    def _post_mean_all(self, t, order):
+        return self.base._post_mean_all(t, order)
+
     def _post_var(self, m, t, order, Wt=None):
         return self.base._post_var(m, t, order)
 
@@ -664,6 +693,9 @@ class ZeroMeanStationaryGP(GaussianMovementPrimitive):
 
     def _post_mean(self, m, t, order):
         return np.zeros(np.asarray(t).size)
+
+    def _post_mean_all(self, t, order):
+        return np.zeros((np.asarray(t).size, self.n_dims))
 
     def _post_var(self, m, t, order, Wt=None):
         return self._prior_var(m, t, order)

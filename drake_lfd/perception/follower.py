@@ -50,7 +50,6 @@ import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor, PosePrimitive
-from drake_lfd.kernels import base_kernel
 from drake_lfd.perception.quat import from_rotvec, qconj, qmul, relative_rotvec
 from drake_lfd.primitive import ZeroMeanStationaryGP
 from drake_lfd.trajectory import PoseTrajectory
@@ -104,7 +103,6 @@ class ApproachReplanner:
         self._pad = self.primitive.adapter(self.t_grid, self.via_times)  # factored once
         self.prior = self._pad.prior
         self.variance = self._pad.variance
-        self._fast, self._prior_consts = None, None
 
     def live(self, anchor_phase: float) -> np.ndarray:
         """Which via-points (V,) take the hands' current value on a tick anchored at ``anchor_phase``."""
@@ -114,33 +112,26 @@ class ApproachReplanner:
         """Whether the anchor is far enough (a tick) from every via time to be conditioned on."""
         return bool(np.min(np.abs(self.via_times - anchor_phase)) >= self.min_gap)
 
-    def condition(self, via_poses, anchor_phase=None, anchor_pose=None, reference: bool = False) -> np.ndarray:
+    def condition(self, via_poses, anchor_phase=None, anchor_pose=None) -> np.ndarray:
         """Adapted poses (Q, 7) through the via-poses (V, 7), and ``anchor_pose`` at ``anchor_phase`` if given.
 
-        An anchor within a tick of a via time is left out (see :meth:`anchored`).  ``reference`` uses the library's bordered update
-        (:meth:`drake_lfd.gp.PoseAdapter.condition_six`) instead of the
-        vectorized one here (the same to rounding; for tests).
+        An anchor within a tick of a via time is left out (see :meth:`anchored`); otherwise it borders
+        the via-points' factorization (:meth:`drake_lfd.gp.PoseAdapter.condition_six` with an anchor).
         """
         via_poses = np.asarray(via_poses, float)
         if via_poses.shape != (self.via_times.size, 7):
             raise DrakeLfdError(f"via_poses: expected shape ({self.via_times.size}, 7), got {via_poses.shape}")
         if anchor_phase is None or not self.anchored(anchor_phase):
-            six = self._tangent(via_poses)
-            return self._pose7(self._pad._ad.condition(six)) if not reference else self._pad.condition_six(six)
+            return self._pad.condition_six(self._tangent(via_poses))
         ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
         six = self._tangent(np.vstack([via_poses, np.asarray(anchor_pose, float)[None]]))
-        if reference:
-            return self._pad.condition_six(six[:-1], Anchor(ta, six[-1]))
-        return self._pose7(self._anchored(six[:-1], ta, six[-1]))
+        return self._pad.condition_six(six[:-1], Anchor(ta, six[-1]))
 
     def _tangent(self, poses):
         """As :meth:`PosePrimitive.to_tangent` for the tick's own (finite, unit) poses, without its overhead."""
         if not np.all(np.isfinite(poses)):
             raise DrakeLfdError("via_poses: contains NaN or inf")
         return np.concatenate([poses[:, :3], relative_rotvec(poses[:, 3:], self.primitive.q_ref)], axis=1)
-
-    def _pose7(self, six):
-        return np.concatenate([six[:, :3], from_rotvec(six[:, 3:], self.primitive.q_ref)], axis=1)
 
     def step(self, live_vias, used_vias, anchor_phase: float, anchor_pose, phase: float):
         """One tick: the via-poses used, the adapted trajectory, and the command at ``phase``.
@@ -167,54 +158,6 @@ class ApproachReplanner:
         poses = self.condition(used, anchor_phase if anchored else None, anchor_pose)
         traj = PoseTrajectory(self.t_grid, poses)
         return used, poses, anchored, increment_pose7(anchor_pose, traj.at(anchor_phase), traj.at(phase))
-
-    def _anchored(self, via_six: np.ndarray, ta: float, value: np.ndarray) -> np.ndarray:
-        """eq. 7-8 with a value anchor bordering the via-points' factorization, all dimensions at once.
-
-        The same algebra as :meth:`drake_lfd.gp.PathwiseAdapter.condition` with an
-        anchor (a Schur complement of one row), specialised to the base kernel
-        (``K(t, s) = sigma_f^2 k_b(t - s)``): per tick a few (M, Q) array
-        operations instead of a Python loop over dimensions.
-        """
-        ad = self._pad._ad
-        if self._fast is None:
-            rt = ad._rows[0][0]
-            self._fast = {"rt": rt, "Kinv": np.stack([np.linalg.inv(L @ L.T) for L in ad._L]),
-                          "k0": float(base_kernel(self.primitive.gmp.kernel, np.zeros(1), 1.0)[0]),
-                          "order": np.argsort(self.via_times, kind="stable")}
-        c = self._fast
-        view = self.primitive.gmp
-        hp = view.hyperparameters
-        ell, sf2 = hp.length_scale[:, None], hp.signal_variance
-        resid = via_six[c["order"]].T - ad._base_rows                              # (M, V), rows in time order
-        out = ad._base_q + np.einsum("mqr,mr->qm", ad._G, resid)
-        kqa = sf2[:, None] * base_kernel(view.kernel, self.t_grid[None, :] - ta, ell)        # (M, Q)
-        kta = sf2[:, None] * base_kernel(view.kernel, c["rt"][None, :] - ta, ell)            # (M, V)
-        B = np.einsum("mij,mj->mi", c["Kinv"], kta)
-        S = sf2 * c["k0"] - np.sum(kta * B, axis=1)
-        geff = kqa - np.einsum("mqr,mr->mq", ad._G, kta)
-        rA = value - self._prior_at(ta) - np.sum(B * resid, axis=1)
-        return out + (geff * (rA / S)[:, None]).T
-
-    def _prior_at(self, t: float) -> np.ndarray:
-        """The learned primitive's mean (M,) at one time, all dimensions at once."""
-        base = self.primitive.gmp.base
-        c = self._prior_consts
-        if c is None:
-            ob = base._obs[0]
-            if not all(o.t is ob.t and not o.order.any() for o in base._obs):
-                c = self._prior_consts = {"generic": True}
-            else:
-                c = self._prior_consts = {"x": ob.t, "ax": base._amp(ob.t)[0].T, "alpha": np.array(base._alpha),
-                                          "generic": False}
-        if c["generic"]:
-            return np.array([base._post_mean(m, np.array([t]), np.zeros(1, int))[0] for m in range(base.n_dims)])
-        hp = base.hyperparameters
-        tt = np.array([t])
-        a_t = base._amp(tt)[0][0]
-        kb = base_kernel(base.kernel, t - c["x"][None, :], hp.length_scale[:, None])
-        return base._mean_spline(t) + hp.signal_variance * a_t * np.sum(c["ax"] * kb * c["alpha"], axis=1)
-
 
 
 def increment_pose7(anchor, a_at, b_at) -> np.ndarray:

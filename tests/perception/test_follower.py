@@ -49,14 +49,18 @@ def test_adapted_trajectory_meets_the_via_points_it_was_conditioned_on(approach)
         assert np.abs(poses[ia, :3] - anchor[:3]).max() < 1e-9
 
 
-def test_vectorized_update_equals_the_library_bordered_update(approach):
+def test_anchored_update_equals_conditioning_on_the_anchor_as_a_via_point(approach):
+    """The bordered update (no refactorization) is eq. 7-8 with the anchor as one more via row."""
     _, rp, world, target0, rel_pre = approach
     via = _vias(world, _moved(target0, (-0.02, 0.04, 0.01), -0.2), rel_pre)
-    for phase in (0.0, 0.5, 1.7, 2.5, rp.t_grasp - 0.5 * DT):
+    for phase in (0.5, 1.7, 2.5, rp.t_grasp - 1.5 * DT):
+        assert rp.anchored(phase)
         anchor = world[int(phase * 30)] + [0.005, -0.004, 0.003, 0, 0, 0, 0]
         a = rp.condition(via, phase, anchor)
-        b = rp.condition(via, phase, anchor, reference=True)
-        assert np.abs(a - b).max() < 1e-9
+        full = rp.primitive.adapter(rp.t_grid, np.r_[rp.via_times, phase])
+        b = full.condition(np.vstack([via, anchor]))
+        assert np.abs(a[:, :3] - b[:, :3]).max() < 1e-9
+        assert rotation_angle_between(a[:, 3:], b[:, 3:]).max() < 1e-9
 
 
 def test_base_kernel_does_not_amplify_a_correction(approach):
