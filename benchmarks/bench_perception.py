@@ -137,14 +137,9 @@ def main(argv=None) -> int:
 
 def _loop(args):
     """Per-stage wall and CPU time of the whole diagram, per source, against the 33.3 ms budget of a 30 Hz tick."""
-    import importlib.util
-    import json
-    from pathlib import Path
+    # The transport diagram loads pydrake: only for --loop.
+    from drake_lfd.systems.transport import TransportOptions, prepare_transport, run_transport
 
-    path = Path(__file__).resolve().parents[1] / "diagrams" / "human_robot_transport.py"
-    spec = importlib.util.spec_from_file_location("human_robot_transport", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     budget = 1000.0 / 30.0
     names = {"decode": "decode (MJPG 640x480)", "track": "track (ArUco + PnP)", "keypoint_row": "keypoint row",
              "filter": "safety filter", "leader_adapter": "leader adapter (eq. 10)",
@@ -155,12 +150,10 @@ def _loop(args):
         out = write_synthetic(tmp, cfg, progress=None)
         for source, inp in (("video", out.video), ("keypoints", out.keypoints)):
             runs = []
-            for rep in range(args.loop_repeat):
-                summ = Path(tmp) / f"{source}_{rep}.json"
+            for _ in range(args.loop_repeat):
                 c0 = time.process_time()
-                mod.main(["--source", source, "--input", str(inp), "--no-meshcat", "--summary", str(summ)])
-                cpu = time.process_time() - c0
-                runs.append((json.loads(summ.read_text()), cpu))
+                summary = run_transport(prepare_transport(TransportOptions(source=source, input=inp)))[0]
+                runs.append((summary, time.process_time() - c0))
             print()
             print(f"loop, source {source}: 9 s carry, 20 % frames lost + 0.8 s occlusion, no Meshcat, "
                   f"{args.loop_repeat} runs (per-stage over all their ticks: median of the runs' p50 / p99)")

@@ -5,27 +5,33 @@
     python benchmarks/bench_physical.py --matrix        # 3 slots x 2 box sizes x 2 goal-change times
     python benchmarks/bench_physical.py --sim FILE      # other plant settings (a SimulationSpec YAML)
 
-Each row is one run of ``diagrams/pick_and_place.py --physical`` in this
-process (the skill is fitted once and reused: fitting is not part of the
-real-time factor).  Prints a table; ``--json`` also writes the rows.
+Each row is one physical run of the pick-and-place diagram
+(:func:`drake_lfd.systems.pick_and_place.run_pick_and_place`, what
+``diagrams/pick_and_place.py`` runs) in this process (the skill is fitted once
+and reused: fitting is not part of the real-time factor).  Prints a table; ``--json`` also writes the rows.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
-import importlib.util
+import io
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-ROOT = Path(__file__).resolve().parents[1]
+import numpy as np  # noqa: E402
+
+from drake_lfd.errors import DrakeLfdError  # noqa: E402
+from drake_lfd.files import write_atomic  # noqa: E402
+from drake_lfd.systems.pick_and_place import (PickAndPlaceOptions, fit_skill, prepare_task,  # noqa: E402
+                                              run_pick_and_place)
 
 #: final slots of the matrix (one rotated), and the two goal-change schedules (times of the two changes)
 MATRIX_SLOTS = ("low_back+yaw-10", "high_back", "low_front+yaw-8")
@@ -36,26 +42,16 @@ TARGETS = {"box_final_position_error_m": 0.02, "box_slip_max_m": 0.010, "box_til
            "closed_chain_position_error_max_m": 0.005, "closed_chain_rotation_error_max_rad": 0.0349066}
 
 
-def load_diagram():
-    spec = importlib.util.spec_from_file_location("pick_and_place", ROOT / "diagrams" / "pick_and_place.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def reuse_one_fit(mod):
+class OneFit:
     """Fit the skill on the first call only (fitting is the same for every run and not what is measured)."""
-    import drake_lfd.skill
 
-    original = drake_lfd.skill.DualArmSkill.fit.__func__
-    cache = {}
+    def __init__(self):
+        self.fitted = None
 
-    def fit(cls, *a, **k):
-        if "skill" not in cache:
-            cache["skill"] = original(cls, *a, **k)
-        return cache["skill"]
-
-    drake_lfd.skill.DualArmSkill.fit = classmethod(fit)
+    def __call__(self, *args):
+        if self.fitted is None:
+            self.fitted = fit_skill(*args)
+        return self.fitted
 
 
 def schedule(slot, times):
@@ -63,23 +59,16 @@ def schedule(slot, times):
     return f"high_front@0,low_back@{times[0]},{slot}@{times[1]}"
 
 
-def run_one(mod, extra, recording):
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "s.json"
-        argv = ["--physical", "--summary", str(out), *extra]
-        if recording:
-            argv += ["--html", str(Path(tmp) / "r.html")]
-        else:
-            argv += ["--no-meshcat"]
-        import contextlib
-        import io
-
-        gc.collect()  # the last run's garbage, collected outside this run's timing
-        with contextlib.redirect_stdout(io.StringIO()):  # the diagram's own printout
-            rc = mod.main(argv)
-        if rc != 0:
-            return {"rc": rc}
-        return json.loads(out.read_text())
+def run_one(fit, options, recording, series=False):
+    """One physical run: its summary (``{"refused": message}`` if refused), and its per-tick series if asked."""
+    gc.collect()  # the last run's garbage, collected outside this run's timing
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            summary, trace, _ = run_pick_and_place(prepare_task(PickAndPlaceOptions(**options), fit=fit),
+                                                   record=recording)
+    except DrakeLfdError as e:
+        summary, trace = {"refused": str(e)}, None
+    return (summary, trace) if series else summary
 
 
 def passes(s):
@@ -99,28 +88,25 @@ def print_table(rows):
     print(head)
     print("-" * len(head))
     for name, s in rows:
-        if "rc" in s:
-            print(f"{name:44s} refused (exit {s['rc']})")
+        if "refused" in s:
+            print(f"{name:44s} refused: {s['refused']}")
             continue
         vals = " ".join(f"{s[k] * f:9.2f}" for _, k, f in COLUMNS)
         print(f"{name:44s} {vals}  {str(s['box_dropped'])[0]:>4s}  {'yes' if passes(s) else 'NO'}")
 
 
-def plot_governor(mod, extra, png):
+def plot_governor(fit, extra, png):
     """The 5.0 s / 6.5 s change to high_back, governed and not: joint speed, closed chain, slip over time."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    goals = ["--goal", schedule("high_back", MATRIX_TIMES[1])]
+    goal = schedule("high_back", MATRIX_TIMES[1])
     traces, summaries = {}, {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for name, flag in (("speed governor", []), ("no governor", ["--no-governor"])):
-            trace = Path(tmp) / f"{len(traces)}.csv"
-            summaries[name] = run_one(mod, [*extra, *goals, *flag, "--trace", str(trace)], False)
-            traces[name] = np.genfromtxt(trace, delimiter=",", names=True)
+    for name, no_governor in (("speed governor", False), ("no governor", True)):
+        summaries[name], traces[name] = run_one(fit, {**extra, "goal": goal, "no_governor": no_governor}, False,
+                                                series=True)
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
     colors = {"speed governor": "tab:blue", "no governor": "tab:red"}
     for name, d in traces.items():
@@ -149,8 +135,9 @@ def plot_governor(mod, extra, png):
                  f"slip {g['box_slip_max_m'] * 1e3:.1f} mm; ungoverned {f['joint_limit_violations']}, {lost}",
                  fontsize=9)
     fig.tight_layout()
-    png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_atomic(png, buf.getvalue())
     print(f"wrote {png}")
     return 0
 
@@ -164,11 +151,10 @@ def main(argv=None):
     ap.add_argument("--plot", type=Path, default=None,
                     help="write a figure of a late goal change with and without the speed governor (PNG) and exit")
     args = ap.parse_args(argv)
-    mod = load_diagram()
-    reuse_one_fit(mod)
-    extra = ["--sim", args.sim] if args.sim else []
+    fit = OneFit()
+    extra = {"sim": args.sim} if args.sim else {}
     if args.plot is not None:
-        return plot_governor(mod, extra, args.plot)
+        return plot_governor(fit, extra, args.plot)
     rows = []
     n_runs = 0
     t0 = time.perf_counter()
@@ -176,14 +162,14 @@ def main(argv=None):
         for scen in MATRIX_SCENARIOS:
             for slot in MATRIX_SLOTS:
                 for times in MATRIX_TIMES:
-                    s = run_one(mod, [*extra, "--scenario", scen, "--goal", schedule(slot, times)], False)
+                    s = run_one(fit, {**extra, "scenario": scen, "goal": schedule(slot, times)}, False)
                     n_runs += 1
                     rows.append((f"{scen} {slot} @{times[0]}/{times[1]}", s))
     else:
         for recording in (False, True):
             runs = []
             for _ in range(args.repeat):
-                runs.append(run_one(mod, extra, recording))
+                runs.append(run_one(fit, extra, recording))
                 n_runs += 1
             # The median run (a shared machine's neighbours only ever slow a run down).
             ordered = sorted(runs, key=lambda r: r.get("realtime_factor", 0))
@@ -197,7 +183,7 @@ def main(argv=None):
     print(f"\n{n_runs} runs in {time.perf_counter() - t0:.0f} s on {os.cpu_count()} cores; targets: placed <= 20 mm, "
           "slip <= 10 mm, tilt <= 3 deg, closed chain <= 5 mm / 2 deg, no joint-limit violation, not dropped")
     if args.json:
-        args.json.write_text(json.dumps([{"run": n, **s} for n, s in rows], indent=2))
+        write_atomic(args.json, json.dumps([{"run": n, **s} for n, s in rows], indent=2))
     return 0
 
 

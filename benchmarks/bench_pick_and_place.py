@@ -19,70 +19,51 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
-import importlib.util
 import io
-import json
 import os
 import sys
-import tempfile
-from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import numpy as np  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_diagram_module():
-    spec = importlib.util.spec_from_file_location("pick_and_place", ROOT / "diagrams" / "pick_and_place.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from drake_lfd.systems.pick_and_place import (PickAndPlaceOptions, fit_skill, prepare_task,  # noqa: E402
+                                              run_pick_and_place)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args(argv)
-    mod = load_diagram_module()
-    import drake_lfd.skill as skill_mod
-
     # Fit once, then reuse it in every run: this benchmark is about the tick, not the learner.
     fitted = {}
-    real_fit = skill_mod.DualArmSkill.fit.__func__
 
-    def fit_once(cls, *a, **k):
+    def fit_once(*a):
         if "skill" not in fitted:
-            fitted["skill"] = real_fit(cls, *a, **k)
+            fitted["skill"] = fit_skill(*a)
         return fitted["skill"]
 
-    skill_mod.DualArmSkill.fit = classmethod(fit_once)
     configs = [
-        ("recording, C++ IK", ["--html", "{tmp}/replay.html"]),
-        ("recording, C++ IK, with the speed governor", ["--html", "{tmp}/replay.html", "--governor"]),
-        ("no visualization, C++ IK", ["--no-meshcat"]),
-        ("recording, Python IK", ["--html", "{tmp}/replay.html", "--python-ik"]),
-        ("no visualization, Python IK", ["--no-meshcat", "--python-ik"]),
+        ("recording, C++ IK", True, {}),
+        ("recording, C++ IK, with the speed governor", True, {"governor": True}),
+        ("no visualization, C++ IK", False, {}),
+        ("recording, Python IK", True, {"python_ik": True}),
+        ("no visualization, Python IK", False, {"python_ik": True}),
     ]
-    runs = {name: [] for name, _ in configs}
-    with tempfile.TemporaryDirectory() as tmp:
-        # Round robin over the configurations, so that a busy spell of a shared machine
-        # slows them all alike rather than one of them.
-        for i in range(args.runs):
-            for name, extra in configs:
-                out = Path(tmp) / "summary.json"
-                argv = ["--kinematic"] + [a.format(tmp=tmp) for a in extra] + ["--summary", str(out)]
-                gc.collect()  # the last run's garbage, collected outside this run's timing
-                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-                    rc = mod.main(argv)
-                if rc != 0:
-                    raise SystemExit(f"{name}: the diagram failed (exit {rc})")
-                runs[name].append(json.loads(out.read_text()))
-            print(f"  round {i + 1}/{args.runs}", file=sys.stderr, flush=True)
+    runs = {name: [] for name, _, _ in configs}
+    # Round robin over the configurations, so that a busy spell of a shared machine
+    # slows them all alike rather than one of them.
+    for i in range(args.runs):
+        for name, record, options in configs:
+            gc.collect()  # the last run's garbage, collected outside this run's timing
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                task = prepare_task(PickAndPlaceOptions(kinematic=True, **options), fit=fit_once)
+                summary = run_pick_and_place(task, record=record)[0]
+            runs[name].append(summary)
+        print(f"  round {i + 1}/{args.runs}", file=sys.stderr, flush=True)
     rows = []
-    for name, _ in configs:
+    for name, _, _ in configs:
         med = lambda k: float(np.median([r[k] for r in runs[name]]))  # noqa: E731
         rows.append((name, med("realtime_factor"), med("realtime_factor_cpu"), med("tick_latency_ms_p50"),
                      med("tick_latency_ms_p99"), max(r["closed_chain_position_error_max_m"] for r in runs[name]),

@@ -7,6 +7,7 @@ heading) -- and prints what was met and how long it took.
 
 from __future__ import annotations
 
+import io
 import sys
 import time
 from pathlib import Path
@@ -15,6 +16,7 @@ import numpy as np
 
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.files import write_atomic
 from drake_lfd.gp import GaussianMovementPrimitive
 
 
@@ -41,6 +43,16 @@ def synthetic_demos(n_demos=5, n=200, seed=0):
         demos.append(np.stack([x, y], 1) + 0.003 * rng.standard_normal((n, 2)))
         ts.append(t)
     return ts, demos
+
+
+def save_figure(fig, path: Path) -> Path:
+    """A matplotlib figure as PNG, written atomically; the figure is closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return write_atomic(path, buf.getvalue())
 
 
 def run(args) -> int:
@@ -87,9 +99,7 @@ def run(args) -> int:
         ax.set_title(f"dimension {k}: mean and band")
         ax.legend(loc="best")
     fig.tight_layout()
-    f1 = args.out / "primitive.png"
-    fig.savefig(f1, dpi=110)
-    plt.close(fig)
+    f1 = save_figure(fig, args.out / "primitive.png")
 
     # Zero-shot adaptation: new start, a middle via-point, a new goal entered along a heading.
     via_t = np.array([a, 0.5 * (a + b), b])
@@ -131,9 +141,7 @@ def run(args) -> int:
     ax.set_title("per dimension: adapted (solid) and learned (dashed)")
     ax.legend(loc="best")
     fig.tight_layout()
-    f2 = args.out / "adapted.png"
-    fig.savefig(f2, dpi=110)
-    plt.close(fig)
+    f2 = save_figure(fig, args.out / "adapted.png")
 
     if not np.all(np.isfinite(traj)):
         raise DrakeLfdError("adaptation produced non-finite values")

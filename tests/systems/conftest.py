@@ -30,3 +30,21 @@ def goal_factory(box_skill):
         return GoalCommand(revision, spec, goal_keyframes(scenario, slot_pose(scenario, spec)))
 
     return make
+
+
+@pytest.fixture(scope="session")
+def run_pick_and_place(box_skill):
+    """Runs the pick-and-place diagram through the library, without Meshcat, on the session's fit.
+
+    ``run(**options)`` takes :class:`~drake_lfd.systems.pick_and_place.PickAndPlaceOptions`
+    fields and returns the run's summary (the script's ``--summary`` JSON).
+    """
+    from drake_lfd.systems import pick_and_place as pp
+
+    def reuse_fit(*_args):
+        return box_skill[1], "fit reused"
+
+    def run(**options):
+        return pp.run_pick_and_place(pp.prepare_task(pp.PickAndPlaceOptions(**options), fit=reuse_fit))[0]
+
+    return run

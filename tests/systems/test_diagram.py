@@ -1,7 +1,8 @@
 """The pick-and-place diagram end to end, and the systems it is built of that touch the robot."""
 
-import importlib.util
-import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,39 +13,19 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 from pydrake.common.value import AbstractValue
 
+from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
+from drake_lfd.systems.pick_and_place import DEFAULT_GOALS, PickAndPlaceOptions, parse_goals, prepare_task
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def pick_and_place(box_skill, monkeypatch_module):
-    spec = importlib.util.spec_from_file_location("pick_and_place", ROOT / "diagrams" / "pick_and_place.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    import drake_lfd.skill
-
-    # The learner is tested elsewhere; here the diagram reuses the session's fit.
-    monkeypatch_module.setattr(drake_lfd.skill.DualArmSkill, "fit", classmethod(lambda cls, *a, **k: box_skill[1]))
-    return mod
+def _run(run_pick_and_place, **options):
+    return run_pick_and_place(kinematic=True, **options)
 
 
-@pytest.fixture(scope="module")
-def monkeypatch_module():
-    mp = pytest.MonkeyPatch()
-    yield mp
-    mp.undo()
-
-
-def _run(mod, tmp_path, *extra):
-    out = tmp_path / "summary.json"
-    rc = mod.main(["--kinematic", "--no-meshcat", "--summary", str(out), *extra])
-    assert rc == 0
-    return json.loads(out.read_text())
-
-
-def test_default_run_meets_the_kinematic_targets(pick_and_place, tmp_path):
-    s = _run(pick_and_place, tmp_path)
+def test_default_run_meets_the_kinematic_targets(run_pick_and_place):
+    s = _run(run_pick_and_place)
     assert s["mode"] == "kinematic" and s["goal_changes"] >= 2
     assert any("yaw" in g["slot"] for g in s["goals"])           # one goal is a rotated slot
     assert s["closed_chain_command_error_max_m"] <= 1e-6
@@ -56,19 +37,32 @@ def test_default_run_meets_the_kinematic_targets(pick_and_place, tmp_path):
     assert s["joint_limit_violations"] == 0 and not s["nonfinite_joint_commands"]
 
 
-def test_unreachable_goal_is_reported_and_the_arms_stay_within_limits(pick_and_place, tmp_path):
+def test_unreachable_goal_is_reported_and_the_arms_stay_within_limits(run_pick_and_place):
     # The slot moved 0.6 m beyond the rack: out of both arms' reach.
-    s = _run(pick_and_place, tmp_path, "--goal", "high_front@0,high_back+dx0.6@4.5")
+    s = _run(run_pick_and_place, goal="high_front@0,high_back+dx0.6@4.5")
     assert s["joint_limit_violations"] == 0 and not s["nonfinite_joint_commands"]
     assert s["box_final_position_error_m"] > 0.02
     assert any("unreachable" in m or "saturated" in m for m in s["messages"])
     assert any("not reached" in m for m in s["messages"])
 
 
-def test_bad_goal_name_is_a_clear_error(pick_and_place, tmp_path, capsys):
-    rc = pick_and_place.main(["--kinematic", "--no-meshcat", "--goal", "no_such_slot@0"])
-    assert rc == 2
-    assert "no_such_slot" in capsys.readouterr().err
+def test_bad_goal_name_is_a_clear_error_before_the_fit():
+    # The script itself, as a user runs it: exit code 2 and the slot named, before anything is learned.
+    run = subprocess.run([sys.executable, str(ROOT / "diagrams" / "pick_and_place.py"), "--kinematic", "--no-meshcat",
+                          "--goal", "no_such_slot@0"], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])})
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert "no_such_slot" in run.stderr and "learning" not in run.stderr
+
+
+@pytest.mark.parametrize("goal, reason", [("no_such_slot@0", "no_such_slot"), ("high_front@soon", "TIME in seconds"),
+                                          (",", "at least one"), ("low_back+tilt3@0", "modifier")])
+def test_bad_goal_schedules_are_refused_before_the_fit(goal, reason):
+    def no_fit(*_args):
+        raise AssertionError("the fit ran before the goals were checked")
+
+    with pytest.raises(DrakeLfdError, match=reason):
+        prepare_task(PickAndPlaceOptions(kinematic=True, goal=goal), fit=no_fit)
 
 
 def test_python_and_cpp_ik_reach_the_same_targets(box_skill):
@@ -140,14 +134,14 @@ def test_kinematic_box_rides_with_the_holder_during_the_hold(box_skill):
     assert box.GetOutputPort("plant_positions").Eval(ctx()).size == st.plant.num_positions()
 
 
-def test_every_goal_of_the_default_schedule_is_reachable(pick_and_place, box_skill):
+def test_every_goal_of_the_default_schedule_is_reachable(box_skill):
     """Including the rotated slot: both arms hold the box there at once, collision-free."""
     from drake_lfd.systems.dual_arm_ik import DualArmIK
     from drake_lfd.systems.wiring import slot_pose
 
     scenario, _ = box_skill
     ik = DualArmIK(scenario)
-    specs = [spec for spec, _ in pick_and_place.parse_goals(pick_and_place.DEFAULT_GOALS)]
+    specs = [spec for spec, _ in parse_goals(DEFAULT_GOALS)]
     assert any("+yaw" in s for s in specs)
     for spec in specs:
         res = ik.solve_box(slot_pose(scenario, spec))

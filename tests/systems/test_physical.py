@@ -7,8 +7,6 @@ uncoupled follower on the same run shows that the coupling is what holds the
 box; bad settings and goals are refused before the run.
 """
 
-import importlib.util
-import json
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +15,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.physical_station import (PhysicalSetupError, add_physical_station, check_physical_scenario,
                                                 initialize_physical_station, load_simulation_spec,
                                                 skill_for_box_width)
+from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, prepare_task
 from drake_lfd.systems.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -27,34 +27,13 @@ DEMO_Q0 = np.loadtxt(ROOT / "models" / "demos" / "box_demo_joints.csv", delimite
 
 
 @pytest.fixture(scope="module")
-def pick_and_place(box_skill):
-    spec = importlib.util.spec_from_file_location("pick_and_place_physical", ROOT / "diagrams" / "pick_and_place.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    import drake_lfd.skill
-
-    mp = pytest.MonkeyPatch()
-    # The learner is tested elsewhere; the runs reuse the session's fit.
-    mp.setattr(drake_lfd.skill.DualArmSkill, "fit", classmethod(lambda cls, *a, **k: box_skill[1]))
-    yield mod
-    mp.undo()
-
-
-def _run(mod, tmp_path, *extra):
-    out = tmp_path / "summary.json"
-    rc = mod.main(["--physical", "--no-meshcat", "--summary", str(out), *extra])
-    assert rc == 0
-    return json.loads(out.read_text())
+def coupled(run_pick_and_place):
+    return run_pick_and_place()
 
 
 @pytest.fixture(scope="module")
-def coupled(pick_and_place, tmp_path_factory):
-    return _run(pick_and_place, tmp_path_factory.mktemp("coupled"))
-
-
-@pytest.fixture(scope="module")
-def uncoupled(pick_and_place, tmp_path_factory):
-    return _run(pick_and_place, tmp_path_factory.mktemp("uncoupled"), "--uncoupled")
+def uncoupled(run_pick_and_place):
+    return run_pick_and_place(uncoupled=True)
 
 
 def test_station_ports_hold_still_and_report_the_box():
@@ -150,25 +129,27 @@ def test_box_smaller_than_the_pads_or_too_narrow_is_refused():
         check_physical_scenario(scenario)
 
 
-@pytest.mark.parametrize("extra, reason", [
-    (["--box-width", "0.5"], "too wide or too narrow"),
-    (["--box-width", "0.010"], "too narrow"),
-    (["--goal", "high_front@0,high_back+dx0.6@4.5"], "unreachable"),
+@pytest.mark.parametrize("options, reason", [
+    ({"box_width": 0.5}, "too wide or too narrow"),
+    ({"box_width": 0.010}, "too narrow"),
+    ({"goal": "high_front@0,high_back+dx0.6@4.5"}, "unreachable"),
 ])
-def test_bad_box_or_goal_is_refused_before_the_run(pick_and_place, extra, reason, capsys):
-    rc = pick_and_place.main(["--physical", "--no-meshcat", *extra])
-    err = capsys.readouterr().err
-    assert rc == 2
-    assert reason in err and "simulating" not in err
+def test_bad_box_or_goal_is_refused_before_the_run(box_skill, options, reason):
+    # prepare_task is all that runs before the diagram is built: a refusal there comes before the run.
+    with pytest.raises(DrakeLfdError, match=reason):
+        prepare_task(PickAndPlaceOptions(**options), fit=lambda *a: (box_skill[1], "fit reused"))
 
 
-def test_bad_friction_in_a_scenario_file_is_refused(pick_and_place, tmp_path, capsys):
+def test_bad_friction_in_a_scenario_file_is_refused_before_the_fit(tmp_path):
     text = (ROOT / "models" / "scenarios" / "box_shelf.yaml").read_text().replace("friction: 0.8", "friction: -0.1")
     path = tmp_path / "bad.yaml"
     path.write_text(text)
-    rc = pick_and_place.main(["--physical", "--no-meshcat", "--scenario", str(path)])
-    err = capsys.readouterr().err
-    assert rc == 2 and "friction" in err and "simulating" not in err
+
+    def no_fit(*_args):
+        raise AssertionError("the fit ran before the scenario was checked")
+
+    with pytest.raises(DrakeLfdError, match="friction"):
+        prepare_task(PickAndPlaceOptions(scenario=str(path)), fit=no_fit)
 
 
 def test_box_width_moves_the_grasp_offsets_and_T_obj(box_skill):
@@ -224,11 +205,11 @@ def test_squeeze_that_friction_cannot_hold_the_box_with_is_refused():
         check_physical_scenario(scenario)
 
 
-def test_governor_keeps_a_late_goal_change_within_the_joint_limits(pick_and_place, tmp_path):
+def test_governor_keeps_a_late_goal_change_within_the_joint_limits(run_pick_and_place):
     """The same late change (5.0 s / 6.5 s to high_back) with and without the speed governor."""
-    goals = ["--goal", "high_front@0,low_back@5.0,high_back@6.5"]
-    governed = _run(pick_and_place, tmp_path, *goals)
-    free = _run(pick_and_place, tmp_path, *goals, "--no-governor")
+    goals = "high_front@0,low_back@5.0,high_back@6.5"
+    governed = run_pick_and_place(goal=goals)
+    free = run_pick_and_place(goal=goals, no_governor=True)
     assert governed["speed_governor"] and not free["speed_governor"]
     assert governed["speed_scale_min"] < 0.9 and governed["time_scaling_extra_s"] > 0
     # At the clock's pace the IK runs into its speed cap, and the PD past the joints' limits...

@@ -1,22 +1,20 @@
 """The human-robot transport diagram end to end on a short synthetic video (kinematic, no Meshcat)."""
 
-import importlib.util
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-DIAGRAM = Path(__file__).resolve().parents[2] / "diagrams" / "human_robot_transport.py"
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.systems.transport import TransportOptions, prepare_transport, run_transport
+
 REQUIRED = ("hand_tracking_error_m", "follower_error_max_m", "closed_chain_position_error_max_m", "frames_lost",
             "holds", "stops", "realtime_factor", "tick_latency_ms_p99")
 
 
-def _diagram():
-    spec = importlib.util.spec_from_file_location("human_robot_transport", DIAGRAM)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def _run(source: str, path: Path) -> dict:
+    """The transport diagram on one input, through the library, without Meshcat: the run's summary."""
+    return run_transport(prepare_transport(TransportOptions(source=source, input=Path(path))))[0]
 
 
 @pytest.fixture(scope="module")
@@ -27,11 +25,7 @@ def transport(tmp_path_factory):
     # 20 % of the frames dropped or partly occluded, plus a 1.2 s occlusion of both hands during the approach.
     out = write_synthetic(d, SynthConfig(duration=7.0, hold_start=3.5, long_occlusion=1.2, long_occlusion_at=1.0,
                                          drop_fraction=0.1, occlusion_fraction=0.1, seed=2), progress=None)
-    mod = _diagram()
-    summary_path = d / "summary.json"
-    rc = mod.main(["--source", "video", "--input", str(out.video), "--no-meshcat", "--summary", str(summary_path)])
-    assert rc == 0
-    return json.loads(summary_path.read_text()), out
+    return _run("video", out.video), out
 
 
 def test_summary_has_the_issue_keys(transport):
@@ -87,19 +81,17 @@ def test_no_marker_ever_is_a_reported_stop_with_finite_commands(tmp_path):
     for _ in range(30):
         w.write(np.full((480, 640, 3), 100, np.uint8))
     w.release()
-    path = tmp_path / "s.json"
-    assert _diagram().main(["--source", "video", "--input", str(video), "--no-meshcat", "--summary", str(path)]) == 0
-    s = json.loads(path.read_text())
+    s = _run("video", video)
     assert s["stopped"] and s["frames_lost"] == 30 and s["grasped_ticks"] == 0
     assert not s["nonfinite_joint_commands"] and s["follower_error_max_any_m"] < 1e-4
 
 
-def test_missing_input_is_a_clear_error(tmp_path, capsys):
-    assert _diagram().main(["--source", "video", "--input", str(tmp_path / "none.avi"), "--no-meshcat"]) == 2
-    assert "does not exist" in capsys.readouterr().err
+def test_missing_input_is_a_clear_error(tmp_path):
+    with pytest.raises(DrakeLfdError, match="does not exist"):
+        _run("video", tmp_path / "none.avi")
 
 
-def test_keypoint_source_end_to_end_and_its_bad_inputs(transport, tmp_path, capsys):
+def test_keypoint_source_end_to_end_and_its_bad_inputs(transport, tmp_path):
     import csv
 
     _, out = transport
@@ -111,25 +103,20 @@ def test_keypoint_source_end_to_end_and_its_bad_inputs(transport, tmp_path, caps
         with open(tmp_path / name, "w", newline="") as f:
             csv.writer(f).writerows([head] + data)
 
-    path = tmp_path / "s.json"
-    assert _diagram().main(["--source", "keypoints", "--input", str(out.keypoints), "--no-meshcat",
-                            "--summary", str(path)]) == 0
-    s = json.loads(path.read_text())
+    s = _run("keypoints", out.keypoints)
     assert s["follower_error_max_m"] < 0.01 and s["closed_chain_position_error_max_m"] < 0.01
     assert s["command_speed_max_m_s"] <= s["command_speed_limit_m_s"] + 1e-9
     assert not s["nonfinite_joint_commands"]
     # Every wrist depth NaN: nothing is ever measured -- a reported stop, finite commands, no crash.
     depth = [i for i, c in enumerate(header) if c.endswith("_depth")]
     write("nan.csv", header, [[("nan" if i in depth else v) for i, v in enumerate(r)] for r in body])
-    assert _diagram().main(["--source", "keypoints", "--input", str(tmp_path / "nan.csv"), "--no-meshcat",
-                            "--summary", str(path)]) == 0
-    s = json.loads(path.read_text())
+    s = _run("keypoints", tmp_path / "nan.csv")
     assert s["stopped"] and s["grasped_ticks"] == 0 and not s["nonfinite_joint_commands"]
     assert s["follower_error_max_any_m"] < 1e-4
     # A wrong column and an out-of-range keypoint index: clear errors naming the file, before the run.
     write("cols.csv", [("wrist_x" if c == "kp9_x" else c) for c in header], body)
     write("idx.csv", [("kp17_x" if c == "kp16_x" else c) for c in header], body)
     for name, msg in (("cols.csv", "unknown column"), ("idx.csv", "out of range")):
-        assert _diagram().main(["--source", "keypoints", "--input", str(tmp_path / name), "--no-meshcat"]) == 2
-        err = capsys.readouterr().err
-        assert msg in err and name in err
+        with pytest.raises(DrakeLfdError, match=msg) as err:
+            _run("keypoints", tmp_path / name)
+        assert name in str(err.value)

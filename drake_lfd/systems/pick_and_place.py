@@ -1,0 +1,335 @@
+"""The dual-arm pick-and-place run: its settings, the task it is given, and the diagram's parts in one call.
+
+:func:`prepare_task` turns :class:`PickAndPlaceOptions` into a
+:class:`PickAndPlaceTask` (scenario, the learned skill, the goal schedule,
+the start posture), refusing bad settings before the (slow) fit;
+:func:`add_pick_and_place` adds the LfD stages, the dual-arm IK, the speed
+governor and the station (kinematic or physical) to a builder, wired by port
+name; :func:`add_trajectory_drawer` draws the adapted paths into a replay.
+``diagrams/pick_and_place.py`` is these calls in a row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import yaml
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from drake_lfd.demos import load_demo
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.skill import DualArmSkill
+from drake_lfd.systems.adam import models_dir
+from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
+from drake_lfd.systems.dual_arm_ik import DualArmIK
+from drake_lfd.systems.meshcat_replay import add_meshcat_replay
+from drake_lfd.systems.lfd import GoalCommand, pose7_to_rigid_transform, rigid_transform_to_pose7
+from drake_lfd.systems.physical_station import (PhysicalSetupError, add_physical_station, check_physical_scenario,
+                                                initialize_physical_station, load_simulation_spec,
+                                                make_uncoupled_follower, skill_for_box_width)
+from drake_lfd.systems.pick_and_place_summary import summarize
+from drake_lfd.systems.replay import TrajectoryDrawer
+from drake_lfd.systems.scenario import load_scenario, validate_scenario
+from drake_lfd.systems.simulation import make_simulator, simulate
+from drake_lfd.systems.station import add_kinematic_station
+from drake_lfd.systems.wiring import (LfdStages, Telemetry, add_dual_arm_diff_ik, add_lfd_stages, add_speed_governor,
+                                      goal_keyframes, slot_pose)
+
+DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
+#: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
+PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
+#: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
+KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.85, 0.8, 0.92
+#: where the replay opens: the robot, the table and the shelf from the front right (camera, target), m
+CAMERA = ((1.35, -0.95, 1.55), (0.38, -0.02, 1.0))
+
+
+@dataclass
+class PickAndPlaceOptions:
+    """The run's settings; each field is the command-line flag of the same name (``diagrams/pick_and_place.py``)."""
+
+    goal: str | None = None
+    kinematic: bool = False
+    scenario: str | None = None
+    sim: str | None = None
+    box_width: float | None = None
+    press_depth: float | None = None
+    uncoupled: bool = False
+    follower_goal_yaw: float = 0.0
+    demo: str = "box_demo"
+    duration: float | None = None
+    seed: int = 0
+    governor: bool = False
+    no_governor: bool = False
+    carry_speed_limit: float | None = None
+    python_ik: bool = False
+
+    @classmethod
+    def from_namespace(cls, ns) -> "PickAndPlaceOptions":
+        """The fields of an argparse namespace that are settings of the run (outputs and viewing are not)."""
+        return cls(**{f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if hasattr(ns, f.name)})
+
+
+@dataclass
+class PickAndPlaceTask:
+    """Everything the diagram is built from."""
+
+    options: PickAndPlaceOptions
+    scenario: object
+    skill: DualArmSkill
+    T_obj: np.ndarray | None
+    goal_events: list
+    duration: float
+    q0: np.ndarray
+    physical: bool
+    governed: bool
+    carry_speed_limit: float | None
+    coupling_cls: type | None
+    messages: list = field(default_factory=list)
+
+
+def parse_goals(text: str) -> list:
+    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0)."""
+    events = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        spec, _, t = item.partition("@")
+        try:
+            events.append((spec, float(t) if t else 0.0))
+        except ValueError:
+            raise DrakeLfdError(f"--goal: {item!r}: expected SLOT[+yawDEG]@TIME with TIME in seconds") from None
+    if not events:
+        raise DrakeLfdError("--goal: give at least one SLOT[@TIME]")
+    return events
+
+
+def goal_events_from_text(scenario, text: str) -> list:
+    """``[(time, GoalCommand), ...]`` of a ``--goal`` schedule: each slot's box keyframes along the carry path."""
+    out = []
+    for i, (spec, t) in enumerate(parse_goals(text)):
+        try:
+            X = slot_pose(scenario, spec)
+        except DrakeLfdError as e:
+            raise DrakeLfdError(f"--goal: {spec!r}: {e}") from e
+        out.append((t, GoalCommand(i, spec, goal_keyframes(scenario, X))))
+    return out
+
+
+def reachability_report(scenario, goals, check_pick: bool = False) -> list:
+    """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose)."""
+    msgs = []
+    ik = DualArmIK(scenario)
+    if check_pick:
+        res = ik.solve_box(scenario.pick.X_WO.to_rigid_transform())
+        if not res.success:
+            msgs.append(f"the box ({scenario.box.width:.3f} m wide) cannot be held at the pick pose by both arms "
+                        f"at once (IK: {getattr(res, 'message', 'no solution')}): too wide or too narrow for the palms")
+    for g in goals:
+        res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose))
+        if not res.success:
+            msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
+                        f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
+    return msgs
+
+
+def _scenarios(o: PickAndPlaceOptions, meta: dict):
+    """The run's scenario (with the options' overrides and plant settings) and the demonstration's own."""
+    scenario = load_scenario(o.scenario)
+    # The demonstration's keyframes are where *its* box went, in *its* scene.
+    demo_scenario = load_scenario(models_dir() / meta["scenario"]) if meta.get("scenario") else scenario
+    if o.box_width is not None or o.press_depth is not None:
+        if o.box_width is not None:
+            scenario.box.size[1] = float(o.box_width)
+        if o.press_depth is not None:
+            scenario.grasp.press_depth = float(o.press_depth)
+        validate_scenario(scenario)
+    if not o.kinematic:
+        if o.sim != "scenario":
+            scenario.simulation = load_simulation_spec(o.sim)
+        check_physical_scenario(scenario)
+    return scenario, demo_scenario
+
+
+def _resized(skill, scenario, demo_scenario, meta, messages):
+    """The skill for the run's box and grasp, and its T_obj (None: the demonstration's)."""
+    demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
+    demo_press = float(meta.get("press_depth", demo_scenario.grasp.press_depth))
+    demo_clearance = float(meta.get("approach_clearance", demo_scenario.grasp.approach_clearance))
+    g = scenario.grasp
+    if (abs(scenario.box.width - demo_width) <= 1e-9 and abs(g.press_depth - demo_press) <= 1e-9
+            and abs(g.approach_clearance - demo_clearance) <= 1e-9):
+        return skill, None
+    # A box of another size: T_obj and the grasp offsets from its width, the GPs unchanged (no retraining).
+    skill, T_obj = skill_for_box_width(skill, demo_width, scenario.box.width, g.press_depth, demo_press,
+                                       g.approach_clearance, demo_clearance)
+    messages.append(f"box width {scenario.box.width:.3f} m, press {g.press_depth * 1e3:.1f} mm "
+                    f"(demo {demo_width:.3f} m, {demo_press * 1e3:.1f} mm): T_obj from the size")
+    return skill, T_obj
+
+
+def fit_skill(left, right, keyframes, seed: int = 0):
+    """The dual-arm skill fitted on the demonstration; returns ``(skill, message)``."""
+    t0 = time.perf_counter()
+    skill = DualArmSkill.fit(left, right, keyframes, seed=seed)
+    return skill, f"fit {time.perf_counter() - t0:.1f} s"
+
+
+def _start_posture(scenario, demo_scenario, demo: str, demo_width: float) -> np.ndarray:
+    joints = models_dir() / "demos" / f"{demo}_joints.csv"
+    same_scene = (np.allclose(scenario.pick.X_WO.xyz, demo_scenario.pick.X_WO.xyz)
+                  and abs(scenario.box.width - demo_width) < 1e-9)
+    if joints.exists() and same_scene:
+        # Start where the demonstration started (its recorded joint angles).
+        return np.loadtxt(joints, delimiter=",", skiprows=1, max_rows=1)[1:13]
+    return scenario.initial_arm_q.q()
+
+
+def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTask:
+    """Scenario, demonstration, the fitted skill (``fit(left, right, keyframes, seed)``), goals and start.
+
+    Bad settings and goals raise :class:`~drake_lfd.errors.DrakeLfdError`
+    before the fit; a physical run whose hold is out of reach raises
+    :class:`~drake_lfd.systems.physical_station.PhysicalSetupError`.
+    """
+    o = options
+    demo_dir = models_dir() / "demos"
+    left_path, right_path = demo_dir / f"{o.demo}_left.csv", demo_dir / f"{o.demo}_right.csv"
+    left, right = load_demo(left_path), load_demo(right_path)
+    meta = yaml.safe_load((demo_dir / f"{o.demo}.yaml").read_text())
+    scenario, demo_scenario = _scenarios(o, meta)
+    physical = not o.kinematic
+    goal_events = goal_events_from_text(scenario, o.goal if o.goal is not None else
+                                        (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS))
+    carry_speed_limit = o.carry_speed_limit
+    if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
+        carry_speed_limit = scenario.grasp.carry_speed_limit
+    if carry_speed_limit is not None and not carry_speed_limit > 0:
+        raise DrakeLfdError(f"--carry-speed-limit: expected a speed > 0 m/s, got {carry_speed_limit}")
+
+    print(f"learning from {left_path.name} + {right_path.name} (simulated kinesthetic demonstration) ...",
+          file=sys.stderr, flush=True)
+    keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
+    skill, fit_note = fit(left, right, keys_demo, o.seed)
+    messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
+    skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
+    reach = reachability_report(scenario, [g for _, g in goal_events], check_pick=physical)
+    if physical and reach:
+        # A physical run with an unreachable hold would drop or crush the box: refuse it.
+        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
+    messages += reach
+    coupling_cls = None
+    if o.uncoupled:
+        coupling_cls = make_uncoupled_follower(o.follower_goal_yaw)
+        messages.append(f"uncoupled follower (its own goal, turned {o.follower_goal_yaw:g} deg)")
+    demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
+    # Physical: the governor keeps the PD within the joints' speed limits and the chain closed on late
+    # goal changes. Kinematic: the IK's own velocity clamp already keeps the joints within their limits
+    # and the chain within 0.5 mm, and the governor's Python tick would cost ~15 % of the real-time factor.
+    governed = (physical or o.governor) and not o.no_governor
+    return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
+                            o.duration if o.duration is not None else skill.t_end + 0.5,
+                            _start_posture(scenario, demo_scenario, o.demo, demo_width), physical, governed,
+                            carry_speed_limit, coupling_cls, messages)
+
+
+@dataclass
+class PickAndPlace:
+    """The systems :func:`add_pick_and_place` added, and what the summary reads after the run."""
+
+    stages: LfdStages
+    ik: object
+    governor: object | None
+    station: object
+    telemetry: Telemetry
+    measured_log: object | None = None
+
+    def initialize(self, task: PickAndPlaceTask, diagram):
+        """A function of the root context that sets the IK's and the plant's initial state (for make_simulator)."""
+        def init(root_context):
+            if hasattr(self.ik, "initialize"):
+                self.ik.initialize(root_context, diagram)
+            if task.physical:
+                initialize_physical_station(self.station, root_context, diagram, task.q0)
+        return init
+
+    def unfinished(self, planned: float):
+        """True at clock time t while the governor's phase has not reached ``planned`` (the run goes on)."""
+        if self.governor is None:
+            return None
+        return lambda t: self.telemetry.phase_at(t) < planned - 1e-6
+
+
+def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
+    """LfD stages -> dual-arm IK -> (speed governor) -> station, and the loggers the summary reads."""
+    skill, physical = task.skill, task.physical
+    X0 = DualArmDiffIK(task.q0).tcp_poses(task.q0)
+    stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
+                            rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
+                            coupling_cls=task.coupling_cls, phased=task.governed)
+    # Physical: the PD overshoots a commanded joint speed by up to ~6 %, so the IK commands at most
+    # 92 % of a joint's limit, and the governor plans for at most 80 %.
+    ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
+                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0)
+    governor = (add_speed_governor(builder, stages, ik, "left",
+                                   PHYSICAL_SPEED_FRACTION if physical else KINEMATIC_SPEED_FRACTION,
+                                   held_speed_limit=task.carry_speed_limit)
+                if task.governed else None)
+    measured_log = None
+    if physical:
+        names = list(skill.via_names)
+        grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")],
+                      skill.hold_interval[1])
+        station = add_physical_station(builder, task.scenario, grip_times=grip_times, phase_input=task.governed)
+        phase_reader = station.systems["grasp_feedforward"]
+        measured_log = LogVectorOutput(station.arm_positions_output, builder, 1.0 / 30.0)
+    else:
+        station = add_kinematic_station(builder, task.scenario, skill.hold_interval, holder="left",
+                                        phase_input=task.governed)
+        phase_reader = station.systems["box"]
+    if governor is not None and phase_reader is not None:
+        builder.Connect(governor.GetOutputPort("phase"), phase_reader.GetInputPort("phase"))
+    builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
+    telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
+    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log)
+
+
+def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:
+    """The nominal and adapted paths, their via-points and uncertainty tubes, drawn into ``replay``'s Meshcat."""
+    drawer = builder.AddNamedSystem("trajectory_drawer", TrajectoryDrawer(replay.meshcat, replay.visualizer))
+    for port, out in (("leader_nominal", stages.primitive.GetOutputPort("leader_nominal")),
+                      ("follower_nominal", stages.primitive.GetOutputPort("follower_nominal")),
+                      ("leader_trajectory", stages.leader.GetOutputPort("trajectory")),
+                      ("follower_trajectory", stages.coupling.GetOutputPort("follower_command")),
+                      ("leader_via_poses", stages.task.GetOutputPort("leader_via_poses")),
+                      ("follower_via_poses", stages.coupling.GetOutputPort("follower_via_poses"))):
+        builder.Connect(out, drawer.GetInputPort(port))
+    return drawer
+
+
+def run_pick_and_place(task: PickAndPlaceTask, *, record: bool = False, host: str = "localhost"):
+    """The steps of ``diagrams/pick_and_place.py`` in one call, for tests and benchmarks.
+
+    Builds the diagram (with a recorded Meshcat replay if ``record``), runs it
+    and returns ``(summary, series, replay)``: the summary dict, the per-tick
+    series of a physical run (else None) and the
+    :class:`~drake_lfd.systems.meshcat_replay.MeshcatReplay` (or None).
+    """
+    builder = DiagramBuilder()
+    carry = add_pick_and_place(builder, task)
+    replay = None
+    if record:
+        replay = add_meshcat_replay(builder, carry.station.scene_graph, host=host, camera=CAMERA)
+        add_trajectory_drawer(builder, carry.stages, replay)
+    diagram = builder.Build()
+    diagram.set_name("pick_and_place")
+    simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
+    result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
+    summary, series = summarize(task, carry, result)
+    return summary, series, replay

@@ -1,0 +1,276 @@
+"""The pick-and-place run's summary: what the commands, the joints and the box did, against the targets.
+
+:func:`summarize` is the summary of one run (the JSON ``diagrams/pick_and_place.py
+--summary`` writes, and its per-tick ``--trace`` series);
+:func:`kinematic_summary` and :func:`physical_summary` are its two modes.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from drake_lfd.files import write_atomic
+from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
+from drake_lfd.se3 import pose7_to_matrix
+from drake_lfd.systems.lfd import rigid_transform_to_pose7
+
+#: the physical run's own figures (printed by the script beside the common ones)
+PHYSICAL_KEYS = ("box_slip_max_m", "box_tilt_max_rad", "squeeze_force_n_mean", "squeeze_force_n_max", "box_dropped",
+                 "commanded_joint_limit_violations", "joint_velocity_max_fraction_of_limit", "box_touched_while_held")
+#: the figures the script prints, in this order (those the run has)
+PRINTED_KEYS = ("mode", "goal_changes", "box_final_position_error_m", "closed_chain_command_error_max_m",
+                "closed_chain_position_error_max_m", "closed_chain_rotation_error_max_rad", "via_point_error_max_m",
+                "joint_limit_violations", "realtime_factor", "realtime_factor_cpu", "tick_latency_ms_p50",
+                "tick_latency_ms_p99", *PHYSICAL_KEYS)
+
+
+def summarize(task, carry, result) -> tuple[dict, dict | None]:
+    """The summary of a run (JSON-ready) and, for a physical run, its per-tick series (else None).
+
+    ``task``: the :class:`~drake_lfd.systems.pick_and_place.PickAndPlaceTask`;
+    ``carry``: what :func:`~drake_lfd.systems.pick_and_place.add_pick_and_place` added;
+    ``result``: the :class:`~drake_lfd.systems.simulation.SimulationResult`.
+    """
+    context, duration, planned = result.context, result.duration, result.planned
+    messages = list(task.messages)
+    rows = carry.telemetry.rows(context)
+    args = (task.skill, carry.stages, carry.ik)
+    if task.physical:
+        summary = physical_summary(*args, rows, carry.measured_log.FindLog(context), carry.station,
+                                   task.goal_events, task.scenario, duration, result.wall, messages)
+    else:
+        summary = kinematic_summary(*args, rows, task.goal_events, task.scenario, duration, result.wall, messages)
+    series = summary.pop("_series", None)
+    summary["box_width_m"] = task.scenario.box.width
+    summary["speed_governor"] = task.governed
+    if carry.governor is not None:
+        summary.update(governor_summary(carry.governor, duration, planned, messages))
+    summary["coupled"] = not task.options.uncoupled
+    # CPU time as well: on a shared machine wall time also measures the neighbours.
+    summary["realtime_factor_cpu"] = float(duration / result.cpu) if result.cpu > 0 else float("inf")
+    summary["recording"] = result.recorded
+    return summary, series
+
+
+def write_trace(path, series: dict) -> None:
+    """The per-tick series of a physical run as CSV (one column per series, a header row), written atomically."""
+    cols = list(series)
+    buf = io.StringIO()
+    np.savetxt(buf, np.column_stack([series[c] for c in cols]), delimiter=",", header=",".join(cols), comments="",
+               fmt="%.6g")
+    write_atomic(path, buf.getvalue())
+
+
+def governor_summary(governor, duration: float, planned: float, messages: list) -> dict:
+    """How far the speed governor slowed the phase, how much longer the run took, how far the IK lagged."""
+    glog = np.asarray(governor.log, float)
+    out = {"speed_scale_min": float(glog[:, 2].min()), "time_scaling_extra_s": float(duration - planned),
+           "ik_lag_max_m": float(glog[:, 4].max())}
+    if out["speed_scale_min"] < 1.0:
+        messages.append(f"the speed governor slowed the motion to {out['speed_scale_min']:.2f} of its pace "
+                        f"(the adapted plan asked up to {np.nanmax(glog[:, 3]):.2f} of a joint's velocity limit); "
+                        f"the run took {duration - planned:.2f} s longer")
+    waited = glog[glog[:, 4] > governor.lag_ok]
+    if len(waited):
+        messages.append(f"the IK fell up to {glog[:, 4].max() * 1e3:.0f} mm behind its target between skill times "
+                        f"{waited[0, 1]:.2f} and {waited[-1, 1]:.2f} s (out of reach or at a joint limit): the "
+                        "phase waited for it")
+    return out
+
+
+def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages):
+    t = np.array([r["t"] for r in rows])
+    ph = np.array([r.get("phase", r["t"]) for r in rows])  # the skill's time (the governor's phase)
+    q = np.array([r["q"] for r in rows])
+    t_a, t_b = skill.hold_interval
+    transport = (ph >= t_a + 1.0 / 15) & (ph <= t_b - 1.0 / 30)
+    T_obj = stages.coupling.T_obj
+    # Commanded closed chain: the follower command vs X_W1 * T_obj (eq. 9).
+    lc = np.array([r["leader_cmd"] for r in rows])
+    fc = np.array([r["follower_cmd"] for r in rows])
+    cp, cr = closed_chain_error(lc[transport], fc[transport], T_obj)
+    # Executed closed chain: FK of the joint angles the IK produced.
+    ex = [ik.tcp_poses(qi) for qi in q]
+    el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
+    er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
+    ep, erot = closed_chain_error(el[transport], er[transport], T_obj)
+    # Via-points of every adaptation that lie ahead of it.
+    via_err = 0.0
+    for t_adapt, traj in stages.leader.history:
+        goal = [g for te, g in goal_events if g.revision == traj.revision][0]
+        plan = stages.task.plan(goal)
+        anchor = traj.meta.get("anchor_time", t_adapt)  # on the trajectory's own time axis
+        for tv, pv in zip(plan.times, plan.leader):
+            if tv >= anchor - 1e-9:
+                via_err = max(via_err, float(np.linalg.norm(traj.at(tv)[:3] - pv[:3])))
+    lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
+    hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
+    vmax = ik.joint_velocity_limits
+    dq = np.abs(np.diff(q, axis=0)) / np.maximum(np.diff(t)[:, None], 1e-9)
+    violations = int(np.sum(np.any((q < lo - 1e-9) | (q > hi + 1e-9), axis=1)) +
+                     np.sum(np.any(dq > vmax * (1 + 1e-6) + 1e-9, axis=1)))
+    box_final = rows[-1]["box"]
+    goal_final = goal_events[-1][1].goal_pose
+    box_err = float(np.linalg.norm(box_final[:3] - goal_final[:3]))
+    # Tracking: executed tcp vs the command at the same tick (leader = left arm).
+    trk_l = np.linalg.norm(el[:, :3] - lc[:, :3], axis=1)
+    trk_r = np.linalg.norm(er[:, :3] - fc[:, :3], axis=1)
+    track_l_hold = float(trk_l[transport].max()) if transport.any() else 0.0
+    track_r_hold = float(trk_r[transport].max()) if transport.any() else 0.0
+    track_l, track_r = float(trk_l[1:].max()), float(trk_r[1:].max())
+    lat = stages.latency.percentiles_ms((50, 99))
+    nonfinite = bool(not np.all(np.isfinite(q)))
+    worst_track = max(track_l_hold, track_r_hold)
+    if worst_track > 0.005:
+        messages.append(f"the IK saturated (tracking error up to {worst_track * 1e3:.1f} mm while holding the box): "
+                        "a goal or the motion to it is outside what the arms reach within their joint limits")
+    if box_err > 0.02:
+        messages.append(f"box ended {box_err * 100:.1f} cm from the goal slot {goal_events[-1][1].name!r}: goal not reached")
+    return {
+        "mode": "kinematic",
+        "duration_s": duration,
+        "goal_changes": len(goal_events) - 1,
+        "goals": [{"time": te, "slot": g.name} for te, g in goal_events],
+        "closed_chain_command_error_max_m": float(cp.max()) if cp.size else 0.0,
+        "closed_chain_command_error_max_rad": float(cr.max()) if cr.size else 0.0,
+        "closed_chain_position_error_max_m": float(ep.max()) if ep.size else 0.0,
+        "closed_chain_rotation_error_max_rad": float(erot.max()) if erot.size else 0.0,
+        "via_point_error_max_m": via_err,
+        "box_final_position_error_m": box_err,
+        "box_dropped": bool(box_err > 0.05),
+        "joint_limit_violations": violations,
+        "ik_tracking_error_max_m": float(max(track_l, track_r)),
+        "nonfinite_joint_commands": nonfinite,
+        "realtime_factor": float(duration / wall) if wall > 0 else float("inf"),
+        "tick_latency_ms_p50": lat[50],
+        "tick_latency_ms_p99": lat[99],
+        "ticks": len(rows),
+        "messages": messages,
+    }
+
+
+def physical_summary(skill, stages, ik, rows, measured, station, goal_events, scenario, duration, wall,
+                             messages):
+    """The kinematic summary, executed figures from the *measured* joints, and what only contact shows.
+
+    Commanded figures (IK tracking, commanded closed chain, via-points) come
+    from the IK's joint angles as in kinematic mode; the executed closed
+    chain (``closed_chain_position_error_max_m`` / ``_rotation_error_max_rad``,
+    during transport, vs the same ``T_obj``) and ``joint_limit_violations``
+    from the plant's joint angles.  ``box_slip_max_m``: largest motion of the
+    box's centre in the leader palm's measured frame while held, from where it
+    sat at the grasp; ``box_tilt_max_rad``: largest angle of the box's z axis
+    from the vertical while held and at the end; ``squeeze_force_n_*``: per
+    tick the mean of the two palms' contact forces along the box's y axis,
+    over the held ticks; ``box_dropped``: the box left the palms while held
+    (> 3 cm from their midpoint) or did not end within 5 cm of the slot at its
+    height.
+    """
+    t_meas, q_meas = measured.sample_times(), measured.data().T
+    n = min(len(rows), len(t_meas))
+    rows = rows[:n]
+    summary = kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages)
+    executed = kinematic_summary(skill, stages, ik, [dict(r, q=q_meas[k]) for k, r in enumerate(rows)],
+                               goal_events, scenario, duration, wall, [])
+    summary["mode"] = "physical"
+    summary["commanded_joint_limit_violations"] = summary["joint_limit_violations"]
+    summary["joint_limit_violations"] = executed["joint_limit_violations"]
+    summary["palm_tracking_error_max_m"] = executed["ik_tracking_error_max_m"]
+    # Which limit: positions, or velocities (30 Hz differences of the measured angles) and by how much.
+    lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
+    hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
+    vmax = ik.joint_velocity_limits
+    qm = q_meas[:n]
+    dt = np.maximum(np.diff(t_meas[:n]), 1e-9)[:, None]
+    summary["joint_position_limit_violations"] = int(np.sum(np.any((qm < lo - 1e-9) | (qm > hi + 1e-9), axis=1)))
+    vfrac = (np.abs(np.diff(qm, axis=0)) / dt / vmax).max(axis=1)
+    summary["joint_velocity_max_fraction_of_limit"] = float(vfrac.max())
+    summary["joint_velocity_max_at_s"] = float(t_meas[1:n][np.argmax(vfrac)])
+    q_cmd = np.array([r["q"] for r in rows])
+    summary["commanded_joint_velocity_max_fraction_of_limit"] = float(
+        (np.abs(np.diff(q_cmd, axis=0)) / dt / vmax).max())
+    t = np.array([r["t"] for r in rows])
+    ph = np.array([r.get("phase", r["t"]) for r in rows])
+    box = np.array([r["box"] for r in rows])
+    box[:, 3:] /= np.linalg.norm(box[:, 3:], axis=1, keepdims=True)  # the plant's quaternion drifts ~1e-6
+    t_a, t_b = skill.hold_interval
+    held = (ph >= t_a) & (ph <= t_b - 1.0 / 30)
+    transport = (ph >= t_a + 1.0 / 15) & (ph <= t_b - 1.0 / 30)
+    ex = [ik.tcp_poses(qi) for qi in q_meas[:n]]
+    el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
+    er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
+    # Box in the leader palm's measured frame, and its distance from the palms' midpoint.
+    X_1O_all = np.array([np.linalg.solve(pose7_to_matrix(el[k]), pose7_to_matrix(box[k]))
+                         for k in np.flatnonzero(held)]).reshape(-1, 4, 4)
+    X_1O = X_1O_all[:, :3, 3]
+    # How far the box turned in the leader palm's frame since the grasp (pivoting in the grip).
+    turn = (np.array([np.arccos(np.clip((np.trace(X_1O_all[0, :3, :3].T @ X[:3, :3]) - 1) / 2, -1, 1))
+                      for X in X_1O_all]) if len(X_1O_all) else np.zeros(0))
+    mid_gap = np.linalg.norm(box[held, :3] - 0.5 * (el[held, :3] + er[held, :3]), axis=1)
+    slip_t = np.linalg.norm(X_1O - X_1O[0], axis=1) if len(X_1O) else np.zeros(0)
+
+    def tilt(p):
+        return float(np.arccos(np.clip(1 - 2 * (p[3] ** 2 + p[4] ** 2), -1, 1)))
+
+    tilts = [tilt(b) for b in box[held]] + [tilt(box[-1])]
+    ep, erot = closed_chain_error(el[transport], er[transport], stages.coupling.T_obj)
+    # The palms stop at the faces where the box resists the squeeze: the chain closed through the faces.
+    T_faces = grasp_transform_from_size(scenario.box.width, skill.leader_side, 0.0,
+                                        np.deg2rad(scenario.grasp.palm_roll_deg))
+    ep_faces, _ = closed_chain_error(el[transport], er[transport], T_faces)
+    # Per-tick series over the hold, for --trace (plots and diagnosis).
+    ep_all, er_all = closed_chain_error(el, er, stages.coupling.T_obj)
+    series = {"t": t, "phase": ph, "held": held.astype(float), "transport": transport.astype(float),
+              "closed_chain_m": ep_all, "closed_chain_rad": er_all,
+              "slip_m": np.where(held, 0.0, np.nan), "tilt_rad": np.array([tilt(b) for b in box]),
+              "box_x": box[:, 0], "box_y": box[:, 1], "box_z": box[:, 2]}
+    series["slip_m"][held] = slip_t
+    series["joint_speed_fraction"] = np.r_[0.0, vfrac][:len(t)]
+    series["commanded_joint_speed_fraction"] = np.r_[0.0, (np.abs(np.diff(q_cmd, axis=0)) / dt / vmax).max(axis=1)][:len(t)]
+    series["turn_in_palm_rad"] = np.where(held, 0.0, np.nan)
+    series["turn_in_palm_rad"][held] = turn
+    for i, axis in enumerate("xyz"):  # the slip's components in the leader palm's frame
+        series[f"slip_{axis}_m"] = np.full(len(t), np.nan)
+        if len(X_1O):
+            series[f"slip_{axis}_m"][held] = X_1O[:, i] - X_1O[0, i]
+    log = station.systems["squeeze_monitor"].log
+    ts, sq, _ = log.arrays()
+    ph_s = np.interp(ts, t, ph)
+    in_hold = (ph_s >= t_a) & (ph_s <= t_b - 1.0 / 30)
+    per_tick = sq[in_hold].mean(axis=1) if in_hold.any() else np.zeros(1)
+    touched = sorted({name for k in np.flatnonzero(in_hold) for name in log.touching[k]
+                      if name not in [m.name for m in scenario.fixed_models]})
+    goal_final = goal_events[-1][1].goal_pose
+    box_err = float(np.linalg.norm(box[-1, :3] - goal_final[:3]))
+    left_palms = bool(mid_gap.size and mid_gap.max() > 0.03)
+    dropped = bool(box[-1, 2] < goal_final[2] - 0.02 or box_err > 0.05 or left_palms)
+    tt = t[transport]
+    summary.update({
+        "box_final_position_error_m": box_err,
+        "box_slip_max_m": float(slip_t.max()) if slip_t.size else float("nan"),
+        "box_slip_max_at_s": float(t[held][np.argmax(slip_t)]) if slip_t.size else float("nan"),
+        "box_tilt_max_rad": float(max(tilts)),
+        "box_turn_in_palms_max_rad": float(turn.max()) if turn.size else float("nan"),
+        "box_palm_midpoint_offset_max_m": float(mid_gap.max()) if mid_gap.size else float("nan"),
+        "box_touched_while_held": touched,
+        "squeeze_force_n_mean": float(per_tick.mean()),
+        "squeeze_force_n_max": float(per_tick.max()),
+        "squeeze_force_n_min": float(per_tick.min()),
+        "box_dropped": dropped,
+        "closed_chain_position_error_max_m": float(ep.max()) if ep.size else 0.0,
+        "closed_chain_rotation_error_max_rad": float(erot.max()) if erot.size else 0.0,
+        "closed_chain_error_max_at_s": float(tt[np.argmax(ep)]) if ep.size else 0.0,
+        "closed_chain_position_error_vs_faces_max_m": float(ep_faces.max()) if ep.size else 0.0,
+        "contact_model": scenario.simulation.contact_model,
+        "discrete_contact_approximation": scenario.simulation.discrete_contact_approximation,
+        "time_step_s": scenario.simulation.time_step,
+    })
+    summary["_series"] = series
+    if touched:
+        messages.append(f"while held the box touched {', '.join(touched)}: the arms' path to the goal runs "
+                        "into the box")
+    if dropped:
+        messages.append("the box was dropped: it left the palms or did not end at the slot")
+    return summary

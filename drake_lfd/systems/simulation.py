@@ -1,0 +1,81 @@
+"""Running a built diagram: the simulator, the recording, the wall and CPU time of the run alone."""
+
+from __future__ import annotations
+
+import gc
+import time
+from dataclasses import dataclass, field
+
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+
+@dataclass
+class SimulationResult:
+    """What :func:`simulate` measured: simulated seconds, wall and CPU seconds of the loop, per-step times."""
+
+    simulator: Simulator
+    duration: float
+    planned: float
+    wall: float
+    cpu: float
+    recorded: bool = False
+    step_wall_ms: list = field(default_factory=list)
+    step_cpu_ms: list = field(default_factory=list)
+
+    @property
+    def context(self):
+        return self.simulator.get_context()
+
+
+def make_simulator(diagram, initialize=(), realtime: bool = False) -> Simulator:
+    """A Simulator of ``diagram``; each of ``initialize`` is called with the root context (set initial state)."""
+    simulator = Simulator(diagram)
+    for f in initialize:
+        f(simulator.get_mutable_context())
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
+    return simulator
+
+
+def simulate(simulator: Simulator, duration: float, *, replay=None, unfinished=None, extend_step: float = 0.5,
+             extend_max: float = 10.0, time_steps: bool = False) -> SimulationResult:
+    """Initialize and advance to ``duration``, recording into ``replay`` (a MeshcatReplay) if given.
+
+    ``unfinished(t)``: while it is true at the end, run on by ``extend_step``
+    (at most ``extend_max`` s more), e.g. where a speed governor slowed the
+    motion.  ``time_steps``: also time every simulator step (wall and CPU ms).
+    """
+    steps_wall, steps_cpu = [], []
+    last = [time.perf_counter(), time.process_time()]
+
+    def monitor(context):
+        now, cpu = time.perf_counter(), time.process_time()
+        steps_wall.append((now - last[0]) * 1e3)
+        steps_cpu.append((cpu - last[1]) * 1e3)  # all threads of the process
+        last[0], last[1] = now, cpu
+        return EventStatus.Succeeded()
+
+    if replay is not None:
+        replay.start()
+    simulator.Initialize()
+    if time_steps:
+        simulator.set_monitor(monitor)
+    # The set-up's objects are collected and frozen now: a collection in the loop then walks only
+    # what the ticks allocate, not the whole heap (a pause of tens of ms in some tick).
+    gc.collect()
+    gc.freeze()
+    w0, c0 = time.perf_counter(), time.process_time()
+    last[0], last[1] = w0, c0
+    end = duration
+    try:
+        simulator.AdvanceTo(end)
+        while unfinished is not None and unfinished(simulator.get_context().get_time()) and end < duration + extend_max:
+            end = min(end + extend_step, duration + extend_max)
+            simulator.AdvanceTo(end)
+    finally:
+        gc.unfreeze()
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    if replay is not None:
+        replay.finish()
+    return SimulationResult(simulator, end, duration, wall, cpu, replay is not None, steps_wall, steps_cpu)

@@ -1,0 +1,273 @@
+"""The human-robot transport run's summary: tracking, the filter, the followers, the closed chain, timing.
+
+:func:`summarize` is the JSON ``diagrams/human_robot_transport.py --summary``
+writes (its keys are listed in that script's docstring); :func:`plot_run`
+draws the run's figure.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from drake_lfd.coupling import closed_chain_error
+from drake_lfd.demos import load_demo
+from drake_lfd.files import write_atomic
+from drake_lfd.se3 import rotation_angle_between
+from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
+
+
+def truth_beside(path: Path):
+    """``(t, poses (T, 2, 7))`` of the true hands from truth_left/right.csv beside the input, or ``(None, None)``."""
+    tl, tr = path.parent / "truth_left.csv", path.parent / "truth_right.csv"
+    if tl.exists() and tr.exists():
+        a, b = load_demo(tl), load_demo(tr)
+        return a.t, np.stack([a.values, b.values], axis=1)
+    return None, None
+
+
+def summarize(task, stages, result) -> dict:
+    """The summary of a transport run (JSON-ready).
+
+    ``task``: the :class:`~drake_lfd.systems.transport.TransportTask`;
+    ``stages``: what :func:`~drake_lfd.systems.transport.add_transport_stages` added;
+    ``result``: the :class:`~drake_lfd.systems.simulation.SimulationResult` (with per-step times).
+    """
+    s = stages
+    summary = transport_summary(task.options, s.hand_source, s.safety, s.command, s.ik, s.q_log.FindLog(result.context),
+                                task.T_obj, result.duration, result.wall, result.step_wall_ms, s.latency,
+                                list(task.messages), task.filter, s.followers, task.limits)
+    summary["stage_ms"] = stage_times(task.source, s.hand_source, s.safety, s.latency, result.step_wall_ms)
+    sc = np.array(result.step_cpu_ms[1:] or [0.0])
+    summary["stage_ms"]["tick_cpu"] = {"p50": float(np.percentile(sc, 50)), "p99": float(np.percentile(sc, 99)),
+                                       "n": int(sc.size)}
+    return summary
+
+
+def plot_run(path: Path, safety, command, ik, q_log, limits, summary):
+    """Three panels over time: palm error vs the commanded coupled via-point, via-point and command
+    speeds vs their limits, the filter's mode and speed scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_q, q = q_log.sample_times(), q_log.data().T
+    ticks = np.round(t_q * TICK_HZ).astype(int)
+    fk = [ik.tcp_poses(qi) for qi in q]
+    palms = np.array([[rigid_transform_to_pose7(f["left"]), rigid_transform_to_pose7(f["right"])] for f in fk])
+    err_t, err = [], []
+    for j in range(1, len(ticks)):
+        cmd = command.log.get(int(ticks[j - 1]))
+        if cmd is not None:
+            err_t.append(t_q[j])
+            err.append([np.linalg.norm(palms[j, 0, :3] - cmd[0][:3]), np.linalg.norm(palms[j, 1, :3] - cmd[1][:3])])
+    err = np.array(err) * 1e3
+    hist = safety.history
+    ft = np.array([h.time for h in hist])
+    fp = np.array([h.poses for h in hist])
+    vs = np.linalg.norm(np.diff(fp[..., :3], axis=0), axis=2).max(axis=1) * TICK_HZ
+    ct = sorted(command.log)
+    cp = np.array([[command.log[k][0][:3], command.log[k][1][:3]] for k in ct])
+    cs = np.linalg.norm(np.diff(cp, axis=0), axis=2).max(axis=1) * TICK_HZ
+    fig, ax = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    grasp = summary.get("grasp_time_s")
+    ax[0].plot(err_t, err[:, 0], label="left palm (leader)")
+    ax[0].plot(err_t, err[:, 1], label="right palm (follower)")
+    ax[0].axhline(10.0, color="r", ls="--", lw=1, label="1 cm")
+    ax[0].set_ylabel("palm vs command, mm")
+    ax[0].legend(loc="upper right", fontsize=8)
+    ax[1].plot(ft[1:], vs, label="hand via-points (filter)")
+    ax[1].plot(np.array(ct[1:]) / TICK_HZ, cs, label="palm commands")
+    ax[1].axhline(safety.filter.max_speed, color="C0", ls="--", lw=1, label="hand limit")
+    ax[1].axhline(limits[0], color="C1", ls="--", lw=1, label="palm limit")
+    ax[1].set_ylabel("speed, m/s")
+    ax[1].legend(loc="upper right", fontsize=8)
+    modes = ["waiting", "tracking", "holding", "stopping", "stopped"]
+    ax[2].step(ft, [modes.index(h.mode) for h in hist], where="post", label="filter mode")
+    ax2 = ax[2].twinx()
+    ax2.plot(ft, [h.speed_scale for h in hist], color="C2", label="speed scale")
+    ax2.set_ylabel("speed scale")
+    ax[2].set_yticks(range(len(modes)), modes)
+    ax[2].set_xlabel("time, s")
+    for a in ax:
+        if grasp is not None:
+            a.axvline(grasp, color="k", lw=0.8, ls=":")
+    ax[0].set_title(f"human-robot transport, {summary['source']}: {summary['frames_lost']} of {summary['frames']} "
+                    f"frames lost; grasp at {grasp} s (dotted)", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_atomic(path, buf.getvalue())
+    plt.close(fig)
+
+
+def stage_times(source, src, safety, latency, step_wall) -> dict:
+    """p50 / p99 wall time (ms) per stage of the tick; ``ik_station_rest`` is the tick minus the Python stages
+    (the C++ differential IK, the kinematic station, the framework's own work)."""
+    per = {}
+    if hasattr(source, "decode_ms"):
+        per["decode"] = np.array(source.decode_ms[:len(source.track_ms)])
+        per["track"] = np.array(source.track_ms)
+    else:
+        per["keypoint_row"] = np.array(src.frame_ms[1:])
+    per["filter"] = np.array(safety.step_ms)
+    for stage in ("leader_adapter", "follower_adapter"):
+        per[stage] = np.array(list(latency.per_stage.get(stage, {}).values())) * 1e3
+    per["tick"] = np.array(step_wall[1:])
+    n = min(v.size for v in per.values())
+    if n:
+        per["ik_station_rest"] = per["tick"][:n] - sum(v[:n] for k, v in per.items() if k != "tick")
+    return {k: {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "n": int(v.size)}
+            for k, v in per.items() if v.size}
+
+
+def _transitions(modes, into):
+    return int(sum(1 for a, b in zip(modes[:-1], modes[1:]) if b == into and a != into))
+
+
+def adapter_metrics(followers, command, hist, limits) -> dict:
+    """How exactly each tick's adaptation met its via-points, and how far the command moved per tick."""
+    out = {}
+    for r, f in followers.items():
+        ep, ea, n = 0.0, 0.0, {"approach": 0, "carry": 0}
+        for a in f.history:
+            idx = [int(np.argmin(np.abs(a.times - t))) for t in a.via_times]
+            P = a.trajectory[idx]
+            ep = max(ep, float(np.abs(P[:, :3] - a.via_poses[:, :3]).max(initial=0.0)))
+            ea = max(ea, float(rotation_angle_between(P[:, 3:], a.via_poses[:, 3:]).max(initial=0.0)))
+            n[a.mode] += 1
+        out[f"{r}_adaptations_approach"] = n["approach"]
+        out[f"{r}_adaptations_carry"] = n["carry"]
+        out[f"{r}_rate_limited_ticks"] = int(sum(a.limited for a in f.history))
+        out[f"{r}_adapter_via_error_max_m"] = ep
+        out[f"{r}_adapter_via_error_max_rad"] = ea
+    out["adaptations_per_tick"] = float(np.mean([len(f.history) for f in followers.values()]) /
+                                        max(len(command.log), 1))
+    ticks = sorted(command.log)
+    cmd = np.array([[command.log[k][0], command.log[k][1]] for k in ticks]) if ticks else np.zeros((0, 2, 7))
+    if len(ticks) > 1:
+        dt = np.diff(np.array(ticks)) / TICK_HZ
+        sp = np.linalg.norm(np.diff(cmd[..., :3], axis=0), axis=2) / dt[:, None]
+        an = rotation_angle_between(cmd[1:, :, 3:], cmd[:-1, :, 3:]) / dt[:, None]
+        out["command_speed_max_m_s"] = float(sp.max())
+        out["command_angular_speed_max_rad_s"] = float(an.max())
+        modes = {int(round(h.time * TICK_HZ)): h.mode for h in hist}
+        # A command held while stopped: the step into each tick whose previous tick was already stopped.
+        held = [float(np.abs(cmd[j + 1, :, :3] - cmd[j, :, :3]).max()) for j in range(len(ticks) - 1)
+                if modes.get(ticks[j] - 1) == "stopped" and modes.get(ticks[j]) == "stopped"]
+        out["command_step_while_stopped_max_m"] = max(held) if held else None
+    out["command_speed_limit_m_s"], out["command_angular_speed_limit_rad_s"] = limits
+    return out
+
+
+def transport_summary(args, src, safety, command, ik, q_log, T_obj, duration, wall, step_wall, latency, messages,
+                    filt, followers=None, limits=(np.inf, np.inf)) -> dict:
+    obs = src.observations
+    t_truth, truth = truth_beside(args.input)
+    out = {"source": args.source, "duration_s": duration, "frames": len(obs)}
+    valid = np.array([o.valid for o in obs]) if obs else np.zeros((0, 2), bool)
+    out["frames_lost"] = int((~valid.all(axis=1)).sum()) if obs else 0
+    out["frames_valid_both"] = int(valid.all(axis=1).sum()) if obs else 0
+    out["stopped"] = bool(len(obs) == 0 or not valid.any())
+    if out["stopped"]:
+        messages.append(f"no hand was ever detected in {len(obs)} frames: the robot stayed where it started "
+                        "(a reported stop)")
+    hist = safety.history
+    fpos = np.array([h.poses for h in hist])
+    ft = np.array([h.time for h in hist])
+    fvalid = np.array([h.valid for h in hist])
+    if truth is not None and obs:
+        frame_t = np.array([o.time for o in obs])
+        idx = np.clip(np.searchsorted(t_truth, frame_t - 1e-9), 0, len(t_truth) - 1)
+        P = np.array([o.poses for o in obs])
+        e = np.linalg.norm(P[..., :3] - truth[idx, :, :3], axis=2)[valid]
+        out["hand_tracking_error_m"] = float(e.mean()) if e.size else float("nan")
+        out["hand_tracking_error_p95_m"] = float(np.percentile(e, 95)) if e.size else float("nan")
+        out["hand_tracking_error_max_m"] = float(e.max()) if e.size else float("nan")
+        if args.source == "video" and e.size:
+            a = rotation_angle_between(P[..., 3:], truth[idx, :, 3:])[valid]
+            out["hand_tracking_rotation_error_mean_rad"] = float(a.mean())
+            out["hand_tracking_rotation_error_max_rad"] = float(a.max())
+        ti = np.clip(np.searchsorted(t_truth, ft - 1e-9), 0, len(t_truth) - 1)
+        ev = np.linalg.norm(fpos[..., :3] - truth[ti, :, :3], axis=2).max(axis=1)
+        out["via_point_vs_truth_error_mean_m"] = float(ev[fvalid].mean()) if fvalid.any() else float("nan")
+        out["via_point_vs_truth_error_max_m"] = float(ev[fvalid].max()) if fvalid.any() else float("nan")
+    else:
+        out["hand_tracking_error_m"] = None
+        messages.append("no truth files beside the input: hand_tracking_error_m not computed")
+    modes = [h.mode for h in hist]
+    out["holds"] = _transitions(modes, "holding")
+    out["stops"] = _transitions(modes, "stopping")
+    out["resumes"] = int(sum(1 for a, b in zip(modes[:-1], modes[1:]) if a in ("stopping", "stopped")
+                             and b == "tracking"))
+    dt = np.maximum(np.diff(ft), 1e-9)
+    sp = np.linalg.norm(np.diff(fpos[..., :3], axis=0), axis=2).max(axis=1) / dt if len(ft) > 1 else np.zeros(1)
+    ang = rotation_angle_between(fpos[1:, :, 3:], fpos[:-1, :, 3:]).max(axis=1) / dt if len(ft) > 1 else np.zeros(1)
+    out["via_point_speed_max_m_s"] = float(sp.max())
+    out["via_point_speed_limit_m_s"] = filt.max_speed
+    out["via_point_angular_speed_max_rad_s"] = float(ang.max())
+    out["via_point_angular_speed_limit_rad_s"] = filt.max_angular_speed
+    out["speed_scale_min_after_start"] = float(min([h.speed_scale for h in hist if h.time > 1.0] or [1.0]))
+
+    t_q = q_log.sample_times()
+    q = q_log.data().T
+    out["nonfinite_joint_commands"] = bool(not np.all(np.isfinite(q)))
+    lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
+    hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
+    out["joint_limit_violations"] = int(np.sum(np.any((q < lo - 1e-9) | (q > hi + 1e-9), axis=1)))
+    fk = [ik.tcp_poses(qi) for qi in q]
+    el = np.array([rigid_transform_to_pose7(f["left"]) for f in fk])
+    er = np.array([rigid_transform_to_pose7(f["right"]) for f in fk])
+    ticks = np.round(t_q * TICK_HZ).astype(int)
+    valid_at = {int(round(h.time * TICK_HZ)): h.valid for h in hist}
+    # The joint angles logged at tick k are the IK's answer to the command of tick k-1.
+    err_valid, err_all, grasped_rows, err_cv = [], [], [], []
+    carry_via = {}
+    if followers is not None:
+        # The coupled via-point each follower's carry adaptation was conditioned on, per tick.
+        for a, b in zip(followers["leader"].history, followers["follower"].history):
+            if a.mode == "carry" and a.tick == b.tick:
+                carry_via[a.tick] = (a.via_poses[-1], b.via_poses[-1])
+    for j in range(1, len(ticks)):
+        cmd = command.log.get(int(ticks[j - 1]))
+        if cmd is None:
+            continue
+        e = max(np.linalg.norm(el[j, :3] - cmd[0][:3]), np.linalg.norm(er[j, :3] - cmd[1][:3]))
+        grasped = cmd[2] >= command.t_grasp - 1e-9
+        err_all.append(e)
+        if grasped:
+            grasped_rows.append(j)
+            if valid_at.get(int(ticks[j - 1]), False):
+                err_valid.append(e)
+                cv = carry_via.get(int(ticks[j - 1]))
+                if cv is not None:
+                    err_cv.append(max(np.linalg.norm(el[j, :3] - cv[0][:3]), np.linalg.norm(er[j, :3] - cv[1][:3])))
+    out["follower_error_max_m"] = float(max(err_valid)) if err_valid else None
+    out["follower_error_p99_m"] = float(np.percentile(err_valid, 99)) if err_valid else None
+    out["follower_error_max_any_m"] = float(max(err_all)) if err_all else None
+    out["follower_to_coupled_via_point_max_m"] = float(max(err_cv)) if err_cv else None
+    g = np.array(grasped_rows, int)
+    cp, cr = closed_chain_error(el[g], er[g], T_obj) if g.size else (np.zeros(0), np.zeros(0))
+    out["closed_chain_position_error_max_m"] = float(cp.max()) if cp.size else None
+    out["closed_chain_rotation_error_max_rad"] = float(cr.max()) if cr.size else None
+    out["grasp_time_s"] = float(t_q[g[0]]) if g.size else None
+    out["grasped_ticks"] = int(g.size)
+    if followers is not None:
+        out.update(adapter_metrics(followers, command, hist, limits))
+    out["realtime_factor"] = float(duration / wall) if wall > 0 else float("inf")
+    sw = np.array(step_wall[1:] or [0.0])
+    out["tick_latency_ms_p50"] = float(np.percentile(sw, 50))
+    out["tick_latency_ms_p99"] = float(np.percentile(sw, 99))
+    fm = np.array(src.frame_ms or [0.0])
+    out["vision_ms_p50"] = float(np.percentile(fm, 50))
+    out["vision_ms_p99"] = float(np.percentile(fm, 99))
+    lat = latency.percentiles_ms((50, 99))
+    out["lfd_latency_ms_p99"] = lat[99]
+    if out["follower_error_max_m"] is not None and out["follower_error_max_m"] > 0.01:
+        messages.append(f"the follower was {out['follower_error_max_m'] * 1e3:.1f} mm from its coupled target at "
+                        "worst while tracking (the IK saturated: reach or joint speed)")
+    out["messages"] = messages
+    return out
