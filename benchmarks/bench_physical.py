@@ -30,8 +30,7 @@ import numpy as np  # noqa: E402
 
 from drake_lfd.errors import DrakeLfdError  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
-from drake_lfd.systems.pick_and_place import (PickAndPlaceOptions, fit_skill, prepare_task,  # noqa: E402
-                                              run_pick_and_place)
+from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, fit_skill, prepare_task, run_pick_and_place  # noqa: E402
 
 #: final slots of the matrix (one rotated), and the two goal-change schedules (times of the two changes)
 MATRIX_SLOTS = ("low_back+yaw-10", "high_back", "low_front+yaw-8")

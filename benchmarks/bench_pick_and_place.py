@@ -28,8 +28,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from drake_lfd.systems.pick_and_place import (PickAndPlaceOptions, fit_skill, prepare_task,  # noqa: E402
-                                              run_pick_and_place)
+from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, fit_skill, prepare_task, run_pick_and_place  # noqa: E402
 
 
 def main(argv=None):

@@ -58,8 +58,13 @@ from drake_lfd.errors import DrakeLfdError  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
-from drake_lfd.systems.transport import (CAMERA, TransportOptions, add_transport_drawings,  # noqa: E402
-                                         add_transport_stages, prepare_transport)
+from drake_lfd.systems.transport import (  # noqa: E402
+    CAMERA,
+    TransportOptions,
+    add_transport_drawings,
+    add_transport_stages,
+    prepare_transport,
+)
 from drake_lfd.systems.transport_summary import plot_run, summarize  # noqa: E402
 
 PRINTED_KEYS = ("hand_tracking_error_m", "follower_error_max_m", "closed_chain_position_error_max_m", "frames_lost",
@@ -101,7 +106,7 @@ def run(args) -> dict:
     stages = add_transport_stages(builder, task)
     replay = None
     if not args.no_meshcat:
-        replay = add_meshcat_replay(builder, stages.station.scene_graph, host=args.host, camera=CAMERA)
+        replay = add_meshcat_replay(builder, stages.station.GetOutputPort("query_object"), host=args.host, camera=CAMERA)
         add_transport_drawings(builder, stages, task, replay)
     diagram = builder.Build()
     diagram.set_name("human_robot_transport")

@@ -41,9 +41,15 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from drake_lfd.errors import DrakeLfdError  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
-from drake_lfd.systems.pick_and_place import (CAMERA, DEFAULT_GOALS, PHYSICAL_DEFAULT_GOALS,  # noqa: E402
-                                              PickAndPlaceOptions, add_pick_and_place, add_trajectory_drawer,
-                                              prepare_task)
+from drake_lfd.systems.pick_and_place import (  # noqa: E402
+    CAMERA,
+    DEFAULT_GOALS,
+    PHYSICAL_DEFAULT_GOALS,
+    PickAndPlaceOptions,
+    add_pick_and_place,
+    add_trajectory_drawer,
+    prepare_task,
+)
 from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, summarize, write_trace  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
 
@@ -103,7 +109,7 @@ def run(args) -> dict:
     carry = add_pick_and_place(builder, task)
     replay = None
     if not args.no_meshcat:
-        replay = add_meshcat_replay(builder, carry.station.scene_graph, host=args.host, record=not args.realtime,
+        replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host, record=not args.realtime,
                                     camera=CAMERA)
         add_trajectory_drawer(builder, carry.stages, replay)
         if args.realtime:

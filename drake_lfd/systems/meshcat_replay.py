@@ -42,9 +42,11 @@ class MeshcatReplay:
         write_atomic(path, self.meshcat.StaticHtml())
 
 
-def add_meshcat_replay(builder, scene_graph, *, host: str = "localhost", record: bool = True, camera=None,
+def add_meshcat_replay(builder, query_object, *, host: str = "localhost", record: bool = True, camera=None,
                        publish_period: float = 1.0 / TICK_HZ) -> MeshcatReplay:
-    """A :func:`make_meshcat` and a MeshcatVisualizer of ``scene_graph``'s illustration geometry.
+    """A :func:`make_meshcat` and a MeshcatVisualizer of the illustration geometry behind ``query_object``.
+
+    ``query_object``: a SceneGraph's query output port (a station's ``query_object``) or the SceneGraph.
 
     ``camera``: ``(position, target)`` in the world frame, where the replay opens.
     ``record``: record the run (:meth:`MeshcatReplay.start` / ``finish``) for :meth:`MeshcatReplay.write_html`.
@@ -53,7 +55,7 @@ def add_meshcat_replay(builder, scene_graph, *, host: str = "localhost", record:
     params = MeshcatVisualizerParams()
     params.publish_period = publish_period
     params.role = Role.kIllustration
-    visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    visualizer = MeshcatVisualizer.AddToBuilder(builder, query_object, meshcat, params)
     if camera is not None:
         meshcat.SetCameraPose(np.asarray(camera[0], float), np.asarray(camera[1], float))
     return MeshcatReplay(meshcat, visualizer, record)

@@ -24,21 +24,33 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
-from drake_lfd.systems.adam import models_dir
+from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
+from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, pose7_to_rigid_transform, rigid_transform_to_pose7
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay
-from drake_lfd.systems.lfd import GoalCommand, pose7_to_rigid_transform, rigid_transform_to_pose7
-from drake_lfd.systems.physical_station import (PhysicalSetupError, add_physical_station, check_physical_scenario,
-                                                initialize_physical_station, load_simulation_spec,
-                                                make_uncoupled_follower, skill_for_box_width)
+from drake_lfd.systems.physical_station import (
+    PhysicalSetupError,
+    check_physical_scenario,
+    initialize_physical_station,
+    load_simulation_spec,
+    make_uncoupled_follower,
+    skill_for_box_width,
+)
 from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
 from drake_lfd.systems.simulation import make_simulator, simulate
-from drake_lfd.systems.station import add_kinematic_station
-from drake_lfd.systems.wiring import (LfdStages, Telemetry, add_dual_arm_diff_ik, add_lfd_stages, add_speed_governor,
-                                      goal_keyframes, slot_pose)
+from drake_lfd.systems.station import add_station
+from drake_lfd.systems.wiring import (
+    LfdStages,
+    Telemetry,
+    add_dual_arm_diff_ik,
+    add_lfd_stages,
+    add_speed_governor,
+    goal_keyframes,
+    slot_pose,
+)
 
 DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 #: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
@@ -269,33 +281,28 @@ class PickAndPlace:
 def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     """LfD stages -> dual-arm IK -> (speed governor) -> station, and the loggers the summary reads."""
     skill, physical = task.skill, task.physical
-    X0 = DualArmDiffIK(task.q0).tcp_poses(task.q0)
+    control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
+    X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
     stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
                             rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
                             coupling_cls=task.coupling_cls, phased=task.governed)
     # Physical: the PD overshoots a commanded joint speed by up to ~6 %, so the IK commands at most
     # 92 % of a joint's limit, and the governor plans for at most 80 %.
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
-                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0)
+                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0, plant=control_plant)
     governor = (add_speed_governor(builder, stages, ik, "left",
                                    PHYSICAL_SPEED_FRACTION if physical else KINEMATIC_SPEED_FRACTION,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
-    measured_log = None
-    if physical:
-        names = list(skill.via_names)
-        grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")],
-                      skill.hold_interval[1])
-        station = add_physical_station(builder, task.scenario, grip_times=grip_times, phase_input=task.governed)
-        phase_reader = station.systems["grasp_feedforward"]
-        measured_log = LogVectorOutput(station.arm_positions_output, builder, 1.0 / 30.0)
-    else:
-        station = add_kinematic_station(builder, task.scenario, skill.hold_interval, holder="left",
-                                        phase_input=task.governed)
-        phase_reader = station.systems["box"]
-    if governor is not None and phase_reader is not None:
-        builder.Connect(governor.GetOutputPort("phase"), phase_reader.GetInputPort("phase"))
+    names = list(skill.via_names)
+    grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
+    station = add_station(builder, task.scenario, "physical" if physical else "kinematic", grip_times, holder="left",
+                          phase_input=task.governed, controller_plant=control_plant)
+    if governor is not None:
+        builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))
     builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
+    measured_log = (LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / TICK_HZ)
+                    if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
     return PickAndPlace(stages, ik, governor, station, telemetry, measured_log)
 
@@ -325,7 +332,7 @@ def run_pick_and_place(task: PickAndPlaceTask, *, record: bool = False, host: st
     carry = add_pick_and_place(builder, task)
     replay = None
     if record:
-        replay = add_meshcat_replay(builder, carry.station.scene_graph, host=host, camera=CAMERA)
+        replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=host, camera=CAMERA)
         add_trajectory_drawer(builder, carry.stages, replay)
     diagram = builder.Build()
     diagram.set_name("pick_and_place")

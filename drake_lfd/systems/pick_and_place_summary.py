@@ -11,8 +11,8 @@ import io
 
 import numpy as np
 
-from drake_lfd.files import write_atomic
 from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
+from drake_lfd.files import write_atomic
 from drake_lfd.se3 import pose7_to_matrix
 from drake_lfd.systems.lfd import rigid_transform_to_pose7
 

@@ -35,11 +35,19 @@ from drake_lfd.perception.synth import SynthConfig, hand_grasps
 from drake_lfd.se3 import compose_pose7, relative_pose7
 from drake_lfd.systems.adam import models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
-from drake_lfd.systems.hands import (CarryCommand, HandMarkers, HandSafetyFilterSystem, HandSourceSystem,
-                                     HumanLedGraspTargets, LatchEvery, PalmFollower, PhaseClock,
-                                     add_transport_station)
-from drake_lfd.systems.meshcat_replay import add_meshcat_replay
+from drake_lfd.systems.hands import (
+    CarryCommand,
+    HandMarkers,
+    HandSafetyFilterSystem,
+    HandSourceSystem,
+    HumanLedGraspTargets,
+    LatchEvery,
+    PalmFollower,
+    PhaseClock,
+    add_transport_station,
+)
 from drake_lfd.systems.lfd import TICK_HZ, LatencyLog, ViaPoses, pose7_to_rigid_transform, rigid_transform_to_pose7
+from drake_lfd.systems.meshcat_replay import add_meshcat_replay
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario
 from drake_lfd.systems.simulation import make_simulator, simulate
@@ -96,6 +104,7 @@ class TransportTask:
     q0: np.ndarray
     filter: ViaPointSafetyFilter
     limits: tuple
+    control_plant: object
     messages: list = field(default_factory=list)
 
 
@@ -151,7 +160,7 @@ def _approach_primitives(o: TransportOptions, target0: dict, messages: list):
 
 
 def _start_posture(scenario, want: dict, messages: list):
-    """Joint angles that put the palms at ``want`` (by the Python IK), and the palms' poses there (2, 7)."""
+    """Joint angles that put the palms at ``want`` (by the Python IK), the palms' poses there (2, 7), its plant."""
     helper = DualArmDiffIK(scenario.initial_arm_q.q())
     q0 = scenario.initial_arm_q.q()
     desired = {s: pose7_to_rigid_transform(want[s]) for s in ("left", "right")}
@@ -161,7 +170,7 @@ def _start_posture(scenario, want: dict, messages: list):
     starts = np.array([rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])])
     miss = max(np.linalg.norm(starts[0, :3] - want["left"][:3]), np.linalg.norm(starts[1, :3] - want["right"][:3]))
     messages.append(f"start posture: the demonstrated start relative to the grasp, reached to {miss * 1e3:.1f} mm")
-    return q0, starts
+    return q0, starts, helper.plant
 
 
 def prepare_transport(options: TransportOptions) -> TransportTask:
@@ -191,7 +200,7 @@ def prepare_transport(options: TransportOptions) -> TransportTask:
     # Later via-poses in the grasp frame: the demonstrated pre-grasp, and the grasp itself (identity).
     via_rel = np.array([[rel[r][i_pre], [0, 0, 0, 0, 0, 0, 1.0]] for r in ROLES])
     # Start where the demonstration started relative to its grasp, for the nominal box.
-    q0, starts = _start_posture(scenario, {"left": compose_pose7(target0["leader"], rel["leader"][0]),
+    q0, starts, control_plant = _start_posture(scenario, {"left": compose_pose7(target0["leader"], rel["leader"][0]),
                                            "right": compose_pose7(target0["follower"], rel["follower"][0])}, messages)
     nominal_hands = np.array([compose_pose7(X_WB0, X_B_hands[k]) for k in range(2)])
     filt = ViaPointSafetyFilter(nominal_hands, max_speed=o.max_speed, max_angular_speed=o.max_angular_speed,
@@ -203,7 +212,7 @@ def prepare_transport(options: TransportOptions) -> TransportTask:
     return TransportTask(o, source, o.duration if o.duration is not None else length, scenario, X_WB0, X_B_hands,
                          X_B_palm, relative_pose7(X_B_palm["left"], X_B_palm["right"]), prims, via_times,
                          np.unique(np.r_[np.arange(0.0, t_grasp, 1.0 / TICK_HZ), via_times]), via_rel, starts, q0,
-                         filt, limits, messages)
+                         filt, limits, control_plant, messages)
 
 
 @dataclass
@@ -247,7 +256,7 @@ def add_transport_stages(builder, task: TransportTask) -> TransportStages:
         followers[r] = builder.AddNamedSystem(f"{r}_follower", PalmFollower(
             replanner, carry, task.starts[k], r, latency, max_speed=task.limits[0], max_angular_speed=task.limits[1]))
     command = builder.AddNamedSystem("carry_command", CarryCommand(float(task.via_times[-1])))
-    ik = DualArmDiffIKIntegrators(builder, task.q0)
+    ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=task.control_plant))
     station = add_transport_station(builder, task.scenario, task.X_WB0, holder="left")
     out, inp = (lambda s, n: s.GetOutputPort(n)), (lambda s, n: s.GetInputPort(n))
     _connect(builder, [(out(src, "observation"), inp(safety, "observation")),
@@ -262,7 +271,7 @@ def add_transport_stages(builder, task: TransportTask) -> TransportStages:
     _connect(builder, [(out(command, "left_pose_desired"), inp(ik, "left_pose_desired")),
                        (out(command, "right_pose_desired"), inp(ik, "right_pose_desired")),
                        (out(ik, "arm_positions"), station.arm_positions_input),
-                       (out(command, "grasped"), inp(station.systems["box"], "grasped"))])
+                       (out(command, "grasped"), inp(station, "grasped"))])
     q_log = LogVectorOutput(ik.GetOutputPort("arm_positions"), builder, 1.0 / TICK_HZ)
     return TransportStages(src, safety, targets, clock, followers, command, ik, station, q_log, latency)
 
@@ -298,7 +307,7 @@ def run_transport(task: TransportTask, *, record: bool = False, host: str = "loc
     stages = add_transport_stages(builder, task)
     replay = None
     if record:
-        replay = add_meshcat_replay(builder, stages.station.scene_graph, host=host, camera=CAMERA)
+        replay = add_meshcat_replay(builder, stages.station.GetOutputPort("query_object"), host=host, camera=CAMERA)
         add_transport_drawings(builder, stages, task, replay)
     diagram = builder.Build()
     diagram.set_name("human_robot_transport")

@@ -16,9 +16,14 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.physical_station import (PhysicalSetupError, add_physical_station, check_physical_scenario,
-                                                initialize_physical_station, load_simulation_spec,
-                                                skill_for_box_width)
+from drake_lfd.systems.physical_station import (
+    PhysicalSetupError,
+    add_physical_station,
+    check_physical_scenario,
+    initialize_physical_station,
+    load_simulation_spec,
+    skill_for_box_width,
+)
 from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, prepare_task
 from drake_lfd.systems.scenario import load_scenario
 
@@ -49,7 +54,7 @@ def test_station_ports_hold_still_and_report_the_box():
     for name in ("interpolator", "gravity_compensation"):
         assert type(station.systems[name]).__module__.startswith("pydrake")
     for name in ("box_pose", "arm_positions_measured"):
-        assert type(diagram.GetSubsystemByName(name)).__module__.startswith("pydrake")
+        assert type(station.systems[name]).__module__.startswith("pydrake")
     assert station.arm_positions_input.size() == 12
     assert station.arm_positions_output.size() == 12 and station.box_pose_output.size() == 7
     sim = Simulator(diagram)
@@ -57,7 +62,7 @@ def test_station_ports_hold_still_and_report_the_box():
     sim.AdvanceTo(1.0)
     ctx = sim.get_context()
     def read(port, name):
-        return port.Eval(diagram.GetSubsystemContext(diagram.GetSubsystemByName(name), ctx))
+        return port.Eval(station.diagram.GetMyContextFromRoot(ctx))
 
     q = read(station.arm_positions_output, "arm_positions_measured")
     # Gravity compensation + PD: the arms stay where commanded (without it they sag ~0.05 rad).
