@@ -22,7 +22,6 @@ from drake_lfd.perception.camera import CameraModel
 from drake_lfd.perception.observation import IDENTITY_POSE7, HandObservation, TrackingReport
 from drake_lfd.se3 import matrix_to_pose7
 
-
 ARUCO_DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 
 
@@ -105,6 +104,7 @@ class ArucoHandTracker:
         poses = np.tile(IDENTITY_POSE7, (2, 1))
         valid = np.zeros(2, bool)
         reason = ["not detected", "not detected"]
+        reproj = np.full(2, np.nan)
         found = {} if ids is None else {int(i): c for i, c in zip(ids.reshape(-1), corners)}
         for k, mid in enumerate(self.marker_ids):
             if mid not in found:
@@ -113,6 +113,7 @@ class ArucoHandTracker:
             if X_CM is None or not np.all(np.isfinite(X_CM)) or X_CM[2, 3] <= 0:
                 reason[k] = "no PnP solution"
                 continue
+            reproj[k] = err
             if err > self.max_reprojection_px:
                 reason[k] = f"reprojection {err:.2f} px > {self.max_reprojection_px} px"
                 continue
@@ -120,7 +121,7 @@ class ArucoHandTracker:
             poses[k] = matrix_to_pose7(self.camera.pose_to_world(X_CM))
             valid[k] = True
             reason[k] = ""
-        return HandObservation(float(time), poses, valid, True, int(frame), tuple(reason))
+        return HandObservation(float(time), poses, valid, True, int(frame), tuple(reason), reprojection_px=reproj)
 
 
 def open_video(path) -> tuple[cv2.VideoCapture, float, int]:

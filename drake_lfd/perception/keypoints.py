@@ -203,7 +203,10 @@ class KeypointHandSource:
         for k in range(2):
             if valid[k]:
                 poses[k, 3:] = (turn * self.nominal[k]).as_quat()
-        return HandObservation(float(d["time"][i]), poses, valid, False, int(d["frame"][i]), tuple(reason))
+        conf = np.array([d["conf"][w][i] for w in self.wrists], float)
+        depth = np.array([d["depth"][w][i] for w in self.wrists], float)
+        return HandObservation(float(d["time"][i]), poses, valid, False, int(d["frame"][i]), tuple(reason),
+                               keypoint_confidence=conf, depth_m=depth)
 
     def __iter__(self):
         self._heading0 = None

@@ -30,6 +30,11 @@ class HandObservation:
         Frame index in the source.
     reason : tuple of str
         Why each invalid hand is invalid ("" for valid ones).
+    reprojection_px : (2,) float or None
+        ArUco: each marker's RMS corner reprojection error, px (nan where not detected).
+    keypoint_confidence, depth_m : (2,) float or None
+        Keypoints: each wrist's keypoint confidence and its depth, m (as in the file).
+        The fusion (:mod:`drake_lfd.perception.fusion`) weighs the hands by these.
     """
 
     time: float
@@ -38,6 +43,9 @@ class HandObservation:
     has_orientation: bool = True
     frame: int = -1
     reason: tuple = field(default_factory=lambda: ("", ""))
+    reprojection_px: np.ndarray | None = None
+    keypoint_confidence: np.ndarray | None = None
+    depth_m: np.ndarray | None = None
 
     def __deepcopy__(self, memo):  # never mutated once made: Drake's value copies need not copy it
         return self

@@ -1,0 +1,573 @@
+"""One box pose per tick from both tracked hands: a gated, weighted mean on SE(3) and a constant-velocity filter.
+
+The person holds one rigid box with two hands, so the two tracked hands are
+two measurements of one pose.  Each hand ``k`` with its grasp ``X_B,k`` on
+the box implies a box pose ``X_WB,k = X_W,k X_B,k^-1``; this module fuses
+them into one box pose per tick, and the robot's two palms are both derived
+from that one pose (eq. 9), so whatever the tracking noise does, the chain the
+robot commands stays closed.
+
+Per-hand confidences, from what the tracker reports
+(:class:`~drake_lfd.perception.observation.HandObservation`):
+
+* ArUco (``reprojection_px``): position and rotation standard deviations
+  grow linearly with the marker's RMS reprojection error,
+  ``sigma = sigma_0 (1 + e / e_scale)``;
+* keypoints (``keypoint_confidence``, ``depth_m``): a wrist's position
+  deviation is the pixel noise deprojected at its depth and the depth noise
+  of a stereo camera (growing with the square of the depth), divided by the
+  keypoint's confidence; a wrist without a valid depth is not a measurement.
+
+The implied box position of a hand also carries its orientation error times
+the lever from the hand to the box centre.  Weights are inverse variances:
+the fused position is ``sum w_k p_k / sum w_k``, the fused rotation the
+weighted Karcher mean (tangent-space mean, iterated), and the fused
+measurement's variance ``1 / sum w_k``.
+
+Keypoints give positions only.  The box orientation is then derived from
+the two wrists (:func:`box_rotation_from_wrists`): the nominal box rotation
+turned by the smallest rotation that takes the grasps' left-to-right
+direction onto the measured wrist-to-wrist direction (their 3-D positions,
+depths included).  That recovers the box's yaw and roll; a turn about the
+wrist-to-wrist axis itself (the box's pitch, for hands on its sides) moves
+neither wrist, is not observable and stays the nominal one.  Its deviation is
+the two wrists' position deviations over their distance.  With one wrist
+only, the orientation is the prediction's and the wrist updates the position.
+
+Gate.  Two hands whose implied box poses differ by more than
+``gate_distance`` or ``gate_angle`` disagree: the one that agrees with the
+constant-velocity prediction is used (the other is dropped, and the estimate
+says which and why); if neither or no prediction does, the tick has no
+measurement.  Hands that disagree for longer than ``disagreement_timeout``
+stop the estimate (``valid`` false, the reason given) until they agree again.
+A single hand is used when it agrees with the prediction; starting (and
+restarting after a gap longer than the prediction horizon) needs both hands,
+agreeing: one hand alone cannot check the grasp it implies.
+
+Filter.  A constant-velocity Kalman filter per axis (position, and the
+world-frame rotation vector), measurement variance from the fused confidence,
+white-acceleration process noise.  Through gaps of up to
+``prediction_horizon`` it predicts at constant velocity (``valid``, mode
+``predicted``); after that the estimate is held and invalid, and the safety
+filter downstream holds, stops and resumes on it.  Its velocity is what the
+approach's grasp via-point carries (a moving box is met moving with it).
+
+Pure numpy (no Drake); the per-tick quaternion products are :mod:`drake_lfd.perception.quat`'s
+(written out component by component: ``np.cross`` per call costs more than the fusion's arithmetic).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.perception.observation import HandObservation
+from drake_lfd.perception.quat import compose, from_rotvec, qconj, qmul, qrotate, relative_rotvec
+
+IDENTITY_POSE7 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+_Q_IDENTITY = IDENTITY_POSE7[3:]
+HANDS = ("left", "right")
+
+#: modes of a :class:`FusedBox`
+WAITING, BOTH, LEFT, RIGHT, PREDICTED, LOST, DISAGREE = (
+    "waiting", "both", "left only", "right only", "predicted", "lost", "disagree")
+
+
+def default_fusion_path() -> Path:
+    """``models/perception/hand_fusion.yaml``."""
+    return Path(__file__).resolve().parents[2] / "models" / "perception" / "hand_fusion.yaml"
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    """Gates, prediction horizon, confidences and filter noise of :class:`BoxPoseFusion` (SI units, angles in rad).
+
+    See ``models/perception/hand_fusion.yaml`` for what each one means; the
+    YAML gives angles in degrees (keys ending in ``_deg``).
+    """
+
+    gate_distance: float = 0.04
+    gate_angle: float = np.deg2rad(15.0)
+    disagreement_timeout: float = 0.3
+    prediction_horizon: float = 0.2
+    aruco_position_sigma: float = 0.003
+    aruco_rotation_sigma: float = np.deg2rad(2.0)
+    aruco_reprojection_scale_px: float = 0.5
+    keypoint_pixel_sigma_px: float = 1.5
+    keypoint_depth_sigma_at_1m: float = 0.004
+    acceleration_sigma: float = 0.3
+    angular_acceleration_sigma: float = 0.5
+    initial_speed_sigma: float = 0.3
+    initial_angular_speed_sigma: float = 0.5
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
+                raise DrakeLfdError(f"{f.name}: expected a positive finite number, got {v!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "fusion settings") -> "FusionSettings":
+        """From a mapping with the field names (angles as ``<name>_deg`` in degrees)."""
+        if not isinstance(d, dict):
+            raise DrakeLfdError(f"{where}: expected a mapping of settings, got {type(d).__name__}")
+        names = {f.name for f in fields(cls)}
+        kw = {}
+        for key, v in d.items():
+            name = key[:-4] if key.endswith("_deg") else key
+            if name not in names:
+                raise DrakeLfdError(f"{where}: unknown setting {key!r}; known: {sorted(names)}")
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                raise DrakeLfdError(f"{where}: {key} must be a number, got {v!r}") from None
+            kw[name] = np.deg2rad(v) if key.endswith("_deg") else v
+        return cls(**kw)
+
+
+def load_fusion_settings(path=None) -> FusionSettings:
+    """The ``fusion:`` block of a perception YAML (``models/perception/hand_fusion.yaml`` if None)."""
+    path = Path(path) if path is not None else default_fusion_path()
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise DrakeLfdError(f"fusion: settings file {str(path)!r} does not exist") from None
+    except (OSError, yaml.YAMLError) as err:
+        raise DrakeLfdError(f"fusion: cannot read {str(path)!r}: {err}") from None
+    if not isinstance(data, dict) or "fusion" not in data:
+        raise DrakeLfdError(f"fusion: {str(path)!r} has no 'fusion:' block")
+    return FusionSettings.from_dict(data["fusion"], f"fusion ({path.name})")
+
+
+# --------------------------------------------------------------------------- SE(3) helpers
+
+def _rotvec(q, q_ref) -> np.ndarray:
+    """Rotation vectors of ``q_ref^-1 q`` (the body frame of q_ref), rows (N, 3) for q (N, 4) or (3,) for (4,)."""
+    return relative_rotvec(np.asarray(q, float), np.asarray(q_ref, float))
+
+
+def _exp(v, q_ref) -> np.ndarray:
+    """``q_ref exp(v)`` (4,) for one rotation vector v (3,)."""
+    return from_rotvec(np.asarray(v, float), np.asarray(q_ref, float))
+
+
+def _angle(q_a, q_b) -> float:
+    return float(np.linalg.norm(_rotvec(q_b, q_a)))
+
+
+def weighted_mean_pose7(poses, w_position, w_rotation, iterations: int = 4) -> np.ndarray:
+    """Weighted mean (7,) of pose7 rows (K, 7): positions by ``w_position``, rotations by ``w_rotation``.
+
+    The rotation is the weighted Karcher mean: the tangent-space mean around
+    the current estimate, iterated (from the heaviest rotation).  Weights must
+    be non-negative with a positive sum (for the rotation, unless every
+    rotation weight is zero: then the heaviest position's rotation is kept).
+    """
+    P = np.asarray(poses, float).reshape(-1, 7)
+    wp = np.asarray(w_position, float).reshape(-1)
+    wr = np.asarray(w_rotation, float).reshape(-1)
+    if wp.shape != (P.shape[0],) or wr.shape != (P.shape[0],):
+        raise DrakeLfdError(f"w_position, w_rotation: expected {P.shape[0]} weights each, got {wp.size} and {wr.size}")
+    if np.any(wp < 0) or np.any(wr < 0) or not wp.sum() > 0 or not np.all(np.isfinite(np.r_[wp, wr])):
+        raise DrakeLfdError("w_position, w_rotation: expected finite non-negative weights, positions' sum positive")
+    p = (wp[:, None] * P[:, :3]).sum(axis=0) / wp.sum()
+    if not wr.sum() > 0:
+        return np.r_[p, P[int(np.argmax(wp)), 3:]]
+    q = P[int(np.argmax(wr)), 3:].copy()
+    wn = wr / wr.sum()
+    for _ in range(iterations):
+        v = (wn[:, None] * _rotvec(P[:, 3:], q)).sum(axis=0)
+        q = _exp(v, q)
+        if np.linalg.norm(v) < 1e-15:
+            break
+    return np.r_[p, q]
+
+
+def _swing(a, b):
+    """Smallest rotation (quaternion) taking unit vector a onto unit vector b."""
+    c = np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    d = float(a @ b)
+    if d < -1.0 + 1e-12:  # opposite: any perpendicular axis
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return np.r_[axis / np.linalg.norm(axis), 0.0]
+    q = np.r_[c, 1.0 + d]
+    return q / np.linalg.norm(q)
+
+
+def box_rotation_from_wrists(p_left, p_right, X_B_hands, q_nominal) -> np.ndarray:
+    """Box rotation (4,) from the two wrist positions in the world (3,) each.
+
+    ``q_nominal`` turned (in the world) by the smallest rotation that takes
+    the grasps' left-to-right direction (``X_B_hands`` (2, 7), box frame) as
+    the nominal box holds it onto the measured left-to-right wrist direction.
+    The turn about that direction is not observable and stays the nominal's.
+    """
+    X_B_hands = np.asarray(X_B_hands, float)
+    d_B = X_B_hands[1, :3] - X_B_hands[0, :3]
+    d_W = np.asarray(p_right, float) - np.asarray(p_left, float)
+    if not (np.linalg.norm(d_B) > 1e-9 and np.linalg.norm(d_W) > 1e-9):
+        raise DrakeLfdError("p_left, p_right: the wrists (or the grasps) coincide: no direction between them")
+    q_nominal = np.asarray(q_nominal, float)
+    a = qrotate(q_nominal, d_B / np.linalg.norm(d_B))
+    q = qmul(_swing(a, d_W / np.linalg.norm(d_W)), q_nominal)
+    return q / np.linalg.norm(q)
+
+
+# --------------------------------------------------------------------------- per-hand measurements
+
+@dataclass
+class HandBoxMeasurements:
+    """The box poses the valid hands of one observation imply, with their standard deviations.
+
+    ``poses`` (2, 7) (identity rows for invalid hands), ``valid`` (2,),
+    ``sigma_position`` / ``sigma_rotation`` (2,) (inf for invalid hands; the
+    rotation's inf also where a hand does not measure it), ``rotation_measured``
+    (2,): whether the row's rotation is a measurement (else the reference's).
+    """
+
+    poses: np.ndarray
+    valid: np.ndarray
+    sigma_position: np.ndarray
+    sigma_rotation: np.ndarray
+    rotation_measured: np.ndarray
+
+
+@dataclass
+class FusedBox:
+    """One tick of :class:`BoxPoseFusion`.
+
+    Attributes
+    ----------
+    time : float
+    pose : (7,) the box estimate in the world (finite, unit quaternion)
+    twist : (6,) its linear (m/s) and angular (rad/s, world frame) velocity
+    valid : bool
+        Whether the estimate may lead the robot now (measured, or predicted
+        within the horizon).
+    mode : str
+        ``waiting``, ``both``, ``left only``, ``right only``, ``predicted``,
+        ``lost`` or ``disagree``.
+    used : (2,) bool, which hands this tick's estimate used
+    reason : str, why a hand was not used, or why the estimate is invalid ("" when both were used)
+    disagreement : (2,) distance (m) and angle (rad) between the two hands' implied box poses (nan unless both seen)
+    sigma : (2,) position and rotation deviation of this tick's fused measurement (nan without one)
+    """
+
+    time: float
+    pose: np.ndarray
+    twist: np.ndarray
+    valid: bool
+    mode: str
+    used: np.ndarray = field(default_factory=lambda: np.zeros(2, bool))
+    reason: str = ""
+    disagreement: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    sigma: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+
+    def __deepcopy__(self, memo):  # never mutated once made: Drake's value copies need not copy it
+        return self
+
+
+class _CV:
+    """Constant-velocity Kalman filter shared by the axes of one group (isotropic covariance, 2x2)."""
+
+    def __init__(self, accel_sigma: float):
+        self.qa = float(accel_sigma) ** 2
+        self.P = np.zeros((2, 2))
+
+    def predict(self, dt: float):
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        Q = self.qa * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        self.P = F @ self.P @ F.T + Q
+
+    def gain(self, r_var: float) -> np.ndarray:
+        s = self.P[0, 0] + r_var
+        k = self.P[:, 0] / s
+        self.P = self.P - np.outer(k, self.P[0, :])
+        return k
+
+
+class BoxPoseFusion:
+    """Both tracked hands -> one box pose per tick (see the module docstring).
+
+    Parameters
+    ----------
+    X_B_hands : (2, 7)
+        The left and right hand's grasp (the tracked frame: marker or wrist) in the box frame.
+    settings : FusionSettings, optional
+    q_nominal : (4,), optional
+        The box rotation as presented (the unobservable turn about the
+        wrists' axis of a keypoint source); identity if omitted.
+    focal_px : float
+        The camera's focal length, px (keypoint pixel noise -> metres).
+    """
+
+    def __init__(self, X_B_hands, settings: FusionSettings | None = None, q_nominal=None, focal_px: float = 554.0):
+        X = np.asarray(X_B_hands, float)
+        if X.shape != (2, 7) or not np.all(np.isfinite(X)):
+            raise DrakeLfdError(f"X_B_hands: expected finite pose7 rows (2, 7), got shape {X.shape}")
+        n = np.linalg.norm(X[:, 3:], axis=1)
+        if np.any(np.abs(n - 1.0) > 1e-6):
+            raise DrakeLfdError("X_B_hands: quaternions must be unit")
+        self.X_B_hands = X
+        self._X_hands_B = np.concatenate([-qrotate(qconj(X[:, 3:]), X[:, :3]), qconj(X[:, 3:])], axis=1)
+        self.lever = np.linalg.norm(X[:, :3], axis=1)  # hand -> box centre, m
+        self.settings = settings or FusionSettings()
+        if not isinstance(self.settings, FusionSettings):
+            raise DrakeLfdError(f"settings: expected FusionSettings, got {type(settings).__name__}")
+        q = np.array([0.0, 0.0, 0.0, 1.0]) if q_nominal is None else np.asarray(q_nominal, float)
+        if q.shape != (4,) or abs(np.linalg.norm(q) - 1.0) > 1e-6:
+            raise DrakeLfdError(f"q_nominal: expected a unit quaternion (4,), got {q!r}")
+        self.q_nominal = q
+        if not (np.isfinite(focal_px) and focal_px > 0):
+            raise DrakeLfdError(f"focal_px: expected a positive focal length in px, got {focal_px!r}")
+        self.focal_px = float(focal_px)
+        self.reset()
+
+    def reset(self):
+        self.time = None
+        self.pose = None            # (7,) estimate, None before the first fix
+        self.twist = np.zeros(6)
+        self.last_update = None     # time of the last measurement update
+        self._pos = _CV(self.settings.acceleration_sigma)
+        self._rot = _CV(self.settings.angular_acceleration_sigma)
+        self._disagree_since = None
+        self.history = []
+
+    # ---- measurements
+
+    def hand_sigmas(self, obs: HandObservation) -> tuple[np.ndarray, np.ndarray]:
+        """Per-hand position and rotation standard deviations of the *hand* (2,) each, inf for invalid hands."""
+        s = self.settings
+        sp, sr = np.full(2, np.inf), np.full(2, np.inf)
+        for k in range(2):
+            if not obs.valid[k]:
+                continue
+            if obs.has_orientation:
+                e = obs.reprojection_px[k] if obs.reprojection_px is not None else 0.0
+                e = 0.0 if not np.isfinite(e) else max(float(e), 0.0)
+                f = 1.0 + e / s.aruco_reprojection_scale_px
+                sp[k], sr[k] = s.aruco_position_sigma * f, s.aruco_rotation_sigma * f
+            else:
+                c = obs.keypoint_confidence[k] if obs.keypoint_confidence is not None else 1.0
+                z = obs.depth_m[k] if obs.depth_m is not None else 1.0
+                if not (np.isfinite(c) and c > 0 and np.isfinite(z) and z > 0):
+                    continue  # a keypoint without a confidence or a depth is no measurement
+                lateral = s.keypoint_pixel_sigma_px * z / self.focal_px
+                sp[k] = np.hypot(lateral, s.keypoint_depth_sigma_at_1m * z * z) / c
+        return sp, sr
+
+    def implied(self, obs: HandObservation, q_reference=None) -> HandBoxMeasurements:
+        """The box poses the observation's valid hands imply (see :class:`HandBoxMeasurements`).
+
+        Keypoints: with both wrists valid the rotation comes from them
+        (:func:`box_rotation_from_wrists`); with one, from ``q_reference``
+        (the prediction; the nominal if None), and it is not a measurement.
+        """
+        sp, sr = self.hand_sigmas(obs)
+        valid = np.isfinite(sp)
+        poses = np.tile(IDENTITY_POSE7, (2, 1))
+        measured = np.zeros(2, bool)
+        if obs.has_orientation:
+            est = compose(obs.poses, self._X_hands_B)
+            poses[valid] = est[valid]
+            measured[:] = valid
+            sp_box = np.sqrt(sp ** 2 + (self.lever * sr) ** 2)
+            return HandBoxMeasurements(poses, valid, np.where(valid, sp_box, np.inf), np.where(valid, sr, np.inf),
+                                       measured)
+        q_ref = self.q_nominal if q_reference is None else np.asarray(q_reference, float)
+        sr_box = np.full(2, np.inf)
+        if valid.all():
+            q = box_rotation_from_wrists(obs.poses[0, :3], obs.poses[1, :3], self.X_B_hands, self.q_nominal)
+            base = np.linalg.norm(obs.poses[1, :3] - obs.poses[0, :3])
+            sr_box[:] = np.hypot(sp[0], sp[1]) / base
+            measured[:] = True
+        else:
+            q = q_ref
+        for k in np.flatnonzero(valid):
+            poses[k] = np.r_[obs.poses[k, :3] - qrotate(q, self.X_B_hands[k, :3]), q]
+        # The rotation's error moves the implied centre by the lever; with a held rotation it is not counted
+        # (it is the prediction's, and it moves both hands' implied centres alike).
+        sp_box = np.where(measured, np.sqrt(sp ** 2 + (self.lever * np.where(measured, sr_box, 0.0)) ** 2), sp)
+        return HandBoxMeasurements(poses, valid, np.where(valid, sp_box, np.inf), sr_box, measured)
+
+    # ---- the filter
+
+    def predicted(self, t: float):
+        """The constant-velocity prediction (7,) at ``t``, or None (no fix yet, or beyond the horizon)."""
+        if self.pose is None or self.last_update is None or not self._within_horizon(t):
+            return None
+        dt = t - self.time
+        return np.r_[self.pose[:3] + self.twist[:3] * dt, _world_turn(self.twist[3:] * dt, self.pose[3:])]
+
+    def _within_horizon(self, t: float) -> bool:
+        # Tick times are multiples of 1/30 s in floating point: a gap of exactly the horizon counts as within.
+        return t - self.last_update <= self.settings.prediction_horizon + 1e-9
+
+    def _gated(self, m: HandBoxMeasurements, k: int, pred) -> tuple[bool, str]:
+        """Whether hand k's implied pose agrees with the prediction, and if not why."""
+        s = self.settings
+        d = float(np.linalg.norm(m.poses[k, :3] - pred[:3]))
+        a = (_angle(m.poses[k, 3:], pred[3:])) if m.rotation_measured[k] else 0.0
+        if d <= s.gate_distance and a <= s.gate_angle:
+            return True, ""
+        return False, (f"{HANDS[k]} hand's box is {d * 100:.1f} cm / {np.rad2deg(a):.1f} deg from the prediction "
+                       f"(gate {s.gate_distance * 100:.1f} cm / {np.rad2deg(s.gate_angle):.1f} deg)")
+
+    def step(self, obs: HandObservation) -> FusedBox:
+        """Advance to the observation's time with its hands; returns this tick's :class:`FusedBox`."""
+        return self.step_at(obs.time, obs)
+
+    def step_at(self, t: float, obs: HandObservation) -> FusedBox:
+        """Advance to time ``t`` (the tick) with the observation ``obs`` (its hands count if valid)."""
+        t = float(t)
+        if not np.isfinite(t):
+            raise DrakeLfdError("t: time must be finite")
+        if self.time is not None and t < self.time - 1e-12:
+            raise DrakeLfdError(f"t: time went backwards ({t} after {self.time})")
+        if not isinstance(obs, HandObservation):
+            raise DrakeLfdError(f"obs: expected a HandObservation, got {type(obs).__name__}")
+        s = self.settings
+        pred = self.predicted(t)
+        m = self.implied(obs, None if pred is None else pred[3:])
+        if pred is None and self.pose is not None and not obs.has_orientation and m.valid.sum() == 1:
+            m = self.implied(obs, self.pose[3:])
+        disagreement = np.full(2, np.nan)
+        use = m.valid.copy()
+        reasons = [f"{HANDS[k]} hand {obs.reason[k] or 'not seen'}" for k in range(2) if not m.valid[k]]
+        stop_reason = ""
+        if m.valid.all():
+            d = float(np.linalg.norm(m.poses[0, :3] - m.poses[1, :3]))
+            a = (_angle(m.poses[0, 3:], m.poses[1, 3:]))
+            disagreement[:] = d, a
+            if d <= s.gate_distance and a <= s.gate_angle:
+                self._disagree_since = None
+            else:
+                self._disagree_since = t if self._disagree_since is None else self._disagree_since
+                what = (f"the hands' boxes disagree by {d * 100:.1f} cm / {np.rad2deg(a):.1f} deg "
+                        f"(gate {s.gate_distance * 100:.1f} cm / {np.rad2deg(s.gate_angle):.1f} deg)")
+                if t - self._disagree_since > s.disagreement_timeout:
+                    use[:] = False
+                    stop_reason = f"{what} for {t - self._disagree_since:.2f} s > {s.disagreement_timeout} s: stop"
+                elif pred is None:
+                    use[:] = False
+                    reasons.append(f"{what} and there is no prediction to choose by")
+                else:
+                    # Each hand alone, against the prediction (a keypoint hand with the predicted rotation).
+                    solo = m if obs.has_orientation else self.implied(_one_hand(obs, 0), pred[3:])
+                    solo_r = m if obs.has_orientation else self.implied(_one_hand(obs, 1), pred[3:])
+                    ok0, why0 = self._gated(solo, 0, pred)
+                    ok1, why1 = self._gated(solo_r, 1, pred)
+                    if ok0 and ok1:  # both near the prediction, not near each other: the nearer one
+                        e = [np.linalg.norm(solo.poses[0, :3] - pred[:3]), np.linalg.norm(solo_r.poses[1, :3] - pred[:3])]
+                        ok0, ok1 = e[0] <= e[1], e[1] < e[0]
+                    use[:] = ok0, ok1
+                    if not obs.has_orientation and (ok0 or ok1):
+                        m = solo if ok0 else solo_r
+                    reasons.append(what)
+                    reasons += [w for w in (why0, why1) if w]
+        else:
+            self._disagree_since = None
+            if m.valid.any() and pred is not None:
+                k = int(np.flatnonzero(m.valid)[0])
+                ok, why = self._gated(m, k, pred)
+                if not ok:
+                    use[k] = False
+                    reasons.append(why)
+        restart = pred is None
+        if use.any() and restart and not use.all():
+            use[:] = False
+            reasons.append("one hand alone does not start the estimate: it needs both hands, agreeing")
+        if use.any():
+            out = self._update(t, m, use, restart)
+            mode = BOTH if use.all() else (LEFT if use[0] else RIGHT)
+            valid = True
+        else:
+            self._advance(t)
+            out = (np.full(2, np.nan),)
+            if stop_reason:
+                mode, valid = DISAGREE, False
+                reasons = [stop_reason]
+            elif self.pose is None:
+                mode, valid = WAITING, False
+            elif pred is not None:
+                mode, valid = PREDICTED, True
+            else:
+                mode, valid = LOST, False
+        pose = IDENTITY_POSE7.copy() if self.pose is None else self.pose.copy()
+        twist = self.twist.copy() if mode != LOST and mode != DISAGREE and mode != WAITING else np.zeros(6)
+        res = FusedBox(t, pose, twist, valid, mode, use.copy(), "; ".join(reasons), disagreement, out[0])
+        self.history.append(res)
+        return res
+
+    def _advance(self, t: float):
+        """Move the estimate to t at constant velocity (within the horizon) or hold it."""
+        if self.pose is not None and self.time is not None:
+            dt = t - self.time
+            if self.last_update is not None and self._within_horizon(t) and dt > 0:
+                self.pose = np.r_[self.pose[:3] + self.twist[:3] * dt, _world_turn(self.twist[3:] * dt, self.pose[3:])]
+                self._pos.predict(dt)
+                self._rot.predict(dt)
+            elif self.last_update is not None and not self._within_horizon(t):
+                self.twist = np.zeros(6)  # held: a stale velocity is not extrapolated, nor handed on
+        self.time = t
+
+    def _update(self, t: float, m: HandBoxMeasurements, use: np.ndarray, restart: bool):
+        wp = np.where(use, 1.0 / m.sigma_position ** 2, 0.0)
+        rot_ok = use & m.rotation_measured & np.isfinite(m.sigma_rotation)
+        wr = np.where(rot_ok, 1.0 / np.where(rot_ok, m.sigma_rotation, 1.0) ** 2, 0.0)
+        z = weighted_mean_pose7(m.poses, wp, wr)
+        var_p = 1.0 / wp.sum()
+        var_r = 1.0 / wr.sum() if wr.sum() > 0 else np.inf
+        s = self.settings
+        if restart or self.pose is None:
+            self.pose = z.copy()
+            if not np.isfinite(var_r):  # never measured: the nominal rotation
+                self.pose[3:] = self.q_nominal
+            self.twist = np.zeros(6)
+            self._pos.P = np.diag([var_p, s.initial_speed_sigma ** 2])
+            self._rot.P = np.diag([var_r if np.isfinite(var_r) else s.gate_angle ** 2,
+                                   s.initial_angular_speed_sigma ** 2])
+        else:
+            self._advance(t)
+            k = self._pos.gain(var_p)
+            r = z[:3] - self.pose[:3]
+            self.pose[:3] += k[0] * r
+            self.twist[:3] += k[1] * r
+            if np.isfinite(var_r):
+                k = self._rot.gain(var_r)
+                r = _rotvec(z[3:], self.pose[3:])  # body frame of the estimate ...
+                r = qrotate(self.pose[3:], r)              # ... turned into the world frame
+                self.pose[3:] = _world_turn(k[0] * r, self.pose[3:])
+                self.twist[3:] += k[1] * r
+        self.time = t
+        self.last_update = t
+        return (np.array([np.sqrt(var_p), np.sqrt(var_r)]),)
+
+
+def _world_turn(rotvec_world, q):
+    """``exp(rotvec_world) * q``: q turned about a world-frame rotation vector."""
+    return _unit(qmul(_exp(rotvec_world, _Q_IDENTITY), q))
+
+
+def _unit(q):
+    return q / np.linalg.norm(q)
+
+
+def _one_hand(obs: HandObservation, k: int) -> HandObservation:
+    valid = np.zeros(2, bool)
+    valid[k] = obs.valid[k]
+    return HandObservation(obs.time, obs.poses, valid, obs.has_orientation, obs.frame, obs.reason,
+                           obs.reprojection_px, obs.keypoint_confidence, obs.depth_m)
+
+
+def velocity_at(pose, twist, point_pose) -> np.ndarray:
+    """Linear and angular velocity (6,) of a frame rigidly attached to a body moving with ``twist`` at ``pose``.
+
+    ``v_point = v + w x (p_point - p_body)``, ``w`` the same (world frame).
+    """
+    pose, twist, point_pose = (np.asarray(a, float) for a in (pose, twist, point_pose))
+    return np.r_[twist[:3] + np.cross(twist[3:], point_pose[:3] - pose[:3]), twist[3:]]
