@@ -18,8 +18,7 @@ import time
 import numpy as np
 from pydrake.math import RigidTransform
 
-from drake_lfd.systems.dual_arm_ik import (DualArmIK, carry_path_reachability,
-                                           scenario_reachability)
+from drake_lfd.systems.dual_arm_ik import DualArmIK, carry_path_reachability, scenario_reachability
 
 
 def place_table(ik):

@@ -18,10 +18,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drake_lfd.systems.browser_check import (HUES, camera_commands, check_html,
-                                             count_hues, find_chromium,
-                                             hide_commands, hue_mask,
-                                             render_html)
+from drake_lfd.systems.browser_check import (
+    HUES,
+    camera_commands,
+    check_html,
+    count_hues,
+    find_chromium,
+    hide_commands,
+    hue_mask,
+    render_html,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 
