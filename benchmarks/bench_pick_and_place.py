@@ -4,6 +4,8 @@ Runs the diagram (``--kinematic``, default goal schedule) several times in each
 configuration, in one process, after one shared fit:
 
 * with Meshcat recording (what ``--html`` costs) and without any visualization;
+* with the speed governor (the default) and without (``--no-governor``), to
+  read off what the governor costs (the ratio of the two in the same round);
 * with Drake's C++ differential-IK integrators (the default) and with the
   Python dual-arm IK (three linearize-and-solve passes per tick).
 
@@ -34,6 +36,8 @@ from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, fit_skill, pre
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--governor-only", action="store_true",
+                    help="only the C++ IK configurations with and without the speed governor (what it costs)")
     args = ap.parse_args(argv)
     # Fit once, then reuse it in every run: this benchmark is about the tick, not the learner.
     fitted = {}
@@ -44,12 +48,14 @@ def main(argv=None):
         return fitted["skill"]
 
     configs = [
-        ("recording, C++ IK", True, {}),
-        ("recording, C++ IK, with the speed governor", True, {"governor": True}),
+        ("recording, C++ IK (speed governor, the default)", True, {}),
+        ("recording, C++ IK, --no-governor", True, {"no_governor": True}),
         ("no visualization, C++ IK", False, {}),
-        ("recording, Python IK", True, {"python_ik": True}),
-        ("no visualization, Python IK", False, {"python_ik": True}),
+        ("no visualization, C++ IK, --no-governor", False, {"no_governor": True}),
     ]
+    if not args.governor_only:
+        configs += [("recording, Python IK", True, {"python_ik": True}),
+                    ("no visualization, Python IK", False, {"python_ik": True})]
     runs = {name: [] for name, _, _ in configs}
     # Round robin over the configurations, so that a busy spell of a shared machine
     # slows them all alike rather than one of them.
@@ -72,6 +78,16 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|")
     for name, rtf, rtf_cpu, p50, p99, chain, ticks in rows:
         print(f"| {name} | {rtf:.1f} | {rtf_cpu:.1f} | {p50:.3f} | {p99:.3f} | {chain * 1e3:.3f} | {ticks} |")
+    # What the governor costs: per round, the governed run's real-time factor over the ungoverned one's
+    # of the same round (a busy spell of the machine slows both), then the median over rounds.
+    print("\n| speed governor's cost | RTF governed / ungoverned, median of rounds (range) | same, CPU time |")
+    print("|---|---|---|")
+    for label, gov, free in (("recording", configs[0][0], configs[1][0]),
+                             ("no visualization", configs[2][0], configs[3][0])):
+        r = [a["realtime_factor"] / b["realtime_factor"] for a, b in zip(runs[gov], runs[free])]
+        c = [a["realtime_factor_cpu"] / b["realtime_factor_cpu"] for a, b in zip(runs[gov], runs[free])]
+        print(f"| {label} | {np.median(r):.2f} ({min(r):.2f}-{max(r):.2f}) | {np.median(c):.2f} "
+              f"({min(c):.2f}-{max(c):.2f}) |")
 
 
 if __name__ == "__main__":

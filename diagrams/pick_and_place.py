@@ -18,9 +18,16 @@ The goal slot changes during the carry (``--goal``: ``SLOT@TIME`` items, a
 slot may be turned about the vertical with ``+yawDEG``); ``--box-width``
 carries a box of another size (T_obj from the size, no retraining).  Where
 the adapted plan would ask the joints for more than 80 % of their speed, the
-speed governor (physical mode; ``--governor`` in kinematic mode, at 85 %)
-slows the phase of the whole closed-chain motion and the run lasts longer.
+speed governor (in both modes; kinematic at 85 %; ``--no-governor`` for
+comparison) slows the phase of the whole closed-chain motion and the run
+lasts longer.
 ``--realtime`` paces the run to the wall clock and serves live Meshcat on localhost.
+
+Exit status: 0 when every target was met (README's pick-and-place section),
+2 when the run was refused before it started (bad settings, a goal out of
+reach or one that would bring the box into an arm), 3 when a target was
+missed, 4 when the physical run's watchdog stopped it safely; the summary's
+``targets_missed`` and messages say which and why.
 """
 
 from __future__ import annotations
@@ -50,7 +57,12 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     add_trajectory_drawer,
     prepare_task,
 )
-from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, summarize, write_trace  # noqa: E402
+from drake_lfd.systems.pick_and_place_summary import (  # noqa: E402
+    PRINTED_KEYS,
+    exit_status,
+    summarize,
+    write_trace,
+)
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
 
 
@@ -89,9 +101,9 @@ def build_parser():
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     gov = ap.add_mutually_exclusive_group()
     gov.add_argument("--governor", action="store_true",
-                     help="the speed governor in kinematic mode too (physical mode always has it unless "
-                          "--no-governor): it slows the phase where the adapted plan would ask a joint for more "
-                          "than 85 %% of its speed (physical: 80 %%)")
+                     help="the speed governor (the default in both modes; kept for older command lines): it slows "
+                          "the phase where the adapted plan would ask a joint for more than 80 %% of its speed "
+                          "(kinematic: 85 %%)")
     gov.add_argument("--no-governor", action="store_true",
                      help="for comparison: follow the adapted trajectories at the clock's rate, however fast they "
                           "ask the joints to move")
@@ -100,6 +112,10 @@ def build_parser():
                          "(physical default: the scenario's grasp.carry_speed_limit)")
     ap.add_argument("--python-ik", action="store_true",
                     help="use the Python dual-arm IK (several passes per tick) instead of Drake's C++ integrators")
+    ap.add_argument("--no-watchdog", action="store_true",
+                    help="physical mode, for comparison: no watchdog (by default a departure from the plan -- the "
+                         "box slipping out, an arm that cannot follow, a joint past its limit, a diverging "
+                         "simulation -- stops the run safely: the arms hold, the grasp stays as it was)")
     return ap
 
 
@@ -145,7 +161,8 @@ def main(argv=None) -> int:
             print(f"  {key}: {summary[key]}")
     for msg in summary["messages"]:
         print(f"  note: {msg}")
-    return 0
+    # A run that missed a target says so in its exit status too (a safe stop is one of those).
+    return exit_status(summary)
 
 
 if __name__ == "__main__":

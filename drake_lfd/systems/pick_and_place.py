@@ -27,6 +27,7 @@ from drake_lfd.skill import DualArmSkill
 from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
+from drake_lfd.systems.goal_check import carry_clearance
 from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, pose7_to_rigid_transform, rigid_transform_to_pose7
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay
 from drake_lfd.systems.physical_station import (
@@ -41,7 +42,8 @@ from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
 from drake_lfd.systems.simulation import make_simulator, simulate
-from drake_lfd.systems.station import add_station
+from drake_lfd.systems.station import Clock, add_station
+from drake_lfd.systems.watchdog import add_watchdog
 from drake_lfd.systems.wiring import (
     LfdStages,
     Telemetry,
@@ -49,6 +51,7 @@ from drake_lfd.systems.wiring import (
     add_lfd_stages,
     add_speed_governor,
     goal_keyframes,
+    slot_keyframes,
     slot_pose,
 )
 
@@ -57,6 +60,8 @@ DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
 #: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
 KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.85, 0.8, 0.92
+#: after a watchdog's safe stop the run goes on this long (s), to show what the stop left
+STOPPED_RUN_ON_S = 1.0
 #: where the replay opens: the robot, the table and the shelf from the front right (camera, target), m
 CAMERA = ((1.35, -0.95, 1.55), (0.38, -0.02, 1.0))
 
@@ -80,6 +85,7 @@ class PickAndPlaceOptions:
     no_governor: bool = False
     carry_speed_limit: float | None = None
     python_ik: bool = False
+    no_watchdog: bool = False
 
     @classmethod
     def from_namespace(cls, ns) -> "PickAndPlaceOptions":
@@ -127,15 +133,22 @@ def goal_events_from_text(scenario, text: str) -> list:
     out = []
     for i, (spec, t) in enumerate(parse_goals(text)):
         try:
-            X = slot_pose(scenario, spec)
+            keys = slot_keyframes(scenario, spec)
         except DrakeLfdError as e:
             raise DrakeLfdError(f"--goal: {spec!r}: {e}") from e
-        out.append((t, GoalCommand(i, spec, goal_keyframes(scenario, X))))
+        out.append((t, GoalCommand(i, spec, keys)))
     return out
 
 
-def reachability_report(scenario, goals, check_pick: bool = False) -> list:
-    """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose)."""
+def reachability_report(scenario, goals, check_pick: bool = False, q_start=None) -> list:
+    """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose).
+
+    With ``q_start`` (the joints the run starts from), each goal's carry is
+    also followed along its keyframes from there
+    (:func:`~drake_lfd.systems.goal_check.carry_clearance`): a goal whose
+    carry would bring the box into an arm, or an arm into the robot, is
+    reported too.
+    """
     msgs = []
     ik = DualArmIK(scenario)
     if check_pick:
@@ -148,6 +161,10 @@ def reachability_report(scenario, goals, check_pick: bool = False) -> list:
         if not res.success:
             msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
                         f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
+        elif q_start is not None:
+            clear = carry_clearance(ik, g.keyframes, q_start)
+            if not clear.ok:
+                msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
 
 
@@ -225,29 +242,33 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     if carry_speed_limit is not None and not carry_speed_limit > 0:
         raise DrakeLfdError(f"--carry-speed-limit: expected a speed > 0 m/s, got {carry_speed_limit}")
 
+    demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
+    q0 = _start_posture(scenario, demo_scenario, o.demo, demo_width)
+    # Each distinct goal once (a schedule may name one slot twice).
+    goals = list({g.name: g for _, g in goal_events}.values())
+    # Before the (slow) fit: none of this depends on it.
+    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0)
+    if physical and reach:
+        # A physical run with an unreachable hold would drop or crush the box: refuse it.
+        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
     print(f"learning from {left_path.name} + {right_path.name} (simulated kinesthetic demonstration) ...",
           file=sys.stderr, flush=True)
     keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
     skill, fit_note = fit(left, right, keys_demo, o.seed)
     messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
-    reach = reachability_report(scenario, [g for _, g in goal_events], check_pick=physical)
-    if physical and reach:
-        # A physical run with an unreachable hold would drop or crush the box: refuse it.
-        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
     messages += reach
     coupling_cls = None
     if o.uncoupled:
         coupling_cls = make_uncoupled_follower(o.follower_goal_yaw)
         messages.append(f"uncoupled follower (its own goal, turned {o.follower_goal_yaw:g} deg)")
-    demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
-    # Physical: the governor keeps the PD within the joints' speed limits and the chain closed on late
-    # goal changes. Kinematic: the IK's own velocity clamp already keeps the joints within their limits
-    # and the chain within 0.5 mm, and the governor's Python tick would cost ~15 % of the real-time factor.
-    governed = (physical or o.governor) and not o.no_governor
+    # The governor in both modes: where a late goal change asks a joint for more than it has, each arm's IK
+    # would saturate on its own and the chain through the box open (kinematic too, where the IK's clamp
+    # keeps the joints within their limits but not the two arms together). --no-governor for comparison.
+    governed = not o.no_governor
     return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
                             o.duration if o.duration is not None else skill.t_end + 0.5,
-                            _start_posture(scenario, demo_scenario, o.demo, demo_width), physical, governed,
+                            q0, physical, governed,
                             carry_speed_limit, coupling_cls, messages)
 
 
@@ -261,10 +282,13 @@ class PickAndPlace:
     station: object
     telemetry: Telemetry
     measured_log: object | None = None
+    watchdog: object | None = None
+    _root: object = field(default=None, repr=False)  # the simulator's root context, once initialized
 
     def initialize(self, task: PickAndPlaceTask, diagram):
         """A function of the root context that sets the IK's and the plant's initial state (for make_simulator)."""
         def init(root_context):
+            self._root = root_context
             if hasattr(self.ik, "initialize"):
                 self.ik.initialize(root_context, diagram)
             if task.physical:
@@ -273,9 +297,17 @@ class PickAndPlace:
 
     def unfinished(self, planned: float):
         """True at clock time t while the governor's phase has not reached ``planned`` (the run goes on)."""
-        if self.governor is None:
+        if self.governor is None and self.watchdog is None:
             return None
-        return lambda t: self.telemetry.phase_at(t) < planned - 1e-6
+
+        def unfinished(t):
+            if self.watchdog is not None and self._root is not None:
+                stop = self.watchdog.state(self._root)
+                if stop.stopped:
+                    # Safely stopped: run on a second, to show the box stays held, then end.
+                    return t < stop.stop_time + STOPPED_RUN_ON_S
+            return self.governor is not None and self.telemetry.phase_at(t) < planned - 1e-6
+        return unfinished
 
 
 def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
@@ -296,15 +328,24 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
                 if task.governed else None)
     names = list(skill.via_names)
     grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
+    watched = physical and not task.options.no_watchdog
     station = add_station(builder, task.scenario, "physical" if physical else "kinematic", grip_times, holder="left",
-                          phase_input=task.governed, controller_plant=control_plant)
-    if governor is not None:
-        builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))
-    builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
+                          phase_input=task.governed or watched, controller_plant=control_plant)
+    watchdog = None
+    if watched:
+        # Physical: the command and the phase reach the station through the watchdog (a safe stop holds both).
+        phase = (governor.GetOutputPort("phase") if governor is not None
+                 else builder.AddNamedSystem("clock", Clock()).GetOutputPort("phase"))
+        watchdog = add_watchdog(builder, station, ik.GetOutputPort("arm_positions"), phase, ik, skill.hold_interval,
+                                "left", plant=control_plant)
+    else:
+        if governor is not None:
+            builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))
+        builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
     measured_log = (LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / TICK_HZ)
                     if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
-    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log)
+    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog)
 
 
 def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:

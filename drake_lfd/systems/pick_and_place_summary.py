@@ -15,6 +15,7 @@ from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
 from drake_lfd.files import write_atomic
 from drake_lfd.se3 import pose7_to_matrix
 from drake_lfd.systems.lfd import rigid_transform_to_pose7
+from drake_lfd.targets import missed_targets
 
 #: the physical run's own figures (printed by the script beside the common ones)
 PHYSICAL_KEYS = ("box_slip_max_m", "box_tilt_max_rad", "squeeze_force_n_mean", "squeeze_force_n_max", "box_dropped",
@@ -23,7 +24,16 @@ PHYSICAL_KEYS = ("box_slip_max_m", "box_tilt_max_rad", "squeeze_force_n_mean", "
 PRINTED_KEYS = ("mode", "goal_changes", "box_final_position_error_m", "closed_chain_command_error_max_m",
                 "closed_chain_position_error_max_m", "closed_chain_rotation_error_max_rad", "via_point_error_max_m",
                 "joint_limit_violations", "realtime_factor", "realtime_factor_cpu", "tick_latency_ms_p50",
-                "tick_latency_ms_p99", *PHYSICAL_KEYS)
+                "tick_latency_ms_p99", *PHYSICAL_KEYS, "stopped", "stop_time_s", "stop_reason")
+#: exit statuses of ``diagrams/pick_and_place.py`` beyond 0 (every target met) and 2 (refused before the run)
+EXIT_TARGET_MISSED, EXIT_SAFE_STOP = 3, 4
+
+
+def exit_status(summary: dict) -> int:
+    """The script's exit status for a run's summary: 0 every target met, 4 a safe stop, 3 a target missed."""
+    if summary.get("stopped"):
+        return EXIT_SAFE_STOP
+    return EXIT_TARGET_MISSED if summary.get("targets_missed") else 0
 
 
 def summarize(task, carry, result) -> tuple[dict, dict | None]:
@@ -48,6 +58,16 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     if carry.governor is not None:
         summary.update(governor_summary(carry.governor, duration, planned, messages))
     summary["coupled"] = not task.options.uncoupled
+    if getattr(carry, "watchdog", None) is not None:
+        stop = carry.watchdog.stop_record(context)
+        summary.update(stop)
+        if stop["stopped"]:
+            summary["messages"].append(f"safe stop at {stop['stop_time_s']:.2f} s (skill time "
+                                       f"{stop['stop_phase_s']:.2f} s): {stop['stop_reason']}; the arms held "
+                                       "where they were and the grasp as it was")
+    summary["targets_missed"] = missed_targets(summary)
+    for miss in summary["targets_missed"]:
+        summary["messages"].append(f"target missed: {miss}")
     # CPU time as well: on a shared machine wall time also measures the neighbours.
     summary["realtime_factor_cpu"] = float(duration / result.cpu) if result.cpu > 0 else float("inf")
     summary["recording"] = result.recorded

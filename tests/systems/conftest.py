@@ -21,12 +21,12 @@ def box_skill():
 @pytest.fixture(scope="session")
 def goal_factory(box_skill):
     from drake_lfd.systems.lfd import GoalCommand
-    from drake_lfd.systems.wiring import goal_keyframes, slot_pose
+    from drake_lfd.systems.wiring import slot_keyframes
 
     scenario, _ = box_skill
 
     def make(spec, revision=0):
-        return GoalCommand(revision, spec, goal_keyframes(scenario, slot_pose(scenario, spec)))
+        return GoalCommand(revision, spec, slot_keyframes(scenario, spec))
 
     return make
 

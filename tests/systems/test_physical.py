@@ -38,7 +38,8 @@ def coupled(run_pick_and_place):
 
 @pytest.fixture(scope="module")
 def uncoupled(run_pick_and_place):
-    return run_pick_and_place(uncoupled=True)
+    # Unwatched, to show what the coupling does (the watchdog would stop the run when the box slips out).
+    return run_pick_and_place(uncoupled=True, no_watchdog=True)
 
 
 def test_station_ports_hold_still_and_report_the_box():
@@ -214,7 +215,7 @@ def test_governor_keeps_a_late_goal_change_within_the_joint_limits(run_pick_and_
     """The same late change (5.0 s / 6.5 s to high_back) with and without the speed governor."""
     goals = "high_front@0,low_back@5.0,high_back@6.5"
     governed = run_pick_and_place(goal=goals)
-    free = run_pick_and_place(goal=goals, no_governor=True)
+    free = run_pick_and_place(goal=goals, no_governor=True, no_watchdog=True)  # unwatched: to show what happens
     assert governed["speed_governor"] and not free["speed_governor"]
     assert governed["speed_scale_min"] < 0.9 and governed["time_scaling_extra_s"] > 0
     # At the clock's pace the IK runs into its speed cap, and the PD past the joints' limits...

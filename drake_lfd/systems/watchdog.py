@@ -1,0 +1,312 @@
+"""A watchdog on the physical run: a departure from the plan ends in a safe stop, never in a thrown box.
+
+Every tick the :class:`Watchdog` checks what the plant measures against what
+the plan expects -- the joints within their position limits and, between
+ticks, within their velocity limits; each palm near where it was commanded;
+the box, while held, where it sat in the leader palm at the grasp, upright,
+between the palms; the box's speed; the contact forces on it; every value
+finite.  The first check that fails latches a *safe stop*:
+
+* the arms hold where they are (the command becomes the measured joint
+  angles of the stop's tick, so nothing pushes further);
+* the phase the station reads (the grasp's feed-forward) is frozen, so a
+  squeeze that holds the box keeps holding it: the grasp is opened only
+  where the plan had already opened it;
+* the stop's time, phase and reason stay in the Context
+  (:meth:`Watchdog.stop_record`), for the summary.
+
+The state lives in the Context (an abstract state updated by a periodic
+unrestricted update at the tick), so a simulator can be reset, a context
+cloned, and a test can set or read it directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import ContactResults
+from pydrake.systems.framework import LeafSystem
+
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.se3 import pose7_to_matrix
+from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, control_plant_instance, tcp_frame_name
+from drake_lfd.systems.lfd import TICK_HZ
+
+
+@dataclass(frozen=True)
+class WatchdogLimits:
+    """What counts as a departure from the plan (each a bound that stops the run when exceeded).
+
+    Args:
+        box_slip: m, the box's centre in the leader palm's frame from where it sat at the grasp, while held.
+        box_tilt_deg: the box's vertical axis from the world's, while held.
+        box_palm_gap: m, the box's centre from the palms' midpoint while held (it left the palms).
+        box_speed: m/s, the box's speed between ticks (thrown or falling).
+        palm_tracking: m, a palm's measured position from its commanded one (the arm cannot follow).
+        joint_velocity_fraction: of a joint's velocity limit, between ticks.
+        joint_position_margin: rad beyond a joint's position limit.
+        contact_force: N, the largest contact force on the box (the simulation diverges or crushes it).
+    """
+
+    box_slip: float = 0.015
+    box_tilt_deg: float = 10.0
+    box_palm_gap: float = 0.03
+    box_speed: float = 1.5
+    palm_tracking: float = 0.04
+    joint_velocity_fraction: float = 1.0
+    joint_position_margin: float = 0.0
+    contact_force: float = 500.0
+
+    def __post_init__(self):
+        for name in ("box_slip", "box_tilt_deg", "box_palm_gap", "box_speed", "palm_tracking",
+                     "joint_velocity_fraction", "contact_force"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise DrakeLfdError(f"WatchdogLimits.{name}: expected a finite value > 0, got {v!r}")
+        if not (math.isfinite(self.joint_position_margin) and self.joint_position_margin >= 0):
+            raise DrakeLfdError(f"WatchdogLimits.joint_position_margin: expected >= 0, got "
+                                f"{self.joint_position_margin!r}")
+
+
+@dataclass(frozen=True)
+class WatchState:
+    """The watchdog's state (in the Context).
+
+    ``stopped``, ``stop_time``, ``stop_phase``, ``reason``: the latched stop
+    (``reason`` empty while running); ``q_hold``: the joints held after it;
+    ``phase_hold``: the phase the station is given after it; ``X_1O_ref``:
+    the box in the leader palm's frame at the first held tick; ``q_prev``,
+    ``box_prev``, ``t_prev``: the last tick's measurements (for speeds).
+    """
+
+    stopped: bool = False
+    stop_time: float = float("nan")
+    stop_phase: float = float("nan")
+    reason: str = ""
+    q_hold: np.ndarray | None = None
+    phase_hold: float = float("nan")
+    X_1O_ref: np.ndarray | None = None
+    q_prev: np.ndarray | None = None
+    box_prev: np.ndarray | None = None
+    t_prev: float = float("nan")
+
+
+class Watchdog(LeafSystem):
+    """Checks the physical run every tick and latches a safe stop at the first departure from the plan.
+
+    Input ports
+    -----------
+    phase : BasicVector (1), the skill's time (the governor's phase, or the clock).
+    adam_position_command : BasicVector (12), the IK's joint angles (left then right).
+    adam_state_estimated : BasicVector (24), the plant's measured joint angles and velocities.
+    box_pose : BasicVector (7), the box's pose7 in the world.
+    contact_results : ContactResults, the plant's (for the contact forces on the box; may be left unconnected).
+
+    Output ports
+    ------------
+    adam_position_command : BasicVector (12), the command passed through, or the held joints after a stop.
+    phase : BasicVector (1), the phase passed through, or frozen at the stop.
+    stopped : BasicVector (1), 1 after a stop.
+
+    Args:
+        position_lower, position_upper, velocity_limits: (12,) joint limits, rad and rad/s (left then right).
+        held_interval: (t_a, t_b), the skill times between which the box is held.
+        leader_side: the arm whose palm frame the slip is measured in.
+        box_body_index: the box's body index in the station's plant (contact forces); None skips them.
+        limits: a :class:`WatchdogLimits`.
+        period: the tick, s.
+        plant: the run's ADAM-only control plant (loaded if omitted), for the palms' forward kinematics.
+    """
+
+    def __init__(self, position_lower, position_upper, velocity_limits, held_interval, leader_side: str = "left",
+                 box_body_index=None, limits: WatchdogLimits | None = None, period: float = 1.0 / TICK_HZ,
+                 plant=None):
+        super().__init__()
+        lo, hi, vmax = (np.asarray(a, float) for a in (position_lower, position_upper, velocity_limits))
+        if lo.shape != (12,) or hi.shape != (12,) or not np.all(lo < hi):
+            raise DrakeLfdError(f"position_lower, position_upper: expected (12,) with lower < upper, got {lo}, {hi}")
+        if vmax.shape != (12,) or not np.all(vmax > 0):
+            raise DrakeLfdError(f"velocity_limits: expected 12 positive joint-velocity limits, got {vmax}")
+        t_a, t_b = (float(x) for x in held_interval)
+        if not t_a < t_b:
+            raise DrakeLfdError(f"held_interval: expected (t_a, t_b) with t_a < t_b, got {held_interval}")
+        if leader_side not in ARM_SIDES:
+            raise DrakeLfdError(f"leader_side: expected one of {ARM_SIDES}, got {leader_side!r}")
+        if not period > 0:
+            raise DrakeLfdError(f"period: expected a tick > 0 s, got {period}")
+        self.lo, self.hi, self.vmax = lo, hi, vmax
+        self.held_interval, self.leader_side, self.period = (t_a, t_b), leader_side, float(period)
+        self.limits = limits or WatchdogLimits()
+        self._box_index = box_body_index
+        self.plant, self.adam = control_plant_instance(plant)
+        self._ctx = self.plant.CreateDefaultContext()
+        self._q_idx = {s: arm_joint_indices(self.plant, self.adam, s) for s in ARM_SIDES}
+        self._frames = {s: self.plant.GetFrameByName(tcp_frame_name(s), self.adam) for s in ARM_SIDES}
+        self._full = np.zeros(self.plant.num_positions())
+        self._phase = self.DeclareVectorInputPort("phase", 1)
+        self._cmd = self.DeclareVectorInputPort("adam_position_command", 12)
+        self._meas = self.DeclareVectorInputPort("adam_state_estimated", 24)
+        self._box = self.DeclareVectorInputPort("box_pose", 7)
+        self._contacts = self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(WatchState()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
+        state_ticket = {self.abstract_state_ticket(self._state)}
+        self.DeclareVectorOutputPort("adam_position_command", 12, self._calc_command,
+                                     prerequisites_of_calc=state_ticket | {self.input_port_ticket(self._cmd.get_index())})
+        self.DeclareVectorOutputPort("phase", 1, self._calc_phase,
+                                     prerequisites_of_calc=state_ticket | {self.input_port_ticket(self._phase.get_index())})
+        self.DeclareVectorOutputPort("stopped", 1, lambda c, o: o.SetAtIndex(0, float(self.state(c).stopped)),
+                                     prerequisites_of_calc=state_ticket)
+
+    # -- reading the state ---------------------------------------------------------------------------------
+
+    def state(self, context) -> WatchState:
+        """The watchdog's :class:`WatchState` in ``context`` (its own or the root's)."""
+        try:
+            context = self.GetMyContextFromRoot(context)
+        except RuntimeError:
+            pass  # already this system's own context
+        return context.get_abstract_state(int(self._state)).get_value()
+
+    def stop_record(self, context) -> dict:
+        """``{"stopped", "stop_time_s", "stop_phase_s", "stop_reason"}`` for the summary (times None if running)."""
+        s = self.state(context)
+        if not s.stopped:
+            return {"stopped": False, "stop_time_s": None, "stop_phase_s": None, "stop_reason": ""}
+        return {"stopped": True, "stop_time_s": float(s.stop_time), "stop_phase_s": float(s.stop_phase),
+                "stop_reason": s.reason}
+
+    # -- the checks (pure functions of the measurements; the update only gathers them) -------------------
+
+    def tcp_positions_and_leader(self, q):
+        """Both tcps' world positions (2, 3), left then right, and the leader tcp's 4x4 pose, at joints q (12,)."""
+        full = self._full
+        full[self._q_idx["left"]], full[self._q_idx["right"]] = q[:6], q[6:]
+        self.plant.SetPositions(self._ctx, full)
+        X = {s: self._frames[s].CalcPoseInWorld(self._ctx) for s in ARM_SIDES}
+        return np.array([X[s].translation() for s in ARM_SIDES]), X[self.leader_side].GetAsMatrix4()
+
+    def max_box_contact_force(self, results) -> float:
+        """The largest contact force (N) on the box in the plant's contact results (0 without a box index)."""
+        if self._box_index is None:
+            return 0.0
+        box, worst = self._box_index, 0.0
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            if box in (info.bodyA_index(), info.bodyB_index()):
+                f = info.contact_force()
+                worst = max(worst, float(math.sqrt(f @ f)))
+        for i in range(results.num_hydroelastic_contacts()):
+            f = results.hydroelastic_contact_info(i).F_Ac_W().translational()
+            worst = max(worst, float(math.sqrt(f @ f)))  # the box is the only compliant-hydroelastic body
+        return worst
+
+    def check(self, t, phase, q_cmd, q, v, box, contact_force, prev: WatchState):
+        """``(reason or "", X_1O_ref)`` for one tick's measurements; ``prev`` holds the last tick's."""
+        L = self.limits
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(box))
+                and math.isfinite(contact_force)):
+            return "the simulation diverged (a measured joint angle, velocity or the box's pose is not finite)", None
+        out = np.flatnonzero((q < self.lo - L.joint_position_margin) | (q > self.hi + L.joint_position_margin))
+        if out.size:
+            j = int(out[0])
+            return (f"joint {j} ({'left' if j < 6 else 'right'} arm) at {q[j]:.3f} rad, outside its limits "
+                    f"[{self.lo[j]:.3f}, {self.hi[j]:.3f}]"), prev.X_1O_ref
+        if prev.q_prev is not None and t > prev.t_prev:
+            frac = np.abs(q - prev.q_prev) / (t - prev.t_prev) / self.vmax
+            j = int(np.argmax(frac))
+            if frac[j] > L.joint_velocity_fraction:
+                return (f"joint {j} ({'left' if j < 6 else 'right'} arm) moved at {frac[j]:.2f} of its velocity "
+                        f"limit"), prev.X_1O_ref
+            box_speed = float(np.linalg.norm(box[:3] - prev.box_prev[:3])) / (t - prev.t_prev)
+            if box_speed > L.box_speed:
+                return f"the box moved at {box_speed:.2f} m/s (thrown or falling)", prev.X_1O_ref
+        if contact_force > L.contact_force:
+            return (f"a contact force of {contact_force:.0f} N on the box (the simulation diverges or the box is "
+                    "crushed)"), prev.X_1O_ref
+        tcp, X_W1 = self.tcp_positions_and_leader(q)
+        tcp_cmd, _ = self.tcp_positions_and_leader(q_cmd)
+        lag = np.linalg.norm(tcp - tcp_cmd, axis=1)
+        k = int(np.argmax(lag))
+        if lag[k] > L.palm_tracking:
+            return (f"the {ARM_SIDES[k]} palm is {lag[k] * 1e3:.0f} mm from its command (the arm cannot follow "
+                    "the plan: blocked, or out of reach)"), prev.X_1O_ref
+        t_a, t_b = self.held_interval
+        ref = prev.X_1O_ref
+        if t_a <= phase <= t_b - self.period:
+            X_1O = np.linalg.solve(X_W1, pose7_to_matrix(box))
+            if ref is None:
+                ref = X_1O
+            slip = float(np.linalg.norm(X_1O[:3, 3] - ref[:3, 3]))
+            if slip > L.box_slip:
+                return f"the box slipped {slip * 1e3:.1f} mm in the palms (slipping out)", ref
+            qx, qy = box[3], box[4]
+            tilt = math.degrees(math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
+            if tilt > L.box_tilt_deg:
+                return f"the box tilted {tilt:.1f} deg in the palms", ref
+            gap = float(np.linalg.norm(box[:3] - 0.5 * (tcp[0] + tcp[1])))
+            if gap > L.box_palm_gap:
+                return f"the box is {gap * 1e3:.0f} mm from between the palms (it left them)", ref
+        return "", ref
+
+    # -- Drake callbacks ---------------------------------------------------------------------------------
+
+    def _update(self, context, state):
+        s = context.get_abstract_state(int(self._state)).get_value()
+        if s.stopped:
+            return
+        t = context.get_time()
+        phase = float(self._phase.Eval(context)[0])
+        q_cmd = np.asarray(self._cmd.Eval(context), float)
+        x = np.asarray(self._meas.Eval(context), float)
+        q, v = x[:12], x[12:]
+        box = np.asarray(self._box.Eval(context), float).copy()
+        n = np.linalg.norm(box[3:])
+        if n > 0:
+            box[3:] /= n
+        # Contact forces where the plant's results are connected (a test may leave them out).
+        force = self.max_box_contact_force(self._contacts.Eval(context)) if self._contacts.HasValue(context) else 0.0
+        reason, ref = self.check(t, phase, q_cmd, q, v, box, force, s)
+        if reason:
+            hold = q if np.all(np.isfinite(q)) else (s.q_prev if s.q_prev is not None else q_cmd)
+            new = replace(s, stopped=True, stop_time=t, stop_phase=phase, reason=reason, q_hold=hold.copy(),
+                          phase_hold=phase, X_1O_ref=ref)
+        else:
+            new = replace(s, X_1O_ref=ref, q_prev=q.copy(), box_prev=box, t_prev=t)
+        state.get_mutable_abstract_state(int(self._state)).set_value(new)
+
+    def _calc_command(self, context, out):
+        s = context.get_abstract_state(int(self._state)).get_value()
+        out.SetFromVector(s.q_hold if s.stopped else self._cmd.Eval(context))
+
+    def _calc_phase(self, context, out):
+        s = context.get_abstract_state(int(self._state)).get_value()
+        out.SetAtIndex(0, s.phase_hold if s.stopped else float(self._phase.Eval(context)[0]))
+
+
+def add_watchdog(builder, station, command_output, phase_output, ik, held_interval, leader_side: str = "left",
+                 limits: WatchdogLimits | None = None, plant=None) -> Watchdog:
+    """A :class:`Watchdog` between the IK and a physical station, and between the phase and the station.
+
+    ``command_output``: the IK's ``arm_positions``; ``phase_output``: the
+    governor's ``phase`` (or a clock's).  Both reach the station only through
+    the watchdog, which reads the station's measured state, box pose and
+    contact results.  ``ik``: the run's IK (its ``limits`` and
+    ``joint_velocity_limits``, the same the summary counts violations
+    against).  The station must have been added with ``phase_input=True``.
+    """
+    lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
+    hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
+    dog = builder.AddNamedSystem("watchdog", Watchdog(
+        lo, hi, ik.joint_velocity_limits, held_interval, leader_side, station.box_body.index(), limits,
+        plant=plant))
+    builder.Connect(command_output, dog.GetInputPort("adam_position_command"))
+    builder.Connect(phase_output, dog.GetInputPort("phase"))
+    for name in ("adam_state_estimated", "box_pose", "contact_results"):
+        builder.Connect(station.GetOutputPort(name), dog.GetInputPort(name))
+    builder.Connect(dog.GetOutputPort("adam_position_command"), station.arm_positions_input)
+    builder.Connect(dog.GetOutputPort("phase"), station.GetInputPort("phase"))
+    return dog
