@@ -39,7 +39,6 @@ import csv
 import dataclasses
 import importlib.util
 import json
-import math
 import multiprocessing as mp
 import os
 import sys
@@ -53,25 +52,10 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
+from drake_lfd.targets import missed_targets  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 
-#: the targets of README's pick-and-place section: (summary key, bound, unit scale, unit, label)
-COMMON_TARGETS = (
-    ("box_final_position_error_m", 0.02, 1e3, "mm", "box from the final goal"),
-)
-PHYSICAL_TARGETS = COMMON_TARGETS + (
-    ("box_slip_max_m", 0.010, 1e3, "mm", "slip while held"),
-    ("box_tilt_max_rad", math.radians(3.0), 180 / math.pi, "deg", "tilt while held"),
-    ("closed_chain_position_error_max_m", 0.005, 1e3, "mm", "executed chain"),
-    ("closed_chain_rotation_error_max_rad", math.radians(2.0), 180 / math.pi, "deg", "executed chain"),
-)
-KINEMATIC_TARGETS = COMMON_TARGETS + (
-    ("closed_chain_position_error_max_m", 0.001, 1e3, "mm", "executed chain"),
-    ("closed_chain_rotation_error_max_rad", math.radians(0.5), 180 / math.pi, "deg", "executed chain"),
-)
-#: when a metric peaked, where the summary says it
-WHEN_KEYS = {"box_slip_max_m": "box_slip_max_at_s", "closed_chain_position_error_max_m": "closed_chain_error_max_at_s",
-             "closed_chain_rotation_error_max_rad": "closed_chain_error_max_at_s"}
 #: a box this far (m) from the goal at the end was not placed but thrown or dropped off the rack
 THROWN_M = 0.5
 
@@ -190,40 +174,21 @@ def run_schedule(job: dict) -> dict:
 
 # -- judging a run ------------------------------------------------------------------------------------------
 
-def _fmt_when(summary, key):
-    when = summary.get(WHEN_KEYS.get(key, ""), None)
-    return f" at {when:.2f} s" if isinstance(when, (int, float)) and math.isfinite(when) else ""
-
-
 def judge(result: dict, kinematic: bool) -> dict:
     """Outcome (success / handled / failed / silent / crashed) and the causes of a run."""
     s, rc = result["summary"], result["exit"]
     causes = []
     thrown = violations = False
     if s is not None:
-        for key, bound, scale, unit, label in (KINEMATIC_TARGETS if kinematic else PHYSICAL_TARGETS):
-            v = s.get(key)
-            if v is None:
-                continue
-            if not (isinstance(v, (int, float)) and math.isfinite(v)) or v > bound:
-                by = f"{(v - bound) * scale:.1f} {unit} over" if math.isfinite(v) else "not finite"
-                causes.append(f"{label} {v * scale:.2f} {unit} > {bound * scale:.3g} ({by}){_fmt_when(s, key)}")
-        nviol = int(s.get("joint_limit_violations", 0) or 0)
-        if nviol:
-            violations = True
-            when = s.get("joint_velocity_max_at_s")
-            frac = s.get("joint_velocity_max_fraction_of_limit")
-            extra = f", fastest joint {frac:.2f} of its limit at {when:.2f} s" if frac is not None else ""
-            causes.append(f"{nviol} joint-limit violations{extra}")
+        # The project's own table of targets (the diagram's exit status reads the same one).
+        causes = missed_targets(s, "kinematic" if kinematic else "physical")
+        violations = bool(int(s.get("joint_limit_violations", 0) or 0))
         err = s.get("box_final_position_error_m", 0.0)
-        if s.get("box_dropped"):
-            thrown = not (isinstance(err, (int, float)) and err < THROWN_M)
-            causes.append("box thrown" if thrown else "box dropped")
-        touched = s.get("box_touched_while_held") or []
-        if touched:
-            causes.append(f"box touched {', '.join(touched)} while held")
+        thrown = bool(s.get("box_dropped")) and not (isinstance(err, (int, float)) and err < THROWN_M)
+        if thrown:
+            causes = [c if c != "box dropped" else "box thrown" for c in causes]
         if s.get("stopped"):
-            causes.append(f"safe stop at {s.get('stop_time_s', float('nan')):.2f} s: {s.get('stop_reason', '?')}")
+            causes.append(f"safe stop at {s.get('stop_time_s') or float('nan'):.2f} s: {s.get('stop_reason', '?')}")
     if rc is None:
         outcome = "crashed"
         causes.append(result["error"] or "raised")

@@ -58,7 +58,8 @@ class CarryClearance:
         return f"{self.where}{at}: the palms cannot reach their grasp poses ({self.position_error * 1e3:.1f} mm off)"
 
 
-def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first_leg: int = 0) -> CarryClearance:
+def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first_leg: int = 0,
+                    margin: float | None = None) -> CarryClearance:
     """Follow a goal's box keyframes with continuous IK and report the first collision or unreachable sample.
 
     Parameters
@@ -76,6 +77,9 @@ def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first
         next keyframe's at the leg's end, as :func:`carry_waypoints` does.
     first_leg : int
         Start at this keyframe (0: the first).
+    margin : float, optional
+        Collision margin of this check, m (default: the solver's own,
+        ``ik.margin``); restored afterwards.
 
     Returns
     -------
@@ -88,6 +92,18 @@ def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first
         raise DrakeLfdError(f"samples_per_leg: expected at least 1, got {samples_per_leg}")
     if not 0 <= int(first_leg) < keys.shape[0]:
         raise DrakeLfdError(f"first_leg: expected an index into the {keys.shape[0]} keyframes, got {first_leg}")
+    if margin is not None and not margin >= 0:
+        raise DrakeLfdError(f"margin: expected a distance >= 0 m, got {margin}")
+    saved = ik.margin
+    if margin is not None:
+        ik.margin = float(margin)
+    try:
+        return _follow(ik, keys, q_start, int(samples_per_leg), int(first_leg))
+    finally:
+        ik.margin = saved
+
+
+def _follow(ik, keys, q_start, samples_per_leg, first_leg) -> CarryClearance:
     Xs = [pose7_to_rigid_transform(k) for k in keys]
     names = KEYFRAME_NAMES if len(Xs) == len(KEYFRAME_NAMES) else tuple(f"keyframe {i}" for i in range(len(Xs)))
     first = ik.solve_box(Xs[first_leg], q_seed=q_start)
@@ -97,7 +113,7 @@ def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first
     q = first.q
     for leg in range(first_leg, len(Xs) - 1):
         A, B = Xs[leg], Xs[leg + 1]
-        for u in np.linspace(0.0, 1.0, int(samples_per_leg) + 1)[1:]:
+        for u in np.linspace(0.0, 1.0, samples_per_leg + 1)[1:]:
             p = (1.0 - u) * A.translation() + u * B.translation()
             X = RigidTransform(B.rotation() if u >= 1.0 else A.rotation(), p)
             res = ik.solve_box(X, q_seed=q)

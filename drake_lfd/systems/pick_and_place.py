@@ -60,6 +60,9 @@ DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
 #: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
 KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.85, 0.8, 0.92
+#: clearance (m) the box and the robot keep along a goal's carry in the pre-run check (a few mm of the
+#: controller's tracking error; the slot's own hold keeps the solver's full margin)
+CARRY_CLEARANCE_M = 0.003
 #: after a watchdog's safe stop the run goes on this long (s), to show what the stop left
 STOPPED_RUN_ON_S = 1.0
 #: where the replay opens: the robot, the table and the shelf from the front right (camera, target), m
@@ -162,7 +165,7 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
             msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
                         f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
         elif q_start is not None:
-            clear = carry_clearance(ik, g.keyframes, q_start)
+            clear = carry_clearance(ik, g.keyframes, q_start, margin=CARRY_CLEARANCE_M)
             if not clear.ok:
                 msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs

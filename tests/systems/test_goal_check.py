@@ -56,6 +56,10 @@ def test_the_same_goal_carried_in_front_of_its_named_slot_is_clear(wide_ik):
     q0 = wide_ik.scenario.initial_arm_q.q()
     res = carry_clearance(wide_ik, slot_keyframes(wide_ik.scenario, TURNED_LEFT), q0)
     assert res.ok, res.describe()
+    # A smaller margin for the check only: the solver's own is restored.
+    margin = wide_ik.margin
+    assert carry_clearance(wide_ik, slot_keyframes(wide_ik.scenario, TURNED_LEFT), q0, margin=0.003).ok
+    assert wide_ik.margin == margin
     # It ends holding the box at the goal: both palms on their grasp poses there.
     end = wide_ik.solve_box(slot_pose(wide_ik.scenario, TURNED_LEFT), q_seed=res.q)
     assert end.success and np.max(np.abs(end.q - res.q)) < 1e-3
