@@ -1,26 +1,18 @@
 #!/usr/bin/env python3
 """Dual-arm box pick-and-place on ADAM, learned from one demonstration, goals changed mid-run.
 
-The Diagram: GP primitive (both arms' pose primitives) -> goal
-source -> task via-points -> leader pathwise adapter -> SE(3) coupling ->
-follower pathwise adapter -> speed governor (the phase) -> pose samplers ->
-dual-arm differential IK -> ADAM station -> Meshcat, all at 30 Hz.
-
     python diagrams/pick_and_place.py --html out/pick_and_place.html --summary out/summary.json
 
-By default the station is physical: a discrete MultibodyPlant (hydroelastic
-box, point-contact palm pads, SAP, 1/60 s), the arms PD-controlled through
-the desired-state port with C++ gravity compensation plus the grasp's
-squeeze / payload feed-forward, the box held by friction.  ``--kinematic``
-runs the kinematic station instead (the IK's joint angles are the robot's).
-
-The goal slot changes during the carry (``--goal``: ``SLOT@TIME`` items, a
-slot may be turned about the vertical with ``+yawDEG``); ``--box-width``
-carries a box of another size (T_obj from the size, no retraining).  Where
-the adapted plan would ask the joints for more than 80 % of their speed, the
-speed governor (physical mode; ``--governor`` in kinematic mode, at 85 %)
-slows the phase of the whole closed-chain motion and the run lasts longer.
-``--realtime`` paces the run to the wall clock and serves live Meshcat on localhost.
+The Diagram (30 Hz): GP primitive -> goal source -> task via-points -> leader pathwise
+adapter -> SE(3) coupling -> follower pathwise adapter -> speed governor (the phase) ->
+pose samplers -> dual-arm differential IK -> ADAM station -> Meshcat.  The station is
+physical by default (discrete plant, PD + gravity compensation and the grasp's
+feed-forward, the box held by friction); ``--kinematic`` makes the IK's joint angles the
+robot's.  ``--goal`` changes the slot during the carry (``SLOT[+yawDEG]@TIME`` items);
+``--box-width`` carries another box (T_obj from its size, no retraining).  The fitted
+skill is cached (``--cache-dir``; ``--refit`` fits anew).  ``--realtime`` paces the run to
+the wall clock and serves live Meshcat on localhost.  The parts are in
+:mod:`drake_lfd.systems.pick_and_place`, the summary in :mod:`~drake_lfd.systems.pick_and_place_summary`.
 """
 
 from __future__ import annotations
@@ -48,6 +40,7 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     PickAndPlaceOptions,
     add_pick_and_place,
     add_trajectory_drawer,
+    default_cache_dir,
     prepare_task,
 )
 from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, summarize, write_trace  # noqa: E402
@@ -86,6 +79,10 @@ def build_parser():
     ap.add_argument("--realtime", action="store_true", help="pace to the wall clock (live Meshcat)")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
+    ap.add_argument("--cache-dir", type=Path, default=default_cache_dir(),
+                    help="fitted skills, keyed by the demonstration files and the fit settings: a second run loads "
+                         "the skill instead of fitting it (default: %(default)s)")
+    ap.add_argument("--refit", action="store_true", help="fit the skill even if it is cached (and cache the new fit)")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     gov = ap.add_mutually_exclusive_group()
     gov.add_argument("--governor", action="store_true",
@@ -105,6 +102,7 @@ def build_parser():
 
 def run(args) -> dict:
     task = prepare_task(PickAndPlaceOptions.from_namespace(args))
+    print(task.fit_report, flush=True)
     builder = DiagramBuilder()
     carry = add_pick_and_place(builder, task)
     replay = None

@@ -12,9 +12,11 @@ name; :func:`add_trajectory_drawer` draws the adapted paths into a replay.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import yaml
@@ -24,6 +26,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
+from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
@@ -80,6 +83,9 @@ class PickAndPlaceOptions:
     no_governor: bool = False
     carry_speed_limit: float | None = None
     python_ik: bool = False
+    #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
+    cache_dir: str | Path | None = None
+    refit: bool = False
 
     @classmethod
     def from_namespace(cls, ns) -> "PickAndPlaceOptions":
@@ -103,6 +109,8 @@ class PickAndPlaceTask:
     carry_speed_limit: float | None
     coupling_cls: type | None
     messages: list = field(default_factory=list)
+    #: one line for the user: the skill was fitted (in how long, cached where) or loaded from the cache
+    fit_report: str = ""
 
 
 def parse_goals(text: str) -> list:
@@ -186,11 +194,37 @@ def _resized(skill, scenario, demo_scenario, meta, messages):
     return skill, T_obj
 
 
+def default_cache_dir() -> Path:
+    """Where the main job caches fitted skills: ``$XDG_CACHE_HOME/drake-lfd`` (``~/.cache/drake-lfd``)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "drake-lfd"
+
+
 def fit_skill(left, right, keyframes, seed: int = 0):
     """The dual-arm skill fitted on the demonstration; returns ``(skill, message)``."""
     t0 = time.perf_counter()
     skill = DualArmSkill.fit(left, right, keyframes, seed=seed)
     return skill, f"fit {time.perf_counter() - t0:.1f} s"
+
+
+def _cached_fit(o: PickAndPlaceOptions, fit, demo_files, left, right, keyframes):
+    """``fit`` through the skill cache of ``o.cache_dir``: ``(skill, summary note, report line)``."""
+    if o.cache_dir is None:
+        skill, note = fit(left, right, keyframes, o.seed)
+        return skill, note, f"fitted skill ({note}), not cached"
+    fitted = {}
+
+    def fit_now():
+        t0 = time.perf_counter()
+        fitted["skill"], fitted["note"] = fit(left, right, keyframes, o.seed)
+        fitted["seconds"] = time.perf_counter() - t0
+        return fitted["skill"]
+
+    # Everything the fit reads besides the files: the seed and the demonstration's box keyframes.
+    settings = {"fit": "DualArmSkill.fit", "seed": int(o.seed), "object_keyframes": np.asarray(keyframes).tolist()}
+    skill, loaded, reason = fit_or_load(o.cache_dir, demo_files, settings, fit_now, refit=o.refit)
+    if loaded:
+        return skill, "cached skill loaded (fit skipped)", f"{reason.replace('skill ', 'skill from ', 1)} (fit skipped)"
+    return skill, fitted["note"], f"fitted skill in {fitted['seconds']:.1f} s {reason.removeprefix('fitted ')}"
 
 
 def _start_posture(scenario, demo_scenario, demo: str, demo_width: float) -> np.ndarray:
@@ -205,6 +239,13 @@ def _start_posture(scenario, demo_scenario, demo: str, demo_width: float) -> np.
 
 def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTask:
     """Scenario, demonstration, the fitted skill (``fit(left, right, keyframes, seed)``), goals and start.
+
+    With ``options.cache_dir`` the skill comes from the cache
+    (:func:`drake_lfd.skill_cache.fit_or_load`, keyed by the demonstration's
+    files, the seed and the keyframes) when one was fitted on the same bytes
+    and settings, and ``fit`` runs only otherwise (or with ``options.refit``);
+    a corrupt or stale cache file is refitted, with the reason in
+    ``task.fit_report``.
 
     Bad settings and goals raise :class:`~drake_lfd.errors.DrakeLfdError`
     before the fit; a physical run whose hold is out of reach raises
@@ -225,10 +266,15 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     if carry_speed_limit is not None and not carry_speed_limit > 0:
         raise DrakeLfdError(f"--carry-speed-limit: expected a speed > 0 m/s, got {carry_speed_limit}")
 
-    print(f"learning from {left_path.name} + {right_path.name} (simulated kinesthetic demonstration) ...",
-          file=sys.stderr, flush=True)
     keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
-    skill, fit_note = fit(left, right, keys_demo, o.seed)
+
+    def learn(*args):
+        print(f"learning from {left_path.name} + {right_path.name} (simulated kinesthetic demonstration) ...",
+              file=sys.stderr, flush=True)
+        return fit(*args)
+
+    skill, fit_note, fit_report = _cached_fit(o, learn, [left_path, right_path, demo_dir / f"{o.demo}.yaml"],
+                                              left, right, keys_demo)
     messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
     reach = reachability_report(scenario, [g for _, g in goal_events], check_pick=physical)
@@ -248,7 +294,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
                             o.duration if o.duration is not None else skill.t_end + 0.5,
                             _start_posture(scenario, demo_scenario, o.demo, demo_width), physical, governed,
-                            carry_speed_limit, coupling_cls, messages)
+                            carry_speed_limit, coupling_cls, messages, fit_report)
 
 
 @dataclass

@@ -145,3 +145,64 @@ def test_every_goal_of_the_default_schedule_is_reachable(box_skill):
         res = ik.solve_box(slot_pose(scenario, spec))
         assert res.success, (spec, res)
         assert res.min_singular_value > 0.05, (spec, res.min_singular_value)
+
+
+class CountingFit:
+    """Stands in for the learner: returns the session's skill and counts how often the fit ran."""
+
+    def __init__(self, skill):
+        self.skill, self.calls = skill, 0
+
+    def __call__(self, *_args):
+        self.calls += 1
+        return self.skill, "fit counted"
+
+
+def _cached_task(tmp_path, fit, **options):
+    return prepare_task(PickAndPlaceOptions(kinematic=True, cache_dir=tmp_path, **options), fit=fit)
+
+
+def test_skill_is_fitted_once_then_loaded_from_the_cache(box_skill, tmp_path):
+    fit = CountingFit(box_skill[1])
+    first = _cached_task(tmp_path, fit)
+    assert fit.calls == 1 and first.fit_report.startswith("fitted skill in")
+    (cached,) = tmp_path.glob("*.npz")
+    assert str(cached) in first.fit_report
+    second = _cached_task(tmp_path, fit)
+    assert fit.calls == 1, "the second run fitted again"
+    assert second.fit_report == f"loaded cached skill from {cached} (fit skipped)"
+    # The loaded skill is the fitted one: the same plans and predictions, bit for bit.
+    t = np.linspace(0.0, box_skill[1].t_end, 57)
+    for role in ("leader", "follower"):
+        a, b = getattr(first.skill, role).predict(t), getattr(second.skill, role).predict(t)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    goal = first.goal_events[-1][1]
+    np.testing.assert_array_equal(first.skill.plan(goal.keyframes, *_starts(first)).leader,
+                                  second.skill.plan(goal.keyframes, *_starts(second)).leader)
+    # --refit fits again (and caches the new fit).
+    third = _cached_task(tmp_path, fit, refit=True)
+    assert fit.calls == 2 and "--refit" in third.fit_report
+
+
+def _starts(task):
+    X0 = DualArmDiffIK(task.q0).tcp_poses(task.q0)
+    return [np.r_[X0[s].translation(), 0.0, 0.0, 0.0, 1.0] for s in ("left", "right")]
+
+
+def test_corrupt_or_foreign_cache_files_are_refitted_with_a_message(box_skill, tmp_path):
+    fit = CountingFit(box_skill[1])
+    _cached_task(tmp_path, fit)
+    (cached,) = tmp_path.glob("*.npz")
+    cached.write_bytes(cached.read_bytes()[:1000])           # truncated: not a readable model file
+    task = _cached_task(tmp_path, fit)
+    assert fit.calls == 2 and "unusable" in task.fit_report
+    # A skill of other settings (another seed) copied under this key's name: its stored key differs.
+    other = _cached_task(tmp_path / "other", fit, seed=1)
+    assert fit.calls == 3
+    (other_file,) = (tmp_path / "other").glob("*.npz")
+    assert other_file.name != cached.name                   # the seed is part of the key
+    cached.write_bytes(other_file.read_bytes())
+    task = _cached_task(tmp_path, fit)
+    assert fit.calls == 4 and "other demonstrations or settings" in task.fit_report
+    assert _cached_task(tmp_path, fit).fit_report.endswith("(fit skipped)") and fit.calls == 4
