@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.geometry import Box, Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
@@ -51,7 +52,7 @@ from drake_lfd.perception.observation import HandObservation
 from drake_lfd.perception.safety import FilterOutput, ViaPointSafetyFilter
 from drake_lfd.se3 import relative_pose7
 from drake_lfd.systems.lfd import TICK_HZ, LatencyLog, ViaPoses, pose7_to_rigid_transform, rigid_transform_to_pose7
-from drake_lfd.systems.station import KinematicBox
+from drake_lfd.systems.station import KinematicBox, add_kinematic_station
 from drake_lfd.trajectory import PoseTrajectory
 
 _IDENTITY = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
@@ -556,8 +557,6 @@ class HandMarkers(LeafSystem):
 
     def __init__(self, meshcat, visualizer=None, prefix="/hands"):
         super().__init__()
-        from pydrake.geometry import Box, Rgba, Sphere
-
         self.meshcat, self.visualizer, self.prefix = meshcat, visualizer, prefix
         self._obs = self.DeclareAbstractInputPort("observation", AbstractValue.Make(HandObservation.invalid(0.0)))
         self._tg = {r: self.DeclareAbstractInputPort(f"{r}_target", AbstractValue.Make(_IDENTITY.copy()))
@@ -593,7 +592,5 @@ def add_transport_station(builder, scenario, X_WO0, holder: str = "left"):
     is not known when the diagram is built): the station's ports plus the
     input ``grasped``.
     """
-    from drake_lfd.systems.station import add_kinematic_station
-
     return add_kinematic_station(builder, scenario, None, holder, make_box=lambda plant, adam, box_body: (
         GraspTriggeredBox(plant, adam, box_body, X_WO0, holder)))

@@ -28,8 +28,10 @@ from drake_lfd.coupling import palm_grasp_in_object
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import PosePrimitive
+from drake_lfd.perception.aruco import ArucoHandTracker, VideoHandSource
 from drake_lfd.perception.camera import load_camera
 from drake_lfd.perception.follower import ApproachReplanner, CarryWindow, palm_speed_limits
+from drake_lfd.perception.keypoints import KeypointHandSource
 from drake_lfd.perception.safety import ViaPointSafetyFilter
 from drake_lfd.perception.synth import SynthConfig, hand_grasps
 from drake_lfd.se3 import compose_pose7, relative_pose7
@@ -121,15 +123,11 @@ def input_meta(path: Path):
 
 
 def _hand_source(o: TransportOptions, camera, cfg, X_B_hands):
-    """The recording's hand source and its length, s (the vision modules load only for their source)."""
+    """The recording's hand source and its length, s."""
     if o.source == "video":
-        from drake_lfd.perception.aruco import ArucoHandTracker, VideoHandSource
-
         source = VideoHandSource(o.input, ArucoHandTracker(camera, cfg.marker_length, cfg.marker_ids, cfg.dictionary))
         return source, source.frame_count / source.fps
     if o.source == "keypoints":
-        from drake_lfd.perception.keypoints import KeypointHandSource
-
         box0 = np.r_[cfg.box_center, 0, 0, 0, 1.0]
         q_nominal = np.array([compose_pose7(box0, X_B_hands[k])[3:] for k in range(2)])
         source = KeypointHandSource(o.input, camera, nominal_orientation=q_nominal)

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.primitives import LogVectorOutput
 
+from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
+from drake_lfd.systems.governor import SpeedGovernor
 from drake_lfd.systems.lfd import (
     TICK_HZ,
     GoalSchedule,
@@ -48,10 +52,6 @@ def slot_pose(scenario, spec: str) -> RigidTransform:
     ``low_back+yaw12`` is the slot turned 12 degrees about the vertical;
     ``high_back+dx0.05`` the slot moved 5 cm deeper.
     """
-    import re
-
-    from drake_lfd.errors import DrakeLfdError
-
     name, *mods = spec.split("+")
     X = scenario.slot(name).X_WO.to_rigid_transform()
     R, p = X.rotation(), X.translation().copy()
@@ -147,8 +147,6 @@ def add_speed_governor(builder, stages: LfdStages, ik, leader_side: str = "left"
     and the IK's joint angles.  Returns the governor (connect its ``phase`` to
     anything else that keys on the skill's time, e.g. a kinematic box).
     """
-    from drake_lfd.systems.governor import SpeedGovernor
-
     skill = stages.task.skill
     gov = builder.AddNamedSystem("speed_governor", SpeedGovernor(
         ik.joint_velocity_limits, leader_side, speed_fraction,
@@ -175,8 +173,6 @@ class Telemetry:
     """
 
     def __init__(self, builder, arm_positions_port, box_pose_port, stages: "LfdStages", governor=None):
-        from pydrake.systems.primitives import LogVectorOutput
-
         self._q = LogVectorOutput(arm_positions_port, builder, 1.0 / TICK_HZ)
         self._box = LogVectorOutput(box_pose_port, builder, 1.0 / TICK_HZ)
         self.stages = stages
@@ -191,6 +187,16 @@ class Telemetry:
         # Past the last tick the phase goes on at the last scale.
         return np.where(t <= log[-1, 0], np.interp(t, log[:, 0], log[:, 1]),
                         log[-1, 1] + (t - log[-1, 0]) * log[-1, 2])
+
+    def arm_positions(self, root_context):
+        """``(t (K,), q (K, 12))``: the IK's joint angles at every tick of the run in ``root_context``."""
+        log = self._q.FindLog(root_context)
+        return log.sample_times().copy(), log.data().T.copy()
+
+    def box_poses(self, root_context):
+        """``(t (K,), pose7 (K, 7))``: the box at every tick."""
+        log = self._box.FindLog(root_context)
+        return log.sample_times().copy(), log.data().T.copy()
 
     def rows(self, root_context):
         """One dict per tick: t, phase, q (12,), box (7,), leader_cmd (7,), follower_cmd (7,) (at the phase)."""

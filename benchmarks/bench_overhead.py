@@ -1,0 +1,140 @@
+#!/usr/bin/env python3
+"""What the LfD stages cost on top of Drake itself: the pick-and-place diagram against a bare replay.
+
+For each station (kinematic, physical), with and without Meshcat recording,
+this runs, in one process and alternating:
+
+* **diagram** -- the whole pick-and-place diagram (GP primitive, goal source,
+  task via-points, two pathwise adapters, SE(3) coupling, speed governor where
+  the mode has one, samplers, the C++ dual-arm IK, the station, the loggers,
+  and with recording the MeshcatVisualizer and the trajectory drawer);
+* **replay** -- the same station and the same visualizer driven by the joint
+  angles that run commanded (and the phase it ran on), replayed from a
+  zero-order-hold ``PiecewisePolynomial`` through ``TrajectorySource``: no LfD
+  stage, no IK, no Python on the tick except what the station has itself.
+
+The real-time factor of each is simulated time over the wall time of
+``Simulator.AdvanceTo`` (set-up excluded); the ratio diagram / replay is the
+fraction of Drake's own speed the LfD stages leave (1 = free).  The replay's
+box must end where the diagram's did (the column "box diff"), so that it is
+the same motion.  Targets: physical >= 0.8, kinematic with recording >= 0.5.
+
+    python benchmarks/bench_overhead.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import io
+import os
+import sys
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+from pydrake.systems.framework import DiagramBuilder  # noqa: E402
+from pydrake.systems.primitives import TrajectorySource  # noqa: E402
+from pydrake.trajectories import PiecewisePolynomial  # noqa: E402
+
+from drake_lfd.systems.adam import load_adam_plant  # noqa: E402
+from drake_lfd.systems.lfd import TICK_HZ  # noqa: E402
+from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
+from drake_lfd.systems.physical_station import initialize_physical_station  # noqa: E402
+from drake_lfd.systems.pick_and_place import (  # noqa: E402
+    CAMERA,
+    PickAndPlaceOptions,
+    add_pick_and_place,
+    add_trajectory_drawer,
+    default_cache_dir,
+    prepare_task,
+)
+from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
+from drake_lfd.systems.station import add_station  # noqa: E402
+
+TARGETS = {("physical", False): 0.8, ("physical", True): 0.8, ("kinematic", True): 0.5}
+
+
+def run_diagram(task, record):
+    """The whole diagram: its real-time factor, the joint angles and phase it commanded, the box's final pose."""
+    builder = DiagramBuilder()
+    carry = add_pick_and_place(builder, task)
+    replay = None
+    if record:
+        replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), camera=CAMERA)
+        add_trajectory_drawer(builder, carry.stages, replay)
+    diagram = builder.Build()
+    simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
+    result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
+    t, q = carry.telemetry.arm_positions(result.context)
+    _, box = carry.telemetry.box_poses(result.context)
+    return result.duration / result.wall, t, q, carry.telemetry.phase_at(t), box[-1]
+
+
+def run_replay(task, record, t, q, phase, duration):
+    """The same station and visualizer, its command and phase replayed from the diagram's run."""
+    skill = task.skill
+    names = list(skill.via_names)
+    grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
+    builder = DiagramBuilder()
+    control_plant, _ = load_adam_plant()
+    station = add_station(builder, task.scenario, "physical" if task.physical else "kinematic", grip_times,
+                          holder="left", phase_input=True, controller_plant=control_plant)
+    # The IK's output is a 30 Hz discrete signal, held between ticks as the station saw it; the breakpoints
+    # half a tick early, so that a tick's event (at k / 30 in floating point) reads that tick's value.
+    t_hold = t - 0.5 / TICK_HZ
+    command = builder.AddNamedSystem("command", TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t_hold, q.T)))
+    clock = builder.AddNamedSystem("phase", TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t_hold,
+                                                                                                phase[None, :])))
+    builder.Connect(command.get_output_port(), station.arm_positions_input)
+    builder.Connect(clock.get_output_port(), station.GetInputPort("phase"))
+    replay = add_meshcat_replay(builder, station.GetOutputPort("query_object"), camera=CAMERA) if record else None
+    diagram = builder.Build()
+    init = []
+    if task.physical:
+        init.append(lambda ctx: initialize_physical_station(station, ctx, diagram, q[0]))
+    simulator = make_simulator(diagram, init)
+    result = simulate(simulator, duration, replay=replay)
+    box = station.box_pose_output.Eval(station.diagram.GetMyContextFromRoot(result.context))
+    return result.duration / result.wall, np.asarray(box)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each pair (the median ratio is shown)")
+    args = ap.parse_args(argv)
+    with contextlib.redirect_stderr(io.StringIO()):
+        tasks = {mode: prepare_task(PickAndPlaceOptions(kinematic=mode == "kinematic", cache_dir=default_cache_dir()))
+                 for mode in ("kinematic", "physical")}
+    configs = [(mode, record) for mode in ("kinematic", "physical") for record in (False, True)]
+    rows = {c: [] for c in configs}
+    for i in range(args.repeat):
+        # Round robin, and the diagram and its replay back to back: a busy spell of a shared machine
+        # then slows a pair alike rather than one side of it.
+        for mode, record in configs:
+            task = tasks[mode]
+            gc.collect()
+            rtf_d, t, q, phase, box_d = run_diagram(task, record)
+            gc.collect()
+            rtf_r, box_r = run_replay(task, record, t, q, phase, float(t[-1]) + 1e-9)
+            rows[(mode, record)].append((rtf_d, rtf_r, float(np.linalg.norm(box_d[:3] - box_r[:3]))))
+        print(f"  round {i + 1}/{args.repeat}", file=sys.stderr, flush=True)
+    print(f"\n{args.repeat} pairs per row, default goal schedule of each mode; medians over the pairs\n")
+    print("| station | recording | RTF diagram | RTF replay (Drake alone) | ratio | ratios of the pairs | "
+          "box diff mm | target |")
+    print("|---|---|---|---|---|---|---|---|")
+    for mode, record in configs:
+        r = np.array(rows[(mode, record)])
+        ratios = r[:, 0] / r[:, 1]
+        target = TARGETS.get((mode, record))
+        verdict = "" if target is None else f">= {target}: {'met' if np.median(ratios) >= target else 'NOT met'}"
+        print(f"| {mode} | {'on' if record else 'off'} | {np.median(r[:, 0]):.1f} | {np.median(r[:, 1]):.1f} | "
+              f"{np.median(ratios):.2f} | {', '.join(f'{x:.2f}' for x in ratios)} | {r[:, 2].max() * 1e3:.2f} | "
+              f"{verdict} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
