@@ -14,7 +14,7 @@ import numpy as np
 from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
 from drake_lfd.files import write_atomic
 from drake_lfd.se3 import pose7_to_matrix
-from drake_lfd.systems.lfd import rigid_transform_to_pose7
+from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
 
 #: the physical run's own figures (printed by the script beside the common ones)
 PHYSICAL_KEYS = ("box_slip_max_m", "box_tilt_max_rad", "squeeze_force_n_mean", "squeeze_force_n_max", "box_dropped",
@@ -170,80 +170,38 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     """
     t_meas, q_meas = measured.sample_times(), measured.data().T
     n = min(len(rows), len(t_meas))
-    rows = rows[:n]
+    rows, t_meas, q_meas = rows[:n], t_meas[:n], q_meas[:n]
     summary = kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages)
     executed = kinematic_summary(skill, stages, ik, [dict(r, q=q_meas[k]) for k, r in enumerate(rows)],
-                               goal_events, scenario, duration, wall, [])
+                                 goal_events, scenario, duration, wall, [])
     summary["mode"] = "physical"
     summary["commanded_joint_limit_violations"] = summary["joint_limit_violations"]
     summary["joint_limit_violations"] = executed["joint_limit_violations"]
     summary["palm_tracking_error_max_m"] = executed["ik_tracking_error_max_m"]
-    # Which limit: positions, or velocities (30 Hz differences of the measured angles) and by how much.
-    lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
-    hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
-    vmax = ik.joint_velocity_limits
-    qm = q_meas[:n]
-    dt = np.maximum(np.diff(t_meas[:n]), 1e-9)[:, None]
-    summary["joint_position_limit_violations"] = int(np.sum(np.any((qm < lo - 1e-9) | (qm > hi + 1e-9), axis=1)))
-    vfrac = (np.abs(np.diff(qm, axis=0)) / dt / vmax).max(axis=1)
-    summary["joint_velocity_max_fraction_of_limit"] = float(vfrac.max())
-    summary["joint_velocity_max_at_s"] = float(t_meas[1:n][np.argmax(vfrac)])
     q_cmd = np.array([r["q"] for r in rows])
-    summary["commanded_joint_velocity_max_fraction_of_limit"] = float(
-        (np.abs(np.diff(q_cmd, axis=0)) / dt / vmax).max())
+    limits, vfrac, cmd_frac = _joint_limit_figures(ik, t_meas, q_meas, q_cmd)
+    summary.update(limits)
     t = np.array([r["t"] for r in rows])
     ph = np.array([r.get("phase", r["t"]) for r in rows])
     box = np.array([r["box"] for r in rows])
     box[:, 3:] /= np.linalg.norm(box[:, 3:], axis=1, keepdims=True)  # the plant's quaternion drifts ~1e-6
     t_a, t_b = skill.hold_interval
-    held = (ph >= t_a) & (ph <= t_b - 1.0 / 30)
-    transport = (ph >= t_a + 1.0 / 15) & (ph <= t_b - 1.0 / 30)
-    ex = [ik.tcp_poses(qi) for qi in q_meas[:n]]
+    held = (ph >= t_a) & (ph <= t_b - 1.0 / TICK_HZ)
+    transport = (ph >= t_a + 2.0 / TICK_HZ) & (ph <= t_b - 1.0 / TICK_HZ)
+    ex = [ik.tcp_poses(qi) for qi in q_meas]
     el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
     er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
-    # Box in the leader palm's measured frame, and its distance from the palms' midpoint.
-    X_1O_all = np.array([np.linalg.solve(pose7_to_matrix(el[k]), pose7_to_matrix(box[k]))
-                         for k in np.flatnonzero(held)]).reshape(-1, 4, 4)
-    X_1O = X_1O_all[:, :3, 3]
-    # How far the box turned in the leader palm's frame since the grasp (pivoting in the grip).
-    turn = (np.array([np.arccos(np.clip((np.trace(X_1O_all[0, :3, :3].T @ X[:3, :3]) - 1) / 2, -1, 1))
-                      for X in X_1O_all]) if len(X_1O_all) else np.zeros(0))
-    mid_gap = np.linalg.norm(box[held, :3] - 0.5 * (el[held, :3] + er[held, :3]), axis=1)
-    slip_t = np.linalg.norm(X_1O - X_1O[0], axis=1) if len(X_1O) else np.zeros(0)
-
-    def tilt(p):
-        return float(np.arccos(np.clip(1 - 2 * (p[3] ** 2 + p[4] ** 2), -1, 1)))
-
-    tilts = [tilt(b) for b in box[held]] + [tilt(box[-1])]
+    grip = _box_in_palms(el, er, box, held)
+    tilts = [_tilt(b) for b in box[held]] + [_tilt(box[-1])]
     ep, erot = closed_chain_error(el[transport], er[transport], stages.coupling.T_obj)
     # The palms stop at the faces where the box resists the squeeze: the chain closed through the faces.
     T_faces = grasp_transform_from_size(scenario.box.width, skill.leader_side, 0.0,
                                         np.deg2rad(scenario.grasp.palm_roll_deg))
     ep_faces, _ = closed_chain_error(el[transport], er[transport], T_faces)
-    # Per-tick series over the hold, for --trace (plots and diagnosis).
-    ep_all, er_all = closed_chain_error(el, er, stages.coupling.T_obj)
-    series = {"t": t, "phase": ph, "held": held.astype(float), "transport": transport.astype(float),
-              "closed_chain_m": ep_all, "closed_chain_rad": er_all,
-              "slip_m": np.where(held, 0.0, np.nan), "tilt_rad": np.array([tilt(b) for b in box]),
-              "box_x": box[:, 0], "box_y": box[:, 1], "box_z": box[:, 2]}
-    series["slip_m"][held] = slip_t
-    series["joint_speed_fraction"] = np.r_[0.0, vfrac][:len(t)]
-    series["commanded_joint_speed_fraction"] = np.r_[0.0, (np.abs(np.diff(q_cmd, axis=0)) / dt / vmax).max(axis=1)][:len(t)]
-    series["turn_in_palm_rad"] = np.where(held, 0.0, np.nan)
-    series["turn_in_palm_rad"][held] = turn
-    for i, axis in enumerate("xyz"):  # the slip's components in the leader palm's frame
-        series[f"slip_{axis}_m"] = np.full(len(t), np.nan)
-        if len(X_1O):
-            series[f"slip_{axis}_m"][held] = X_1O[:, i] - X_1O[0, i]
-    log = station.systems["squeeze_monitor"].log
-    ts, sq, _ = log.arrays()
-    ph_s = np.interp(ts, t, ph)
-    in_hold = (ph_s >= t_a) & (ph_s <= t_b - 1.0 / 30)
-    per_tick = sq[in_hold].mean(axis=1) if in_hold.any() else np.zeros(1)
-    touched = sorted({name for k in np.flatnonzero(in_hold) for name in log.touching[k]
-                      if name not in [m.name for m in scenario.fixed_models]})
+    per_tick, touched = _squeeze(station.systems["squeeze_monitor"].log, scenario, t, ph, t_a, t_b)
     goal_final = goal_events[-1][1].goal_pose
     box_err = float(np.linalg.norm(box[-1, :3] - goal_final[:3]))
+    slip_t, turn, mid_gap = grip["slip"], grip["turn"], grip["mid_gap"]
     left_palms = bool(mid_gap.size and mid_gap.max() > 0.03)
     dropped = bool(box[-1, 2] < goal_final[2] - 0.02 or box_err > 0.05 or left_palms)
     tt = t[transport]
@@ -267,10 +225,84 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
         "discrete_contact_approximation": scenario.simulation.discrete_contact_approximation,
         "time_step_s": scenario.simulation.time_step,
     })
-    summary["_series"] = series
+    ep_all, er_all = closed_chain_error(el, er, stages.coupling.T_obj)
+    summary["_series"] = _physical_series(t, ph, held, transport, box, ep_all, er_all, grip, vfrac, cmd_frac)
     if touched:
         messages.append(f"while held the box touched {', '.join(touched)}: the arms' path to the goal runs "
                         "into the box")
     if dropped:
         messages.append("the box was dropped: it left the palms or did not end at the slot")
     return summary
+
+
+def _tilt(p) -> float:
+    """Angle of the box's z axis from the vertical, rad (pose7 ``p``)."""
+    return float(np.arccos(np.clip(1 - 2 * (p[3] ** 2 + p[4] ** 2), -1, 1)))
+
+
+def _joint_limit_figures(ik, t_meas, q_meas, q_cmd):
+    """Which limit the measured joints broke: positions, or velocities (30 Hz differences) and by how much.
+
+    Returns the summary's figures, and per tick (from the second) the fastest
+    joint's fraction of its velocity limit, measured and commanded.
+    """
+    lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
+    hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
+    vmax = ik.joint_velocity_limits
+    dt = np.maximum(np.diff(t_meas), 1e-9)[:, None]
+    vfrac = (np.abs(np.diff(q_meas, axis=0)) / dt / vmax).max(axis=1)
+    cmd_frac = (np.abs(np.diff(q_cmd, axis=0)) / dt / vmax).max(axis=1)
+    figures = {
+        "joint_position_limit_violations": int(np.sum(np.any((q_meas < lo - 1e-9) | (q_meas > hi + 1e-9), axis=1))),
+        "joint_velocity_max_fraction_of_limit": float(vfrac.max()),
+        "joint_velocity_max_at_s": float(t_meas[1:][np.argmax(vfrac)]),
+        "commanded_joint_velocity_max_fraction_of_limit": float(cmd_frac.max()),
+    }
+    return figures, vfrac, cmd_frac
+
+
+def _box_in_palms(el, er, box, held) -> dict:
+    """While held: the box in the leader palm's measured frame, its slip and turn since the grasp, its
+    distance from the palms' midpoint (``X_1O`` (H, 3), ``slip``, ``turn``, ``mid_gap`` (H,))."""
+    X_1O_all = np.array([np.linalg.solve(pose7_to_matrix(el[k]), pose7_to_matrix(box[k]))
+                         for k in np.flatnonzero(held)]).reshape(-1, 4, 4)
+    X_1O = X_1O_all[:, :3, 3]
+    # How far the box turned in the leader palm's frame since the grasp (pivoting in the grip).
+    turn = (np.array([np.arccos(np.clip((np.trace(X_1O_all[0, :3, :3].T @ X[:3, :3]) - 1) / 2, -1, 1))
+                      for X in X_1O_all]) if len(X_1O_all) else np.zeros(0))
+    return {"X_1O": X_1O, "turn": turn,
+            "mid_gap": np.linalg.norm(box[held, :3] - 0.5 * (el[held, :3] + er[held, :3]), axis=1),
+            "slip": np.linalg.norm(X_1O - X_1O[0], axis=1) if len(X_1O) else np.zeros(0)}
+
+
+def _squeeze(log, scenario, t, ph, t_a, t_b):
+    """Per held tick the mean of the two palms' squeeze forces, N; what else touched the box while held."""
+    ts, sq, _ = log.arrays()
+    ph_s = np.interp(ts, t, ph)
+    in_hold = (ph_s >= t_a) & (ph_s <= t_b - 1.0 / TICK_HZ)
+    per_tick = sq[in_hold].mean(axis=1) if in_hold.any() else np.zeros(1)
+    touched = sorted({name for k in np.flatnonzero(in_hold) for name in log.touching[k]
+                      if name not in [m.name for m in scenario.fixed_models]})
+    return per_tick, touched
+
+
+def _physical_series(t, ph, held, transport, box, ep_all, er_all, grip, vfrac, cmd_frac) -> dict:
+    """Per-tick series of a physical run, for ``--trace`` (plots and diagnosis); NaN where not held."""
+    def over_hold(values):
+        out = np.where(held, 0.0, np.nan)
+        out[held] = values
+        return out
+
+    series = {"t": t, "phase": ph, "held": held.astype(float), "transport": transport.astype(float),
+              "closed_chain_m": ep_all, "closed_chain_rad": er_all, "slip_m": over_hold(grip["slip"]),
+              "tilt_rad": np.array([_tilt(b) for b in box]),
+              "box_x": box[:, 0], "box_y": box[:, 1], "box_z": box[:, 2],
+              "joint_speed_fraction": np.r_[0.0, vfrac][:len(t)],
+              "commanded_joint_speed_fraction": np.r_[0.0, cmd_frac][:len(t)],
+              "turn_in_palm_rad": over_hold(grip["turn"])}
+    X_1O = grip["X_1O"]
+    for i, axis in enumerate("xyz"):  # the slip's components in the leader palm's frame
+        series[f"slip_{axis}_m"] = np.full(len(t), np.nan)
+        if len(X_1O):
+            series[f"slip_{axis}_m"][held] = X_1O[:, i] - X_1O[0, i]
+    return series

@@ -164,9 +164,9 @@ def adapter_metrics(followers, command, hist, limits) -> dict:
 
 
 def transport_summary(args, src, safety, command, ik, q_log, T_obj, duration, wall, step_wall, latency, messages,
-                    filt, followers=None, limits=(np.inf, np.inf)) -> dict:
-    obs = src.observations
-    t_truth, truth = truth_beside(args.input)
+                      filt, followers=None, limits=(np.inf, np.inf)) -> dict:
+    """The summary's figures (the keys are listed in ``diagrams/human_robot_transport.py``'s docstring)."""
+    obs, hist = src.observations, safety.history
     out = {"source": args.source, "duration_s": duration, "frames": len(obs)}
     valid = np.array([o.valid for o in obs]) if obs else np.zeros((0, 2), bool)
     out["frames_lost"] = int((~valid.all(axis=1)).sum()) if obs else 0
@@ -175,49 +175,76 @@ def transport_summary(args, src, safety, command, ik, q_log, T_obj, duration, wa
     if out["stopped"]:
         messages.append(f"no hand was ever detected in {len(obs)} frames: the robot stayed where it started "
                         "(a reported stop)")
-    hist = safety.history
-    fpos = np.array([h.poses for h in hist])
-    ft = np.array([h.time for h in hist])
-    fvalid = np.array([h.valid for h in hist])
-    if truth is not None and obs:
-        frame_t = np.array([o.time for o in obs])
-        idx = np.clip(np.searchsorted(t_truth, frame_t - 1e-9), 0, len(t_truth) - 1)
-        P = np.array([o.poses for o in obs])
-        e = np.linalg.norm(P[..., :3] - truth[idx, :, :3], axis=2)[valid]
-        out["hand_tracking_error_m"] = float(e.mean()) if e.size else float("nan")
-        out["hand_tracking_error_p95_m"] = float(np.percentile(e, 95)) if e.size else float("nan")
-        out["hand_tracking_error_max_m"] = float(e.max()) if e.size else float("nan")
-        if args.source == "video" and e.size:
-            a = rotation_angle_between(P[..., 3:], truth[idx, :, 3:])[valid]
-            out["hand_tracking_rotation_error_mean_rad"] = float(a.mean())
-            out["hand_tracking_rotation_error_max_rad"] = float(a.max())
-        ti = np.clip(np.searchsorted(t_truth, ft - 1e-9), 0, len(t_truth) - 1)
-        ev = np.linalg.norm(fpos[..., :3] - truth[ti, :, :3], axis=2).max(axis=1)
-        out["via_point_vs_truth_error_mean_m"] = float(ev[fvalid].mean()) if fvalid.any() else float("nan")
-        out["via_point_vs_truth_error_max_m"] = float(ev[fvalid].max()) if fvalid.any() else float("nan")
-    else:
-        out["hand_tracking_error_m"] = None
+    out.update(_tracking_figures(args, obs, valid, hist, messages))
+    out.update(_filter_figures(hist, filt))
+    out.update(_follower_figures(command, ik, q_log, T_obj, hist, followers))
+    if followers is not None:
+        out.update(adapter_metrics(followers, command, hist, limits))
+    out["realtime_factor"] = float(duration / wall) if wall > 0 else float("inf")
+    sw = np.array(step_wall[1:] or [0.0])
+    out["tick_latency_ms_p50"] = float(np.percentile(sw, 50))
+    out["tick_latency_ms_p99"] = float(np.percentile(sw, 99))
+    fm = np.array(src.frame_ms or [0.0])
+    out["vision_ms_p50"] = float(np.percentile(fm, 50))
+    out["vision_ms_p99"] = float(np.percentile(fm, 99))
+    out["lfd_latency_ms_p99"] = latency.percentiles_ms((50, 99))[99]
+    if out["follower_error_max_m"] is not None and out["follower_error_max_m"] > 0.01:
+        messages.append(f"the follower was {out['follower_error_max_m'] * 1e3:.1f} mm from its coupled target at "
+                        "worst while tracking (the IK saturated: reach or joint speed)")
+    out["messages"] = messages
+    return out
+
+
+def _tracking_figures(args, obs, valid, hist, messages) -> dict:
+    """Tracked hands and filtered via-points against the true hands (truth files beside the input), m / rad."""
+    t_truth, truth = truth_beside(args.input)
+    if truth is None or not obs:
         messages.append("no truth files beside the input: hand_tracking_error_m not computed")
+        return {"hand_tracking_error_m": None}
+    out = {}
+    frame_t = np.array([o.time for o in obs])
+    idx = np.clip(np.searchsorted(t_truth, frame_t - 1e-9), 0, len(t_truth) - 1)
+    P = np.array([o.poses for o in obs])
+    e = np.linalg.norm(P[..., :3] - truth[idx, :, :3], axis=2)[valid]
+    out["hand_tracking_error_m"] = float(e.mean()) if e.size else float("nan")
+    out["hand_tracking_error_p95_m"] = float(np.percentile(e, 95)) if e.size else float("nan")
+    out["hand_tracking_error_max_m"] = float(e.max()) if e.size else float("nan")
+    if args.source == "video" and e.size:
+        a = rotation_angle_between(P[..., 3:], truth[idx, :, 3:])[valid]
+        out["hand_tracking_rotation_error_mean_rad"] = float(a.mean())
+        out["hand_tracking_rotation_error_max_rad"] = float(a.max())
+    fpos, ft = np.array([h.poses for h in hist]), np.array([h.time for h in hist])
+    fvalid = np.array([h.valid for h in hist])
+    ti = np.clip(np.searchsorted(t_truth, ft - 1e-9), 0, len(t_truth) - 1)
+    ev = np.linalg.norm(fpos[..., :3] - truth[ti, :, :3], axis=2).max(axis=1)
+    out["via_point_vs_truth_error_mean_m"] = float(ev[fvalid].mean()) if fvalid.any() else float("nan")
+    out["via_point_vs_truth_error_max_m"] = float(ev[fvalid].max()) if fvalid.any() else float("nan")
+    return out
+
+
+def _filter_figures(hist, filt) -> dict:
+    """The safety filter's mode changes and its via-points' speeds against its limits."""
     modes = [h.mode for h in hist]
-    out["holds"] = _transitions(modes, "holding")
-    out["stops"] = _transitions(modes, "stopping")
-    out["resumes"] = int(sum(1 for a, b in zip(modes[:-1], modes[1:]) if a in ("stopping", "stopped")
-                             and b == "tracking"))
+    fpos, ft = np.array([h.poses for h in hist]), np.array([h.time for h in hist])
     dt = np.maximum(np.diff(ft), 1e-9)
     sp = np.linalg.norm(np.diff(fpos[..., :3], axis=0), axis=2).max(axis=1) / dt if len(ft) > 1 else np.zeros(1)
     ang = rotation_angle_between(fpos[1:, :, 3:], fpos[:-1, :, 3:]).max(axis=1) / dt if len(ft) > 1 else np.zeros(1)
-    out["via_point_speed_max_m_s"] = float(sp.max())
-    out["via_point_speed_limit_m_s"] = filt.max_speed
-    out["via_point_angular_speed_max_rad_s"] = float(ang.max())
-    out["via_point_angular_speed_limit_rad_s"] = filt.max_angular_speed
-    out["speed_scale_min_after_start"] = float(min([h.speed_scale for h in hist if h.time > 1.0] or [1.0]))
+    return {"holds": _transitions(modes, "holding"), "stops": _transitions(modes, "stopping"),
+            "resumes": int(sum(1 for a, b in zip(modes[:-1], modes[1:]) if a in ("stopping", "stopped")
+                               and b == "tracking")),
+            "via_point_speed_max_m_s": float(sp.max()), "via_point_speed_limit_m_s": filt.max_speed,
+            "via_point_angular_speed_max_rad_s": float(ang.max()),
+            "via_point_angular_speed_limit_rad_s": filt.max_angular_speed,
+            "speed_scale_min_after_start": float(min([h.speed_scale for h in hist if h.time > 1.0] or [1.0]))}
 
-    t_q = q_log.sample_times()
-    q = q_log.data().T
-    out["nonfinite_joint_commands"] = bool(not np.all(np.isfinite(q)))
+
+def _follower_figures(command, ik, q_log, T_obj, hist, followers) -> dict:
+    """The joints, and the palms (FK of the joints) against their commands and on the closed chain."""
+    t_q, q = q_log.sample_times(), q_log.data().T
     lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
     hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
-    out["joint_limit_violations"] = int(np.sum(np.any((q < lo - 1e-9) | (q > hi + 1e-9), axis=1)))
+    out = {"nonfinite_joint_commands": bool(not np.all(np.isfinite(q))),
+           "joint_limit_violations": int(np.sum(np.any((q < lo - 1e-9) | (q > hi + 1e-9), axis=1)))}
     fk = [ik.tcp_poses(qi) for qi in q]
     el = np.array([rigid_transform_to_pose7(f["left"]) for f in fk])
     er = np.array([rigid_transform_to_pose7(f["right"]) for f in fk])
@@ -236,9 +263,8 @@ def transport_summary(args, src, safety, command, ik, q_log, T_obj, duration, wa
         if cmd is None:
             continue
         e = max(np.linalg.norm(el[j, :3] - cmd[0][:3]), np.linalg.norm(er[j, :3] - cmd[1][:3]))
-        grasped = cmd[2] >= command.t_grasp - 1e-9
         err_all.append(e)
-        if grasped:
+        if cmd[2] >= command.t_grasp - 1e-9:  # grasped
             grasped_rows.append(j)
             if valid_at.get(int(ticks[j - 1]), False):
                 err_valid.append(e)
@@ -255,19 +281,4 @@ def transport_summary(args, src, safety, command, ik, q_log, T_obj, duration, wa
     out["closed_chain_rotation_error_max_rad"] = float(cr.max()) if cr.size else None
     out["grasp_time_s"] = float(t_q[g[0]]) if g.size else None
     out["grasped_ticks"] = int(g.size)
-    if followers is not None:
-        out.update(adapter_metrics(followers, command, hist, limits))
-    out["realtime_factor"] = float(duration / wall) if wall > 0 else float("inf")
-    sw = np.array(step_wall[1:] or [0.0])
-    out["tick_latency_ms_p50"] = float(np.percentile(sw, 50))
-    out["tick_latency_ms_p99"] = float(np.percentile(sw, 99))
-    fm = np.array(src.frame_ms or [0.0])
-    out["vision_ms_p50"] = float(np.percentile(fm, 50))
-    out["vision_ms_p99"] = float(np.percentile(fm, 99))
-    lat = latency.percentiles_ms((50, 99))
-    out["lfd_latency_ms_p99"] = lat[99]
-    if out["follower_error_max_m"] is not None and out["follower_error_max_m"] > 0.01:
-        messages.append(f"the follower was {out['follower_error_max_m'] * 1e3:.1f} mm from its coupled target at "
-                        "worst while tracking (the IK saturated: reach or joint speed)")
-    out["messages"] = messages
     return out
