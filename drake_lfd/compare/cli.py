@@ -1,11 +1,11 @@
 """``drake-lfd compare-2d``: the 2-D task-generalization comparison (paper Table 1, Fig. 4).
 
-Writes ``results.csv``, ``table.md`` and ``fig_<case>.png`` into ``--out``::
+Writes ``results.csv``, ``table.md``, ``fig_<case>.png`` and ``fig_cos_vs_k.png`` into ``--out``::
 
     drake-lfd compare-2d --envs 100 --seed 0 --out runs/compare --jobs 2
     drake-lfd compare-2d --envs 20 --out runs/quick --cases both-near --methods ours tp-gmm
     drake-lfd compare-2d --envs 100 --out runs/iso --methods ours tp-promp \
-        --set tp-promp.weight_prior=isotropic --set ours.departure_samples=1
+        --set tp-promp.weight_prior=isotropic --set ours.prior=additive
 
 Exit status 0 on success, 2 on bad input (reported before any work starts).
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 
 from drake_lfd.compare.demos import SHAPES
 from drake_lfd.compare.environments import CASE_NAMES
-from drake_lfd.compare.methods import METHOD_NAMES
+from drake_lfd.compare.methods import ALL_NAMES
 from drake_lfd.errors import DrakeLfdError
 
 
@@ -29,14 +29,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output directory (created if missing)")
     parser.add_argument("--cases", nargs="+", default=list(CASE_NAMES), metavar="CASE",
                         help=f"cases to run (default all: {' '.join(CASE_NAMES)})")
-    parser.add_argument("--methods", nargs="+", default=list(METHOD_NAMES), metavar="METHOD",
-                        help=f"methods to compare (default all: {' '.join(METHOD_NAMES)})")
+    parser.add_argument("--methods", nargs="+", default=list(ALL_NAMES), metavar="METHOD",
+                        help=f"methods to compare (default all: {' '.join(ALL_NAMES)}; frame-blend and "
+                             "syn-tp-gmm-adapt are reference rows)")
     parser.add_argument("--shapes", nargs="+", default=list(SHAPES), metavar="SHAPE",
                         help=f"demonstrations: LASA pattern names or UPeg (default: {' '.join(SHAPES)})")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--syn-adapt-envs", type=int, default=2, metavar="N",
+                        help="environments per case and shape for syn-tp-gmm-adapt, whose every adaptation "
+                             "is a whole augmentation (default 2)")
     parser.add_argument("--set", action="append", default=[], metavar="METHOD.PARAM=VALUE",
                         help="override a method's hyperparameter, e.g. tp-promp.weight_prior=isotropic "
-                             "or ours.departure_samples=1 (repeatable)")
+                             "or ours.prior=additive (repeatable)")
     parser.add_argument("--no-progress", action="store_true", help="do not draw the progress bar")
     parser.add_argument("--no-figures", action="store_true", help="skip fig_<case>.png")
 
@@ -65,14 +69,14 @@ def parse_overrides(items) -> dict:
 
 def run(args) -> int:
     """Run the comparison; return the process exit code."""
-    from drake_lfd.compare.report import write_csv, write_figures, write_table
+    from drake_lfd.compare.report import write_cos_figure, write_csv, write_figures, write_table
     from drake_lfd.compare.runner import BenchmarkConfig, run_benchmark
 
     try:
         overrides = parse_overrides(args.set)
         config = BenchmarkConfig(envs=args.envs, seed=args.seed, cases=tuple(args.cases),
                                  methods=tuple(args.methods), shapes=tuple(args.shapes), jobs=args.jobs,
-                                 overrides=overrides)
+                                 overrides=overrides, syn_adapt_envs=args.syn_adapt_envs)
         config.validate()
         result = run_benchmark(config, progress=not args.no_progress)
     except DrakeLfdError as exc:
@@ -84,5 +88,6 @@ def run(args) -> int:
     table = write_table(result, out / "table.md")
     if not args.no_figures:
         write_figures(result, out)
+        write_cos_figure(result, out)
     print(table.read_text())
     return 0

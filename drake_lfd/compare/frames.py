@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.frame_prior import se2
 
 #: Samples between a trajectory's end and the point that defines its heading
 #: (DESIGN.md: k = 5 on a 200-sample trajectory).
@@ -74,6 +75,19 @@ class Frame2D:
         """Rotation ``A`` of shape (2, 2) whose first column is the heading."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         return np.array([[c, -s], [s, c]])
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The frame as a homogeneous 3x3 transform of SE(2) (local -> world)."""
+        return se2(self.x, self.y, self.theta)
+
+    def transform_to(self, other: "Frame2D") -> np.ndarray:
+        """The rigid motion (3x3) carrying this frame onto ``other``: ``X_other X_self^-1``."""
+        # Closed form of X_o X_s^-1 in SE(2): rotation by the turn, then the origins matched.
+        turn = other.theta - self.theta
+        c, s = math.cos(turn), math.sin(turn)
+        return np.array([[c, -s, other.x - (c * self.x - s * self.y)],
+                         [s, c, other.y - (s * self.x + c * self.y)], [0.0, 0.0, 1.0]])
 
     def to_local(self, points: np.ndarray) -> np.ndarray:
         """Express world points (..., 2) in this frame: ``A^T (x - b)``."""

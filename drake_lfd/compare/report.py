@@ -10,7 +10,9 @@ import numpy as np
 
 from drake_lfd.compare.environments import CASES
 from drake_lfd.compare.frames import demo_frames
-from drake_lfd.compare.runner import COLUMNS, BenchmarkResult
+from drake_lfd.compare.methods import METHOD_NAMES
+from drake_lfd.compare.metrics import CHORD_LAGS
+from drake_lfd.compare.runner import COLUMNS, METRIC_COLUMNS, SLOW_ADAPT, BenchmarkResult
 
 #: The paper's Table 1, case "both near": cos_s, cos_g, D, adaptation time [s].
 PAPER_BOTH_NEAR = {
@@ -22,9 +24,11 @@ PAPER_BOTH_NEAR = {
 }
 
 LABELS = {"ours": "Ours (GP + pathwise)", "tp-gpr": "TP-GPR", "tp-gmm": "TP-GMM",
-          "tp-promp": "TP-ProMP", "syn-tp-gmm": "Syn. TP-GMM"}
+          "tp-promp": "TP-ProMP", "syn-tp-gmm": "Syn. TP-GMM", "frame-blend": "Frame blend (reference)",
+          "syn-tp-gmm-adapt": "Syn. TP-GMM, synth. at adaptation"}
 COLORS = {"ours": "tab:red", "tp-gpr": "tab:green", "tp-gmm": "tab:blue",
-          "tp-promp": "tab:purple", "syn-tp-gmm": "tab:orange"}
+          "tp-promp": "tab:purple", "syn-tp-gmm": "tab:orange", "frame-blend": "0.25",
+          "syn-tp-gmm-adapt": "tab:brown"}
 
 
 def write_csv(result: BenchmarkResult, path) -> Path:
@@ -38,12 +42,12 @@ def write_csv(result: BenchmarkResult, path) -> Path:
     return path
 
 
-def summarize(rows, method: str, case: str) -> dict:
-    """Mean and std of each metric over the successful rows of one method and case."""
-    sel = [r for r in rows if r["method"] == method and r["case"] == case]
+def summarize(rows, method: str, case: str, shape: str | None = None) -> dict:
+    """Mean and std of each metric over the successful rows of one method and case (and shape)."""
+    sel = [r for r in rows if r["method"] == method and r["case"] == case and (shape is None or r["shape"] == shape)]
     ok = [r for r in sel if r["status"] == "ok"]
     out = {"n": len(sel), "failed": len(sel) - len(ok)}
-    for key in ("cos_s", "cos_g", "D", "adapt_time_s"):
+    for key in METRIC_COLUMNS + ("adapt_time_s",):
         vals = np.array([r[key] for r in ok], dtype=float)
         out[key] = (float(vals.mean()), float(vals.std())) if len(vals) else (math.nan, math.nan)
         if key == "adapt_time_s":
@@ -64,25 +68,47 @@ def _d_fmt(stat) -> str:
     return _pm(stat, ".2e" if abs(stat[0]) < 1e-2 else ".4f")
 
 
+def _ratio(a, b) -> str:
+    return f"{a / b:.3g}" if (math.isfinite(a) and math.isfinite(b) and b > 0) else "n/a"
+
+
+#: Targets of ours (issue 10): cosines at every k, D, shape error against frame-blend's.
+TARGET_COS = {"near": 0.999, "far": 0.99}
+TARGET_D = 1e-4
+TARGET_SHAPE_MARGIN = 1.10
+#: Ours' adaptation time against the fastest baseline's, at most.
+TARGET_TIME_RATIO = 0.2
+
+
+def _baselines(cfg):
+    return [m for m in cfg.methods if m in METHOD_NAMES and m != "ours"]
+
+
 def write_table(result: BenchmarkResult, path) -> Path:
-    """table.md: mean ± std per method and case, paper figures, time ratios."""
+    """table.md: mean ± std per method and case, paper figures, time ratios, targets."""
     cfg = result.config
     lines = ["# 2-D task generalization: one demonstration, new start and goal frames", ""]
     lines += [f"Environments: {cfg.envs} per case and shape, seed {cfg.seed}; shapes: "
               f"{', '.join(cfg.shapes)} (LASA handwriting, first demonstration of each; "
               "UPeg is a *synthetic* U-shaped peg demonstration); one row of results.csv per "
               "method x case x environment x shape. Each demo: 200 samples, larger "
-              "bounding-box side 1 (all distances in these units), k = 5.", ""]
+              "bounding-box side 1 (all distances in these units).", ""]
     lines += ["Cases (relative to the demo's extent = 1):", ""]
     lines += [f"- {CASES[c].describe()}" for c in cfg.cases] + [""]
     if cfg.overrides:
         lines += [f"Hyperparameter overrides: {cfg.overrides}", ""]
-    lines += ["Metrics (paper eq. 11): cos_s, cos_g (1 is best), D = |xi_0 - P_s| + |xi_N - P_e| "
-              "(0 is best), adaptation time = wall time of one `adapt` call (fitting excluded), "
-              "mean ± std over successful environments; *time / ours* is the ratio of mean "
-              "adaptation times measured in this run (*median / ours*: the same for medians, which "
-              "a few scheduler hiccups do not move); *failed* counts environments where the "
-              "method failed numerically (see results.csv, column message).", ""]
+    slow = [m for m in cfg.methods if m in SLOW_ADAPT]
+    lines += ["Metrics: cos_s, cos_g at k = 5 are the paper's eq. 11 (against the frames' headings); "
+              "at k = 10 and 20 the reference is the demonstration's own chord over k samples turned by "
+              "the frame's turn (at k = 5 the two coincide). 1 is best. D = |xi_0 - P_s| + |xi_N - P_e| "
+              "(0 is best). Shape error: RMS distance to the demonstration after the best similarity "
+              "(Procrustes) alignment, demo units. Adaptation time = wall time of one `adapt` call "
+              "(fitting excluded); *time / ours* and *median / ours* are ratios of mean and median "
+              "adaptation times measured in this run. Mean ± std over successful environments; *failed* "
+              "counts numerical failures (results.csv, column message). *Frame blend* is a reference "
+              "with no learning: the demonstration carried rigidly by the frames (quintic in time)."
+              + (f" {', '.join(LABELS[m] for m in slow)}: first {cfg.syn_adapt_envs} environments of "
+                 "each case and shape only (each adaptation is a whole augmentation)." if slow else ""), ""]
     ours_time, ours_median = {}, {}
     for case in cfg.cases:
         if "ours" in cfg.methods:
@@ -91,27 +117,32 @@ def write_table(result: BenchmarkResult, path) -> Path:
     for case in cfg.cases:
         with_paper = case == "both-near"
         lines += [f"## {case}", ""]
-        head = ("| Method | cos_s | cos_g | D | time [s] | time / ours | median time [s] "
-                "| median / ours | failed |")
-        rule = "|---|---|---|---|---|---|---|---|---|"
+        head = ("| Method | cos_s | cos_g | cos_s k=10 | cos_g k=10 | cos_s k=20 | cos_g k=20 | D | shape err "
+                "| time [s] | time / ours | median time [s] | median / ours | failed |")
+        rule = "|---" * 15 + "|"
         if with_paper:
             head += " paper cos_s | paper cos_g | paper D | paper time [s] |"
             rule += "---|---|---|---|"
         lines += [head, rule]
         for method in cfg.methods:
             s = summarize(result.rows, method, case)
-            ratio = s["adapt_time_s"][0] / ours_time[case] if ours_time.get(case) else math.nan
-            mratio = s["adapt_time_median_s"] / ours_median[case] if ours_median.get(case) else math.nan
-            cells = [LABELS[method], _pm(s["cos_s"], ".4f"), _pm(s["cos_g"], ".4f"), _d_fmt(s["D"]),
-                     _pm(s["adapt_time_s"], ".2e"), f"{ratio:.3g}" if math.isfinite(ratio) else "n/a",
-                     f"{s['adapt_time_median_s']:.2e}", f"{mratio:.3g}" if math.isfinite(mratio) else "n/a",
+            cells = [LABELS[method], _pm(s["cos_s"], ".4f"), _pm(s["cos_g"], ".4f"),
+                     _pm(s["cos_s_10"], ".4f"), _pm(s["cos_g_10"], ".4f"),
+                     _pm(s["cos_s_20"], ".4f"), _pm(s["cos_g_20"], ".4f"), _d_fmt(s["D"]),
+                     _pm(s["shape_err"], ".4f"), _pm(s["adapt_time_s"], ".2e"),
+                     _ratio(s["adapt_time_s"][0], ours_time.get(case, math.nan)),
+                     f"{s['adapt_time_median_s']:.2e}",
+                     _ratio(s["adapt_time_median_s"], ours_median.get(case, math.nan)),
                      f"{s['failed']}/{s['n']}"]
             if with_paper:
-                p = PAPER_BOTH_NEAR[method]
-                cells += [f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}", f"{p[3]:.3f}"]
+                p = PAPER_BOTH_NEAR.get(method)
+                cells += ([f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}", f"{p[3]:.3f}"] if p else ["", "", "", ""])
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["## Per shape (all cases pooled): D / cos_s / cos_g, means over successful environments", "",
+    lines += _time_lines(result, ours_time, ours_median)
+    lines += _target_lines(result)
+    lines += ["## Per shape (all cases pooled): D / cos_s / cos_g at k = 5 / shape error, means over "
+              "successful environments", "",
               "| Method | " + " | ".join(cfg.shapes) + " |", "|---|" + "---|" * len(cfg.shapes)]
     for method in cfg.methods:
         cells = []
@@ -121,9 +152,9 @@ def write_table(result: BenchmarkResult, path) -> Path:
             if not ok:
                 cells.append("n/a")
                 continue
-            mean = {k: float(np.mean([r[k] for r in ok])) for k in ("D", "cos_s", "cos_g")}
+            mean = {k: float(np.mean([r[k] for r in ok])) for k in ("D", "cos_s", "cos_g", "shape_err")}
             d = f"{mean['D']:.1e}" if mean["D"] < 1e-2 else f"{mean['D']:.3f}"
-            cells.append(f"{d} / {mean['cos_s']:.3f} / {mean['cos_g']:.3f}")
+            cells.append(f"{d} / {mean['cos_s']:.3f} / {mean['cos_g']:.3f} / {mean['shape_err']:.3f}")
         lines.append(f"| {LABELS[method]} | " + " | ".join(cells) + " |")
     lines.append("")
     lines += ["## Fitting time (once per method and shape, not part of the adaptation time)", "",
@@ -147,6 +178,67 @@ def write_table(result: BenchmarkResult, path) -> Path:
     path = Path(path)
     path.write_text("\n".join(lines))
     return path
+
+
+def _time_lines(result, ours_time, ours_median) -> list:
+    """Ours against the fastest baseline, and Syn. TP-GMM's two timings."""
+    cfg = result.config
+    lines = []
+    base = _baselines(cfg)
+    if "ours" in cfg.methods and base:
+        lines += ["## Adaptation time: ours against the fastest baseline (same run)", "",
+                  "| Case | ours mean [s] | fastest baseline (mean) | its mean [s] | ours / it | ours median [s] "
+                  "| fastest baseline (median) | its median [s] | ours / it |", "|---" * 9 + "|"]
+        for case in cfg.cases:
+            stats = {m: summarize(result.rows, m, case) for m in base}
+            fm = min(base, key=lambda m: stats[m]["adapt_time_s"][0])
+            fmed = min(base, key=lambda m: stats[m]["adapt_time_median_s"])
+            lines.append(f"| {case} | {ours_time[case]:.2e} | {LABELS[fm]} | {stats[fm]['adapt_time_s'][0]:.2e} | "
+                         f"{_ratio(ours_time[case], stats[fm]['adapt_time_s'][0])} | {ours_median[case]:.2e} | "
+                         f"{LABELS[fmed]} | {stats[fmed]['adapt_time_median_s']:.2e} | "
+                         f"{_ratio(ours_median[case], stats[fmed]['adapt_time_median_s'])} |")
+        lines += ["", f"Target: ours / fastest baseline <= {TARGET_TIME_RATIO:g}.", ""]
+    if "syn-tp-gmm" in cfg.methods and "syn-tp-gmm-adapt" in cfg.methods:
+        lines += ["## Syn. TP-GMM's adaptation time, both ways", "",
+                  "| Case | synthetic demos made at fit: adapt [s] | fit [s] | made at adaptation, for the new "
+                  "frames: adapt [s] | environments | paper [s] |", "|---|---|---|---|---|---|"]
+        for case in cfg.cases:
+            a = summarize(result.rows, "syn-tp-gmm", case)
+            b = summarize(result.rows, "syn-tp-gmm-adapt", case)
+            n_ok = b["n"] - b["failed"]
+            lines.append(f"| {case} | {_pm(a['adapt_time_s'], '.2e')} | {a['fit_time_s']:.2f} | "
+                         f"{_pm(b['adapt_time_s'], '.2f')} | {n_ok} | {'2.69' if case == 'both-near' else ''} |")
+        lines += ["", "The paper's 2.69 s is of the order of the second column (a whole augmentation per "
+                  "new task), not of the first (a TP-GMM reproduction).", ""]
+    return lines
+
+
+def _target_lines(result) -> list:
+    """Ours per case and shape against the targets (min over k of the mean cosines)."""
+    cfg = result.config
+    if "ours" not in cfg.methods:
+        return []
+    ref = "frame-blend" in cfg.methods
+    lines = ["## Ours against the targets, per case and shape (means over environments)", "",
+             f"Targets: cos_s and cos_g >= {TARGET_COS['near']} (near) / {TARGET_COS['far']} (far) at every k; "
+             f"D <= {TARGET_D:g}; shape error <= {TARGET_SHAPE_MARGIN:.2f} x frame blend's. "
+             "*min cos* is the smallest of the six mean cosines (k = 5, 10, 20; start and goal).", "",
+             "| Case | Shape | min cos (which) | D | shape err | frame-blend shape err | ratio | met |",
+             "|---|---|---|---|---|---|---|---|"]
+    keys = [f"cos_{e}" for e in "sg"] + [f"cos_{e}_{k}" for k in CHORD_LAGS[1:] for e in "sg"]
+    for case in cfg.cases:
+        target = TARGET_COS["far" if case.endswith("far") else "near"]
+        for shape in cfg.shapes:
+            s = summarize(result.rows, "ours", case, shape)
+            cos = {k: s[k][0] for k in keys}
+            worst = min(cos, key=cos.get)
+            fb = summarize(result.rows, "frame-blend", case, shape)["shape_err"][0] if ref else math.nan
+            ratio = s["shape_err"][0] / fb if ref and fb > 0 else math.nan
+            ok = cos[worst] >= target and s["D"][0] <= TARGET_D and (not ref or ratio <= TARGET_SHAPE_MARGIN)
+            lines.append(f"| {case} | {shape} | {cos[worst]:.4f} ({worst}) | {s['D'][0]:.1e} | "
+                         f"{s['shape_err'][0]:.4f} | {fb:.4f} | {ratio:.3f} | {'yes' if ok else 'NO'} |")
+    lines.append("")
+    return lines
 
 
 def _arrow(ax, frame, color, length, style="-"):
@@ -181,14 +273,15 @@ def write_figures(result: BenchmarkResult, out_dir) -> list:
 
     cfg = result.config
     paths = []
+    methods = [m for m in cfg.methods if m not in SLOW_ADAPT]
     for case in cfg.cases:
-        nrows, ncols = len(cfg.shapes), len(cfg.methods)
+        nrows, ncols = len(cfg.shapes), len(methods)
         fig, axes = plt.subplots(nrows, ncols, figsize=(2.6 * ncols, 2.6 * nrows), squeeze=False)
         for r, shape in enumerate(cfg.shapes):
             t, demo = result.demos[shape]
             old_start, old_goal = demo_frames(demo)
             env = result.environments[shape, case][cfg.figure_env]
-            for c, method in enumerate(cfg.methods):
+            for c, method in enumerate(methods):
                 ax = axes[r, c]
                 ax.plot(demo[:, 0], demo[:, 1], color="0.6", lw=1.2)
                 _arrow(ax, old_start, "0.6", 0.15)
@@ -225,3 +318,48 @@ def write_figures(result: BenchmarkResult, out_dir) -> list:
         plt.close(fig)
         paths.append(path)
     return paths
+
+
+def write_cos_figure(result: BenchmarkResult, out_dir) -> Path:
+    """fig_cos_vs_k.png: ``1 - mean cos`` against the chord length k, per method and case.
+
+    Top row the start (cos_s), bottom row the goal (cos_g), one column per case;
+    means over every shape and environment, on a log axis (floored at 1e-8) so
+    that a method at 0.9999 and one at 0.9 are both readable.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfg = result.config
+    fig, axes = plt.subplots(2, len(cfg.cases), figsize=(3.2 * len(cfg.cases), 5.6), squeeze=False, sharey=True)
+    for c, case in enumerate(cfg.cases):
+        for r, end in enumerate("sg"):
+            ax = axes[r, c]
+            for method in cfg.methods:
+                s = summarize(result.rows, method, case)
+                keys = [f"cos_{end}"] + [f"cos_{end}_{k}" for k in CHORD_LAGS[1:]]
+                y = np.array([1.0 - s[k][0] for k in keys])
+                if not np.all(np.isfinite(y)):
+                    continue
+                ax.plot(CHORD_LAGS, np.maximum(y, 1e-8), marker="o", color=COLORS[method], label=LABELS[method],
+                        lw=1.4, ms=4, linestyle="--" if method in SLOW_ADAPT else "-")
+            ax.set_yscale("log")
+            ax.set_xticks(CHORD_LAGS)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.tick_params(labelsize=7)
+            if r == 0:
+                ax.set_title(case, fontsize=9)
+            if r == 1:
+                ax.set_xlabel("chord length k [samples]", fontsize=8)
+            if c == 0:
+                ax.set_ylabel(f"1 - mean cos_{end}", fontsize=8)
+    axes[0, -1].legend(fontsize=6, loc="best")
+    fig.suptitle("Departure (top) and approach (bottom) against the turned demonstration's chord over k samples",
+                 fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    path = Path(out_dir) / "fig_cos_vs_k.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

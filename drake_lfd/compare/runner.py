@@ -24,15 +24,23 @@ import numpy as np
 from drake_lfd.compare.demos import SHAPES, check_shape_names, load_shape
 from drake_lfd.compare.environments import CASE_NAMES, check_case_names, make_environment
 from drake_lfd.compare.frames import demo_frames
-from drake_lfd.compare.methods import METHOD_NAMES, check_method_names, make_method
-from drake_lfd.compare.metrics import adaptation_metrics
+from drake_lfd.compare.methods import ALL_NAMES, check_method_names, make_method
+from drake_lfd.compare.metrics import CHORD_LAGS, adaptation_metrics
 from drake_lfd.compare.progress import Progress
 from drake_lfd.errors import DrakeLfdError
 
 #: Columns of results.csv, in order.
-COLUMNS = ("method", "shape", "case", "env", "status", "cos_s", "cos_g", "D",
-           "adapt_time_s", "fit_time_s", "start_x", "start_y", "start_theta",
-           "goal_x", "goal_y", "goal_theta", "message")
+#: ``cos_s``/``cos_g`` are eq. 11's (k = 5, against the frames' headings); ``cos_s_<k>`` /
+#: ``cos_g_<k>`` against the demonstration's chord over k samples turned by the frame's turn.
+METRIC_COLUMNS = ("cos_s", "cos_g") + tuple(f"cos_{e}_{k}" for k in CHORD_LAGS for e in "sg") \
+    + ("D", "shape_err")
+COLUMNS = ("method", "shape", "case", "env", "status") + METRIC_COLUMNS + (
+    "adapt_time_s", "fit_time_s", "start_x", "start_y", "start_theta",
+    "goal_x", "goal_y", "goal_theta", "message")
+
+#: Methods whose adaptation is run on the first ``syn_adapt_envs`` environments only:
+#: each of their ``adapt`` calls is a whole augmentation (seconds).
+SLOW_ADAPT = ("syn-tp-gmm-adapt",)
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
@@ -54,6 +62,8 @@ class BenchmarkConfig:
         Worker processes (1: run in this process).
     figure_env : int
         Environment drawn in the figures.
+    syn_adapt_envs : int
+        Environments per case and shape for the methods of :data:`SLOW_ADAPT`.
     overrides : dict
         method -> {hyperparameter: value} passed to the method's constructor.
     """
@@ -61,10 +71,11 @@ class BenchmarkConfig:
     envs: int = 100
     seed: int = 0
     cases: tuple = CASE_NAMES
-    methods: tuple = METHOD_NAMES
+    methods: tuple = ALL_NAMES
     shapes: tuple = SHAPES
     jobs: int = 1
     figure_env: int = 0
+    syn_adapt_envs: int = 2
     overrides: dict = field(default_factory=dict)
 
     def validate(self) -> "BenchmarkConfig":
@@ -73,6 +84,8 @@ class BenchmarkConfig:
             raise DrakeLfdError(f"envs must be >= 1, got {self.envs}")
         if int(self.jobs) < 1:
             raise DrakeLfdError(f"jobs must be >= 1, got {self.jobs}")
+        if int(self.syn_adapt_envs) < 1:
+            raise DrakeLfdError(f"syn_adapt_envs must be >= 1, got {self.syn_adapt_envs}")
         self.cases = check_case_names(self.cases)
         self.methods = check_method_names(self.methods)
         self.shapes = check_shape_names(self.shapes)
@@ -123,10 +136,10 @@ def prepare(config: BenchmarkConfig):
 
 def _row(method, shape, env, status, metrics=None, adapt_time=math.nan, fit_time=math.nan, message=""):
     metrics = metrics or {}
-    return {
-        "method": method, "shape": shape, "case": env.case, "env": env.index, "status": status,
-        "cos_s": metrics.get("cos_s", math.nan), "cos_g": metrics.get("cos_g", math.nan),
-        "D": metrics.get("D", math.nan), "adapt_time_s": adapt_time, "fit_time_s": fit_time,
+    row = {"method": method, "shape": shape, "case": env.case, "env": env.index, "status": status}
+    row.update({k: metrics.get(k, math.nan) for k in METRIC_COLUMNS})
+    return row | {
+        "adapt_time_s": adapt_time, "fit_time_s": fit_time,
         "start_x": env.start.x, "start_y": env.start.y, "start_theta": env.start.theta,
         "goal_x": env.goal.x, "goal_y": env.goal.y, "goal_theta": env.goal.theta,
         "message": message,
@@ -137,7 +150,8 @@ def _short(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}".replace("\n", " ")[:200]
 
 
-def run_unit(method_name, shape, t, demo, envs_by_case, seed, figure_env, params=None, tick=None):
+def run_unit(method_name, shape, t, demo, envs_by_case, seed, figure_env, params=None, tick=None,
+             max_envs=None):
     """Fit one method on one shape and adapt it to every environment.
 
     Parameters
@@ -154,6 +168,8 @@ def run_unit(method_name, shape, t, demo, envs_by_case, seed, figure_env, params
         Hyperparameters for the method's constructor.
     tick : callable, optional
         Called with a step count and a label as work progresses.
+    max_envs : int, optional
+        Adapt to the first ``max_envs`` environments of each case only.
 
     Returns
     -------
@@ -179,7 +195,9 @@ def run_unit(method_name, shape, t, demo, envs_by_case, seed, figure_env, params
             method.adapt(env0.start, env0.goal)
         except Exception:
             pass
-    for case, envs in envs_by_case.items():
+    frames = demo_frames(demo)
+    for case, all_envs in envs_by_case.items():
+        envs = all_envs if max_envs is None else all_envs[:max_envs]
         for env in envs:
             if fit_error is not None:
                 rows.append(_row(method_name, shape, env, "failed", fit_time=fit_time,
@@ -192,7 +210,7 @@ def run_unit(method_name, shape, t, demo, envs_by_case, seed, figure_env, params
                 xi = np.asarray(xi, dtype=float)
                 if xi.shape != demo.shape or not np.all(np.isfinite(xi)):
                     raise FloatingPointError(f"adapt returned shape {xi.shape} or non-finite values")
-                metrics = adaptation_metrics(xi, env.start, env.goal)
+                metrics = adaptation_metrics(xi, env.start, env.goal, demo=demo, demo_frames=frames)
                 if not all(math.isfinite(v) for v in metrics.values()):
                     raise FloatingPointError("a metric is undefined (zero-length end segment)")
                 rows.append(_row(method_name, shape, env, "ok", metrics, elapsed, fit_time))
@@ -204,7 +222,7 @@ def run_unit(method_name, shape, t, demo, envs_by_case, seed, figure_env, params
                     figures[case] = method.adapt_with_cov(env.start, env.goal)
                 except Exception:
                     figures[case] = None
-        tick(len(envs), f"{method_name}/{shape}/{case}")
+        tick(len(all_envs), f"{method_name}/{shape}/{case}")
     hyper = {}
     if fit_error is None:
         try:
@@ -222,7 +240,7 @@ def _worker_init(queue):
 def _worker(args):
     method_name, shape = args[0], args[1]
     try:
-        return run_unit(*args, tick=lambda n, label: _QUEUE.put((n, label)))
+        return run_unit(*args[:8], tick=lambda n, label: _QUEUE.put((n, label)), max_envs=args[9])
     except Exception:  # pragma: no cover - reported to the parent, never swallowed
         raise RuntimeError(f"unit {method_name}/{shape} crashed:\n{traceback.format_exc()}")
 
@@ -253,13 +271,14 @@ def run_benchmark(config: BenchmarkConfig, progress: bool = True) -> BenchmarkRe
         envs_by_case = {case: environments[shape, case] for case in config.cases}
         for method_name in config.methods:
             units.append((method_name, shape, t, demo, envs_by_case, config.seed, config.figure_env,
-                          config.overrides.get(method_name, {})))
+                          config.overrides.get(method_name, {}), None,
+                          config.syn_adapt_envs if method_name in SLOW_ADAPT else None))
     steps_per_unit = 1 + len(config.cases) * config.envs
     bar = Progress(len(units) * steps_per_unit, enabled=progress)
     outputs = []
     if config.jobs == 1:
         for unit in units:
-            outputs.append(run_unit(*unit, tick=lambda n, label: bar.update(n, label)))
+            outputs.append(run_unit(*unit[:8], tick=lambda n, label: bar.update(n, label), max_envs=unit[9]))
     else:
         # Children inherit the environment at spawn: one BLAS thread each.
         saved = {k: os.environ.get(k) for k in _THREAD_VARS}
@@ -269,7 +288,7 @@ def run_benchmark(config: BenchmarkConfig, progress: bool = True) -> BenchmarkRe
             queue = ctx.Manager().Queue()
             with ctx.Pool(config.jobs, initializer=_worker_init, initargs=(queue,)) as pool:
                 # Slow units first so the pool's tail is short.
-                order = sorted(range(len(units)), key=lambda i: units[i][0] != "syn-tp-gmm")
+                order = sorted(range(len(units)), key=lambda i: not units[i][0].startswith("syn-tp-gmm"))
                 pending = pool.map_async(_worker, [units[i] for i in order], chunksize=1)
                 while True:
                     _drain(queue, bar)

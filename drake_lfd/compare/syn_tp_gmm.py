@@ -26,8 +26,17 @@ cost does not increase. The details chosen here:
   the training set itself would reject every candidate: a one-demonstration
   model reproduces its only demonstration best.)
 
-Augmentation happens in ``fit`` (it does not depend on the test frames);
-``adapt`` is a plain TP-GMM reproduction.
+Where the synthetic demonstrations are made (``synthesize_at``):
+
+* ``"fit"`` (this class, ``syn-tp-gmm``): the random frames are drawn around the
+  demonstration's own frames once, in ``fit``; ``adapt`` is then a plain TP-GMM
+  reproduction, as fast as TP-GMM's;
+* ``"adapt"`` (:class:`SynTPGMMAtAdaptation`, ``syn-tp-gmm-adapt``): for each new
+  pair of frames the random frames are drawn around *those* frames (the
+  synthetic demonstrations are made for the task at hand), the augmentation
+  runs, and the model is reproduced there; ``adapt`` then pays for the whole
+  augmentation (proposals, EM refits, DTW costs). The model fitted in ``fit``
+  is left as it was.
 
 References
 ----------
@@ -44,7 +53,8 @@ import numpy as np
 
 from drake_lfd.compare.frames import Frame2D
 from drake_lfd.compare.metrics import dtw_distance
-from drake_lfd.compare.tp_gmm import TPGMM
+from drake_lfd.compare.tp_gmm import TPGMM, gmr_on_time
+from drake_lfd.errors import DrakeLfdError
 
 
 class SynTPGMM(TPGMM):
@@ -73,9 +83,13 @@ class SynTPGMM(TPGMM):
 
     def __init__(self, n_candidates: int = 12, n_eval: int = 6, max_distance: float = 0.8,
                  max_rotation: float = np.pi / 2, n_components: int = 20, reg: float = 1e-2,
-                 n_iter: int = 200, tol: float = 1e-6, time_reg: float = 1e-6, seed: int = 0):
+                 n_iter: int = 200, tol: float = 1e-6, time_reg: float = 1e-6, seed: int = 0,
+                 synthesize_at: str = "fit"):
         super().__init__(n_components=n_components, reg=reg, n_iter=n_iter, tol=tol,
                          time_reg=time_reg, seed=seed)
+        if synthesize_at not in ("fit", "adapt"):
+            raise DrakeLfdError(f"synthesize_at must be 'fit' or 'adapt', got {synthesize_at!r}")
+        self.synthesize_at = synthesize_at
         self.n_candidates = int(n_candidates)
         self.n_eval = int(n_eval)
         self.max_distance = float(max_distance)
@@ -85,20 +99,41 @@ class SynTPGMM(TPGMM):
         out = super().hyperparameters()
         out.update(n_candidates=self.n_candidates, n_eval=self.n_eval, max_distance=self.max_distance,
                    max_rotation=self.max_rotation, cost="mean DTW distance",
+                   synthesize_at=self.synthesize_at,
                    accepted_=getattr(self, "n_accepted_", None))
         return out
 
     def _fit(self, t, demo):
+        if self.synthesize_at == "adapt":
+            super()._fit(t, demo)  # the plain model; augmentation waits for the new frames
+            return
+        self._augment(t, demo, self.frames_)
+
+    def adapt_with_cov(self, start, goal):
+        if self.synthesize_at == "fit":
+            return super().adapt_with_cov(start, goal)
+        self._check_adapt_args(start, goal)
+        saved = {k: getattr(self, k, None) for k in ("priors_", "means_", "covs_", "loglik_", "costs_",
+                                                     "n_accepted_", "training_set_")}
+        try:
+            self._augment(self.t_, self.demo_, (start, goal))
+            return super().adapt_with_cov(start, goal)
+        finally:
+            for k, v in saved.items():
+                setattr(self, k, v)
+
+    def _augment(self, t, demo, centre):
+        """Cost-filtered augmentation with random frames drawn around ``centre`` (two frames)."""
         rng = np.random.default_rng(self.seed)
         start, goal = self.frames_
         train = [(t, demo, (start, goal))]
-        evaluation = train + [self._candidate(t, demo, rng) for _ in range(self.n_eval)]
+        evaluation = train + [self._candidate(t, demo, rng, centre) for _ in range(self.n_eval)]
         self._fit_demos(train)
         cost = self._cost(evaluation)
         self.costs_ = [cost]
         self.n_accepted_ = 0
         for _ in range(self.n_candidates):
-            candidate = self._candidate(t, demo, rng)
+            candidate = self._candidate(t, demo, rng, centre)
             previous = (self.priors_, self.means_, self.covs_, self.loglik_)
             try:
                 self._fit_demos(train + [candidate])
@@ -114,9 +149,9 @@ class SynTPGMM(TPGMM):
             self.costs_.append(cost)
         self.training_set_ = train
 
-    def _candidate(self, t, demo, rng):
-        """A synthetic ``(t, demo, frames)`` for random new frames."""
-        new_frames = (self._random_frame(self.frames_[0], rng), self._random_frame(self.frames_[1], rng))
+    def _candidate(self, t, demo, rng, centre):
+        """A synthetic ``(t, demo, frames)`` for random frames around ``centre``."""
+        new_frames = (self._random_frame(centre[0], rng), self._random_frame(centre[1], rng))
         return t, synthetic_demo(t, demo, self.frames_, new_frames), new_frames
 
     def _random_frame(self, frame: Frame2D, rng: np.random.Generator) -> Frame2D:
@@ -126,7 +161,22 @@ class SynTPGMM(TPGMM):
         return frame.moved(distance * np.cos(direction), distance * np.sin(direction), turn)
 
     def _cost(self, evaluation) -> float:
-        return float(np.mean([dtw_distance(self.reproduce(*frames), d) for _, d, frames in evaluation]))
+        # The current mixture's reproduction (not self.adapt, which in "adapt" mode would augment again).
+        return float(np.mean([dtw_distance(gmr_on_time(self.mixture_for(*frames), self.t_)[0], d)
+                              for _, d, frames in evaluation]))
+
+
+class SynTPGMMAtAdaptation(SynTPGMM):
+    """:class:`SynTPGMM` with its synthetic demonstrations made at adaptation, for the new frames.
+
+    Same parameters as :class:`SynTPGMM` (without ``synthesize_at``).
+    """
+
+    name = "syn-tp-gmm-adapt"
+
+    def __init__(self, **kwargs):
+        kwargs.pop("synthesize_at", None)
+        super().__init__(synthesize_at="adapt", **kwargs)
 
 
 def synthetic_demo(t: np.ndarray, demo: np.ndarray, frames, new_frames) -> np.ndarray:

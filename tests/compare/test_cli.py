@@ -6,12 +6,13 @@ import pytest
 from drake_lfd.cli import main
 from drake_lfd.compare.environments import CASE_NAMES, make_environment
 from drake_lfd.compare.frames import Frame2D
-from drake_lfd.compare.methods import METHOD_NAMES
-from drake_lfd.compare.runner import COLUMNS, BenchmarkConfig, run_unit
+from drake_lfd.compare.methods import ALL_NAMES
+from drake_lfd.compare.runner import COLUMNS, SLOW_ADAPT, BenchmarkConfig, run_unit
 from drake_lfd.compare.tp_gmm import TPGMM
 from drake_lfd.errors import DrakeLfdError
 
-FAST = ["--set", "syn-tp-gmm.n_candidates=2", "--set", "syn-tp-gmm.n_eval=1"]
+FAST = ["--set", "syn-tp-gmm.n_candidates=2", "--set", "syn-tp-gmm.n_eval=1",
+        "--set", "syn-tp-gmm-adapt.n_candidates=1", "--set", "syn-tp-gmm-adapt.n_eval=1", "--syn-adapt-envs", "1"]
 
 
 def test_smoke_run_writes_files_and_columns(tmp_path, capsys):
@@ -23,10 +24,14 @@ def test_smoke_run_writes_files_and_columns(tmp_path, capsys):
         reader = csv.DictReader(fh)
         assert tuple(reader.fieldnames) == COLUMNS
         rows = list(reader)
-    # one row per method x case x environment x shape
-    assert len(rows) == len(METHOD_NAMES) * len(CASE_NAMES) * 2 * 2
+    # one row per method x case x environment x shape (syn-tp-gmm-adapt: its first environment only)
+    full = [m for m in ALL_NAMES if m not in SLOW_ADAPT]
+    assert len(rows) == len(full) * len(CASE_NAMES) * 2 * 2 + len(SLOW_ADAPT) * len(CASE_NAMES) * 1 * 2
+    assert {r["method"] for r in rows} == set(ALL_NAMES)
     keys = {(r["method"], r["case"], r["env"], r["shape"]) for r in rows}
     assert len(keys) == len(rows)
+    assert all(np.isfinite(float(r["shape_err"])) and np.isfinite(float(r["cos_g_20"])) for r in rows
+               if r["status"] == "ok")
     ok = [r for r in rows if r["status"] == "ok"]
     assert ok and all(np.isfinite(float(r["adapt_time_s"])) for r in ok)
     # environments are identical across methods
@@ -38,7 +43,9 @@ def test_smoke_run_writes_files_and_columns(tmp_path, capsys):
     for case in CASE_NAMES:
         assert f"## {case}" in table
         assert (out / f"fig_{case}.png").stat().st_size > 10_000
+    assert (out / "fig_cos_vs_k.png").stat().st_size > 10_000
     assert "paper cos_s" in table and "time / ours" in table
+    assert "Frame blend (reference)" in table and "both ways" in table and "against the targets" in table
     assert "## both-near" in capsys.readouterr().out
 
 

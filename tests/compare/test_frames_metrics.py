@@ -5,8 +5,8 @@ import pytest
 
 from drake_lfd.compare import Frame2D
 from drake_lfd.compare.frames import demo_frames, product_of_gaussians
-from drake_lfd.compare.metrics import (adaptation_metrics, dtw_distance, endpoint_distance,
-                                       goal_cosine, start_cosine)
+from drake_lfd.compare.metrics import (adaptation_metrics, chord_cosines, dtw_distance, endpoint_distance,
+                                       goal_cosine, shape_error, start_cosine)
 from drake_lfd.errors import DrakeLfdError
 
 
@@ -62,3 +62,56 @@ def test_product_of_gaussians_scalar_case():
     mean, cov = product_of_gaussians(means, covs)
     np.testing.assert_allclose(cov, 0.75 * np.eye(2), atol=1e-9)
     np.testing.assert_allclose(mean, [0.5, 1.0], atol=1e-9)
+
+
+def test_chord_cosines_hand_computed():
+    # Demo: 30 samples along +x for 10 samples, then turning up (+y).
+    demo = np.vstack([[[i, 0.0] for i in range(11)], [[10.0, i] for i in range(1, 20)]])
+    frames = demo_frames(demo, k=5)
+    assert frames[0].theta == 0.0 and frames[1].theta == pytest.approx(math.pi / 2)
+    # The demo itself, in its own frames: every chord is its own reference.
+    for k in (1, 5, 10, 20):
+        cs, cg = chord_cosines(demo, demo, frames, frames, k)
+        assert cs == pytest.approx(1.0) and cg == pytest.approx(1.0)
+    # A trajectory that leaves straight along +x: at k = 20 the turned demo chord
+    # q_20 - q_0 = (10, 10) is at 45 deg to it.
+    straight = np.column_stack([np.arange(30.0), np.zeros(30)])
+    cs, _ = chord_cosines(straight, demo, frames, frames, 20)
+    assert cs == pytest.approx(math.sqrt(0.5))
+    # Turning the start frame by 90 deg turns the reference: the demo rotated by
+    # 90 deg about its start scores 1, the unrotated one 0 (k = 5: along +x vs +y).
+    new = (frames[0].moved(0.0, 0.0, math.pi / 2), frames[1])
+    rot = demo @ np.array([[0.0, 1.0], [-1.0, 0.0]])
+    assert chord_cosines(rot, demo, frames, new, 5)[0] == pytest.approx(1.0)
+    assert chord_cosines(demo, demo, frames, new, 5)[0] == pytest.approx(0.0, abs=1e-12)
+    # At k = 5 the chord reference is the frame's heading: the same as eq. 11.
+    xi = demo + np.random.default_rng(0).normal(scale=0.05, size=demo.shape)
+    assert chord_cosines(xi, demo, frames, new, 5)[0] == pytest.approx(start_cosine(xi, new[0], 5))
+    with pytest.raises(DrakeLfdError, match="k must be"):
+        chord_cosines(xi, demo, frames, new, 30)
+
+
+def test_shape_error_hand_computed():
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    # Invariant to rotation, uniform scale and translation of the adapted trajectory.
+    a = 0.9
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    assert shape_error(2.5 * square @ rot.T + [3.0, -1.0], square) == pytest.approx(0.0, abs=1e-12)
+    # A reflection is not a similarity: the mirrored L-shape keeps an error.
+    ell = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0]])
+    assert shape_error(ell * [1.0, -1.0], ell) > 0.1
+    # Best alignment of a rectangle 2 x 1 onto the unit square, by hand: centred
+    # corners (+-1, +-0.5) onto (+-0.5, +-0.5); the optimal scale is
+    # sum <a_i, b_i> / sum |a_i|^2 = (4 * 0.75) / (4 * 1.25) = 0.6, leaving
+    # residuals (+-0.1, -+0.2) at every corner: RMS sqrt(0.01 + 0.04) = sqrt(0.05).
+    rect = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])
+    assert shape_error(rect, square) == pytest.approx(math.sqrt(0.05))
+
+
+def test_adaptation_metrics_with_demo_has_every_column():
+    demo = np.column_stack([np.linspace(0, 1, 40), np.sin(np.linspace(0, 2, 40))])
+    frames = demo_frames(demo)
+    m = adaptation_metrics(demo, *frames, demo=demo, demo_frames=frames)
+    assert set(m) == {"cos_s", "cos_g", "D", "cos_s_10", "cos_g_10", "cos_s_20", "cos_g_20", "cos_s_5",
+                      "cos_g_5", "shape_err"}
+    assert m["shape_err"] == pytest.approx(0.0, abs=1e-12) and m["cos_s_20"] == pytest.approx(1.0)

@@ -1,0 +1,356 @@
+"""A time-varying rigid transform that carries a trajectory with its task frames (method step 5b).
+
+When the via-points of an adaptation are *frames* (a position and an
+orientation), the whole skill should move with them, not only the constrained
+samples. The frame-aware prior maps the primitive's trajectory ``h(t)`` by a
+rigid transform ``T(t) = (R(t), b(t))`` of SE(d), d = 2 or 3, that equals the
+transform ``T_i`` moving the i-th via frame (``T_i = X'_i X_i^-1``: new frame
+times the inverse of the frame the primitive has there) at each via time
+``t_i``, and blends between consecutive ones:
+
+* phase and weight, on the segment ``t_i <= t <= t_{i+1}``: the phase
+  ``s(t)`` runs from 0 to 1, either in time, ``s = (t - t_i) / (t_{i+1} - t_i)``,
+  or along the path, ``s = (l(t) - l(t_i)) / (l(t_{i+1}) - l(t_i))`` with
+  ``l(t) = int |h'|`` the arc length of the carried trajectory (``path`` of
+  :class:`FrameBlend`); and the weight is the quintic smooth step
+  ``w(s) = 10 s^3 - 15 s^4 + 6 s^5``, so ``w(0) = 0``, ``w(1) = 1`` and
+  ``w' = w'' = 0`` at both ends: at a via time the transform is ``T_i`` and
+  is not changing (to second order), so the trajectory there keeps the
+  primitive's velocity and acceleration turned by ``R_i``. With the phase along
+  the path, a motion that is (nearly) at rest -- the start of most human
+  demonstrations -- is not deformed while it does not move: the frames carry
+  the motion in proportion to the distance it has travelled, so its first and
+  last strokes keep their direction in the turned frames;
+* rotation along the geodesic: ``R(t) = R_i Exp(w Log(R_i^T R_{i+1}))``
+  (the shorter way round);
+* translation about a pivot on the primitive's own chord,
+  ``c(t) = (1 - w) h(t_i) + w h(t_{i+1})``, carried to the new chord
+  ``c'(t) = (1 - w) T_i h(t_i) + w T_{i+1} h(t_{i+1})``:
+  ``T(t) x = R(t) (x - c(t)) + c'(t)``, i.e. ``b(t) = c'(t) - R(t) c(t)``.
+  Pivoting on the chord keeps a rotation from swinging the far side of the
+  motion around a distant origin;
+* before the first and after the last via time, ``T(t)`` is ``T_0`` and
+  ``T_last``.
+
+``T(t)`` is rigid at every ``t``; if every ``T_i`` is the same ``U``, then
+``T(t) = U`` for all ``t`` (the output moves by exactly ``U``). Its rates are
+``R' = R [Log(R_i^T R_{i+1})]_x w'`` and ``b' = c'' - R' c - R c'``, with
+``c''`` meaning the rate of ``c'(t)``.
+
+The pathwise update is then applied in the moving frame: targets are pulled
+back by ``T(t)^-1`` to the primitive's coordinates, conditioned there (where the
+kernel was learned) and the result pushed forward by ``T(t)``, so via-points are
+met exactly and the result is exactly equivariant under a common rigid motion of
+all the frames.
+
+Everything that depends on times only (segments, ``w``, ``w'``, pivots) is
+computed once, in :class:`FrameBlend`; :meth:`FrameBlend.evaluate` does the
+per-adaptation part: a few vectorized operations on (Q, d) arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.se3 import exp_map, log_map, quat_multiply
+
+_IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def quintic(s):
+    """The quintic smooth step ``10 s^3 - 15 s^4 + 6 s^5`` of ``s`` clipped to [0, 1]."""
+    s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
+    return s**3 * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+def quintic_rate(s):
+    """``d/ds`` of :func:`quintic`: ``30 s^2 (1 - s)^2``, zero outside [0, 1]."""
+    s = np.asarray(s, dtype=float)
+    inside = (s >= 0.0) & (s <= 1.0)
+    return np.where(inside, 30.0 * s**2 * (1.0 - s) ** 2, 0.0)
+
+
+def _hat(v):
+    """Skew matrices (..., 3, 3) of vectors (..., 3)."""
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def _quat_to_matrix(q):
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def _matrix_to_quat(R):
+    """Unit quaternions (K, 4) of rotation matrices (K, 3, 3) (Shepperd's method)."""
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    out = np.empty((R.shape[0], 4))
+    for k, m in enumerate(R):
+        tr = np.trace(m)
+        if tr > 0:
+            s = 2.0 * np.sqrt(1.0 + tr)
+            out[k] = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+        else:
+            i = int(np.argmax(np.diag(m)))
+            j, l = (i + 1) % 3, (i + 2) % 3
+            s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[l, l])
+            q = np.empty(4)
+            q[i] = 0.25 * s
+            q[j] = (m[j, i] + m[i, j]) / s
+            q[l] = (m[l, i] + m[i, l]) / s
+            q[3] = (m[l, j] - m[j, l]) / s
+            out[k] = q
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def check_transforms(transforms, n: int, d: int, name: str = "frames") -> np.ndarray:
+    """Validate ``n`` homogeneous rigid transforms of SE(d): shape (n, d+1, d+1).
+
+    Raises
+    ------
+    DrakeLfdError
+        On a wrong shape, NaN or inf, or a block that is not a rotation.
+    """
+    T = np.asarray(transforms, dtype=float)
+    if T.shape != (n, d + 1, d + 1):
+        raise DrakeLfdError(f"{name}: expected {n} homogeneous transforms of shape ({n}, {d + 1}, {d + 1}), "
+                            f"got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise DrakeLfdError(f"{name}: contains NaN or inf")
+    R = T[:, :d, :d]
+    err = np.abs(np.einsum("kji,kjl->kil", R, R) - np.eye(d)).max(initial=0.0)
+    if err > 1e-6 or np.any(np.linalg.det(R) < 0):
+        raise DrakeLfdError(f"{name}: the upper-left {d}x{d} blocks must be rotations (orthonormal, det +1)")
+    bottom = np.zeros(d + 1)
+    bottom[-1] = 1.0
+    if np.abs(T[:, d, :] - bottom).max(initial=0.0) > 1e-12:
+        raise DrakeLfdError(f"{name}: the last row of each transform must be (0, ..., 0, 1)")
+    return T
+
+
+def se2(x: float, y: float, theta: float) -> np.ndarray:
+    """Homogeneous 3x3 transform of a planar frame: rotation ``theta``, origin ``(x, y)``."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
+
+
+class BlendedTransforms:
+    """``T(t)`` and its rate on one time array: ``x = R h + b``, ``x' = R' h + R h' + b'``.
+
+    Attributes
+    ----------
+    R, Rdot : ndarray (P, d, d)
+    b, bdot : ndarray (P, d)
+    """
+
+    __slots__ = ("R", "b", "Rdot", "bdot")
+
+    def __init__(self, R, b, Rdot, bdot):
+        self.R, self.b, self.Rdot, self.bdot = R, b, Rdot, bdot
+
+    def apply(self, h):
+        """Points (P, d) pushed forward: ``R h + b``."""
+        return np.einsum("pij,pj->pi", self.R, h) + self.b
+
+    def apply_rate(self, h, hdot):
+        """Rates (P, d) pushed forward: ``R' h + R h' + b'``."""
+        return np.einsum("pij,pj->pi", self.Rdot, h) + np.einsum("pij,pj->pi", self.R, hdot) + self.bdot
+
+    def pull_back(self, x):
+        """Points (P, d) pulled back: ``R^T (x - b)``."""
+        return np.einsum("pji,pj->pi", self.R, x - self.b)
+
+    def pull_back_rate(self, z, xdot):
+        """Rates (P, d) pulled back, given the pulled-back points z: ``R^T (x' - R' z - b')``."""
+        return np.einsum("pji,pj->pi", self.R, xdot - np.einsum("pij,pj->pi", self.Rdot, z) - self.bdot)
+
+    def covariance(self, var):
+        """Per-coordinate variances (P, d) in the carried frame -> world covariances (P, d, d)."""
+        return np.einsum("pij,pj,pkj->pik", self.R, var, self.R)
+
+
+def _as_complex(points):
+    """(P, 2) real points as (P,) complex numbers ``x + i y`` (a view when possible)."""
+    return np.ascontiguousarray(points, dtype=float).view(complex)[:, 0]
+
+
+def _as_real(z):
+    """(P,) complex numbers as (P, 2) real points (a view)."""
+    return np.ascontiguousarray(z).view(float).reshape(-1, 2)
+
+
+class _Planar(BlendedTransforms):
+    """:class:`BlendedTransforms` for d = 2 in complex form: a rotation is ``e = exp(i phi)``,
+    so the per-adaptation work is a few element-wise products on (P,) arrays."""
+
+    __slots__ = ("e", "rate", "bc", "bdotc")
+
+    def __init__(self, e, rate, bc, bdotc):
+        self.e, self.rate, self.bc, self.bdotc = e, rate, bc, bdotc
+
+    @property
+    def R(self):
+        c, s = self.e.real, self.e.imag
+        return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+    @property
+    def Rdot(self):
+        c, s = self.e.real, self.e.imag
+        return self.rate[:, None, None] * np.stack([np.stack([-s, -c], -1), np.stack([c, -s], -1)], -2)
+
+    @property
+    def b(self):
+        return _as_real(self.bc)
+
+    @property
+    def bdot(self):
+        return _as_real(self.bdotc)
+
+    def apply(self, h):
+        return _as_real(self.e * _as_complex(h) + self.bc)
+
+    def apply_rate(self, h, hdot):
+        return _as_real(self.e * (1j * self.rate * _as_complex(h) + _as_complex(hdot)) + self.bdotc)
+
+    def pull_back(self, x):
+        return _as_real(np.conj(self.e) * (_as_complex(x) - self.bc))
+
+    def pull_back_rate(self, z, xdot):
+        return _as_real(np.conj(self.e) * (_as_complex(xdot) - self.bdotc) - 1j * self.rate * _as_complex(z))
+
+    def covariance(self, var):
+        c, s = self.e.real, self.e.imag
+        out = np.empty(c.shape + (2, 2))
+        out[:, 0, 0] = c * c * var[:, 0] + s * s * var[:, 1]
+        out[:, 1, 1] = s * s * var[:, 0] + c * c * var[:, 1]
+        out[:, 0, 1] = out[:, 1, 0] = c * s * (var[:, 0] - var[:, 1])
+        return out
+
+
+class FrameBlend:
+    """The time-varying rigid transform of the module docstring, on fixed times.
+
+    Parameters
+    ----------
+    knot_times : ndarray (K,)
+        Strictly increasing via times at which the transforms are given.
+    pivots : ndarray (K, d)
+        The carried trajectory at the knot times, ``h(t_i)`` (d = 2 or 3).
+    times : ndarray (P,)
+        Where ``T(t)`` is evaluated (e.g. the query grid, or the via rows).
+    path : (ndarray (N,), ndarray (N, d)), optional
+        The carried trajectory sampled densely (times, points): the phase is
+        then its arc length (module docstring); in time otherwise. A segment
+        along which the path does not move falls back to the phase in time.
+
+    Raises
+    ------
+    DrakeLfdError
+        If the knot times are not finite and strictly increasing, or shapes disagree.
+    """
+
+    def __init__(self, knot_times, pivots, times, path=None):
+        kt = np.asarray(knot_times, dtype=float).reshape(-1)
+        piv = np.asarray(pivots, dtype=float)
+        if kt.size == 0 or not np.all(np.isfinite(kt)) or np.any(np.diff(kt) <= 0):
+            raise DrakeLfdError(f"knot_times: expected finite, strictly increasing times, got {kt}")
+        if piv.shape not in ((kt.size, 2), (kt.size, 3)) or not np.all(np.isfinite(piv)):
+            raise DrakeLfdError(f"pivots: expected finite points of shape ({kt.size}, 2 or 3), got {piv.shape}")
+        t = np.asarray(times, dtype=float).reshape(-1)
+        self.knot_times, self.pivots, self.times = kt, piv, t
+        self.d = piv.shape[1]
+        K = kt.size
+        if K == 1:
+            self._seg = np.zeros(t.size, int)
+            self._w = np.zeros(t.size)
+            self._wdot = np.zeros(t.size)
+            self._nxt = self._seg
+        else:
+            seg = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, K - 2)
+            span = kt[seg + 1] - kt[seg]
+            s, sdot = (t - kt[seg]) / span, 1.0 / span
+            if path is not None:
+                s, sdot = self._arc_phase(kt, seg, t, s, sdot, path, piv.shape[1])
+            self._seg, self._nxt = seg, seg + 1
+            self._w = quintic(s)
+            self._wdot = quintic_rate(s) * sdot
+        # c(t) = W @ h(t_knots) and its rate Wd @ h(t_knots): (1 - w) on the segment's first
+        # knot and w on its second, so every interpolation below is one small matrix product.
+        rows = np.arange(t.size)
+        self._W = np.zeros((t.size, K))
+        self._Wd = np.zeros((t.size, K))
+        np.add.at(self._W, (rows, self._seg), 1.0 - self._w)
+        np.add.at(self._W, (rows, self._nxt), self._w)
+        np.add.at(self._Wd, (rows, self._seg), -self._wdot)
+        np.add.at(self._Wd, (rows, self._nxt), self._wdot)
+        self._c = self._W @ piv                          # pivot c(t) (P, d)
+        self._cdot = self._Wd @ piv                      # its rate
+        if self.d == 2:
+            self._cc, self._cdotc = _as_complex(self._c), _as_complex(self._cdot)
+            self._Wc, self._Wdc = self._W.astype(complex), self._Wd.astype(complex)
+            self._pivc = [complex(x, y) for x, y in piv]
+
+    @staticmethod
+    def _arc_phase(kt, seg, t, s_time, sdot_time, path, d):
+        tp, hp = (np.asarray(a, dtype=float) for a in path)
+        if tp.ndim != 1 or hp.shape != (tp.size, d) or tp.size < 2 or np.any(np.diff(tp) <= 0) \
+                or not (np.all(np.isfinite(tp)) and np.all(np.isfinite(hp))):
+            raise DrakeLfdError(f"path: expected increasing finite times (N,) and points (N, {d}), "
+                                f"got {tp.shape} and {hp.shape}")
+        step = np.linalg.norm(np.diff(hp, axis=0), axis=1)
+        ell = np.concatenate([[0.0], np.cumsum(step)])
+        speed = np.concatenate([step / np.diff(tp), [step[-1] / (tp[-1] - tp[-2])]])
+        # Arc length is piecewise linear between the samples; its rate the chord speed.
+        idx = np.clip(np.searchsorted(tp, t, side="right") - 1, 0, tp.size - 1)
+        ell_t = np.interp(t, tp, ell)
+        rate_t = np.where((t >= tp[0]) & (t <= tp[-1]), speed[idx], 0.0)
+        ell_k = np.interp(kt, tp, ell)
+        span = ell_k[seg + 1] - ell_k[seg]
+        moving = span > 1e-9 * max(ell[-1], 1e-300)
+        safe = np.where(moving, span, 1.0)
+        s = np.where(moving, (ell_t - ell_k[seg]) / safe, s_time)
+        sdot = np.where(moving, rate_t / safe, sdot_time)
+        return s, sdot
+
+    def evaluate(self, transforms) -> BlendedTransforms:
+        """``T(t)`` and its rate for knot transforms (K, d+1, d+1) (validated by the caller)."""
+        d, K = self.d, self.knot_times.size
+        T = np.asarray(transforms, dtype=float)
+        if d == 2:
+            # K is a handful of via frames: plain floats are cheaper than tiny arrays here.
+            ang = [math.atan2(T[0, 1, 0], T[0, 0, 0])]
+            for k in range(1, K):
+                a = math.atan2(T[k, 1, 0], T[k, 0, 0])
+                ang.append(ang[-1] + (a - ang[-1] + math.pi) % (2.0 * math.pi) - math.pi)  # shorter way round
+            piv = self._pivc
+            new_piv = np.array([complex(math.cos(a), math.sin(a)) * piv[k] + complex(T[k, 0, 2], T[k, 1, 2])
+                                for k, a in enumerate(ang)])
+            ang = np.array(ang)
+            phi, rate = self._W @ ang, self._Wd @ ang
+            e = np.exp(1j * phi)
+            bc = self._Wc @ new_piv - e * self._cc
+            bdotc = self._Wdc @ new_piv - e * (1j * rate * self._cc + self._cdotc)
+            return _Planar(e, rate, bc, bdotc)
+        Rk, bk = T[:, :d, :d], T[:, :d, d]
+        new_piv = np.einsum("kij,kj->ki", Rk, self.pivots) + bk          # T_i h(t_i)
+        seg, w, wdot = self._seg, self._w, self._wdot
+        qk = _matrix_to_quat(Rk)
+        omega = np.zeros((max(K - 1, 1), 3))
+        if K > 1:
+            rel = quat_multiply(np.concatenate([-qk[:-1, :3], qk[:-1, 3:]], 1), qk[1:])
+            omega = log_map(rel, _IDENTITY_Q)
+        om = omega[np.minimum(seg, omega.shape[0] - 1)] * (K > 1)
+        q = exp_map(w[:, None] * om, _IDENTITY_Q)
+        R = _quat_to_matrix(quat_multiply(qk[seg], q))
+        Rdot = R @ _hat(om * wdot[:, None])
+        b = self._W @ new_piv - np.einsum("pij,pj->pi", R, self._c)
+        bdot = self._Wd @ new_piv - np.einsum("pij,pj->pi", Rdot, self._c) - np.einsum("pij,pj->pi", R, self._cdot)
+        return BlendedTransforms(R, b, Rdot, bdot)

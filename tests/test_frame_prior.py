@@ -1,0 +1,115 @@
+"""The frame-aware prior: the blended rigid transform, and the adapters' frame mode."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.frame_prior import FrameBlend, check_transforms, quintic, quintic_rate, se2
+
+
+def _se3(rotvec, p):
+    X = np.eye(4)
+    X[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    X[:3, 3] = p
+    return X
+
+
+def _path(d):
+    t = np.linspace(0.0, 2.0, 81)
+    h = np.column_stack([np.cos(t), np.sin(1.3 * t), 0.2 * t][:d])
+    return t, h
+
+
+def _knots(d):
+    if d == 2:
+        return np.stack([se2(0.3, -0.2, 0.7), se2(-0.5, 0.4, -1.9), se2(1.0, 0.1, 2.8)])
+    return np.stack([_se3([0.3, -0.2, 0.5], [0.1, 0.2, 0.3]), _se3([-1.0, 0.4, 0.2], [0.5, -0.1, 0.0]),
+                     _se3([0.2, 2.0, -0.4], [-0.3, 0.0, 0.4])])
+
+
+def test_quintic_ends_and_rate():
+    s = np.linspace(0, 1, 11)
+    assert quintic(0.0) == 0.0 and quintic(1.0) == 1.0
+    assert np.all(np.diff(quintic(s)) > 0)
+    eps = 1e-6
+    np.testing.assert_allclose(quintic_rate(s[1:-1]), (quintic(s[1:-1] + eps) - quintic(s[1:-1] - eps)) / (2 * eps),
+                               atol=1e-7)
+    assert quintic_rate(0.0) == 0.0 and quintic_rate(1.0) == 0.0
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("arc", [False, True])
+def test_blend_is_rigid_and_pinned_at_knots(d, arc):
+    t, h = _path(d)
+    kt = np.array([0.0, 0.8, 2.0])
+    piv = np.stack([np.interp(kt, t, h[:, j]) for j in range(d)], 1)
+    fb = FrameBlend(kt, piv, t, path=(t, h) if arc else None)
+    T = _knots(d)
+    bt = fb.evaluate(T)
+    R = bt.R
+    np.testing.assert_allclose(np.einsum("pji,pjk->pik", R, R), np.broadcast_to(np.eye(d), R.shape), atol=1e-12)
+    assert np.all(np.linalg.det(R) > 0)
+    at = FrameBlend(kt, piv, kt, path=(t, h) if arc else None).evaluate(T)
+    np.testing.assert_allclose(at.R, T[:, :d, :d], atol=1e-12)
+    np.testing.assert_allclose(at.b, T[:, :d, d], atol=1e-12)
+    # At a knot the transform is not changing: w' = 0.
+    np.testing.assert_allclose(at.Rdot, 0.0, atol=1e-12)
+    np.testing.assert_allclose(at.bdot, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_rates_match_finite_differences_and_pull_back_inverts(d):
+    t, h = _path(d)
+    kt = np.array([0.0, 0.8, 2.0])
+    piv = np.stack([np.interp(kt, t, h[:, j]) for j in range(d)], 1)
+    T = _knots(d)
+    tq = np.array([0.1, 0.5, 1.1, 1.7])
+    eps = 1e-6
+    mid, hi, lo = (FrameBlend(kt, piv, tq + e).evaluate(T) for e in (0.0, eps, -eps))
+    np.testing.assert_allclose(mid.Rdot, (hi.R - lo.R) / (2 * eps), atol=1e-6)
+    np.testing.assert_allclose(mid.bdot, (hi.b - lo.b) / (2 * eps), atol=1e-6)
+    x = np.random.default_rng(0).normal(size=(tq.size, d))
+    xd = np.random.default_rng(1).normal(size=(tq.size, d))
+    z = mid.pull_back(x)
+    np.testing.assert_allclose(mid.apply(z), x, atol=1e-12)
+    np.testing.assert_allclose(mid.apply_rate(z, mid.pull_back_rate(z, xd)), xd, atol=1e-12)
+    var = np.abs(x)
+    cov = mid.covariance(var)
+    np.testing.assert_allclose(cov, np.einsum("pij,pj,pkj->pik", mid.R, var, mid.R), atol=1e-12)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_common_motion_is_carried_exactly(d):
+    t, h = _path(d)
+    kt = np.array([0.0, 2.0])
+    piv = h[[0, -1]]
+    U = _knots(d)[1]
+    bt = FrameBlend(kt, piv, t, path=(t, h)).evaluate(np.stack([U, U]))
+    np.testing.assert_allclose(bt.apply(h), h @ U[:d, :d].T + U[:d, d], atol=1e-12)
+    # Moving all the knots by one more motion V composes: T(t) -> V T(t).
+    T = _knots(d)[[0, 2]]
+    V = _knots(d)[1]
+    a = FrameBlend(kt, piv, t).evaluate(T).apply(h)
+    b = FrameBlend(kt, piv, t).evaluate(V @ T).apply(h)
+    np.testing.assert_allclose(b, a @ V[:d, :d].T + V[:d, d], atol=1e-12)
+
+
+def test_arc_length_phase_holds_the_transform_while_the_path_rests():
+    t = np.linspace(0.0, 1.0, 101)
+    h = np.zeros((101, 2))
+    h[40:, 0] = np.linspace(0.0, 1.0, 61)  # at rest until t = 0.4
+    fb = FrameBlend([0.0, 1.0], h[[0, -1]], t, path=(t, h))
+    bt = fb.evaluate(np.stack([se2(0, 0, 0.5), se2(1, 1, -0.5)]))
+    np.testing.assert_allclose(bt.R[:41], np.broadcast_to(se2(0, 0, 0.5)[:2, :2], (41, 2, 2)), atol=1e-12)
+
+
+def test_bad_transforms_and_knots_rejected():
+    with pytest.raises(DrakeLfdError, match="NaN"):
+        check_transforms(np.full((2, 3, 3), np.nan), 2, 2)
+    with pytest.raises(DrakeLfdError, match="rotation"):
+        check_transforms(np.stack([np.diag([1.0, -1.0, 1.0])] * 2), 2, 2)
+    with pytest.raises(DrakeLfdError, match="shape"):
+        check_transforms(np.eye(3), 2, 2)
+    with pytest.raises(DrakeLfdError, match="increasing"):
+        FrameBlend([1.0, 0.0], np.zeros((2, 2)), [0.5])
