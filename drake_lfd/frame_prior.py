@@ -123,15 +123,23 @@ def check_transforms(transforms, n: int, d: int, name: str = "frames") -> np.nda
     if T.shape != (n, d + 1, d + 1):
         raise DrakeLfdError(f"{name}: expected {n} homogeneous transforms of shape ({n}, {d + 1}, {d + 1}), "
                             f"got {T.shape}")
-    if not np.all(np.isfinite(T)):
+    if not np.isfinite(T).all():
         raise DrakeLfdError(f"{name}: contains NaN or inf")
     R = T[:, :d, :d]
-    err = np.abs(np.einsum("kji,kjl->kil", R, R) - np.eye(d)).max(initial=0.0)
-    if err > 1e-6 or np.any(np.linalg.det(R) < 0):
+    # Orthonormal with det +1 (this runs on every adaptation: no LAPACK, no (n, d, d) temporaries in 2-D).
+    if d == 2:
+        c, s = R[:, 0, 0], R[:, 1, 0]
+        err = max(np.abs(R[:, 1, 1] - c).max(), np.abs(R[:, 0, 1] + s).max(), np.abs(c * c + s * s - 1.0).max())
+        bad = err > 1e-6
+    else:
+        gram = np.swapaxes(R, 1, 2) @ R
+        gram[:, range(d), range(d)] -= 1.0
+        det = np.einsum("ki,ki->k", np.cross(R[:, :, 0], R[:, :, 1]), R[:, :, 2])
+        bad = np.abs(gram).max(initial=0.0) > 1e-6 or (det < 0).any()
+    if bad:
         raise DrakeLfdError(f"{name}: the upper-left {d}x{d} blocks must be rotations (orthonormal, det +1)")
-    bottom = np.zeros(d + 1)
-    bottom[-1] = 1.0
-    if np.abs(T[:, d, :] - bottom).max(initial=0.0) > 1e-12:
+    last = T[:, d, :]
+    if np.abs(last[:, :d]).max(initial=0.0) > 1e-12 or np.abs(last[:, d] - 1.0).max(initial=0.0) > 1e-12:
         raise DrakeLfdError(f"{name}: the last row of each transform must be (0, ..., 0, 1)")
     return T
 

@@ -25,11 +25,15 @@ import numpy as np
 import scipy.linalg
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.frame_prior import FrameBlend, check_transforms
 from drake_lfd.kernels import base_kernel
 from drake_lfd.linalg import robust_cholesky
 
 #: via-points closer than this many length-scales are merged (the kernel cannot separate them)
 MERGE_LENGTHSCALES = 1e-2
+
+#: What the pathwise update starts from (see :class:`PathwiseAdapter`, parameter ``prior``).
+PRIOR_MODES = ("additive", "frames")
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,14 @@ def check_values(values, n, M, name, allow_nan=False):
     return values
 
 
+def _finite_rows(values, n, M, name):
+    """``values`` as a finite (n, M) array; :func:`check_values` words the error."""
+    arr = np.asarray(values, dtype=float) if values is not None else None
+    if arr is None or arr.shape != (n, M) or not np.isfinite(arr).all():
+        return check_values(values, n, M, name)
+    return arr
+
+
 def check_via(mp, via_times, via_values, velocity_times, velocity_values):
     vt = check_times_in_span(mp, via_times, "via_times")
     wt = check_times_in_span(mp, velocity_times, "velocity_times")
@@ -105,6 +117,23 @@ class PathwiseAdapter:
         Times of velocity (derivative) via-points.
     via_mask, velocity_mask : ndarray of bool (V, M) / (W, M), optional
         Which dimensions each via-point constrains (all by default).
+    prior : {"additive", "frames"}
+        What the update starts from. ``"additive"`` (eq. 7-8 as written): the
+        primitive's trajectory ``h(t)``, corrected by ``G (y - h(T))``.
+        ``"frames"`` (method step 5b, :mod:`drake_lfd.frame_prior`): each
+        position via-point comes with a rigid transform ``T_i`` of SE(M)
+        (M = 2 or 3) that moves the task frame there; ``h`` is first carried by
+        the blended transform ``T(t)``, and the pathwise update corrects only
+        the residual, in the moving frame:
+        ``x(t) = T(t) [h(t) + G (T(T)^-1 y - h(T))]``, targets pulled back by
+        the transform at their time. Via-points stay exact, the correction
+        stays small, and moving every frame by one rigid motion moves the whole
+        output by exactly that motion. In this mode velocity via-points must
+        be at position via times (where ``T'(t) = 0``, so a velocity is pulled
+        back by ``R_i^T`` alone), and masks are not supported.
+    frame_phase : {"path", "time"}
+        With ``prior="frames"``: the blend's phase runs along the arc length of
+        ``h`` (default; the motion is not deformed while it rests) or in time.
 
     Notes
     -----
@@ -115,7 +144,11 @@ class PathwiseAdapter:
     same value.
     """
 
-    def __init__(self, mp, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None):
+    def __init__(self, mp, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None,
+                 prior: str = "additive", frame_phase: str = "path"):
+        if prior not in PRIOR_MODES:
+            raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
+        self.prior = prior
         self.mp = mp
         M = mp.n_dims
         self.t_query = mp._check_query(t_query)
@@ -192,6 +225,161 @@ class PathwiseAdapter:
         self._vel_order = np.array([g[0] for g in self._vel_groups], int)
         self._simple = all(len(gr) == 1 for gr in self._pos_groups + self._vel_groups) and \
             self.via_mask.all() and self.velocity_mask.all()
+        self._pred_var = None
+        if prior == "frames":
+            self._init_frames(via_mask, velocity_mask, frame_phase)
+
+    # ------------------------------------------------------------ frame-aware prior (step 5b)
+    def _init_frames(self, via_mask, velocity_mask, phase):
+        """What the frame-aware mode needs that depends on the times only."""
+        mp, M = self.mp, self.mp.n_dims
+        vt, wt = self.via_times, self.velocity_times
+        if M not in (2, 3):
+            raise DrakeLfdError(f"prior='frames' carries points of SE(2) or SE(3); this primitive has {M} dimensions")
+        if phase not in ("path", "time"):
+            raise DrakeLfdError(f"frame_phase: expected 'path' or 'time', got {phase!r}")
+        if via_mask is not None or velocity_mask is not None:
+            raise DrakeLfdError("prior='frames': via_mask and velocity_mask are not supported (every via-point is a "
+                                "frame)")
+        if vt.size == 0:
+            raise DrakeLfdError("prior='frames' needs at least one position via-point (a frame)")
+        order = np.argsort(vt, kind="stable")
+        if np.any(np.diff(vt[order]) <= self._merge_tol):
+            raise DrakeLfdError("prior='frames': via_times must be distinct (each is one frame)")
+        # Each velocity row is pulled back with the transform of the via-point at its time.
+        self._vel_knot = np.empty(wt.size, int)
+        for j, tw in enumerate(wt):
+            hit = np.flatnonzero(np.abs(vt - tw) <= self._merge_tol)
+            if hit.size == 0:
+                raise DrakeLfdError(f"prior='frames': velocity time {tw:.6g} is not a via time; velocity via-points "
+                                    "must be at position via times in this mode")
+            self._vel_knot[j] = hit[0]
+        self._knot_order = order
+        kt = vt[order]
+        z = np.zeros(kt.size, int)
+        pivots = np.stack([mp._post_mean(m, kt, z) for m in range(M)], axis=1)
+        path = None
+        if phase == "path":
+            t0, t1 = mp.t_span
+            tp = np.linspace(t0, t1, 512)
+            zp = np.zeros(tp.size, int)
+            path = (tp, np.stack([mp._post_mean(m, tp, zp) for m in range(M)], axis=1))
+        self._frame_path = path
+        self._blend = FrameBlend(kt, pivots, self.t_query, path)
+        self._blend_knots = (kt, pivots)
+
+    def _frames_for(self, frames, via_values):
+        """Validated transforms (V, M+1, M+1) in the caller's via order; translations by default."""
+        M = self.mp.n_dims
+        V = self.via_times.size
+        if frames is None:
+            # No orientation given: the frames are translations that take the mean onto the via-points.
+            T = np.broadcast_to(np.eye(M + 1), (V, M + 1, M + 1)).copy()
+            kz = np.zeros(V, int)
+            T[:, :M, M] = via_values - np.stack([self.mp._post_mean(m, self.via_times, kz) for m in range(M)], 1)
+            return T
+        return check_transforms(frames, V, M, "frames")
+
+    def _condition_frames(self, via_values, velocity_values, anchor, frames):
+        M = self.mp.n_dims
+        y = _finite_rows(via_values, self.via_times.size, M, "via_values")
+        T = self._frames_for(frames, y)
+        R, b = T[:, :M, :M], T[:, :M, M]
+        # Pull the targets back into the primitive's own coordinates (T_i^-1 at the via times).
+        z_via = (np.swapaxes(R, 1, 2) @ (y - b)[:, :, None])[:, :, 0]
+        nw = self.velocity_times.size
+        if nw:
+            v = _finite_rows(velocity_values, nw, M, "velocity_values")
+            z_vel = (np.swapaxes(R[self._vel_knot], 1, 2) @ v[:, :, None])[:, :, 0]
+        elif velocity_values is not None:
+            check_values(velocity_values, 0, M, "velocity_values")
+        blended = self._blend.evaluate(T[self._knot_order])
+        if anchor is None and self._simple:
+            # The common case, without the general gathering of _targets: rows in time order.
+            rows = np.empty_like(self._base_rows)
+            nv = self.via_times.size
+            rows[:, :nv] = z_via[self._pos_order].T
+            if nw:
+                rows[:, nv:nv + nw] = z_vel[self._vel_order].T
+            z = self._base_q + (self._G @ (rows - self._base_rows)[:, :, None])[:, :, 0].T
+            return blended.apply(z)
+        z_anchor = None
+        if anchor is not None:
+            ta = float(check_times_in_span(self.mp, [anchor.time], "anchor.time")[0])
+            at = FrameBlend(*self._blend_knots, [ta], self._frame_path).evaluate(T[self._knot_order])
+            xa = check_values(np.asarray(anchor.value, float).reshape(1, -1), 1, M, "anchor.value")
+            za = at.pull_back(xa)
+            zd = None
+            if anchor.velocity is not None:
+                xd = check_values(np.asarray(anchor.velocity, float).reshape(1, -1), 1, M, "anchor.velocity")
+                zd = at.pull_back_rate(za, xd)[0]
+            z_anchor = Anchor(ta, za[0], zd)
+        return blended.apply(self._condition_additive(z_via, z_vel if nw else None, z_anchor))
+
+    @property
+    def predictive_variance(self) -> np.ndarray:
+        """The primitive's predictive variance given the via-points (Q, M): the band to draw.
+
+        The primitive predicts a new demonstration ``y(t) = f(t) + e(t)``: the
+        latent posterior given the demonstrations plus the noise ``R(t)`` (the
+        demonstrations' variability, :meth:`GaussianMovementPrimitive.predict`).
+        Conditioning that Gaussian on the via rows (a position via-point fixes
+        ``y(T)``, a velocity via-point ``f'(T)``) gives
+        ``S(t, t) - S(t, T) S(T, T)^-1 S(T, t)``: zero at a via-point, nowhere
+        larger than ``predict``'s variance, and away from the via-points the
+        demonstrations' own variability. With ``prior="frames"`` it is the
+        variance in the moving frame (:meth:`covariance` turns it with ``R(t)``).
+        Computed once, on first use.
+
+        :attr:`variance` is a different quantity: the learned kernel's variance
+        given the via rows -- how much freedom eq. 7-8 leave the latent
+        trajectory, as wide as the kernel's amplitude between via-points.
+        """
+        if self._pred_var is None:
+            self._pred_var = self._compute_predictive_variance()
+        return self._pred_var.copy()
+
+    def _compute_predictive_variance(self):
+        mp = self.mp
+        tq = self.t_query
+        zq = np.zeros(tq.size, int)
+        with_noise = mp.predict(tq)[1]
+        noise_q = with_noise - mp.predict(tq, include_noise=False)[1]
+        out = with_noise.copy()
+        for m in range(mp.n_dims):
+            rt, ro = self._rows[m]
+            if rt.size == 0:
+                continue
+            pos = ro == 0
+            noise_r = np.zeros(rt.size)
+            if pos.any():
+                noise_r[pos] = mp.predict(rt[pos])[1][:, m] - mp.predict(rt[pos], include_noise=False)[1][:, m]
+            S_rr = mp._post_cov(m, rt, ro, rt, ro) + np.diag(noise_r)
+            S_qr = mp._post_cov(m, tq, zq, rt, ro)
+            # The noise is white: a query sample shares it with a position row only at the same time.
+            same = (np.abs(tq[:, None] - rt[None, :]) <= 1e-12 * max(1.0, float(np.ptp(tq)))) & pos[None, :]
+            S_qr = S_qr + same * noise_q[:, m][:, None]
+            L, _ = robust_cholesky(0.5 * (S_rr + S_rr.T), f"predictive covariance of the via rows, dimension {m}")
+            A = scipy.linalg.solve_triangular(L, S_qr.T, lower=True, check_finite=False)
+            out[:, m] = np.clip(with_noise[:, m] - np.sum(A**2, axis=0), 0.0, with_noise[:, m])
+        return out
+
+    def covariance(self, frames=None, via_values=None) -> np.ndarray:
+        """Per-sample covariances (Q, M, M) of the band: :attr:`predictive_variance`, turned by ``R(t)``.
+
+        With ``prior="additive"`` (or no ``frames``) the dimensions are
+        independent: diagonal matrices. With ``prior="frames"``, ``frames`` as
+        for :meth:`condition`; ``via_values`` is needed when ``frames`` is None
+        (translations then, which turn nothing).
+        """
+        var = self.predictive_variance
+        if self.prior != "frames" or frames is None:
+            out = np.zeros(var.shape + (var.shape[1],))
+            idx = np.arange(var.shape[1])
+            out[:, idx, idx] = var
+            return out
+        T = check_transforms(frames, self.via_times.size, self.mp.n_dims, "frames")
+        return self._blend.evaluate(T[self._knot_order]).covariance(var)
 
     @staticmethod
     def _mask(mask, n, M, name):
@@ -253,7 +441,7 @@ class PathwiseAdapter:
                 y[m, j] = vals.mean()
         return y
 
-    def condition(self, via_values, velocity_values=None, anchor: "Anchor | None" = None) -> np.ndarray:
+    def condition(self, via_values, velocity_values=None, anchor: "Anchor | None" = None, frames=None) -> np.ndarray:
         """The adapted trajectory (Q, M) through the given via-point values (eq. 7).
 
         Parameters
@@ -268,7 +456,21 @@ class PathwiseAdapter:
             mid-motion, so the new trajectory leaves from where the old one is,
             at its velocity.  It borders the precomputed factorization (a
             Schur complement of one or two rows), so no refactorization.
+        frames : ndarray (V, M+1, M+1), optional
+            With ``prior="frames"``: the rigid transform moving the task frame
+            at each via-point (new frame times the inverse of the primitive's
+            own frame there), in the order of ``via_times``. Without it the
+            frames are the translations taking the mean onto the via-points.
+            Refused with ``prior="additive"``.
         """
+        if self.prior == "frames":
+            return self._condition_frames(via_values, velocity_values, anchor, frames)
+        if frames is not None:
+            raise DrakeLfdError("frames: given to an adapter built with prior='additive'; build it with "
+                                "prior='frames'")
+        return self._condition_additive(via_values, velocity_values, anchor)
+
+    def _condition_additive(self, via_values, velocity_values=None, anchor=None):
         y = self._targets(via_values, velocity_values)
         resid = y - self._base_rows
         out = self._base_q + np.einsum("mqr,mr->qm", self._G, resid)

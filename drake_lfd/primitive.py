@@ -518,12 +518,14 @@ class GaussianMovementPrimitive:
         """
         return BaseKernelView(self)
 
-    def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None):
+    def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None, *,
+                prior: str = "additive", frame_phase: str = "path"):
         """Precompute the pathwise update for via-points at fixed times (eq. 7-8).
 
-        See :class:`PathwiseAdapter`.
+        See :class:`PathwiseAdapter` (``prior="frames"``: the frame-aware prior, step 5b).
         """
-        return PathwiseAdapter(self, t_query, via_times, velocity_times, via_mask, velocity_mask)
+        return PathwiseAdapter(self, t_query, via_times, velocity_times, via_mask, velocity_mask,
+                               prior=prior, frame_phase=frame_phase)
 
     def condition(self, via_times, via_values, velocity_times=(), velocity_values=None):
         """A new primitive with the via-points added as zero-noise rows (eq. 5-6).

@@ -113,3 +113,112 @@ def test_bad_transforms_and_knots_rejected():
         check_transforms(np.eye(3), 2, 2)
     with pytest.raises(DrakeLfdError, match="increasing"):
         FrameBlend([1.0, 0.0], np.zeros((2, 2)), [0.5])
+
+
+# ----------------------------------------------------------------- the adapters' frame mode
+from drake_lfd.gp import Anchor, GaussianMovementPrimitive, Hyperparameters  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def planar():
+    t = np.linspace(0.0, 1.0, 120)
+    demo = np.column_stack([np.sin(3 * t) + 0.1 * t, np.cos(2 * t) - t**2])
+    hp = Hyperparameters(np.full(2, 0.15), np.full(2, 0.5), np.full(2, 1.0))
+    return t, GaussianMovementPrimitive.fit(t, demo, hyperparameters=hp)
+
+
+def _adapter(mp, t, prior="frames", vel=True):
+    ends = np.array([t[0], 0.45, t[-1]])
+    return mp.adapter(t, ends, velocity_times=ends[[0, 2]] if vel else (), prior=prior), ends
+
+
+def test_frames_mode_meets_via_points_and_velocities(planar):
+    t, mp = planar
+    ad, ends = _adapter(mp, t)
+    T = np.stack([se2(0.3, -0.2, 0.9), se2(-0.1, 0.5, 0.2), se2(0.7, 0.1, -1.3)])
+    y = np.array([[0.1, 0.2], [0.4, -0.3], [1.5, 0.8]])
+    v = np.array([[0.5, 1.0], [-2.0, 0.3]])
+    np.testing.assert_allclose(ad.condition(y, v, frames=T)[[0, -1]], y[[0, 2]], atol=1e-9)
+    exact = mp.adapter(ends, ends, velocity_times=ends[[0, 2]], prior="frames").condition(y, v, frames=T)
+    np.testing.assert_allclose(exact, y, atol=1e-9)
+    dt = 1e-6
+    fine = np.array([t[0], t[0] + dt, t[-1] - dt, t[-1]])
+    ends_ad = mp.adapter(fine, ends, velocity_times=ends[[0, 2]], prior="frames").condition(y, v, frames=T)
+    np.testing.assert_allclose((ends_ad[1] - ends_ad[0]) / dt, v[0], rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose((ends_ad[3] - ends_ad[2]) / dt, v[1], rtol=1e-4, atol=1e-4)
+
+
+def test_frames_mode_identity_reproduces_the_mean(planar):
+    t, mp = planar
+    ad, ends = _adapter(mp, t)
+    mean_via = mp.predict(ends)[0]
+    vel = mp.predict_derivative(ends[[0, 2]])
+    xi = ad.condition(mean_via, vel, frames=np.stack([np.eye(3)] * 3))
+    np.testing.assert_allclose(xi, mp.predict(t)[0], atol=1e-9)
+
+
+@pytest.mark.parametrize("phase", ["path", "time"])
+def test_frames_mode_is_equivariant_under_a_common_rigid_motion(planar, phase):
+    t, mp = planar
+    ends = np.array([t[0], 0.45, t[-1]])
+    ad = mp.adapter(t, ends, velocity_times=ends[[0, 2]], prior="frames", frame_phase=phase)
+    T = np.stack([se2(0.3, -0.2, 0.9), se2(-0.1, 0.5, 0.2), se2(0.7, 0.1, -1.3)])
+    y = np.array([[0.1, 0.2], [0.4, -0.3], [1.5, 0.8]])
+    v = np.array([[0.5, 1.0], [-2.0, 0.3]])
+    U = se2(-2.0, 1.5, 2.4)
+    base = ad.condition(y, v, frames=T)
+    moved = ad.condition(y @ U[:2, :2].T + U[:2, 2], v @ U[:2, :2].T, frames=U @ T)
+    np.testing.assert_allclose(moved, base @ U[:2, :2].T + U[:2, 2], atol=1e-9)
+    # Shape error 0: the outputs differ by a rigid motion only.
+    from drake_lfd.compare.metrics import shape_error
+    assert shape_error(moved, base) < 1e-9
+
+
+def test_frames_mode_anchor_is_met(planar):
+    t, mp = planar
+    ad, ends = _adapter(mp, t, vel=False)
+    T = np.stack([se2(0.3, -0.2, 0.9), se2(-0.1, 0.5, 0.2), se2(0.7, 0.1, -1.3)])
+    y = np.array([[0.1, 0.2], [0.4, -0.3], [1.5, 0.8]])
+    ta = float(t[80])
+    a = Anchor(ta, np.array([0.9, 0.4]), np.array([0.3, -0.7]))
+    xi = ad.condition(y, None, a, frames=T)
+    np.testing.assert_allclose(xi[80], a.value, atol=1e-9)
+    dt = 1e-6
+    near = mp.adapter([ta - dt, ta + dt], ends, prior="frames").condition(y, None, a, frames=T)
+    np.testing.assert_allclose((near[1] - near[0]) / (2 * dt), a.velocity, atol=1e-4)
+
+
+def test_predictive_variance_is_the_band(planar):
+    t, mp = planar
+    for prior in ("frames", "additive"):
+        ad, ends = _adapter(mp, t, prior)
+        pv = ad.predictive_variance
+        pred = mp.predict(t)[1]
+        assert np.all(pv >= 0.0) and np.all(pv <= pred + 1e-15)
+        assert np.abs(pv[[0, -1]]).max() < 1e-12  # position via-points at the first and last query times
+        # Away from the via-points it is the primitive's own predictive variance (the demos' variability).
+        far = np.abs(t - 0.25) < 0.03
+        np.testing.assert_allclose(pv[far], pred[far], rtol=0.5)
+    T = np.stack([se2(0.3, -0.2, 0.9), se2(-0.1, 0.5, 0.2), se2(0.7, 0.1, -1.3)])
+    cov = _adapter(mp, t)[0].covariance(T)
+    assert cov.shape == (t.size, 2, 2) and np.linalg.eigvalsh(cov).min() > -1e-15
+    np.testing.assert_allclose(np.trace(cov, axis1=1, axis2=2), pv.sum(axis=1), atol=1e-15)
+
+
+def test_frames_mode_bad_input(planar):
+    t, mp = planar
+    ad, ends = _adapter(mp, t)
+    y = np.zeros((3, 2))
+    v = np.zeros((2, 2))
+    bad = np.stack([np.eye(3)] * 3)
+    bad[1, 0, 2] = np.nan
+    with pytest.raises(DrakeLfdError, match="frames: contains NaN"):
+        ad.condition(y, v, frames=bad)
+    with pytest.raises(DrakeLfdError, match="via_values"):
+        ad.condition(np.full((3, 2), np.inf), v, frames=np.stack([np.eye(3)] * 3))
+    with pytest.raises(DrakeLfdError, match="prior='additive'"):
+        _adapter(mp, t, "additive")[0].condition(y, v, frames=np.stack([np.eye(3)] * 3))
+    with pytest.raises(DrakeLfdError, match="not a via time"):
+        mp.adapter(t, ends, velocity_times=[0.3], prior="frames")
+    with pytest.raises(DrakeLfdError, match="prior"):
+        mp.adapter(t, ends, prior="rigid")

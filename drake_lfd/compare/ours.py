@@ -2,33 +2,39 @@
 
 The primitive is :class:`drake_lfd.gp.GaussianMovementPrimitive` fitted to the
 one demonstration. Adapting to new frames imposes four exact constraints by
-pathwise conditioning (paper eq. 5-8): the positions at ``t_0`` and ``t_N`` are
-the new start and goal origins, and the time derivatives there point along the
-new headings with the demonstration's own speed at those times (the norm of the
-fitted mean's derivative), so the adapted motion keeps the demo's pace. The
-constraints' times never change, so the adapter (its factorizations) is built
-once in ``fit`` and ``adapt`` is only :meth:`PathwiseAdapter.condition`.
+pathwise conditioning (paper eq. 5-8), at the end points only: the positions at
+``t_0`` and ``t_N`` are the new start and goal origins, and the time derivatives
+there are the fitted mean's own, turned by the frame's turn (so the motion keeps
+the demonstration's pace and leaves and enters along the turned demonstration).
+No window of samples is constrained: the heading comes from the frames alone.
 
-``departure_samples = n > 1`` extends the heading constraint over a window: the
-derivatives at the first (and last) ``n`` sample times are the demonstration's
-own (the fitted mean's derivative) turned by the change of the frame's heading,
-so the departure and the approach keep the demonstrated velocity profile in the
-new orientation. With ``n = 1`` only the end derivatives are constrained, to the
-demo's speed along the new heading. The default is ``n = k + 1 = 6``, the
-window over which the benchmark measures headings (eq. 11): one end derivative
-fixes only the instantaneous direction, while LASA demonstrations start almost
-at rest (``|dq/dt(t_0)|`` about 1e-3 of the mean speed), so the chord
-``xi_k - xi_0`` is then made of the demo's acceleration, which keeps the old
-orientation; with ``n = 1``, cos_s falls to about 0.2-0.6 in the far cases.
+``prior`` selects what the update starts from (:class:`drake_lfd.gp.PathwiseAdapter`):
+
+* ``"frames"`` (default, method step 5b): the fitted mean is first carried by
+  the rigid transform blended from the start frame's motion ``S' S^-1`` into the
+  goal frame's ``G' G^-1`` (:mod:`drake_lfd.frame_prior`, phase along the mean's
+  arc length), and the pathwise update corrects the small residual in the
+  moving frame: the skill keeps its shape between the end points;
+* ``"additive"``: eq. 7-8 on the unmoved mean; the whole displacement of the
+  frames is spread by the kernel, which bends the shape in the far cases.
+
+The constraints' times never change, so the adapter (its factorizations) is
+built once in ``fit`` and ``adapt`` is the frame maps plus a matrix-vector
+product. The covariance of :meth:`Ours.adapt_with_cov` is the primitive's
+predictive uncertainty given the four constraints
+(:attr:`PathwiseAdapter.predictive_variance`), turned with the frames.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from drake_lfd.compare.base import Method
-from drake_lfd.compare.frames import HEADING_LAG
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.pathwise import PRIOR_MODES
+from drake_lfd.primitive import GaussianMovementPrimitive
 
 
 class Ours(Method):
@@ -38,56 +44,50 @@ class Ours(Method):
     ----------
     seed : int
         Seed of the primitive's hyperparameter search (ABC).
-    departure_samples : int
-        Samples at each end whose derivative is constrained (default
-        ``HEADING_LAG + 1 = 6``; 1 constrains only ``t_0`` and ``t_N``; see the
-        module docstring).
+    prior : {"frames", "additive"}
+        The frame-aware prior (default) or eq. 7-8 on the unmoved mean (module docstring).
     """
 
     name = "ours"
 
-    def __init__(self, seed: int = 0, departure_samples: int = HEADING_LAG + 1):
-        if int(departure_samples) < 1:
-            raise DrakeLfdError(f"departure_samples must be >= 1, got {departure_samples}")
+    def __init__(self, seed: int = 0, prior: str = "frames"):
+        if prior not in PRIOR_MODES:
+            raise DrakeLfdError(f"prior must be one of {PRIOR_MODES}, got {prior!r}")
         self.seed = int(seed)
-        self.departure_samples = int(departure_samples)
+        self.prior = prior
 
     def hyperparameters(self) -> dict:
-        return {"seed": self.seed, "departure_samples": self.departure_samples,
-                "constraints": "positions at t_0, t_N; derivatives at the first and last "
-                               f"{self.departure_samples} sample(s)",
+        return {"seed": self.seed, "prior": self.prior,
+                "constraints": "positions and first derivatives at t_0 and t_N only",
                 "gp": "drake_lfd.gp defaults (hyperparameters by ABC-SMC)"}
 
     def _fit(self, t, demo):
-        from drake_lfd.gp import GaussianMovementPrimitive  # the GP core, imported on use
-
         self.primitive_ = GaussianMovementPrimitive.fit(t, demo, seed=self.seed)
-        n = min(self.departure_samples, len(t) // 2)
         ends = np.array([t[0], t[-1]])
-        self.velocity_times_ = np.concatenate([t[:n], t[len(t) - n:]])
-        # Demonstrated derivatives, expressed in the frame of their end: for
-        # new frames they are turned with the frame.
-        deriv = self.primitive_.predict_derivative(self.velocity_times_)
+        # The mean's own end derivatives, expressed in the frames of their ends, so
+        # that for new frames they are turned with them.
+        deriv = self.primitive_.predict_derivative(ends)
         start, goal = self.frames_
-        if n == 1:  # the end derivatives: the demo's speed along the frame's heading
-            speed = np.linalg.norm(deriv, axis=1)
-            deriv = speed[:, None] * np.stack([start.heading, goal.heading])
-        self.local_velocities_ = np.concatenate([start.to_local(deriv[:n] + start.origin),
-                                                 goal.to_local(deriv[n:] + goal.origin)])
-        self.n_start_ = n
-        self.adapter_ = self.primitive_.adapter(t, ends, velocity_times=self.velocity_times_)
+        self.local_velocities_ = np.stack([deriv[0] @ start.rotation, deriv[1] @ goal.rotation])
+        self.adapter_ = self.primitive_.adapter(t, ends, velocity_times=ends, prior=self.prior)
+
+    def _constraints(self, start, goal):
+        via = np.array([[start.x, start.y], [goal.x, goal.y]])
+        (ax, ay), (bx, by) = self.local_velocities_
+        cs, ss, cg, sg = math.cos(start.theta), math.sin(start.theta), math.cos(goal.theta), math.sin(goal.theta)
+        velocity = np.array([[cs * ax - ss * ay, ss * ax + cs * ay], [cg * bx - sg * by, sg * bx + cg * by]])
+        frames = None
+        if self.prior == "frames":
+            s, g = self.frames_
+            frames = np.array([s.transform_to(start), g.transform_to(goal)])
+        return via, velocity, frames
 
     def adapt(self, start, goal):
         self._check_adapt_args(start, goal)
-        via = np.stack([start.origin, goal.origin])
-        n = self.n_start_
-        velocity = np.concatenate([self.local_velocities_[:n] @ start.rotation.T,
-                                   self.local_velocities_[n:] @ goal.rotation.T])
-        return self.adapter_.condition(via, velocity)
+        via, velocity, frames = self._constraints(start, goal)
+        return self.adapter_.condition(via, velocity, frames=frames)
 
     def adapt_with_cov(self, start, goal):
-        mean = self.adapt(start, goal)
-        var = self.adapter_.variance
-        cov = np.zeros((len(mean), 2, 2))
-        cov[:, 0, 0], cov[:, 1, 1] = var[:, 0], var[:, 1]
-        return mean, cov
+        self._check_adapt_args(start, goal)
+        via, velocity, frames = self._constraints(start, goal)
+        return self.adapter_.condition(via, velocity, frames=frames), self.adapter_.covariance(frames)

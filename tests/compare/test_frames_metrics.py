@@ -5,8 +5,15 @@ import pytest
 
 from drake_lfd.compare import Frame2D
 from drake_lfd.compare.frames import demo_frames, product_of_gaussians
-from drake_lfd.compare.metrics import (adaptation_metrics, chord_cosines, dtw_distance, endpoint_distance,
-                                       goal_cosine, shape_error, start_cosine)
+from drake_lfd.compare.metrics import (
+    adaptation_metrics,
+    chord_cosines,
+    dtw_distance,
+    endpoint_distance,
+    goal_cosine,
+    shape_error,
+    start_cosine,
+)
 from drake_lfd.errors import DrakeLfdError
 
 

@@ -123,18 +123,65 @@ def test_bad_demos_rejected(name):
         make_method(name).adapt(Frame2D(0, 0, 0), Frame2D(1, 0, 0))
 
 
-def test_ours_meets_moved_frames_exactly(arc_demo):
+@pytest.mark.parametrize("prior", ["frames", "additive"])
+def test_ours_meets_moved_frames_exactly(arc_demo, prior):
     t, demo = arc_demo
-    m = make_method("ours", seed=0).fit(t, demo)
+    m = make_method("ours", seed=0, prior=prior).fit(t, demo)
     start, goal = m.frames_
     # Own frames: the demonstration comes back.
     assert np.abs(m.adapt(start, goal) - demo).max() < 0.01
     new_start, new_goal = start.moved(0.2, -0.1, 0.5), goal.moved(-0.3, 0.2, -0.6)
     xi, cov = m.adapt_with_cov(new_start, new_goal)
-    metrics = adaptation_metrics(xi, new_start, new_goal)
+    metrics = adaptation_metrics(xi, new_start, new_goal, demo=demo, demo_frames=m.frames_)
     assert metrics["D"] < 1e-9
-    assert metrics["cos_s"] > 0.9999 and metrics["cos_g"] > 0.9999
-    # Exact via-points: no variance left at the constrained ends.
-    assert cov[0].max() < 1e-8 and cov[-1].max() < 1e-8
-    with pytest.raises(DrakeLfdError):
-        make_method("ours", departure_samples=0)
+    # The end derivatives are the mean's, turned: the instantaneous heading is exact.
+    h0 = m.primitive_.predict_derivative(t[:1])[0]
+    turn = new_start.theta - start.theta
+    rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
+    step = xi[1] - xi[0]
+    assert step @ (rot @ h0) / (np.linalg.norm(step) * np.linalg.norm(h0)) > 0.999
+    # Exact via-points: no variance left at the constrained ends; a valid covariance elsewhere.
+    assert np.abs(cov[0]).max() < 1e-12 and np.abs(cov[-1]).max() < 1e-12
+    assert np.linalg.eigvalsh(cov).min() > -1e-15
+
+
+def test_ours_frames_keeps_the_shape_better_than_additive(arc_demo):
+    t, demo = arc_demo
+    frames = make_method("ours", prior="frames").fit(t, demo)
+    additive = make_method("ours", prior="additive").fit(t, demo)
+    start, goal = frames.frames_
+    new = (start.moved(0.4, 0.3, 1.2), goal.moved(-0.5, 0.6, -1.2))
+    err = {name: adaptation_metrics(m.adapt(*new), *new, demo=demo, demo_frames=m.frames_)
+           for name, m in (("frames", frames), ("additive", additive))}
+    assert err["frames"]["cos_s"] > 0.999 and err["frames"]["cos_g"] > 0.999
+    assert err["frames"]["shape_err"] < err["additive"]["shape_err"]
+
+
+def test_ours_rejects_unknown_prior():
+    with pytest.raises(DrakeLfdError, match="prior"):
+        make_method("ours", prior="sideways")
+
+
+def test_frame_blend_reference_is_the_demo_in_its_own_frames(arc_demo):
+    t, demo = arc_demo
+    m = make_method("frame-blend").fit(t, demo)
+    start, goal = m.frames_
+    np.testing.assert_allclose(m.adapt(start, goal), demo, atol=1e-12)
+    new = (start.moved(0.2, 0.1, 0.4), goal.moved(-0.3, 0.2, -0.5))
+    metrics = adaptation_metrics(m.adapt(*new), *new, demo=demo, demo_frames=m.frames_)
+    assert metrics["D"] < 1e-12
+
+
+def test_syn_tp_gmm_at_adaptation_leaves_the_fitted_model_alone(arc_demo):
+    t, demo = arc_demo
+    m = make_method("syn-tp-gmm-adapt", n_candidates=2, n_eval=1).fit(t, demo)
+    plain = make_method("tp-gmm").fit(t, demo)
+    start, goal = m.frames_
+    new = (start.moved(0.2, 0.1, 0.3), goal.moved(-0.1, 0.3, -0.2))
+    before = m.means_.copy()
+    xi = m.adapt(*new)
+    assert xi.shape == demo.shape and np.all(np.isfinite(xi))
+    np.testing.assert_array_equal(m.means_, before)
+    np.testing.assert_allclose(m.means_, plain.means_)
+    with pytest.raises(DrakeLfdError, match="synthesize_at"):
+        make_method("syn-tp-gmm", synthesize_at="never")
