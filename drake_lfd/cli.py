@@ -16,7 +16,6 @@ import sys
 SUBCOMMANDS = {
     "demo": ("drake_lfd.demo_cli", "learn a primitive from a demonstration and plot it adapted to new via-points"),
     "compare-2d": ("drake_lfd.compare.cli", "2-D task-generalization comparison against task-parameterized baselines"),
-    "pick-and-place": ("drake_lfd.diagrams_cli", "run the dual-arm pick-and-place Drake diagram"),
     "synth-hands": ("drake_lfd.perception.synth_cli", "generate synthetic human-hand input (video + keypoints)"),
 }
 

@@ -150,7 +150,7 @@ def replay(tmp_path_factory):
     html, summary = tmp / "replay.html", tmp / "summary.json"
     run = subprocess.run(
         [sys.executable, str(PICK_AND_PLACE), "--duration", str(REPLAY_SECONDS),
-         "--html", str(html), "--summary", str(summary)],
+         "--html", str(html), "--summary", str(summary), "--cache-dir", str(tmp / "skill_cache")],
         cwd=REPO, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-4000:]
     # The whole animation, then some: the page's clock passes its end, and the
