@@ -106,7 +106,8 @@ def run(args) -> dict:
     stages = add_transport_stages(builder, task)
     replay = None
     if not args.no_meshcat:
-        replay = add_meshcat_replay(builder, stages.station.GetOutputPort("query_object"), host=args.host, camera=CAMERA)
+        replay = add_meshcat_replay(builder, stages.station.GetOutputPort("query_object"), host=args.host,
+                                    camera=CAMERA)
         add_transport_drawings(builder, stages, task, replay)
     diagram = builder.Build()
     diagram.set_name("human_robot_transport")

@@ -107,8 +107,8 @@ def run(args) -> dict:
     carry = add_pick_and_place(builder, task)
     replay = None
     if not args.no_meshcat:
-        replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host, record=not args.realtime,
-                                    camera=CAMERA)
+        replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host,
+                                    record=not args.realtime, camera=CAMERA)
         add_trajectory_drawer(builder, carry.stages, replay)
         if args.realtime:
             print(f"live Meshcat at {replay.meshcat.web_url()}", file=sys.stderr)

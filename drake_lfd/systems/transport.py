@@ -239,7 +239,10 @@ def _connect(builder, pairs):
 
 
 def add_transport_stages(builder, task: TransportTask) -> TransportStages:
-    """Hand source -> safety filter -> grasp targets, phase clock -> palm followers -> carry command -> IK -> station."""
+    """Hand source -> safety filter -> grasp targets, phase clock -> palm followers -> carry command -> IK -> station.
+
+    Every connection by port name; returns the :class:`TransportStages`.
+    """
     latency = LatencyLog()
     src = builder.AddNamedSystem("hand_source", HandSourceSystem(task.source))
     safety = builder.AddNamedSystem("safety_filter", HandSafetyFilterSystem(task.filter))

@@ -48,9 +48,9 @@ def test_unreachable_goal_is_reported_and_the_arms_stay_within_limits(run_pick_a
 
 def test_bad_goal_name_is_a_clear_error_before_the_fit():
     # The script itself, as a user runs it: exit code 2 and the slot named, before anything is learned.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     run = subprocess.run([sys.executable, str(ROOT / "diagrams" / "pick_and_place.py"), "--kinematic", "--no-meshcat",
-                          "--goal", "no_such_slot@0"], cwd=ROOT, capture_output=True, text=True, timeout=300,
-                         env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])})
+                          "--goal", "no_such_slot@0"], cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 2, run.stderr[-2000:]
     assert "no_such_slot" in run.stderr and "learning" not in run.stderr
 
@@ -198,7 +198,7 @@ def test_corrupt_or_foreign_cache_files_are_refitted_with_a_message(box_skill, t
     task = _cached_task(tmp_path, fit)
     assert fit.calls == 2 and "unusable" in task.fit_report
     # A skill of other settings (another seed) copied under this key's name: its stored key differs.
-    other = _cached_task(tmp_path / "other", fit, seed=1)
+    _cached_task(tmp_path / "other", fit, seed=1)
     assert fit.calls == 3
     (other_file,) = (tmp_path / "other").glob("*.npz")
     assert other_file.name != cached.name                   # the seed is part of the key
