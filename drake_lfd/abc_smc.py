@@ -43,6 +43,7 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from drake_lfd.errors import DrakeLfdError
@@ -71,6 +72,12 @@ class ABCSettings:
         Refine the best candidate with L-BFGS-B on the marginal likelihood.
     n_score_max : int
         Training samples used for scoring (evenly subsampled beyond that).
+    blas_threads : int or None
+        Threads the BLAS library may use while the primitive is fitted (None:
+        the library's default, all cores).  The search factorizes many small
+        matrices, where BLAS threads only wait on each other: one thread
+        does the same arithmetic (the same numbers) in far less CPU time,
+        most of all on a machine whose cores are shared.
     """
 
     n_particles: int = 64
@@ -79,6 +86,7 @@ class ABCSettings:
     discrepancy: str = "nlml"
     polish: bool = False
     n_score_max: int = 160
+    blas_threads: int | None = 1
 
     def validate(self):
         if self.discrepancy not in DISCREPANCIES:
@@ -89,6 +97,8 @@ class ABCSettings:
             raise DrakeLfdError(f"n_generations: need at least 1, got {self.n_generations}")
         if not 0.0 < self.quantile < 1.0:
             raise DrakeLfdError(f"quantile: expected a fraction in (0, 1), got {self.quantile}")
+        if self.blas_threads is not None and (not isinstance(self.blas_threads, int) or self.blas_threads < 1):
+            raise DrakeLfdError(f"blas_threads: expected None or an int >= 1, got {self.blas_threads!r}")
 
 
 @dataclass
@@ -141,10 +151,15 @@ def _gram(data: ScoringData, theta: np.ndarray, rows=None, cols=None) -> np.ndar
     rows = slice(None) if rows is None else rows
     cols = slice(None) if cols is None else cols
     x, a = data.x, data.amp
-    ell = np.exp(theta[:, 0])[:, None, None]
+    ell = np.exp(theta[:, 0])[:, None]
     sf2 = np.exp(theta[:, 1])[:, None, None]
     r = x[rows][:, None] - x[cols][None, :]
-    return sf2 * (a[rows][:, None] * a[cols][None, :]) * base_kernel(data.kernel, r, ell)
+    # The base kernel depends on |t - s| only, and a (nearly) even grid has few distinct distances:
+    # evaluate it once per distinct distance and gather -- the same numbers, far fewer exponentials.
+    dist, inv = np.unique(np.abs(r), return_inverse=True)
+    out = sf2 * (a[rows][:, None] * a[cols][None, :])
+    out *= np.take(base_kernel(data.kernel, dist[None, :], ell), inv.reshape(r.shape), axis=1)
+    return out
 
 
 def negative_log_marginal_likelihood(data: ScoringData, theta: np.ndarray) -> np.ndarray:
@@ -157,7 +172,8 @@ def negative_log_marginal_likelihood(data: ScoringData, theta: np.ndarray) -> np
     out = np.full(theta.shape[0], np.inf)
     if ok.any():
         Lo = L[ok]
-        z = np.linalg.solve(Lo, np.broadcast_to(data.r, (Lo.shape[0], n))[..., None])[..., 0]
+        # Triangular solves (a general batched solve would redo an LU factorization of each L).
+        z = np.stack([scipy.linalg.solve_triangular(Lb, data.r, lower=True, check_finite=False) for Lb in Lo])
         logdet = np.sum(np.log(np.einsum("bii->bi", Lo)), axis=1)
         out[ok] = 0.5 * np.sum(z**2, axis=1) + logdet + 0.5 * n * np.log(2 * np.pi)
     return out

@@ -54,6 +54,15 @@ def batched_cholesky(K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         (its L is then filled with NaN so callers score it as infinitely bad).
     """
     B, n, _ = K.shape
+    if B:
+        # Most batches factor without jitter: try the batch as it is first (no copy of K).
+        try:
+            L = np.linalg.cholesky(K)
+            ok = np.all(np.isfinite(L), axis=(1, 2))
+            if ok.all():
+                return L, ok
+        except np.linalg.LinAlgError:
+            pass
     L = np.full_like(K, np.nan)
     ok = np.zeros(B, bool)
     scale = np.einsum("bii->b", K) / n

@@ -16,6 +16,7 @@ column per output dimension.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ import scipy.linalg
 from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d, uniform_filter1d
 from scipy.signal import savgol_filter
+from threadpoolctl import threadpool_limits
 
 from drake_lfd.abc_smc import ABCSettings, ScoringData, abc_smc
 from drake_lfd.demos import validate_demo
@@ -162,6 +164,11 @@ def _training_rows(aligned, keep, n_max: int, seed: int):
     return d_idx[order], i_idx[order]
 
 
+def _blas_threads(n: int | None):
+    """A context that limits the BLAS library to ``n`` threads (no limit for None)."""
+    return contextlib.nullcontext() if n is None else threadpool_limits(limits=n, user_api="blas")
+
+
 def _amplitude(t_ref, sigma):
     """eq. 3: a(t) from sigma_in, normalized to mean 1 and blended with 1 so it never vanishes.
 
@@ -211,6 +218,11 @@ class GaussianMovementPrimitive:
     y, noise : ndarray (n, M)
         Training values and their noise variances ``R``.
     abc_results : list of ABCResult, optional
+    factors : (list of L, list of alpha, list of float), optional
+        Per dimension, the Cholesky factor of the training covariance, its
+        solve against the residuals and the jitter it needed -- from a
+        previous factorization of the same state (a saved file, a view);
+        computed when omitted.
 
     Attributes
     ----------
@@ -224,7 +236,7 @@ class GaussianMovementPrimitive:
     """
 
     def __init__(self, kernel: str, t_ref, mean, sigma, hyperparameters: Hyperparameters, x, y, noise,
-                 abc_results=(), *, _factors=None):
+                 abc_results=(), *, factors=None):
         if kernel not in KERNEL_NAMES:
             raise DrakeLfdError(f"kernel: {kernel!r} is not one of {KERNEL_NAMES}")
         self._kernel = kernel
@@ -245,17 +257,17 @@ class GaussianMovementPrimitive:
         # One times array shared by every dimension: the adapter's batched updates rely on it.
         order = np.zeros(x.size, int)
         self._obs = [_Observations(x, order, y[:, m], noise[:, m]) for m in range(M)]
-        if _factors is None:
+        if factors is None:
             self._factorize()
         else:
-            self._L, self._alpha, self.jitter = _factors
+            self._L, self._alpha, self.jitter = (list(f) for f in factors)
 
     def _init_args(self) -> dict:
         """Constructor arguments that rebuild this primitive's learned state (factors shared, not recomputed)."""
         x, y, noise = self.training_data
         return dict(kernel=self._kernel, t_ref=self._t_ref, mean=self._mu_ref, sigma=self._sigma_ref,
                     hyperparameters=self.hyperparameters, x=x, y=y, noise=noise, abc_results=self.abc_results,
-                    _factors=(self._L, self._alpha, self.jitter))
+                    factors=(self._L, self._alpha, self.jitter))
 
     @property
     def training_data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -303,14 +315,17 @@ class GaussianMovementPrimitive:
         d_idx, i_idx = _training_rows(aligned, keep, n_train_max, seed)
         x, y, noise_base = t_ref[i_idx], aligned[d_idx, i_idx], sigma[i_idx] ** 2
         results = []
-        if hyperparameters is None:
-            amp_spline, amp_floor = _amplitude(t_ref, sigma)
-            hyperparameters, results = search_hyperparameters(
-                x, y, noise_base, np.maximum(amp_spline(x), amp_floor), kernel, abc or ABCSettings(),
-                np.random.default_rng(seed), progress)
+        abc = abc or ABCSettings()
+        abc.validate()
         M = y.shape[1]
-        noise_scale = np.broadcast_to(np.asarray(hyperparameters.noise_scale, float), (M,))
-        self = cls(kernel, t_ref.copy(), mu, sigma, hyperparameters, x, y, noise_scale * noise_base, results)
+        with _blas_threads(abc.blas_threads):
+            if hyperparameters is None:
+                amp_spline, amp_floor = _amplitude(t_ref, sigma)
+                hyperparameters, results = search_hyperparameters(
+                    x, y, noise_base, np.maximum(amp_spline(x), amp_floor), kernel, abc,
+                    np.random.default_rng(seed), progress)
+            noise_scale = np.broadcast_to(np.asarray(hyperparameters.noise_scale, float), (M,))
+            self = cls(kernel, t_ref.copy(), mu, sigma, hyperparameters, x, y, noise_scale * noise_base, results)
         if progress:
             print(f"  fitted {len(pairs)} demo(s), {t_ref.size} samples, {M} dims; length-scales "
                   f"{np.array2string(self.hyperparameters.length_scale, precision=3)}", file=sys.stderr, flush=True)
@@ -336,9 +351,13 @@ class GaussianMovementPrimitive:
             raise DrakeLfdError(f"save: a {type(self).__name__} is a view of a fitted primitive; save the fitted one")
         x, y, noise = self.training_data
         hp = self.hyperparameters
+        # The factors are stored, not recomputed on load: a factorization need not round the same way
+        # under another BLAS thread count, and a loaded primitive must predict bit-identically.
+        il = np.tril_indices(x.size)
         return {"kernel": np.array(self._kernel), "t_ref": self._t_ref, "mean": self._mu_ref, "sigma": self._sigma_ref,
                 "length_scale": hp.length_scale, "signal_variance": hp.signal_variance, "noise_scale": hp.noise_scale,
-                "x": x, "y": y, "noise": noise}
+                "x": x, "y": y, "noise": noise, "cholesky_lower": np.stack([L[il] for L in self._L]),
+                "alpha": np.stack(self._alpha), "jitter": np.asarray(self.jitter, float)}
 
     @classmethod
     def _from_arrays(cls, arrays: dict, path) -> GaussianMovementPrimitive:
@@ -347,15 +366,38 @@ class GaussianMovementPrimitive:
         mean = take(arrays, path, "mean", (N, None))
         M = mean.shape[1]
         x = take(arrays, path, "x", (None,))
+        n = x.size
+        packed = take(arrays, path, "cholesky_lower", (M, n * (n + 1) // 2))
+        factors = []
+        for m in range(M):
+            L = np.zeros((n, n))
+            L[np.tril_indices(n)] = packed[m]
+            factors.append(L)
+        alpha = take(arrays, path, "alpha", (M, n))
+        factors = (factors, list(alpha), [float(v) for v in take(arrays, path, "jitter", (M,))])
         try:
             return cls(str(take(arrays, path, "kernel", ())), t_ref, mean, take(arrays, path, "sigma", (N, M)),
                        Hyperparameters(*(take(arrays, path, k, (M,)) for k in
                                          ("length_scale", "signal_variance", "noise_scale"))),
-                       x, take(arrays, path, "y", (x.size, M)), take(arrays, path, "noise", (x.size, M)))
+                       x, take(arrays, path, "y", (n, M)), take(arrays, path, "noise", (n, M)), factors=factors)
         except ModelFileError:
             raise
         except (DrakeLfdError, ValueError) as e:
             raise ModelFileError(f"{path}: the stored primitive is inconsistent ({e})") from e
+
+    def negative_log_marginal_likelihood(self) -> np.ndarray:
+        """-log p(y | theta) (M,) of the training rows under the fitted model, per dimension.
+
+        The model's own prior mean ``mu_in(t)``, kernel and noise: a measure of
+        how well the fitted hyperparameters explain the demonstrations (lower
+        is better), on all the rows the primitive is conditioned on.
+        """
+        out = np.empty(self.n_dims)
+        for m, ob in enumerate(self._obs):
+            resid = ob.y - self._prior_mean(m, ob.t, ob.order)
+            out[m] = (0.5 * resid @ self._alpha[m] + np.sum(np.log(np.diag(self._L[m])))
+                      + 0.5 * resid.size * np.log(2.0 * np.pi))
+        return out
 
     def _factorize(self):
         self._L, self._alpha, self.jitter = [], [], []

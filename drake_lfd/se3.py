@@ -68,46 +68,80 @@ def hemisphere_continuous(q: np.ndarray) -> np.ndarray:
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of quaternions (..., 4), x,y,z,w order (R_a R_b)."""
-    av, aw = a[..., :3], a[..., 3:]
-    bv, bw = b[..., :3], b[..., 3:]
-    v = aw * bv + bw * av + np.cross(av, bv)
-    w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
-    return np.concatenate([v, w], axis=-1)
+    """Hamilton product ``a * b`` of quaternions (..., 4), x,y,z,w order (R_a R_b); broadcasts.
+
+    Written out component by component: ``np.cross`` costs tens of
+    microseconds of per-call overhead on a handful of rows, and this runs
+    several times per control tick.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
 
 def quat_conjugate(q: np.ndarray) -> np.ndarray:
     """Inverse rotation of unit quaternions (..., 4)."""
+    q = np.asarray(q, float)
     return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
 
 
-def log_map(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    """Tangent vectors (N, 3) of rotations q (N, 4) around the reference q_ref (4,).
+def _cross(a, b):
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
-    ``v = log(R_ref^T R)`` as a rotation vector (axis * angle, |v| <= pi).
-    Plain numpy (no scipy Rotation objects): this runs on the control tick.
-    """
-    rel = quat_multiply(quat_conjugate(np.asarray(q_ref, float))[None, :], np.atleast_2d(q))
-    rel = np.where(rel[:, 3:] < 0, -rel, rel)  # the shorter way: angle <= pi
-    s = np.linalg.norm(rel[:, :3], axis=1)
-    angle = 2.0 * np.arctan2(s, rel[:, 3])
-    # angle / sin(angle / 2), with its series near zero (sin(angle/2) = s).
+
+def _unit(q):
+    return q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+
+
+def _rotvec_of(rel):
+    """Rotation vectors (..., 3) of unit quaternions (..., 4), the short way (|v| <= pi)."""
+    rel = np.where(rel[..., 3:] < 0, -rel, rel)
+    s = np.sqrt(np.sum(rel[..., :3] ** 2, axis=-1))
+    angle = 2.0 * np.arctan2(s, rel[..., 3])
+    # angle / sin(angle / 2), with its limit 2 / cos(angle / 2) near zero (sin(angle/2) = s).
     small = s < 1e-8
-    factor = np.where(small, 2.0 / np.maximum(rel[:, 3], 1e-300), angle / np.where(small, 1.0, s))
-    return rel[:, :3] * factor[:, None]
+    factor = np.where(small, 2.0 / np.maximum(rel[..., 3], 1e-300), angle / np.where(small, 1.0, s))
+    return rel[..., :3] * factor[..., None]
+
+
+def log_map(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Tangent vectors (..., 3) of rotations q (..., 4) around the reference q_ref (4,) or (..., 4).
+
+    ``v = log(R_ref^T R)`` as a rotation vector (axis * angle, |v| <= pi), in
+    the reference's (body) frame.  Plain numpy: this runs on the control tick.
+    """
+    return _rotvec_of(quat_multiply(quat_conjugate(q_ref), q))
 
 
 def exp_map(v: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    """Unit quaternions (N, 4) of ``R_ref exp(v)`` for tangent vectors v (N, 3)."""
-    v = np.atleast_2d(np.asarray(v, float))
-    theta = np.linalg.norm(v, axis=1)
-    half = 0.5 * theta
+    """Unit quaternions (..., 4) of ``R_ref exp(v)`` for tangent vectors v (..., 3); inverse of :func:`log_map`."""
+    v = np.asarray(v, float)
+    theta = np.sqrt(np.sum(v * v, axis=-1))
     small = theta < 1e-6
     # sin(theta/2) / theta, with its series near zero.
-    k = np.where(small, 0.5 - theta**2 / 48.0, np.sin(half) / np.where(small, 1.0, theta))
-    rel = np.concatenate([v * k[:, None], np.cos(half)[:, None]], axis=1)
-    out = quat_multiply(np.asarray(q_ref, float)[None, :], rel)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    k = np.where(small, 0.5 - theta**2 / 48.0, np.sin(0.5 * theta) / np.where(small, 1.0, theta))
+    rel = np.concatenate([v * k[..., None], np.cos(0.5 * theta)[..., None]], axis=-1)
+    return _unit(quat_multiply(q_ref, rel))
+
+
+def world_rotation_vector(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) of ``R_b R_a^T``: the turn from q_a to q_b expressed in the world frame.
+
+    ``log_map(q_b, q_a)`` is the same turn in q_a's body frame; divided by a
+    time step this is the angular velocity of a world-frame twist.
+    """
+    return _rotvec_of(quat_multiply(q_b, quat_conjugate(q_a)))
+
+
+def slerp(q_a: np.ndarray, q_b: np.ndarray, f) -> np.ndarray:
+    """Rotations (..., 4) the fraction f (broadcast) of the short way from q_a to q_b."""
+    return exp_map(np.asarray(f, float)[..., None] * log_map(q_b, q_a), q_a)
 
 
 def mean_rotation(q: np.ndarray) -> np.ndarray:
@@ -163,10 +197,11 @@ def invert(X: np.ndarray) -> np.ndarray:
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4); broadcasts."""
+    q, v = np.asarray(q, float), np.asarray(v, float)
     u, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)
 
 
 def _pose7_pair(p_a, p_b):
@@ -180,12 +215,18 @@ def _pose7_pair(p_a, p_b):
     return a, b, qa, qb
 
 
-def compose_pose7(p_a, p_b) -> np.ndarray:
-    """pose7 of X_a @ X_b (eq. 9: X_W2 = X_W1 * X_12)."""
-    a, b, qa, qb = _pose7_pair(p_a, p_b)
-    q = quat_multiply(qa, qb)
-    return np.concatenate([a[..., :3] + quat_rotate(qa, b[..., :3]), q / np.linalg.norm(q, axis=-1, keepdims=True)],
-                          axis=-1)
+def compose_pose7(p_a, p_b, validate: bool = True) -> np.ndarray:
+    """pose7 of X_a @ X_b (eq. 9: X_W2 = X_W1 * X_12); broadcasts.
+
+    ``validate=False`` skips the shape and unit-norm checks, for poses the
+    caller produced itself (the control tick).
+    """
+    if validate:
+        a, b, qa, qb = _pose7_pair(p_a, p_b)
+    else:
+        a, b = np.broadcast_arrays(np.asarray(p_a, float), np.asarray(p_b, float))
+        qa, qb = a[..., 3:], b[..., 3:]
+    return np.concatenate([a[..., :3] + quat_rotate(qa, b[..., :3]), _unit(quat_multiply(qa, qb))], axis=-1)
 
 
 def relative_pose7(p_a, p_b) -> np.ndarray:

@@ -50,8 +50,8 @@ import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor, PosePrimitive
-from drake_lfd.perception.quat import from_rotvec, qconj, qmul, relative_rotvec
 from drake_lfd.primitive import ZeroMeanStationaryGP
+from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply
 from drake_lfd.trajectory import PoseTrajectory
 
 
@@ -131,7 +131,7 @@ class ApproachReplanner:
         """As :meth:`PosePrimitive.to_tangent` for the tick's own (finite, unit) poses, without its overhead."""
         if not np.all(np.isfinite(poses)):
             raise DrakeLfdError("via_poses: contains NaN or inf")
-        return np.concatenate([poses[:, :3], relative_rotvec(poses[:, 3:], self.primitive.q_ref)], axis=1)
+        return np.concatenate([poses[:, :3], log_map(poses[:, 3:], self.primitive.q_ref)], axis=1)
 
     def step(self, live_vias, used_vias, anchor_phase: float, anchor_pose, phase: float):
         """One tick: the via-poses used, the adapted trajectory, and the command at ``phase``.
@@ -162,7 +162,7 @@ class ApproachReplanner:
 
 def increment_pose7(anchor, a_at, b_at) -> np.ndarray:
     """``anchor`` moved by the increment from ``a_at`` to ``b_at`` (pose7 each; rotation applied in the world)."""
-    q = qmul(qmul(b_at[3:], qconj(a_at[3:])), anchor[3:])
+    q = quat_multiply(quat_multiply(b_at[3:], quat_conjugate(a_at[3:])), anchor[3:])
     return np.concatenate([anchor[:3] + (b_at[:3] - a_at[:3]), q / np.linalg.norm(q)])
 
 
@@ -173,14 +173,14 @@ def rate_limit_pose7(prev, cmd, max_step_m: float, max_step_rad: float) -> tuple
     """
     prev, cmd = np.asarray(prev, float), np.asarray(cmd, float)
     dp = float(np.linalg.norm(cmd[:3] - prev[:3]))
-    v = relative_rotvec(cmd[3:], prev[3:])
+    v = log_map(cmd[3:], prev[3:])
     da = float(np.linalg.norm(v))
     # A via-point that moves at exactly the filter's limit must pass: rounding is not a violation.
     fp = 1.0 if dp <= max_step_m * (1.0 + 1e-9) else max_step_m / dp
     fr = 1.0 if da <= max_step_rad * (1.0 + 1e-9) else max_step_rad / da
     if fp == 1.0 and fr == 1.0:
         return cmd, False
-    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), from_rotvec(fr * v, prev[3:])]), True
+    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), exp_map(fr * v, prev[3:])]), True
 
 
 class CarryWindow:
@@ -213,9 +213,9 @@ class CarryWindow:
         """Window poses (len(tau), 7) through ``before`` (-dt), ``last`` (0) and ``target`` (dt)."""
         P = np.vstack([before, last, target]).astype(float)
         q0 = last[3:] / np.linalg.norm(last[3:])
-        rel = np.concatenate([P[:, :3] - last[:3], relative_rotvec(P[:, 3:], q0)], axis=1)
+        rel = np.concatenate([P[:, :3] - last[:3], log_map(P[:, 3:], q0)], axis=1)
         six = self._ad.condition(rel)
-        out = np.concatenate([six[:, :3] + last[:3], from_rotvec(six[:, 3:], q0)], axis=1)
+        out = np.concatenate([six[:, :3] + last[:3], exp_map(six[:, 3:], q0)], axis=1)
         return out
 
     @property
