@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
 
 
@@ -105,8 +106,6 @@ class CoupledPoseTrajectory(PoseTrajectory):
             times = np.asarray(times, float)
             held = (times >= self.hold[0] - 1e-9) & (times <= self.hold[1] + 1e-9)
             if held.any():
-                from drake_lfd.coupling import couple
-
                 out[held] = couple(self.leader.sample(times[held]), self.T_obj)
         return out
 

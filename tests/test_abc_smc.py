@@ -72,3 +72,41 @@ def test_bad_settings():
         ABCSettings(discrepancy="mse").validate()
     with pytest.raises(DrakeLfdError, match="quantile"):
         ABCSettings(quantile=1.5).validate()
+
+
+def test_gram_on_distinct_distances_is_the_full_kernel_bit_for_bit():
+    from drake_lfd.abc_smc import _gram
+    from drake_lfd.kernels import base_kernel
+
+    rng = np.random.default_rng(3)
+    x = np.r_[np.linspace(0, 1, 30), np.sort(rng.uniform(1, 2, 20))]  # part even grid, part irregular
+    for kernel in ("matern52", "se"):
+        data = ScoringData(x, rng.normal(size=x.size), np.full(x.size, 1e-3), rng.uniform(0.5, 2, x.size), kernel)
+        th = rng.normal(size=(5, 3))
+        ell, sf2 = np.exp(th[:, 0])[:, None, None], np.exp(th[:, 1])[:, None, None]
+        want = sf2 * (data.amp[:, None] * data.amp[None, :]) * base_kernel(kernel, x[:, None] - x[None, :], ell)
+        assert np.array_equal(_gram(data, th), want)
+
+
+def test_blas_threads_change_the_cost_not_the_fit():
+    t, y = _two_scale_demo()
+    fast = dict(n_particles=16, n_generations=2, n_score_max=80)
+    one = GaussianMovementPrimitive.fit(t, y[:, None], seed=0, abc=ABCSettings(blas_threads=1, **fast))
+    default = GaussianMovementPrimitive.fit(t, y[:, None], seed=0, abc=ABCSettings(blas_threads=None, **fast))
+    for a, b in zip(one.hyperparameters.__dict__.values(), default.hyperparameters.__dict__.values()):
+        assert np.array_equal(a, b)
+    assert np.allclose(one.predict(t)[0], default.predict(t)[0], rtol=0, atol=1e-12)
+    with pytest.raises(DrakeLfdError, match="blas_threads"):
+        ABCSettings(blas_threads=0).validate()
+
+
+def test_nlml_of_the_fit_matches_the_search_objective_on_its_rows():
+    """negative_log_marginal_likelihood is the textbook -log N(r; 0, K + R) on the primitive's own rows."""
+    t, y = _two_scale_demo()
+    mp = GaussianMovementPrimitive.fit(t, y[:, None], seed=0, abc=ABCSettings(n_particles=16, n_generations=2))
+    x, yy, noise = mp.training_data
+    r = yy[:, 0] - mp._prior_mean(0, x, np.zeros(x.size, int))
+    K = mp._prior_cov(0, x, np.zeros(x.size, int), x, np.zeros(x.size, int)) + np.diag(noise[:, 0])
+    sign, logdet = np.linalg.slogdet(K)
+    want = 0.5 * r @ np.linalg.solve(K, r) + 0.5 * logdet + 0.5 * x.size * np.log(2 * np.pi)
+    assert sign > 0 and mp.negative_log_marginal_likelihood()[0] == pytest.approx(want, rel=1e-8)
