@@ -28,7 +28,7 @@ from drake_lfd.errors import DrakeLfdError
 
 FORMAT_NAME = "drake-lfd-model"
 #: bump when the arrays a model file holds, or their meaning, change
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 class ModelFileError(DrakeLfdError):

@@ -2,14 +2,15 @@
 
 :func:`fit_or_load` returns a cached skill when one was fitted on the *same
 bytes* of the same demonstration files with the *same* fit settings by a
-drake-lfd that writes the same model-file format; otherwise it fits, saves
-and says why.  A cached file that is corrupt, of another format version or of
+drake-lfd of the same version, search defaults and model-file format;
+otherwise it fits, saves and says why.  A cached file that is corrupt, of another format version or of
 other demonstrations is never used: it is refitted with a message, never
 silently trusted.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from collections.abc import Callable, Sequence
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_lfd import __version__
+from drake_lfd.abc_smc import ABCSettings
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.model_file import FORMAT_VERSION, ModelFileError, read_metadata
 from drake_lfd.skill import DualArmSkill
@@ -94,7 +96,10 @@ def fit_or_load(cache_dir, demo_files: Sequence, fit_settings: dict, fit_fn: Cal
     ...                                     {"seed": 0}, lambda: DualArmSkill.fit(left, right, keys, seed=0))
     >>> print(reason)
     """
-    key = cache_key(demo_files, {"settings": fit_settings, "drake_lfd": __version__})
+    # The library's own search defaults are part of what a fit depends on: a release that changes
+    # them must not load skills searched with the old ones.
+    key = cache_key(demo_files, {"settings": fit_settings, "drake_lfd": __version__,
+                                 "abc_defaults": dataclasses.asdict(ABCSettings())})
     path = cache_path(Path(cache_dir).expanduser(), key)
     if refit:
         why = "--refit asked for a new fit"
