@@ -14,7 +14,9 @@ runs the whole human-robot transport diagram (vision + filter + LfD + IK +
 kinematic station, no Meshcat) on a 9 s synthetic carry, ``--loop-repeat``
 times per source, and prints per-stage p50 / p99 wall times next to the
 33.3 ms budget of a 30 Hz tick, and ticks/s: the 30 Hz target of the issue is
-for that loop.
+for that loop.  The loop runs the fused pipeline (both hands -> one box pose)
+and, alternating with it in the same run, the previous per-hand one, so the
+two are timed under the same load.
 
 Usage::
 
@@ -136,43 +138,57 @@ def main(argv=None) -> int:
 
 
 def _loop(args):
-    """Per-stage wall and CPU time of the whole diagram, per source, against the 33.3 ms budget of a 30 Hz tick."""
+    """Per-stage wall and CPU time of the whole diagram, per source, against the 33.3 ms budget of a 30 Hz tick:
+    the fused pipeline (both hands -> one box pose) and, in the same run, alternating with it, the previous
+    per-hand one (the safety filter on each hand, the box from their mean)."""
     # The transport diagram loads pydrake: only for --loop.
     from drake_lfd.systems.transport import TransportOptions, prepare_transport, run_transport
 
     budget = 1000.0 / 30.0
     names = {"decode": "decode (MJPG 640x480)", "track": "track (ArUco + PnP)", "keypoint_row": "keypoint row",
-             "filter": "safety filter", "leader_adapter": "leader adapter (eq. 10)",
+             "fusion": "fusion (both hands -> box)", "filter": "safety filter",
+             "leader_adapter": "leader adapter (eq. 10)",
              "follower_adapter": "follower adapter (eq. 10)", "ik_station_rest": "IK + station + framework",
              "tick": "whole tick (wall)", "tick_cpu": "whole tick (CPU, all threads)"}
+    pipelines = ("fused", "per-hand")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SynthConfig(duration=9.0, hold_start=4.0, long_occlusion=0.8, seed=args.seed)
         out = write_synthetic(tmp, cfg, progress=None)
         for source, inp in (("video", out.video), ("keypoints", out.keypoints)):
-            runs = []
+            runs = {p: [] for p in pipelines}
             for _ in range(args.loop_repeat):
-                c0 = time.process_time()
-                summary = run_transport(prepare_transport(TransportOptions(source=source, input=inp)))[0]
-                runs.append((summary, time.process_time() - c0))
+                for p in pipelines:  # round robin: the machine's load falls on both alike
+                    c0 = time.process_time()
+                    summary = run_transport(prepare_transport(TransportOptions(source=source, input=inp,
+                                                                               per_hand=p == "per-hand")))[0]
+                    runs[p].append((summary, time.process_time() - c0))
             print()
             print(f"loop, source {source}: 9 s carry, 20 % frames lost + 0.8 s occlusion, no Meshcat, "
-                  f"{args.loop_repeat} runs (per-stage over all their ticks: median of the runs' p50 / p99)")
-            print(f"| {'stage':<30} | p50 ms | p99 ms | budget 33.3 ms: p99 share |")
-            print(f"|{'-' * 32}|--------|--------|---------------------------|")
+                  f"{args.loop_repeat} runs per pipeline, alternating (per stage over all their ticks: median of "
+                  f"the runs' p50 / p99)")
+            print(f"| {'stage':<30} | fused p50 | fused p99 | per-hand p50 | per-hand p99 | fused p99 / 33.3 ms |")
+            print(f"|{'-' * 32}|-----------|-----------|--------------|--------------|---------------------|")
             for key, label in names.items():
-                vals = [r[0]["stage_ms"][key] for r in runs if key in r[0]["stage_ms"]]
-                if not vals:
+                cells = []
+                for p in pipelines:
+                    vals = [r[0]["stage_ms"][key] for r in runs[p] if key in r[0]["stage_ms"]]
+                    cells.append((float(np.median([v["p50"] for v in vals])),
+                                  float(np.median([v["p99"] for v in vals]))) if vals else None)
+                if cells[0] is None and cells[1] is None:
                     continue
-                p50 = float(np.median([v["p50"] for v in vals]))
-                p99 = float(np.median([v["p99"] for v in vals]))
-                print(f"| {label:<30} | {p50:6.2f} | {p99:6.2f} | {100 * p99 / budget:24.1f}% |")
-            for s, cpu in runs:
-                ticks = int(round(s["duration_s"] * 30))
-                wall = s["duration_s"] / s["realtime_factor"]
-                print(f"  run: {ticks} ticks in {wall:.2f} s wall = {ticks / wall:.0f} ticks/s (need 30); CPU "
-                      f"{cpu:.2f} s for the whole run incl. fit and set-up; follower max "
-                      f"{1e3 * s['follower_error_max_m']:.2f} mm; command max "
-                      f"{s['command_speed_max_m_s']:.3f} m/s / {s['command_angular_speed_max_rad_s']:.3f} rad/s")
+                f = ("%9.2f | %9.2f" % cells[0]) if cells[0] else f"{'-':>9} | {'-':>9}"
+                h = ("%12.2f | %12.2f" % cells[1]) if cells[1] else f"{'-':>12} | {'-':>12}"
+                share = f"{100 * cells[0][1] / budget:18.1f}%" if cells[0] else f"{'-':>19}"
+                print(f"| {label:<30} | {f} | {h} | {share} |")
+            for p in pipelines:
+                for s, cpu in runs[p]:
+                    ticks = int(round(s["duration_s"] * 30))
+                    wall = s["duration_s"] / s["realtime_factor"]
+                    chain = s["closed_chain_position_error_max_m"]
+                    print(f"  {p} run: {ticks} ticks in {wall:.2f} s wall = {ticks / wall:.0f} ticks/s (need 30); "
+                          f"CPU {cpu:.2f} s incl. fit and set-up; follower max "
+                          f"{1e3 * (s['follower_error_max_m'] or 0):.2f} mm; closed chain max "
+                          f"{'-' if chain is None else f'{1e3 * chain:.2f} mm'}")
 
 
 if __name__ == "__main__":

@@ -2,14 +2,18 @@
 """Human-robot box transport on ADAM: the person's tracked hands lead, the robot follows on the closed chain.
 
 The Diagram: hand source (ArUco markers in a video, or COCO-17 wrist keypoints
-with depth) -> via-point safety filter -> box pose and palm targets from the
-hands (eq. 9) -> one PalmFollower per palm: on every tick the approach GP
-primitive (learned from the demonstration's approach, in the world frame on
-the nominal box) is conditioned on the hand-given pre-grasp and grasp
-via-points and a value anchor at the last command (eq. 10), on a clock that
-runs at the filter's speed scale; from the grasp on the coupled via-point is
+with depth) -> both hands fused into one box pose (gated weighted SE(3) mean,
+constant-velocity prediction; settings in models/perception/hand_fusion.yaml)
+-> safety filter on that box -> both palm targets from the one box pose (eq. 9)
+-> one PalmFollower per palm: on every tick the approach GP primitive (learned
+from the demonstration's approach, in the world frame on the nominal box) is
+conditioned on the box-given pre-grasp and grasp via-points, the grasp's
+velocity on the moving box, and a value anchor at the last command (eq. 10),
+on a clock that runs at the filter's speed scale; from the grasp on the
+coupled via-point (the follower's: the leader's command times T_obj) is
 conditioned into a receding window and commanded -> dual-arm differential IK
--> ADAM station (kinematic) -> Meshcat.  See docs/human_robot_transport.md.
+-> ADAM station (kinematic) -> Meshcat.  ``--per-hand`` runs the previous
+pipeline (the filter on each hand).  See docs/human_robot_transport.md.
 
     drake-lfd synth-hands --out synth --duration 8 --hold-start 4 --long-occlusion 0.8
     python diagrams/human_robot_transport.py --source video --input synth/hands.avi \\
@@ -38,7 +42,13 @@ times vs the via-points it was conditioned on), ``*_rate_limited_ticks``;
 commands, tick to tick) and their limits, ``command_step_while_stopped_max_m``,
 ``follower_to_coupled_via_point_max_m`` (palms vs the coupled via-point of the
 carry adaptation), ``stage_ms`` (p50/p99 per stage of the tick, wall; and
-``tick_cpu``).
+``tick_cpu``); ``commanded_chain_position_error_max_m`` / ``_rotation_..._rad``
+(the commands' closed chain after the grasp), ``command_speed_max_approach_m_s``
+/ ``_carry_`` and the approach's limits; with the fusion: ``fusion_modes``
+(ticks per mode), ``fusion_gated_hand_ticks``, ``fusion_disagreement_max_m`` /
+``_rad``, ``fusion_disagreement_stop_ticks``, ``fusion_never_started``,
+``fusion_ms_p50/p99``, ``grasp_velocity_mismatch_m_s`` / ``_rad_s`` (the palms'
+last full approach tick vs the grasp targets' velocity).
 """
 
 from __future__ import annotations
@@ -94,6 +104,11 @@ def build_parser():
                     help="write a figure of the run (follower error, speeds vs limits, filter mode) to this PNG")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
+    ap.add_argument("--per-hand", action="store_true",
+                    help="the previous pipeline: the safety filter on each hand, the box from their mean, the "
+                         "approach without the box's velocity (default: both hands fused into one box pose)")
+    ap.add_argument("--perception", default=None,
+                    help="fusion settings YAML (default: models/perception/hand_fusion.yaml)")
     ap.add_argument("--cv-threads", type=int, default=1,
                     help="OpenCV worker threads (default: %(default)s; on 2 cores its worker threads made the tick "
                          "wait: p99 21 ms with OpenCV's default against 10 ms with one)")

@@ -99,10 +99,12 @@ class FusionSettings:
     aruco_reprojection_scale_px: float = 0.5
     keypoint_pixel_sigma_px: float = 1.5
     keypoint_depth_sigma_at_1m: float = 0.004
-    acceleration_sigma: float = 0.3
-    angular_acceleration_sigma: float = 0.5
+    acceleration_sigma: float = 0.2
+    angular_acceleration_sigma: float = 0.4
     initial_speed_sigma: float = 0.3
     initial_angular_speed_sigma: float = 0.5
+    approach_lead: float = 0.5
+    max_gain: float = 0.3
 
     def __post_init__(self):
         for f in fields(self):
@@ -177,8 +179,11 @@ def weighted_mean_pose7(poses, w_position, w_rotation, iterations: int = 4) -> n
     p = (wp[:, None] * P[:, :3]).sum(axis=0) / wp.sum()
     if not wr.sum() > 0:
         return np.r_[p, P[int(np.argmax(wp)), 3:]]
-    q = P[int(np.argmax(wr)), 3:].copy()
     wn = wr / wr.sum()
+    if P.shape[0] == 2:
+        # Two rotations: their weighted Karcher mean is the point at the weight's share along the geodesic.
+        return np.r_[p, _exp(wn[1] * _rotvec(P[1, 3:], P[0, 3:]), P[0, 3:])]
+    q = P[int(np.argmax(wr)), 3:].copy()
     for _ in range(iterations):
         v = (wn[:, None] * _rotvec(P[:, 3:], q)).sum(axis=0)
         q = _exp(v, q)
@@ -283,10 +288,15 @@ class _CV:
         Q = self.qa * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
         self.P = F @ self.P @ F.T + Q
 
-    def gain(self, r_var: float) -> np.ndarray:
+    def gain(self, r_var: float, k_max: float = 1.0) -> np.ndarray:
+        """The update's gain (2,) for a measurement of variance r_var, its value share held to ``k_max``
+        (the covariance then follows the gain actually used: Joseph form)."""
         s = self.P[0, 0] + r_var
         k = self.P[:, 0] / s
-        self.P = self.P - np.outer(k, self.P[0, :])
+        if k[0] > k_max:
+            k = k * (k_max / k[0])
+        A = np.eye(2) - np.outer(k, [1.0, 0.0])
+        self.P = A @ self.P @ A.T + r_var * np.outer(k, k)
         return k
 
 
@@ -332,6 +342,7 @@ class BoxPoseFusion:
         self.pose = None            # (7,) estimate, None before the first fix
         self.twist = np.zeros(6)
         self.last_update = None     # time of the last measurement update
+        self.last_rotation_update = None  # ... of the last one that measured the rotation
         self._pos = _CV(self.settings.acceleration_sigma)
         self._rot = _CV(self.settings.angular_acceleration_sigma)
         self._disagree_since = None
@@ -404,8 +415,12 @@ class BoxPoseFusion:
         return np.r_[self.pose[:3] + self.twist[:3] * dt, _world_turn(self.twist[3:] * dt, self.pose[3:])]
 
     def _within_horizon(self, t: float) -> bool:
-        # Tick times are multiples of 1/30 s in floating point: a gap of exactly the horizon counts as within.
-        return t - self.last_update <= self.settings.prediction_horizon + 1e-9
+        # The older of the last update and the last one that measured the rotation: a keypoint source's one
+        # wrist keeps the position current, not the orientation.  Tick times are multiples of 1/30 s in
+        # floating point: a gap of exactly the horizon counts as within.
+        last = self.last_update if self.last_rotation_update is None else min(self.last_update,
+                                                                             self.last_rotation_update)
+        return t - last <= self.settings.prediction_horizon + 1e-9
 
     def _gated(self, m: HandBoxMeasurements, k: int, pred) -> tuple[bool, str]:
         """Whether hand k's implied pose agrees with the prediction, and if not why."""
@@ -478,6 +493,14 @@ class BoxPoseFusion:
                     use[k] = False
                     reasons.append(why)
         restart = pred is None
+        if use.any() and not restart and not (use & m.rotation_measured).any() and not self._within_horizon(t):
+            # One wrist: positions only.  Its orientation is the prediction's, and no longer than the
+            # prediction horizon (a box turning meanwhile would be followed a horizon late, then corrected
+            # all at once).
+            use[:] = False
+            reasons.append(f"no orientation measured for {t - self.last_rotation_update:.2f} s "
+                           f"> {s.prediction_horizon} s (one wrist gives a position only)")
+            pred = self.predicted(t)
         if use.any() and restart and not use.all():
             use[:] = False
             reasons.append("one hand alone does not start the estimate: it needs both hands, agreeing")
@@ -533,18 +556,20 @@ class BoxPoseFusion:
                                    s.initial_angular_speed_sigma ** 2])
         else:
             self._advance(t)
-            k = self._pos.gain(var_p)
+            k = self._pos.gain(var_p, s.max_gain)
             r = z[:3] - self.pose[:3]
             self.pose[:3] += k[0] * r
             self.twist[:3] += k[1] * r
             if np.isfinite(var_r):
-                k = self._rot.gain(var_r)
+                k = self._rot.gain(var_r, s.max_gain)
                 r = _rotvec(z[3:], self.pose[3:])  # body frame of the estimate ...
                 r = qrotate(self.pose[3:], r)              # ... turned into the world frame
                 self.pose[3:] = _world_turn(k[0] * r, self.pose[3:])
                 self.twist[3:] += k[1] * r
         self.time = t
         self.last_update = t
+        if np.isfinite(var_r):
+            self.last_rotation_update = t
         return (np.array([np.sqrt(var_p), np.sqrt(var_r)]),)
 
 

@@ -47,6 +47,8 @@ from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.perception import quat
 from drake_lfd.perception.follower import rate_limit_pose7
+from drake_lfd.perception.fusion import FusedBox, velocity_at
+from drake_lfd.perception.moving_grasp import MovingGraspReplanner
 from drake_lfd.perception.observation import HandObservation
 from drake_lfd.perception.safety import FilterOutput, ViaPointSafetyFilter
 from drake_lfd.se3 import relative_pose7
@@ -109,7 +111,9 @@ class HandSourceSystem(LeafSystem):
         self.frame_ms.append((_time.perf_counter() - t0) * 1e3)
 
     def observation_at(self, t: float) -> HandObservation:
-        while self._next is not None and self._next.time <= t + 1e-9:
+        # A recording's time stamps are rounded (the keypoint files': to the microsecond): a frame stamped
+        # at a tick time must count at that tick, not one tick late.
+        while self._next is not None and self._next.time <= t + 1e-5:
             self._current = self._next
             self.observations.append(self._current)
             self._pull()
@@ -126,6 +130,12 @@ class HandSourceSystem(LeafSystem):
 class HandSafetyFilterSystem(LeafSystem):
     """One step of the via-point safety filter per tick (see :mod:`drake_lfd.perception.safety`).
 
+    With a ``fusion`` (:class:`~drake_lfd.perception.fusion.BoxPoseFusion`),
+    the tick first fuses both hands into one box pose, and the filter (one
+    pose) holds, rate-limits, stops and resumes that box estimate; both in
+    one update, so the filter sees this tick's fusion.  Without, the filter
+    acts on the two hand poses (the per-hand pipeline).
+
     Input ports
     -----------
     observation : HandObservation
@@ -133,23 +143,34 @@ class HandSafetyFilterSystem(LeafSystem):
     Output ports
     ------------
     status : FilterOutput
-        The filtered via-point poses (2, 7), mode, validity, speed scale.
+        The filtered via-point poses ((1, 7) box with a fusion, else (2, 7) hands), mode, validity, speed scale.
     speed_scale : BasicVector (1)
+    fused_box : FusedBox (with a fusion only)
 
     Args:
-        filt: a :class:`ViaPointSafetyFilter` for two poses (left, right hand).
+        filt: a :class:`ViaPointSafetyFilter` for the box (with a fusion) or the two hands.
         period: update period, s.
+        fusion: a :class:`~drake_lfd.perception.fusion.BoxPoseFusion`, optional.
     """
 
-    def __init__(self, filt: ViaPointSafetyFilter, period: float = 1.0 / TICK_HZ):
+    def __init__(self, filt: ViaPointSafetyFilter, period: float = 1.0 / TICK_HZ, fusion=None):
         super().__init__()
         self.filter = filt
+        self.fusion = fusion
         self.history = []  # every FilterOutput, for summaries
+        self.fused_history = []  # every FusedBox, for summaries
         self.step_ms = []  # wall time of each filter step
+        self.fusion_ms = []  # wall time of each fusion step
         first = FilterOutput(0.0, filt.initial.copy(), False, "waiting", 0.0, np.inf)
         self._obs = self.DeclareAbstractInputPort("observation", AbstractValue.Make(
             HandObservation.invalid(0.0)))
         self._state = self.DeclareAbstractState(AbstractValue.Make(first))
+        if fusion is not None:
+            none = FusedBox(0.0, filt.initial[0].copy(), np.zeros(6), False, "waiting")
+            self._fused = self.DeclareAbstractState(AbstractValue.Make(none))
+            self.DeclareAbstractOutputPort("fused_box", lambda: AbstractValue.Make(none),
+                                           lambda c, o: o.set_value(c.get_abstract_state(self._fused).get_value()),
+                                           prerequisites_of_calc={self.abstract_state_ticket(self._fused)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(first),
                                        lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value()),
@@ -164,8 +185,17 @@ class HandSafetyFilterSystem(LeafSystem):
         if self.history and t <= self.history[-1].time:
             return  # one filter step per tick (initialization may run the event at t = 0 twice)
         fresh = obs.valid & (abs(t - obs.time) <= 1.5 / TICK_HZ)
+        if self.fusion is not None:
+            t0 = _time.perf_counter()
+            fused = self.fusion.step_at(t, dataclasses.replace(obs, valid=fresh))
+            self.fusion_ms.append((_time.perf_counter() - t0) * 1e3)
+            self.fused_history.append(fused)
+            state.get_mutable_abstract_state(self._fused).set_value(fused)
+            poses, fresh = fused.pose[None], np.array([fused.valid])
+        else:
+            poses = obs.poses
         t0 = _time.perf_counter()
-        out = self.filter.step(t, obs.poses, fresh)
+        out = self.filter.step(t, poses, fresh)
         self.step_ms.append((_time.perf_counter() - t0) * 1e3)
         self.history.append(out)
         state.get_mutable_abstract_state(self._state).set_value(out)
@@ -182,11 +212,19 @@ def box_from_hands(hands, X_B_hands) -> np.ndarray:
 
 
 class HumanLedGraspTargets(LeafSystem):
-    """The robot palms' via-points from the filtered hands, through the box (eq. 9), on every tick.
+    """The robot palms' via-points from the filtered box (or hands), through the box (eq. 9), on every tick.
+
+    With ``from_box`` the filter's one pose is the fused box estimate and
+    both palms come from it (the commanded chain is exact by construction);
+    the grasp velocities are then the palms' grasp points' velocities on the
+    box moving with the fused estimate's twist (held to ``max_twist``; zero
+    unless the filter is tracking).  Without, the box is the mean of the two
+    filtered hands' boxes (the per-hand pipeline) and the velocities are zero.
 
     Input ports
     -----------
     status : FilterOutput
+    fused_box : FusedBox (with ``from_box`` only)
 
     Output ports
     ------------
@@ -197,6 +235,8 @@ class HumanLedGraspTargets(LeafSystem):
         start pose, then ``target * via_rel`` (the demonstrated pre-grasp and
         the grasp, placed on the grasp target the hands give now).  A new
         revision whenever the filtered hands moved.
+    leader_grasp_velocity, follower_grasp_velocity : BasicVector (6)
+        Linear and angular velocity of each palm's grasp target (world frame).
 
     Args:
         X_B_hands: (2, 7) grasps of the left and right hand in the box frame.
@@ -205,10 +245,15 @@ class HumanLedGraspTargets(LeafSystem):
         via_times: (V,) via times of the approach primitive, the first 0.
         starts: (2, 7) the palms' world poses at time 0.
         via_rel: (2, V - 1, 7) the later via-poses of each palm in its grasp frame.
+        from_box: the status holds the fused box (1, 7), not the two hands.
+        max_twist: (m/s, rad/s) the grasp velocities are held to (the filter's limits).
     """
 
-    def __init__(self, X_B_hands, X_B_leader, T_obj, via_times, starts, via_rel):
+    def __init__(self, X_B_hands, X_B_leader, T_obj, via_times, starts, via_rel, from_box: bool = False,
+                 max_twist=(np.inf, np.inf)):
         super().__init__()
+        self.from_box = bool(from_box)
+        self.max_twist = (float(max_twist[0]), float(max_twist[1]))
         self.X_B_hands = np.asarray(X_B_hands, float)
         self.X_B_leader = np.asarray(X_B_leader, float)
         self.T_obj = np.asarray(T_obj, float)
@@ -230,10 +275,15 @@ class HumanLedGraspTargets(LeafSystem):
         for name, k in (("leader_via_poses", 3), ("follower_via_poses", 4)):
             self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(empty),
                                            lambda c, o, k=k: o.set_value(self.targets(c)[k]))
+        if self.from_box:
+            self._fused = self.DeclareAbstractInputPort("fused_box", AbstractValue.Make(
+                FusedBox(0.0, _IDENTITY.copy(), np.zeros(6), False, "waiting")))
+        for name, k in (("leader_grasp_velocity", 0), ("follower_grasp_velocity", 1)):
+            self.DeclareVectorOutputPort(name, 6, lambda c, o, k=k: o.SetFromVector(self.grasp_velocities(c)[k]))
 
     def compute(self, hands: np.ndarray):
-        """(box, leader, follower) pose7 rows for hand poses (2, 7)."""
-        box = box_from_hands(hands, self.X_B_hands)
+        """(box, leader, follower) pose7 rows for the filtered poses: the box (1, 7), or hand poses (2, 7)."""
+        box = np.asarray(hands, float)[0] if self.from_box else box_from_hands(hands, self.X_B_hands)
         leader, follower = quat.compose(box, self._X_B_palms)  # eq. 9: X_W2 = X_WB X_B1 T_obj
         return box, leader, follower
 
@@ -241,6 +291,23 @@ class HumanLedGraspTargets(LeafSystem):
         """World via-poses (V, 7) of palm k (0 leader, 1 follower) for its grasp target."""
         later = quat.compose(target, self.via_rel[k])
         return np.vstack([self.starts[k], later])
+
+    def grasp_velocities(self, context) -> tuple[np.ndarray, np.ndarray]:
+        """The leader's and follower's grasp-target velocities (6,) each (zero unless tracking the fused box)."""
+        zero = np.zeros(6)
+        if not self.from_box:
+            return zero, zero
+        status = self._status.Eval(context)
+        fused = self._fused.Eval(context)
+        if status.mode != "tracking" or not fused.valid:
+            return zero, zero
+        tw = np.array(fused.twist, float)
+        for sl, cap in ((slice(0, 3), self.max_twist[0]), (slice(3, 6), self.max_twist[1])):
+            n = np.linalg.norm(tw[sl])
+            if n > cap:
+                tw[sl] *= cap / n
+        box, leader, follower = self.targets(context)[:3]
+        return velocity_at(box, tw, leader), velocity_at(box, tw, follower)
 
     def targets(self, context):
         hands = self._status.Eval(context).poses
@@ -282,20 +349,22 @@ class PhaseClock(LeafSystem):
 @dataclass(frozen=True)
 class FollowerState:
     """What a :class:`PalmFollower` keeps between ticks: the last command, the phase it was sampled at,
-    the command before it, and the approach's via-poses as last used (V, 7) (the frozen ones keep theirs)."""
+    the command before it, the approach's via-poses as last used (V, 7) (the frozen ones keep theirs) and
+    the grasp velocity as last used (6,)."""
 
     phase: float
     command: np.ndarray
     before: np.ndarray
     used_vias: np.ndarray
+    used_velocity: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(6))
 
     @classmethod
     def from_vector(cls, x) -> "FollowerState":
         x = np.asarray(x, float)
-        return cls(float(x[0]), x[1:8].copy(), x[8:15].copy(), x[15:].reshape(-1, 7).copy())
+        return cls(float(x[0]), x[1:8].copy(), x[8:15].copy(), x[21:].reshape(-1, 7).copy(), x[15:21].copy())
 
     def vector(self) -> np.ndarray:
-        return np.concatenate([[self.phase], self.command, self.before, self.used_vias.ravel()])
+        return np.concatenate([[self.phase], self.command, self.before, self.used_velocity, self.used_vias.ravel()])
 
 
 @dataclass
@@ -319,6 +388,7 @@ class Adaptation:
     times: np.ndarray
     trajectory: np.ndarray
     command: np.ndarray
+    grasp_velocity: np.ndarray | None = None
 
 
 class PalmFollower(LeafSystem):
@@ -342,11 +412,16 @@ class PalmFollower(LeafSystem):
     Discrete updates see the state after the tick's unrestricted updates (the
     safety filter's), so the command answers this tick's filtered hands.
 
+    With a :class:`~drake_lfd.perception.moving_grasp.MovingGraspReplanner`
+    the grasp via-point also carries the grasp target's velocity (input
+    ``grasp_velocity``): a box the person already moves is met moving with it.
+
     Input ports
     -----------
     via_poses : ViaPoses (world, at the approach's via times)
     target : pose7 (7,), the coupled via-point
     phase : BasicVector (1)
+    grasp_velocity : BasicVector (6) (with a MovingGraspReplanner only)
 
     Output ports
     ------------
@@ -368,12 +443,21 @@ class PalmFollower(LeafSystem):
             the box faster than the approach can follow before the grasp (the
             approach ends on a moving grasp via-point with the prior's velocity,
             not the box's, and would catch up in the last ticks).
+        limit_carry: whether the limiter acts in the carry too (False for a follower slaved to the
+            leader's command by :class:`CoupledTarget`: cutting its step back would open the chain).
+        approach_limits: (m/s, rad/s) the limiter's bounds before the grasp, if not ``max_speed``,
+            ``max_angular_speed``: the approach moves the palm with the box *and* along the demonstrated
+            approach.
     """
 
     def __init__(self, replanner, carry, start, label: str = "", latency: LatencyLog | None = None,
-                 keep_history: bool = True, max_speed: float = np.inf, max_angular_speed: float = np.inf):
+                 keep_history: bool = True, max_speed: float = np.inf, max_angular_speed: float = np.inf,
+                 limit_carry: bool = True, approach_limits=None):
         super().__init__()
         self.max_step = (float(max_speed) / TICK_HZ, float(max_angular_speed) / TICK_HZ)
+        self.carry_step = self.max_step if limit_carry else (np.inf, np.inf)
+        if approach_limits is not None:
+            self.max_step = (float(approach_limits[0]) / TICK_HZ, float(approach_limits[1]) / TICK_HZ)
         self.replanner, self.carry = replanner, carry
         self.t_grasp = replanner.t_grasp
         self._via_rows = {"approach": [int(np.argmin(np.abs(replanner.t_grid - t))) for t in replanner.via_times],
@@ -387,6 +471,8 @@ class PalmFollower(LeafSystem):
             ViaPoses(-1, replanner.via_times, np.tile(start, (replanner.via_times.size, 1)))))
         self._target = self.DeclareAbstractInputPort("target", AbstractValue.Make(start.copy()))
         self._phase = self.DeclareVectorInputPort("phase", 1)
+        self.moving = isinstance(replanner, MovingGraspReplanner)
+        self._grasp_vel = self.DeclareVectorInputPort("grasp_velocity", 6) if self.moving else None
         V = replanner.via_times.size
         self._state = self.DeclareDiscreteState(FollowerState(0.0, start, start, np.tile(start, (V, 1))).vector())
         nominal = PoseTrajectory(replanner.t_grid, replanner.prior, -1, label=label)
@@ -399,17 +485,24 @@ class PalmFollower(LeafSystem):
                                            self._traj_port.Eval(c).meta["command"])))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / TICK_HZ, 0.0, self._latch)
 
-    def plan(self, st: FollowerState, via: np.ndarray, target: np.ndarray, phase: float, tick: int) -> Adaptation:
-        """This tick's adaptation from the state, the via-poses (V, 7), the coupled target (7,) and the phase."""
+    def plan(self, st: FollowerState, via: np.ndarray, target: np.ndarray, phase: float, tick: int,
+             grasp_velocity=None) -> Adaptation:
+        """This tick's adaptation from the state, the via-poses (V, 7), the coupled target (7,), the phase and
+        (moving grasp) the grasp target's velocity (6,)."""
         if phase < self.t_grasp - 1e-9:
             rp = self.replanner
-            used, poses, anchored, cmd = rp.step(via, st.used_vias, st.phase, st.command, phase)
+            if self.moving:
+                used, used_v, poses, anchored, cmd = rp.step_moving(
+                    via, st.used_vias, np.zeros(6) if grasp_velocity is None else grasp_velocity, st.used_velocity,
+                    st.phase, st.command, phase)
+            else:
+                (used, poses, anchored, cmd), used_v = rp.step(via, st.used_vias, st.phase, st.command, phase), None
             cmd, lim = rate_limit_pose7(st.command, cmd, *self.max_step)
             return Adaptation(tick, "approach", lim, anchored, st.phase, st.command, rp.via_times, used, rp.t_grid,
-                              poses, cmd)
+                              poses, cmd, used_v)
         win = self.carry.condition(st.before, st.command, target)
         cw = self.carry
-        cmd, lim = rate_limit_pose7(st.command, win[cw.i_next], *self.max_step)
+        cmd, lim = rate_limit_pose7(st.command, win[cw.i_next], *self.carry_step)
         return Adaptation(tick, "carry", lim, True, 0.0, st.command, cw.via_times,
                           np.vstack([st.before, st.command, target]), cw.tau, win, cmd)
 
@@ -419,11 +512,14 @@ class PalmFollower(LeafSystem):
         # Evaluating the inputs runs the upstream stages (targets from the hands); only this one is timed.
         via, target = self._via.Eval(context).poses, np.asarray(self._target.Eval(context), float)
         phase = float(self._phase.Eval(context)[0])
+        vel = np.asarray(self._grasp_vel.Eval(context), float) if self.moving else None
         t0 = _time.perf_counter()
-        a = self.plan(st, via, target, phase, tick)
+        a = self.plan(st, via, target, phase, tick, vel)
         if a.mode == "approach":
-            traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance, label=self.label,
-                                  meta={"command": a.command, "used_vias": a.via_poses})
+            meta = {"command": a.command, "used_vias": a.via_poses}
+            if a.grasp_velocity is not None:
+                meta["used_velocity"] = a.grasp_velocity
+            traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance, label=self.label, meta=meta)
         else:
             traj = PoseTrajectory(context.get_time() + a.times, a.trajectory, tick, self.carry.variance,
                                   label=self.label, meta={"command": a.command})
@@ -439,8 +535,38 @@ class PalmFollower(LeafSystem):
         traj = self._traj_port.Eval(context)
         st = FollowerState.from_vector(context.get_discrete_state(self._state).value())
         used = traj.meta.get("used_vias", st.used_vias)
+        used_v = traj.meta.get("used_velocity", st.used_velocity)
         state.get_mutable_vector(self._state).SetFromVector(FollowerState(
-            float(self._phase.Eval(context)[0]), traj.meta["command"], st.command, used).vector())
+            float(self._phase.Eval(context)[0]), traj.meta["command"], st.command, used, used_v).vector())
+
+
+class CoupledTarget(LeafSystem):
+    """The follower palm's carry target from the leader palm's command (eq. 9): ``X_W2 = X_W1 T_obj``.
+
+    Both palms' via-points come from the one fused box pose; in the carry the
+    follower's target is the leader's *command* coupled, so whatever the
+    leader's command does (its last-resort limiter catching up after the
+    grasp included), the two commands stay on the closed chain exactly.
+
+    Input ports
+    -----------
+    leader_command : pose7 (7,)
+
+    Output ports
+    ------------
+    target : pose7 (7,)
+
+    Args:
+        T_obj: (7,) leader-palm-to-follower-palm transform.
+    """
+
+    def __init__(self, T_obj):
+        super().__init__()
+        self.T_obj = np.asarray(T_obj, float)
+        self._cmd = self.DeclareAbstractInputPort("leader_command", AbstractValue.Make(_IDENTITY.copy()))
+        self.DeclareAbstractOutputPort("target", lambda: AbstractValue.Make(_IDENTITY.copy()),
+                                       lambda c, o: o.set_value(quat.compose(np.asarray(self._cmd.Eval(c), float),
+                                                                             self.T_obj)))
 
 
 class CarryCommand(LeafSystem):
@@ -542,19 +668,21 @@ class GraspTriggeredBox(KinematicBox):
 
 
 class HandMarkers(LeafSystem):
-    """Draws the tracked hands and the palms' coupled targets into Meshcat and its recording.
+    """Draws the tracked hands, the fused box estimate and the palms' coupled targets into Meshcat and its recording.
 
     Input ports
     -----------
     observation : HandObservation
     leader_target, follower_target : pose7 (7,)
+    fused_box : FusedBox (with ``box_size`` only): drawn as a translucent box while valid
 
     Args:
         meshcat, visualizer: Meshcat and the MeshcatVisualizer whose recording gets the poses.
         prefix: Meshcat path prefix.
+        box_size: (3,) the box's size, m, to draw the fused estimate; None for none.
     """
 
-    def __init__(self, meshcat, visualizer=None, prefix="/hands"):
+    def __init__(self, meshcat, visualizer=None, prefix="/hands", box_size=None):
         super().__init__()
         from pydrake.geometry import Box, Rgba, Sphere
 
@@ -566,6 +694,11 @@ class HandMarkers(LeafSystem):
             meshcat.SetObject(f"{prefix}/tracked_{side}", Box(0.08, 0.08, 0.01), Rgba(0.95, 0.2, 0.6, 0.9))
         for role in ("leader", "follower"):
             meshcat.SetObject(f"{prefix}/target_{role}", Sphere(0.012), Rgba(0.1, 0.85, 0.25, 0.9))
+        self._box = None
+        if box_size is not None:
+            self._box = self.DeclareAbstractInputPort("fused_box", AbstractValue.Make(
+                FusedBox(0.0, _IDENTITY.copy(), np.zeros(6), False, "waiting")))
+            meshcat.SetObject(f"{prefix}/fused_box", Box(*[float(v) for v in box_size]), Rgba(0.95, 0.75, 0.1, 0.35))
         self.DeclarePeriodicPublishEvent(1.0 / TICK_HZ, 0.0, self._publish)
 
     def _set(self, path, X, visible, t):
@@ -583,6 +716,9 @@ class HandMarkers(LeafSystem):
             self._set(f"{self.prefix}/tracked_{side}", pose7_to_rigid_transform(obs.poses[k]), bool(obs.valid[k]), t)
         for role in ("leader", "follower"):
             self._set(f"{self.prefix}/target_{role}", pose7_to_rigid_transform(self._tg[role].Eval(context)), True, t)
+        if self._box is not None:
+            fb = self._box.Eval(context)
+            self._set(f"{self.prefix}/fused_box", pose7_to_rigid_transform(fb.pose), bool(fb.valid), t)
 
 
 def add_transport_station(builder, scenario, X_WO0, holder: str = "left"):

@@ -30,6 +30,8 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import PosePrimitive
 from drake_lfd.perception.camera import load_camera
 from drake_lfd.perception.follower import ApproachReplanner, CarryWindow, palm_speed_limits
+from drake_lfd.perception.fusion import BoxPoseFusion, load_fusion_settings
+from drake_lfd.perception.moving_grasp import MovingGraspReplanner
 from drake_lfd.perception.safety import ViaPointSafetyFilter
 from drake_lfd.perception.synth import SynthConfig, hand_grasps
 from drake_lfd.se3 import compose_pose7, relative_pose7
@@ -37,6 +39,7 @@ from drake_lfd.systems.adam import models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
 from drake_lfd.systems.hands import (
     CarryCommand,
+    CoupledTarget,
     HandMarkers,
     HandSafetyFilterSystem,
     HandSourceSystem,
@@ -61,6 +64,9 @@ START_POSTURE_IK_STEPS = 400
 #: where the replay opens (camera, target), m
 CAMERA = ((1.4, -1.1, 1.5), (0.5, 0.0, 0.8))
 ROLES = ("leader", "follower")
+#: the approach's last-resort limits, as a multiple of the carry's: before the grasp the palm moves with the box
+#: *and* along the demonstrated approach, which turns it on its own (see docs/human_robot_transport.md)
+APPROACH_LIMIT_FACTOR = 2.0
 
 
 @dataclass
@@ -78,6 +84,8 @@ class TransportOptions:
     demo: str = "box_demo"
     seed: int = 0
     cv_threads: int = 1
+    per_hand: bool = False
+    perception: str | None = None
 
     @classmethod
     def from_namespace(cls, ns) -> TransportOptions:
@@ -106,6 +114,8 @@ class TransportTask:
     limits: tuple
     control_plant: object
     messages: list = field(default_factory=list)
+    #: the fusion of both hands into one box pose (None: the per-hand pipeline)
+    fusion: BoxPoseFusion | None = None
 
 
 def input_meta(path: Path):
@@ -202,17 +212,27 @@ def prepare_transport(options: TransportOptions) -> TransportTask:
     # Start where the demonstration started relative to its grasp, for the nominal box.
     q0, starts, control_plant = _start_posture(scenario, {"left": compose_pose7(target0["leader"], rel["leader"][0]),
                                            "right": compose_pose7(target0["follower"], rel["follower"][0])}, messages)
-    nominal_hands = np.array([compose_pose7(X_WB0, X_B_hands[k]) for k in range(2)])
-    filt = ViaPointSafetyFilter(nominal_hands, max_speed=o.max_speed, max_angular_speed=o.max_angular_speed,
+    fusion = None
+    if o.per_hand:
+        # The previous pipeline: the filter acts on the two hands, the box is their mean.
+        filtered, lever_from = np.array([compose_pose7(X_WB0, X_B_hands[k]) for k in range(2)]), X_B_hands
+        messages.append("per-hand pipeline: the safety filter on each hand, the box from their mean")
+    else:
+        settings = load_fusion_settings(o.perception)
+        fusion = BoxPoseFusion(X_B_hands, settings, q_nominal=X_WB0[3:], focal_px=camera.fx)
+        filtered, lever_from = X_WB0[None], np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+        messages.append("both hands fused into one box pose per tick; both palms from it, the grasp via-point "
+                        "with the box's velocity")
+    filt = ViaPointSafetyFilter(filtered, max_speed=o.max_speed, max_angular_speed=o.max_angular_speed,
                                 max_orientation_change=np.deg2rad(o.max_orientation_change),
                                 hold_timeout=o.hold_timeout)
-    # The palms' coupled via-points move at most this fast when the hands obey the filter's limits;
-    # the followers' commands are held to the same limits.
-    limits = palm_speed_limits(filt.max_speed, filt.max_angular_speed, X_B_hands, [X_B_palm["left"], X_B_palm["right"]])
+    # The palms' coupled via-points move at most this fast when the filtered poses (the box, or the hands)
+    # obey the filter's limits; the followers' commands are held to the same limits.
+    limits = palm_speed_limits(filt.max_speed, filt.max_angular_speed, lever_from, [X_B_palm["left"], X_B_palm["right"]])
     return TransportTask(o, source, o.duration if o.duration is not None else length, scenario, X_WB0, X_B_hands,
                          X_B_palm, relative_pose7(X_B_palm["left"], X_B_palm["right"]), prims, via_times,
                          np.unique(np.r_[np.arange(0.0, t_grasp, 1.0 / TICK_HZ), via_times]), via_rel, starts, q0,
-                         filt, limits, control_plant, messages)
+                         filt, limits, control_plant, messages, fusion)
 
 
 @dataclass
@@ -243,18 +263,23 @@ def _connect(builder, pairs):
 def add_transport_stages(builder, task: TransportTask) -> TransportStages:
     """Hand source -> safety filter -> grasp targets, phase clock -> palm followers -> carry command -> IK -> station."""
     latency = LatencyLog()
+    fused = task.fusion is not None
     src = builder.AddNamedSystem("hand_source", HandSourceSystem(task.source))
-    safety = builder.AddNamedSystem("safety_filter", HandSafetyFilterSystem(task.filter))
+    safety = builder.AddNamedSystem("safety_filter", HandSafetyFilterSystem(task.filter, fusion=task.fusion))
     targets = builder.AddNamedSystem("grasp_targets", HumanLedGraspTargets(
-        task.X_B_hands, task.X_B_palm["left"], task.T_obj, task.via_times, task.starts, task.via_rel))
+        task.X_B_hands, task.X_B_palm["left"], task.T_obj, task.via_times, task.starts, task.via_rel,
+        from_box=fused, max_twist=(task.filter.max_speed, task.filter.max_angular_speed)))
     clock = builder.AddNamedSystem("phase_clock", PhaseClock())
     followers = {}
     for k, r in enumerate(ROLES):
         prim = task.prims[r]
-        replanner = ApproachReplanner(prim, task.via_times, task.t_grid)
+        replanner = MovingGraspReplanner(prim, task.via_times, task.t_grid, task.fusion.settings.approach_lead) \
+            if fused else ApproachReplanner(prim, task.via_times, task.t_grid)
         carry = CarryWindow(prim.gmp.kernel, prim.gmp.hyperparameters, 1.0 / TICK_HZ)
         followers[r] = builder.AddNamedSystem(f"{r}_follower", PalmFollower(
-            replanner, carry, task.starts[k], r, latency, max_speed=task.limits[0], max_angular_speed=task.limits[1]))
+            replanner, carry, task.starts[k], r, latency, max_speed=task.limits[0], max_angular_speed=task.limits[1],
+            limit_carry=not (fused and r == "follower"),
+            approach_limits=None if not fused else tuple(APPROACH_LIMIT_FACTOR * v for v in task.limits)))
     command = builder.AddNamedSystem("carry_command", CarryCommand(float(task.via_times[-1])))
     ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=task.control_plant))
     station = add_transport_station(builder, task.scenario, task.X_WB0, holder="left")
@@ -263,9 +288,18 @@ def add_transport_stages(builder, task: TransportTask) -> TransportStages:
                        (out(safety, "status"), inp(targets, "status")),
                        (out(safety, "speed_scale"), inp(clock, "speed_scale")),
                        (out(clock, "phase"), inp(command, "phase"))])
+    coupled = None
+    if fused:
+        builder.Connect(out(safety, "fused_box"), inp(targets, "fused_box"))
+        # The follower's carry target is the leader's command coupled (eq. 9): the commanded chain is exact.
+        coupled = builder.AddNamedSystem("coupled_target", CoupledTarget(task.T_obj))
+        builder.Connect(out(followers["leader"], "command"), inp(coupled, "leader_command"))
     for r in ROLES:
+        if fused:
+            builder.Connect(out(targets, f"{r}_grasp_velocity"), inp(followers[r], "grasp_velocity"))
+        target = out(coupled, "target") if coupled is not None and r == "follower" else out(targets, f"{r}_target")
         _connect(builder, [(out(targets, f"{r}_via_poses"), inp(followers[r], "via_poses")),
-                           (out(targets, f"{r}_target"), inp(followers[r], "target")),
+                           (target, inp(followers[r], "target")),
                            (out(clock, "phase"), inp(followers[r], "phase")),
                            (out(followers[r], "command"), inp(command, f"{r}_command"))])
     _connect(builder, [(out(command, "left_pose_desired"), inp(ik, "left_pose_desired")),
@@ -277,9 +311,14 @@ def add_transport_stages(builder, task: TransportTask) -> TransportStages:
 
 
 def add_transport_drawings(builder, stages: TransportStages, task: TransportTask, replay) -> None:
-    """The tracked hands and palm targets, and each palm's nominal and adapted path, drawn into ``replay``."""
-    markers = builder.AddNamedSystem("hand_markers", HandMarkers(replay.meshcat, replay.visualizer))
+    """The tracked hands, the fused box estimate, the palm targets, and each palm's nominal and adapted path,
+    drawn into ``replay``."""
+    fused = task.fusion is not None
+    markers = builder.AddNamedSystem("hand_markers", HandMarkers(
+        replay.meshcat, replay.visualizer, box_size=task.scenario.box.size if fused else None))
     builder.Connect(stages.hand_source.GetOutputPort("observation"), markers.GetInputPort("observation"))
+    if fused:
+        builder.Connect(stages.safety.GetOutputPort("fused_box"), markers.GetInputPort("fused_box"))
     drawer = builder.AddNamedSystem("trajectory_drawer", TrajectoryDrawer(replay.meshcat, replay.visualizer))
     for r in ROLES:
         builder.Connect(stages.targets.GetOutputPort(f"{r}_target"), markers.GetInputPort(f"{r}_target"))

@@ -15,6 +15,7 @@ import numpy as np
 from drake_lfd.coupling import closed_chain_error
 from drake_lfd.demos import load_demo
 from drake_lfd.files import write_atomic
+from drake_lfd.perception.quat import qrotate, relative_rotvec
 from drake_lfd.se3 import rotation_angle_between
 from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
 
@@ -39,11 +40,91 @@ def summarize(task, stages, result) -> dict:
     summary = transport_summary(task.options, s.hand_source, s.safety, s.command, s.ik, s.q_log.FindLog(result.context),
                                 task.T_obj, result.duration, result.wall, result.step_wall_ms, s.latency,
                                 list(task.messages), task.filter, s.followers, task.limits)
+    if task.fusion is not None:
+        summary.update(fusion_metrics(s.safety, s.command, s.followers, task.T_obj, summary["messages"]))
+        if summary["fusion_never_started"] and not summary["stopped"]:
+            summary["stopped"] = True
+    summary.update(commanded_chain(s.command, task.T_obj))
+    approach = s.followers["leader"].max_step
+    summary["command_speed_limit_approach_m_s"] = float(approach[0] * TICK_HZ)
+    summary["command_angular_speed_limit_approach_rad_s"] = float(approach[1] * TICK_HZ)
     summary["stage_ms"] = stage_times(task.source, s.hand_source, s.safety, s.latency, result.step_wall_ms)
     sc = np.array(result.step_cpu_ms[1:] or [0.0])
     summary["stage_ms"]["tick_cpu"] = {"p50": float(np.percentile(sc, 50)), "p99": float(np.percentile(sc, 99)),
                                        "n": int(sc.size)}
     return summary
+
+
+def commanded_chain(command, T_obj) -> dict:
+    """The closed chain of the *commands* after the grasp (follower command vs leader command * T_obj), and
+    the commands' fastest step before and after the grasp (m/s, rad/s; the largest of both palms)."""
+    ticks = sorted(command.log)
+    rows = [command.log[k] for k in ticks if command.log[k][2] >= command.t_grasp - 1e-9]
+    out = {"commanded_chain_position_error_max_m": None, "commanded_chain_rotation_error_max_rad": None}
+    if rows:
+        cp, cr = closed_chain_error(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), T_obj)
+        out = {"commanded_chain_position_error_max_m": float(cp.max()),
+               "commanded_chain_rotation_error_max_rad": float(cr.max())}
+    for phase in ("approach", "carry"):
+        v = w = 0.0
+        for a, b in zip(ticks[:-1], ticks[1:]):
+            grasped = command.log[b][2] >= command.t_grasp - 1e-9
+            if grasped != (phase == "carry"):
+                continue
+            dt = (b - a) / TICK_HZ
+            for col in (0, 1):
+                c0, c1 = command.log[a][col], command.log[b][col]
+                v = max(v, float(np.linalg.norm(c1[:3] - c0[:3])) / dt)
+                w = max(w, float(rotation_angle_between(c1[3:], c0[3:])) / dt)
+        out[f"command_speed_max_{phase}_m_s"], out[f"command_angular_speed_max_{phase}_rad_s"] = v, w
+    return out
+
+
+def fusion_metrics(safety, command, followers, T_obj, messages) -> dict:
+    """What the fusion of both hands did: modes, dropped hands, stops, and the grasp's velocity match."""
+    hist = safety.fused_history
+    out = {"fusion_modes": {}}
+    for h in hist:
+        out["fusion_modes"][h.mode] = out["fusion_modes"].get(h.mode, 0) + 1
+    # A hand seen but not used: the gate dropped it (against the other hand or the prediction).
+    dropped = [h for h in hist if h.mode in ("left only", "right only") and np.isfinite(h.disagreement[0])]
+    out["fusion_gated_hand_ticks"] = len(dropped)
+    out["fusion_disagreement_max_m"] = float(np.nanmax([h.disagreement[0] for h in hist] + [0.0]))
+    out["fusion_disagreement_max_rad"] = float(np.nanmax([h.disagreement[1] for h in hist] + [0.0]))
+    stops = [h for h in hist if h.mode == "disagree"]
+    out["fusion_disagreement_stop_ticks"] = len(stops)
+    if stops:
+        messages.append(f"a reported stop: {stops[0].reason} (from {stops[0].time:.2f} s, {len(stops)} ticks)")
+    out["fusion_never_started"] = bool(hist) and not any(h.valid for h in hist)
+    if out["fusion_never_started"]:
+        reasons = {h.reason for h in hist if h.reason}
+        why = max(reasons, key=lambda r: sum(h.reason == r for h in hist)) if reasons else "no hand seen"
+        messages.append(f"the box estimate never started, the robot stayed where it started (a reported stop): {why}")
+    if dropped:
+        messages.append(f"the gate dropped a hand on {len(dropped)} ticks, e.g. at {dropped[0].time:.2f} s: "
+                        f"{dropped[0].reason}")
+    out["fusion_ms_p50"] = float(np.percentile(safety.fusion_ms, 50)) if safety.fusion_ms else None
+    out["fusion_ms_p99"] = float(np.percentile(safety.fusion_ms, 99)) if safety.fusion_ms else None
+    # The palms' velocity over the last full tick before the grasp vs the grasp targets' (the velocity via-point).
+    out["grasp_velocity_mismatch_m_s"] = out["grasp_velocity_mismatch_rad_s"] = None
+    ticks = sorted(command.log)
+    g = next((j for j, k in enumerate(ticks) if command.log[k][2] >= command.t_grasp - 1e-9), None)
+    if g is not None and g >= 2:
+        worst = [0.0, 0.0]
+        for r, col in (("leader", 0), ("follower", 1)):
+            by_tick = {a.tick: a for a in followers[r].history if a.mode == "approach"}
+            j = g - 1 if command.log[ticks[g - 1]][2] - command.log[ticks[g - 2]][2] > 0.5 / TICK_HZ else g - 2
+            a = by_tick.get(ticks[j])
+            if a is None or a.grasp_velocity is None or j < 1:
+                continue
+            c1, c0 = command.log[ticks[j]][col], command.log[ticks[j - 1]][col]
+            dt = (ticks[j] - ticks[j - 1]) / TICK_HZ
+            v = (c1[:3] - c0[:3]) / dt
+            w = qrotate(c0[3:], relative_rotvec(c1[3:], c0[3:])) / dt  # world frame
+            worst[0] = max(worst[0], float(np.linalg.norm(v - a.grasp_velocity[:3])))
+            worst[1] = max(worst[1], float(np.linalg.norm(w - a.grasp_velocity[3:])))
+        out["grasp_velocity_mismatch_m_s"], out["grasp_velocity_mismatch_rad_s"] = worst
+    return out
 
 
 def plot_run(path: Path, safety, command, ik, q_log, limits, summary):
@@ -114,6 +195,8 @@ def stage_times(source, src, safety, latency, step_wall) -> dict:
     else:
         per["keypoint_row"] = np.array(src.frame_ms[1:])
     per["filter"] = np.array(safety.step_ms)
+    if getattr(safety, "fusion_ms", None):
+        per["fusion"] = np.array(safety.fusion_ms)
     for stage in ("leader_adapter", "follower_adapter"):
         per[stage] = np.array(list(latency.per_stage.get(stage, {}).values())) * 1e3
     per["tick"] = np.array(step_wall[1:])

@@ -25,7 +25,17 @@ fusion:
   keypoint_depth_sigma_at_1m: 0.004
   # Constant-velocity filter: white-acceleration process noise, and the
   # velocity deviation at a (re)start.
-  acceleration_sigma: 0.3
-  angular_acceleration_sigma: 0.5
+  acceleration_sigma: 0.2
+  angular_acceleration_sigma: 0.4
   initial_speed_sigma: 0.3
   initial_angular_speed_sigma: 0.5
+  # The approach to a moving box aims where the box will be at the grasp:
+  # its via-poses are carried with the estimate's velocity, at most this far
+  # ahead, s (drake_lfd.perception.moving_grasp).
+  approach_lead: 0.5
+  # The largest share of a measurement's disagreement with the prediction the
+  # estimate takes in one tick.  After a gap the filter trusts the first
+  # measurement back almost fully; taken in one tick, that correction (a
+  # degree or two, a centimetre) made the palms jump and the IK lag by up to
+  # 9 mm.  Held to this share, it is spread over a few ticks.
+  max_gain: 0.3

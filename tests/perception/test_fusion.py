@@ -272,3 +272,20 @@ def test_the_trackers_report_what_the_fusion_weighs(seq20, tracked20, camera):
     depth = np.array([o.depth_m for o in kp])
     kv = np.array([o.valid for o in kp])
     assert np.all(conf[kv] >= 0.5) and np.all(np.isfinite(depth[kv]))
+
+
+def test_a_correction_after_a_gap_is_spread_over_ticks():
+    box = np.r_[0.5, 0.0, 0.8, 0, 0, 0, 1.0]
+    f = BoxPoseFusion(X_B_HANDS)
+    for k in range(10):
+        f.step(_aruco_obs(k * DT, box))
+    for k in range(10, 14):  # a gap: the prediction's variance grows
+        f.step(_aruco_obs(k * DT, box, valid=(False, False)))
+    moved = box + [0.01, 0, 0, 0, 0, 0, 0]
+    out = f.step(_aruco_obs(14 * DT, moved))
+    assert out.mode == BOTH
+    assert 0.0 < out.pose[0] - box[0] <= f.settings.max_gain * 0.01 + 1e-12
+    # ... and the rest over the next ticks.
+    for k in range(15, 45):
+        out = f.step(_aruco_obs(k * DT, moved))
+    assert abs(out.pose[0] - moved[0]) < 0.002

@@ -66,11 +66,55 @@ def test_every_tick_goes_through_the_pathwise_adapters_and_meets_their_via_point
 
 def test_commands_never_step_faster_than_the_palm_limits(transport):
     s, _ = transport
-    assert s["command_speed_max_m_s"] <= s["command_speed_limit_m_s"] + 1e-9
-    assert s["command_angular_speed_max_rad_s"] <= s["command_angular_speed_limit_rad_s"] + 1e-9
-    # The command limiter is a net, not the mechanism: here it binds only where the person already
-    # moves the box while the approach closes on it (2 ticks measured).
-    assert s["leader_rate_limited_ticks"] + s["follower_rate_limited_ticks"] <= 4
+    # The carry: the palms' limits the box's imply; the approach: twice that (the palm moves with the box
+    # and along the demonstrated approach).
+    assert s["command_speed_max_carry_m_s"] <= s["command_speed_limit_m_s"] + 1e-9
+    assert s["command_angular_speed_max_carry_rad_s"] <= s["command_angular_speed_limit_rad_s"] + 1e-9
+    assert s["command_speed_max_approach_m_s"] <= s["command_speed_limit_approach_m_s"] + 1e-9
+    assert s["command_angular_speed_max_approach_rad_s"] <= s["command_angular_speed_limit_approach_rad_s"] + 1e-9
+    # The command limiter is a net, not the mechanism: it does not bind on this sequence.
+    assert s["leader_rate_limited_ticks"] + s["follower_rate_limited_ticks"] == 0
+
+
+def test_the_commanded_chain_is_exact_at_every_tick_after_the_grasp(transport):
+    s, _ = transport
+    assert s["grasped_ticks"] > 60
+    assert s["commanded_chain_position_error_max_m"] < 1e-9
+    assert s["commanded_chain_rotation_error_max_rad"] < 1e-9
+    # ... and executed within 3 mm and 1 degree by the IK.
+    assert s["closed_chain_position_error_max_m"] < 0.003
+    assert s["closed_chain_rotation_error_max_rad"] < np.deg2rad(1.0)
+    assert s["fusion_modes"]["both"] > 100 and s["fusion_disagreement_stop_ticks"] == 0
+
+
+@pytest.fixture(scope="module")
+def moving(tmp_path_factory):
+    """``synth-hands`` defaults (the person carries after 0.6 s): the box moves while the robot approaches."""
+    from drake_lfd.perception.synth import SynthConfig, write_synthetic
+
+    out = write_synthetic(tmp_path_factory.mktemp("moving"), SynthConfig(seed=7), progress=None)
+    return _run("video", out.video), out
+
+
+def test_a_moving_box_is_grasped_moving_with_it(moving):
+    s, _ = moving
+    assert s["grasp_time_s"] is not None
+    # The palms' last full approach tick against the grasp targets' velocity (the box turns at about
+    # 0.6 rad/s there; a standing palm would be off by all of it).  Measured: 0.02 m/s, 0.29 rad/s (the
+    # demonstrated approach still turns the palm on its own in that tick).
+    assert s["grasp_velocity_mismatch_m_s"] < 0.05
+    assert s["grasp_velocity_mismatch_rad_s"] < 0.35
+    assert s["commanded_chain_position_error_max_m"] < 1e-9
+    assert s["closed_chain_position_error_max_m"] < 0.003
+    assert s["closed_chain_rotation_error_max_rad"] < np.deg2rad(1.0)
+    assert s["leader_rate_limited_ticks"] + s["follower_rate_limited_ticks"] == 0
+
+
+def test_the_per_hand_pipeline_still_runs(moving):
+    _, out = moving
+    s = run_transport(prepare_transport(TransportOptions(source="video", input=Path(out.video), per_hand=True,
+                                                         duration=2.0)))[0]
+    assert "fusion_modes" not in s and not s["stopped"] and not s["nonfinite_joint_commands"]
 
 
 def test_no_marker_ever_is_a_reported_stop_with_finite_commands(tmp_path):
@@ -84,6 +128,48 @@ def test_no_marker_ever_is_a_reported_stop_with_finite_commands(tmp_path):
     s = _run("video", video)
     assert s["stopped"] and s["frames_lost"] == 30 and s["grasped_ticks"] == 0
     assert not s["nonfinite_joint_commands"] and s["follower_error_max_any_m"] < 1e-4
+
+
+def _keypoints_rows(out):
+    import csv
+
+    with open(out.keypoints, newline="") as f:
+        rows = list(csv.reader(f))
+    return rows[0], rows[1:]
+
+
+def _write(path, head, data):
+    import csv
+
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows([head] + data)
+    return path
+
+
+def test_one_hand_never_seen_is_a_reported_stop_never_an_opened_chain(transport, tmp_path):
+    _, out = transport
+    header, body = _keypoints_rows(out)
+    c = header.index("kp10_conf")  # the right wrist
+    path = _write(tmp_path / "left_only.csv", header, [[("0.0" if i == c else v) for i, v in enumerate(r)] for r in body])
+    s = run_transport(prepare_transport(TransportOptions(source="keypoints", input=path, duration=2.5)))[0]
+    assert s["stopped"] and s["fusion_never_started"] and s["grasped_ticks"] == 0
+    assert any("needs both hands" in m for m in s["messages"])
+    assert not s["nonfinite_joint_commands"] and s["follower_error_max_any_m"] < 1e-4
+
+
+def test_hands_that_disagree_longer_than_the_gate_allows_stop(transport, tmp_path):
+    _, out = transport
+    header, body = _keypoints_rows(out)
+    d = header.index("kp10_depth")
+    # From 0.5 s on the right wrist's depth reads 12 cm too far: its box is far from the left hand's.
+    rows = [[(f"{float(v) + 0.12:.4f}" if i == d and k >= 15 and v != "nan" else v) for i, v in enumerate(r)]
+            for k, r in enumerate(body)]
+    s = run_transport(prepare_transport(TransportOptions(source="keypoints", input=_write(tmp_path / "bad.csv",
+                                                                                          header, rows),
+                                                         duration=2.5)))[0]
+    assert s["fusion_disagreement_stop_ticks"] > 0 and s["stops"] >= 1
+    assert any("a reported stop" in m and "disagree" in m for m in s["messages"])
+    assert s["speed_scale_min_after_start"] == 0.0 and not s["nonfinite_joint_commands"]
 
 
 def test_missing_input_is_a_clear_error(tmp_path):
