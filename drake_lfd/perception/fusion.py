@@ -52,8 +52,7 @@ white-acceleration process noise.  Through gaps of up to
 filter downstream holds, stops and resumes on it.  Its velocity is what the
 approach's grasp via-point carries (a moving box is met moving with it).
 
-Pure numpy (no Drake); the per-tick quaternion products are :mod:`drake_lfd.perception.quat`'s
-(written out component by component: ``np.cross`` per call costs more than the fusion's arithmetic).
+Pure numpy (no Drake).
 """
 
 from __future__ import annotations
@@ -66,7 +65,7 @@ import yaml
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.perception.observation import HandObservation
-from drake_lfd.perception.quat import compose, from_rotvec, qconj, qmul, qrotate, relative_rotvec
+from drake_lfd.se3 import compose_pose7, exp_map, log_map, quat_conjugate, quat_multiply, quat_rotate
 
 IDENTITY_POSE7 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 _Q_IDENTITY = IDENTITY_POSE7[3:]
@@ -149,12 +148,12 @@ def load_fusion_settings(path=None) -> FusionSettings:
 
 def _rotvec(q, q_ref) -> np.ndarray:
     """Rotation vectors of ``q_ref^-1 q`` (the body frame of q_ref), rows (N, 3) for q (N, 4) or (3,) for (4,)."""
-    return relative_rotvec(np.asarray(q, float), np.asarray(q_ref, float))
+    return log_map(np.asarray(q, float), np.asarray(q_ref, float))
 
 
 def _exp(v, q_ref) -> np.ndarray:
     """``q_ref exp(v)`` (4,) for one rotation vector v (3,)."""
-    return from_rotvec(np.asarray(v, float), np.asarray(q_ref, float))
+    return exp_map(np.asarray(v, float), np.asarray(q_ref, float))
 
 
 def _angle(q_a, q_b) -> float:
@@ -217,8 +216,8 @@ def box_rotation_from_wrists(p_left, p_right, X_B_hands, q_nominal) -> np.ndarra
     if not (np.linalg.norm(d_B) > 1e-9 and np.linalg.norm(d_W) > 1e-9):
         raise DrakeLfdError("p_left, p_right: the wrists (or the grasps) coincide: no direction between them")
     q_nominal = np.asarray(q_nominal, float)
-    a = qrotate(q_nominal, d_B / np.linalg.norm(d_B))
-    q = qmul(_swing(a, d_W / np.linalg.norm(d_W)), q_nominal)
+    a = quat_rotate(q_nominal, d_B / np.linalg.norm(d_B))
+    q = quat_multiply(_swing(a, d_W / np.linalg.norm(d_W)), q_nominal)
     return q / np.linalg.norm(q)
 
 
@@ -323,7 +322,7 @@ class BoxPoseFusion:
         if np.any(np.abs(n - 1.0) > 1e-6):
             raise DrakeLfdError("X_B_hands: quaternions must be unit")
         self.X_B_hands = X
-        self._X_hands_B = np.concatenate([-qrotate(qconj(X[:, 3:]), X[:, :3]), qconj(X[:, 3:])], axis=1)
+        self._X_hands_B = np.concatenate([-quat_rotate(quat_conjugate(X[:, 3:]), X[:, :3]), quat_conjugate(X[:, 3:])], axis=1)
         self.lever = np.linalg.norm(X[:, :3], axis=1)  # hand -> box centre, m
         self.settings = settings or FusionSettings()
         if not isinstance(self.settings, FusionSettings):
@@ -383,7 +382,7 @@ class BoxPoseFusion:
         poses = np.tile(IDENTITY_POSE7, (2, 1))
         measured = np.zeros(2, bool)
         if obs.has_orientation:
-            est = compose(obs.poses, self._X_hands_B)
+            est = compose_pose7(obs.poses, self._X_hands_B, validate=False)
             poses[valid] = est[valid]
             measured[:] = valid
             sp_box = np.sqrt(sp ** 2 + (self.lever * sr) ** 2)
@@ -399,7 +398,7 @@ class BoxPoseFusion:
         else:
             q = q_ref
         for k in np.flatnonzero(valid):
-            poses[k] = np.r_[obs.poses[k, :3] - qrotate(q, self.X_B_hands[k, :3]), q]
+            poses[k] = np.r_[obs.poses[k, :3] - quat_rotate(q, self.X_B_hands[k, :3]), q]
         # The rotation's error moves the implied centre by the lever; with a held rotation it is not counted
         # (it is the prediction's, and it moves both hands' implied centres alike).
         sp_box = np.where(measured, np.sqrt(sp ** 2 + (self.lever * np.where(measured, sr_box, 0.0)) ** 2), sp)
@@ -485,7 +484,7 @@ class BoxPoseFusion:
                     reasons.append(what)
                     reasons += [w for w in (why0, why1) if w]
         else:
-            self._disagree_since = None
+            # A disagreement is cleared only by the two hands agreeing, not by a frame that misses one.
             if m.valid.any() and pred is not None:
                 k = int(np.flatnonzero(m.valid)[0])
                 ok, why = self._gated(m, k, pred)
@@ -563,7 +562,7 @@ class BoxPoseFusion:
             if np.isfinite(var_r):
                 k = self._rot.gain(var_r, s.max_gain)
                 r = _rotvec(z[3:], self.pose[3:])  # body frame of the estimate ...
-                r = qrotate(self.pose[3:], r)              # ... turned into the world frame
+                r = quat_rotate(self.pose[3:], r)              # ... turned into the world frame
                 self.pose[3:] = _world_turn(k[0] * r, self.pose[3:])
                 self.twist[3:] += k[1] * r
         self.time = t
@@ -575,7 +574,7 @@ class BoxPoseFusion:
 
 def _world_turn(rotvec_world, q):
     """``exp(rotvec_world) * q``: q turned about a world-frame rotation vector."""
-    return _unit(qmul(_exp(rotvec_world, _Q_IDENTITY), q))
+    return _unit(quat_multiply(_exp(rotvec_world, _Q_IDENTITY), q))
 
 
 def _unit(q):

@@ -39,10 +39,9 @@ from __future__ import annotations
 import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.kernels import base_kernel
 from drake_lfd.pathwise import Anchor, PathwiseAdapter
 from drake_lfd.perception.follower import ApproachReplanner, increment_pose7
-from drake_lfd.perception.quat import from_rotvec, qconj, qmul, qrotate, relative_rotvec
+from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply, quat_rotate
 from drake_lfd.trajectory import PoseTrajectory
 
 _Q_ID = np.array([0.0, 0.0, 0.0, 1.0])
@@ -79,64 +78,29 @@ class MovingGraspReplanner(ApproachReplanner):
         self.lead = float(lead)
         # The base-kernel process with a derivative row at the grasp, all six coordinates.
         self._vad = PathwiseAdapter(self.primitive.gmp, self.t_grid, self.via_times, [self.t_grasp])
-        if not self._vad._simple:
-            raise DrakeLfdError("primitive: the moving grasp needs the same via rows in every dimension")
-        self._fast_moving = None
 
     def tangent_velocity(self, pose, velocity) -> np.ndarray:
         """Rates (6,) of the position + tangent coordinates of a pose (7,) moving with ``velocity`` (6,)."""
         pose, velocity = np.asarray(pose, float), np.asarray(velocity, float)
         if velocity.shape != (6,) or not np.all(np.isfinite(velocity)):
             raise DrakeLfdError(f"velocity: expected a finite (6,) linear + angular velocity, got {velocity!r}")
-        phi = relative_rotvec(pose[3:], self.primitive.q_ref)
-        w_body = qrotate(qconj(pose[3:]), velocity[3:])
+        phi = log_map(pose[3:], self.primitive.q_ref)
+        w_body = quat_rotate(quat_conjugate(pose[3:]), velocity[3:])
         return np.r_[velocity[:3], inverse_right_jacobian(phi) @ w_body]
 
-    def condition_moving(self, via_poses, grasp_velocity, anchor_phase=None, anchor_pose=None,
-                         reference: bool = False) -> np.ndarray:
-        """Adapted poses (Q, 7) through the via-poses (V, 7), the grasp velocity (6,) and the anchor if given.
-
-        ``reference`` uses the library's bordered update (the same to rounding; for tests).
-        """
+    def condition_moving(self, via_poses, grasp_velocity, anchor_phase=None, anchor_pose=None) -> np.ndarray:
+        """Adapted poses (Q, 7) through the via-poses (V, 7), the grasp velocity (6,) and the anchor if given."""
         via_poses = np.asarray(via_poses, float)
         if via_poses.shape != (self.via_times.size, 7):
             raise DrakeLfdError(f"via_poses: expected shape ({self.via_times.size}, 7), got {via_poses.shape}")
         six = self._tangent(via_poses)
         vel = self.tangent_velocity(via_poses[-1], grasp_velocity)[None]
-        if anchor_phase is None or not self.anchored(anchor_phase):
-            return self._pose7(self._vad.condition(six, vel))
-        ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
-        value = self._tangent(np.asarray(anchor_pose, float)[None])[0]
-        if reference:
-            return self._pose7(self._vad.condition(six, vel, Anchor(ta, value)))
-        return self._pose7(self._anchored_moving(six, vel, ta, value))
-
-    def _anchored_moving(self, via_six, vel_six, ta: float, value) -> np.ndarray:
-        """The value anchor bordering the via-points' and the velocity row's factorization, all dimensions at once.
-
-        :meth:`ApproachReplanner._anchored`'s algebra with the derivative row:
-        its covariance with the anchor is ``sigma_f^2 k_b'(t_grasp - t_a)``.
-        """
-        ad = self._vad
-        if self._fast_moving is None:
-            rt, ro = ad._rows[0]
-            self._fast_moving = {"rt": rt, "ro": ro, "Kinv": np.stack([np.linalg.inv(L @ L.T) for L in ad._L]),
-                                 "k0": float(base_kernel(self.primitive.gmp.kernel, np.zeros(1), 1.0)[0])}
-        c = self._fast_moving
-        view = self.primitive.gmp
-        hp = view.hyperparameters
-        ell, sf2 = hp.length_scale[:, None], hp.signal_variance
-        resid = ad._targets(via_six, vel_six) - ad._base_rows                      # (M, R), rows in time order
-        out = ad._base_q + np.einsum("mqr,mr->qm", ad._G, resid)
-        kqa = sf2[:, None] * base_kernel(view.kernel, self.t_grid[None, :] - ta, ell)
-        r = c["rt"][None, :] - ta
-        kta = sf2[:, None] * np.where(c["ro"][None, :] == 0, base_kernel(view.kernel, r, ell),
-                                      base_kernel(view.kernel, r, ell, 1))
-        B = np.einsum("mij,mj->mi", c["Kinv"], kta)
-        S = sf2 * c["k0"] - np.sum(kta * B, axis=1)
-        geff = kqa - np.einsum("mqr,mr->mq", ad._G, kta)
-        rA = value - self._prior_at(ta) - np.sum(B * resid, axis=1)
-        return out + (geff * (rA / S)[:, None]).T
+        anchor = None
+        if anchor_phase is not None and self.anchored(anchor_phase):
+            ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
+            anchor = Anchor(ta, self._tangent(np.asarray(anchor_pose, float)[None])[0])
+        # The library's bordered update (the anchor's row batched over dimensions).
+        return self.primitive.to_pose7(self._vad.condition(six, vel, anchor))
 
     def carried(self, vias, grasp_velocity, phase: float) -> np.ndarray:
         """The via-poses (V, 7) after the first, moved rigidly with the grasp's velocity to their via times
@@ -148,9 +112,9 @@ class MovingGraspReplanner(ApproachReplanner):
             dt = float(np.clip(self.via_times[k] - phase, 0.0, self.lead))
             if dt == 0.0:
                 continue
-            turn = from_rotvec(w * dt, _Q_ID)
-            vias[k, :3] = g[:3] + v * dt + qrotate(turn, vias[k, :3] - g[:3])
-            vias[k, 3:] = qmul(turn, vias[k, 3:])
+            turn = exp_map(w * dt, _Q_ID)
+            vias[k, :3] = g[:3] + v * dt + quat_rotate(turn, vias[k, :3] - g[:3])
+            vias[k, 3:] = quat_multiply(turn, vias[k, 3:])
         return vias
 
     def step_moving(self, live_vias, used_vias, live_velocity, used_velocity, anchor_phase: float, anchor_pose,

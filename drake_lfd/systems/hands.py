@@ -40,20 +40,20 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.geometry import Box, Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.perception import quat
 from drake_lfd.perception.follower import rate_limit_pose7
 from drake_lfd.perception.fusion import FusedBox, velocity_at
 from drake_lfd.perception.moving_grasp import MovingGraspReplanner
 from drake_lfd.perception.observation import HandObservation
 from drake_lfd.perception.safety import FilterOutput, ViaPointSafetyFilter
-from drake_lfd.se3 import relative_pose7
+from drake_lfd.se3 import compose_pose7, relative_pose7
 from drake_lfd.systems.lfd import TICK_HZ, LatencyLog, ViaPoses, pose7_to_rigid_transform, rigid_transform_to_pose7
-from drake_lfd.systems.station import KinematicBox
+from drake_lfd.systems.station import KinematicBox, add_kinematic_station
 from drake_lfd.trajectory import PoseTrajectory
 
 _IDENTITY = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
@@ -203,7 +203,7 @@ class HandSafetyFilterSystem(LeafSystem):
 
 def box_from_hands(hands, X_B_hands) -> np.ndarray:
     """Box pose7 from the two hand poses (2, 7) and their grasps in the box frame (2, 7): the mean estimate."""
-    est = quat.compose(hands, relative_pose7(X_B_hands, _IDENTITY))
+    est = compose_pose7(hands, relative_pose7(X_B_hands, _IDENTITY), validate=False)
     q = est[:, 3:].copy()
     if q[0] @ q[1] < 0:
         q[1] = -q[1]
@@ -284,12 +284,12 @@ class HumanLedGraspTargets(LeafSystem):
     def compute(self, hands: np.ndarray):
         """(box, leader, follower) pose7 rows for the filtered poses: the box (1, 7), or hand poses (2, 7)."""
         box = np.asarray(hands, float)[0] if self.from_box else box_from_hands(hands, self.X_B_hands)
-        leader, follower = quat.compose(box, self._X_B_palms)  # eq. 9: X_W2 = X_WB X_B1 T_obj
+        leader, follower = compose_pose7(box, self._X_B_palms, validate=False)  # eq. 9: X_W2 = X_WB X_B1 T_obj
         return box, leader, follower
 
     def via_poses(self, k: int, target: np.ndarray) -> np.ndarray:
         """World via-poses (V, 7) of palm k (0 leader, 1 follower) for its grasp target."""
-        later = quat.compose(target, self.via_rel[k])
+        later = compose_pose7(target, self.via_rel[k], validate=False)
         return np.vstack([self.starts[k], later])
 
     def grasp_velocities(self, context) -> tuple[np.ndarray, np.ndarray]:
@@ -565,8 +565,8 @@ class CoupledTarget(LeafSystem):
         self.T_obj = np.asarray(T_obj, float)
         self._cmd = self.DeclareAbstractInputPort("leader_command", AbstractValue.Make(_IDENTITY.copy()))
         self.DeclareAbstractOutputPort("target", lambda: AbstractValue.Make(_IDENTITY.copy()),
-                                       lambda c, o: o.set_value(quat.compose(np.asarray(self._cmd.Eval(c), float),
-                                                                             self.T_obj)))
+                                       lambda c, o: o.set_value(compose_pose7(np.asarray(self._cmd.Eval(c), float),
+                                                                             self.T_obj, validate=False)))
 
 
 class CarryCommand(LeafSystem):
@@ -684,8 +684,6 @@ class HandMarkers(LeafSystem):
 
     def __init__(self, meshcat, visualizer=None, prefix="/hands", box_size=None):
         super().__init__()
-        from pydrake.geometry import Box, Rgba, Sphere
-
         self.meshcat, self.visualizer, self.prefix = meshcat, visualizer, prefix
         self._obs = self.DeclareAbstractInputPort("observation", AbstractValue.Make(HandObservation.invalid(0.0)))
         self._tg = {r: self.DeclareAbstractInputPort(f"{r}_target", AbstractValue.Make(_IDENTITY.copy()))
@@ -729,7 +727,5 @@ def add_transport_station(builder, scenario, X_WO0, holder: str = "left"):
     is not known when the diagram is built): the station's ports plus the
     input ``grasped``.
     """
-    from drake_lfd.systems.station import add_kinematic_station
-
     return add_kinematic_station(builder, scenario, None, holder, make_box=lambda plant, adam, box_body: (
         GraspTriggeredBox(plant, adam, box_body, X_WO0, holder)))

@@ -115,14 +115,3 @@ def test_bad_velocity(approach):
     mg, _, world, target0, rel_pre = approach
     with pytest.raises(DrakeLfdError, match="velocity"):
         mg.tangent_velocity(target0, [0.0, np.nan, 0, 0, 0, 0])
-
-
-def test_vectorized_update_with_the_velocity_row_equals_the_library(approach):
-    mg, _, world, target0, rel_pre = approach
-    via = np.vstack([world[0], compose_pose7(target0, rel_pre), target0 + [0.01, -0.02, 0.0, 0, 0, 0, 0]])
-    vel = np.r_[0.12, -0.08, 0.05, 0.1, -0.2, 0.3]
-    for phase in (0.4, 1.2, 2.6):
-        anchor = world[int(phase * 30)] + [0.004, -0.003, 0.002, 0, 0, 0, 0]
-        a = mg.condition_moving(via, vel, phase, anchor)
-        b = mg.condition_moving(via, vel, phase, anchor, reference=True)
-        assert np.abs(a - b).max() < 1e-9

@@ -161,12 +161,14 @@ def test_hands_that_disagree_longer_than_the_gate_allows_stop(transport, tmp_pat
     _, out = transport
     header, body = _keypoints_rows(out)
     d = header.index("kp10_depth")
-    # From 0.5 s on the right wrist's depth reads 12 cm too far: its box is far from the left hand's.
-    rows = [[(f"{float(v) + 0.12:.4f}" if i == d and k >= 15 and v != "nan" else v) for i, v in enumerate(r)]
+    # From 0.5 s on the right wrist's depth reads 25 cm too far: the wrists are 11 cm further apart than the
+    # grasps, so the boxes they imply are (a smaller offset mostly tilts the wrists' axis, which this gate
+    # does not see: docs/human_robot_transport.md, known limits).
+    rows = [[(f"{float(v) + 0.25:.4f}" if i == d and k >= 15 and v != "nan" else v) for i, v in enumerate(r)]
             for k, r in enumerate(body)]
     s = run_transport(prepare_transport(TransportOptions(source="keypoints", input=_write(tmp_path / "bad.csv",
                                                                                           header, rows),
-                                                         duration=2.5)))[0]
+                                                         duration=4.0)))[0]
     assert s["fusion_disagreement_stop_ticks"] > 0 and s["stops"] >= 1
     assert any("a reported stop" in m and "disagree" in m for m in s["messages"])
     assert s["speed_scale_min_after_start"] == 0.0 and not s["nonfinite_joint_commands"]
