@@ -24,31 +24,7 @@ the input when it is there (the generator's defaults otherwise); the true hand
 poses from ``truth_left.csv`` / ``truth_right.csv`` beside it, when present,
 give ``hand_tracking_error_m``.
 
-Summary keys (SI units): ``hand_tracking_error_m`` (mean, also ``_p95``/``_max``,
-position of valid tracked hands vs truth), ``via_point_vs_truth_error_*`` (the
-filtered via-points vs truth, including the holds), ``follower_error_max_m``
-(palms, by forward kinematics of the joint angles, vs the coupled target they
-were commanded towards, on ticks after the grasp with valid tracking; ``_any``
-over every tick), ``closed_chain_position_error_max_m`` (follower palm vs
-leader palm * T_obj after the grasp), ``frames_lost`` (frames with a hand
-invalid), ``holds`` / ``stops`` / ``resumes`` (entries into those filter
-modes), ``via_point_speed_max_m_s`` and the limit, ``realtime_factor``,
-``tick_latency_ms_p50/p99`` (wall time per 30 Hz step of the whole diagram),
-``vision_ms_p99``, ``lfd_latency_ms_p99``, ``stopped`` (no hand ever seen);
-per follower ``*_adaptations_approach/_carry`` (adaptations, one a tick),
-``*_adapter_via_error_max_m/_rad`` (each adaptation's trajectory at its via
-times vs the via-points it was conditioned on), ``*_rate_limited_ticks``;
-``command_speed_max_m_s`` / ``command_angular_speed_max_rad_s`` (palm
-commands, tick to tick) and their limits, ``command_step_while_stopped_max_m``,
-``follower_to_coupled_via_point_max_m`` (palms vs the coupled via-point of the
-carry adaptation), ``stage_ms`` (p50/p99 per stage of the tick, wall; and
-``tick_cpu``); ``commanded_chain_position_error_max_m`` / ``_rotation_..._rad``
-(the commands' closed chain after the grasp), ``command_speed_max_approach_m_s``
-/ ``_carry_`` and the approach's limits; with the fusion: ``fusion_modes``
-(ticks per mode), ``fusion_gated_hand_ticks``, ``fusion_disagreement_max_m`` /
-``_rad``, ``fusion_disagreement_stop_ticks``, ``fusion_never_started``,
-``fusion_ms_p50/p99``, ``grasp_velocity_mismatch_m_s`` / ``_rad_s`` (the palms'
-last full approach tick vs the grasp targets' velocity).
+The summary's keys (SI units) are listed in :mod:`drake_lfd.systems.transport_summary`.
 """
 
 from __future__ import annotations

@@ -1,8 +1,33 @@
 """The human-robot transport run's summary: tracking, the filter, the followers, the closed chain, timing.
 
 :func:`summarize` is the JSON ``diagrams/human_robot_transport.py --summary``
-writes (its keys are listed in that script's docstring); :func:`plot_run`
-draws the run's figure.
+writes; :func:`plot_run` draws the run's figure.
+
+Summary keys (SI units): ``hand_tracking_error_m`` (mean, also ``_p95``/``_max``,
+position of valid tracked hands vs truth), ``via_point_vs_truth_error_*`` (the
+filtered via-points vs truth, including the holds), ``follower_error_max_m``
+(palms, by forward kinematics of the joint angles, vs the coupled target they
+were commanded towards, on ticks after the grasp with valid tracking; ``_any``
+over every tick), ``closed_chain_position_error_max_m`` (follower palm vs
+leader palm * T_obj after the grasp), ``frames_lost`` (frames with a hand
+invalid), ``holds`` / ``stops`` / ``resumes`` (entries into those filter
+modes), ``via_point_speed_max_m_s`` and the limit, ``realtime_factor``,
+``tick_latency_ms_p50/p99`` (wall time per 30 Hz step of the whole diagram),
+``vision_ms_p99``, ``lfd_latency_ms_p99``, ``stopped`` (no hand ever seen);
+per follower ``*_adaptations_approach/_carry`` (adaptations, one a tick),
+``*_adapter_via_error_max_m/_rad`` (each adaptation's trajectory at its via
+times vs the via-points it was conditioned on), ``*_rate_limited_ticks``;
+``command_speed_max_m_s`` / ``command_angular_speed_max_rad_s`` (palm
+commands, tick to tick) and their limits, ``command_step_while_stopped_max_m``,
+``follower_to_coupled_via_point_max_m`` (palms vs the coupled via-point of the
+carry adaptation), ``stage_ms`` (p50/p99 per stage of the tick, wall; and
+``tick_cpu``); ``commanded_chain_position_error_max_m`` / ``_rotation_..._rad``
+(the commands' closed chain after the grasp), ``command_speed_max_approach_m_s``
+/ ``_carry_`` and the approach's limits; with the fusion: ``fusion_modes``
+(ticks per mode), ``fusion_gated_hand_ticks``, ``fusion_disagreement_max_m`` /
+``_rad``, ``fusion_disagreement_stop_ticks``, ``fusion_never_started``,
+``fusion_ms_p50/p99``, ``grasp_velocity_mismatch_m_s`` / ``_rad_s`` (the palms'
+last full approach tick vs the grasp targets' velocity).
 """
 
 from __future__ import annotations
@@ -247,7 +272,7 @@ def adapter_metrics(followers, command, hist, limits) -> dict:
 
 def transport_summary(args, src, safety, command, ik, q_log, T_obj, duration, wall, step_wall, latency, messages,
                       filt, followers=None, limits=(np.inf, np.inf)) -> dict:
-    """The summary's figures (the keys are listed in ``diagrams/human_robot_transport.py``'s docstring)."""
+    """The summary's figures (the keys are listed in the module doc)."""
     obs, hist = src.observations, safety.history
     out = {"source": args.source, "duration_s": duration, "frames": len(obs)}
     valid = np.array([o.valid for o in obs]) if obs else np.zeros((0, 2), bool)
