@@ -52,8 +52,7 @@ white-acceleration process noise.  Through gaps of up to
 filter downstream holds, stops and resumes on it.  Its velocity is what the
 approach's grasp via-point carries (a moving box is met moving with it).
 
-Pure numpy (no Drake); the per-tick quaternion products are :mod:`drake_lfd.perception.quat`'s
-(written out component by component: ``np.cross`` per call costs more than the fusion's arithmetic).
+Pure numpy (no Drake).
 """
 
 from __future__ import annotations
@@ -66,7 +65,7 @@ import yaml
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.perception.observation import HandObservation
-from drake_lfd.perception.quat import compose, from_rotvec, qconj, qmul, qrotate, relative_rotvec
+from drake_lfd.se3 import compose_pose7, exp_map, log_map, quat_conjugate, quat_multiply, quat_rotate
 
 IDENTITY_POSE7 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 _Q_IDENTITY = IDENTITY_POSE7[3:]
@@ -99,10 +98,12 @@ class FusionSettings:
     aruco_reprojection_scale_px: float = 0.5
     keypoint_pixel_sigma_px: float = 1.5
     keypoint_depth_sigma_at_1m: float = 0.004
-    acceleration_sigma: float = 0.3
-    angular_acceleration_sigma: float = 0.5
+    acceleration_sigma: float = 0.2
+    angular_acceleration_sigma: float = 0.4
     initial_speed_sigma: float = 0.3
     initial_angular_speed_sigma: float = 0.5
+    approach_lead: float = 0.5
+    max_gain: float = 0.3
 
     def __post_init__(self):
         for f in fields(self):
@@ -147,12 +148,12 @@ def load_fusion_settings(path=None) -> FusionSettings:
 
 def _rotvec(q, q_ref) -> np.ndarray:
     """Rotation vectors of ``q_ref^-1 q`` (the body frame of q_ref), rows (N, 3) for q (N, 4) or (3,) for (4,)."""
-    return relative_rotvec(np.asarray(q, float), np.asarray(q_ref, float))
+    return log_map(np.asarray(q, float), np.asarray(q_ref, float))
 
 
 def _exp(v, q_ref) -> np.ndarray:
     """``q_ref exp(v)`` (4,) for one rotation vector v (3,)."""
-    return from_rotvec(np.asarray(v, float), np.asarray(q_ref, float))
+    return exp_map(np.asarray(v, float), np.asarray(q_ref, float))
 
 
 def _angle(q_a, q_b) -> float:
@@ -177,8 +178,11 @@ def weighted_mean_pose7(poses, w_position, w_rotation, iterations: int = 4) -> n
     p = (wp[:, None] * P[:, :3]).sum(axis=0) / wp.sum()
     if not wr.sum() > 0:
         return np.r_[p, P[int(np.argmax(wp)), 3:]]
-    q = P[int(np.argmax(wr)), 3:].copy()
     wn = wr / wr.sum()
+    if P.shape[0] == 2:
+        # Two rotations: their weighted Karcher mean is the point at the weight's share along the geodesic.
+        return np.r_[p, _exp(wn[1] * _rotvec(P[1, 3:], P[0, 3:]), P[0, 3:])]
+    q = P[int(np.argmax(wr)), 3:].copy()
     for _ in range(iterations):
         v = (wn[:, None] * _rotvec(P[:, 3:], q)).sum(axis=0)
         q = _exp(v, q)
@@ -212,8 +216,8 @@ def box_rotation_from_wrists(p_left, p_right, X_B_hands, q_nominal) -> np.ndarra
     if not (np.linalg.norm(d_B) > 1e-9 and np.linalg.norm(d_W) > 1e-9):
         raise DrakeLfdError("p_left, p_right: the wrists (or the grasps) coincide: no direction between them")
     q_nominal = np.asarray(q_nominal, float)
-    a = qrotate(q_nominal, d_B / np.linalg.norm(d_B))
-    q = qmul(_swing(a, d_W / np.linalg.norm(d_W)), q_nominal)
+    a = quat_rotate(q_nominal, d_B / np.linalg.norm(d_B))
+    q = quat_multiply(_swing(a, d_W / np.linalg.norm(d_W)), q_nominal)
     return q / np.linalg.norm(q)
 
 
@@ -283,10 +287,15 @@ class _CV:
         Q = self.qa * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
         self.P = F @ self.P @ F.T + Q
 
-    def gain(self, r_var: float) -> np.ndarray:
+    def gain(self, r_var: float, k_max: float = 1.0) -> np.ndarray:
+        """The update's gain (2,) for a measurement of variance r_var, its value share held to ``k_max``
+        (the covariance then follows the gain actually used: Joseph form)."""
         s = self.P[0, 0] + r_var
         k = self.P[:, 0] / s
-        self.P = self.P - np.outer(k, self.P[0, :])
+        if k[0] > k_max:
+            k = k * (k_max / k[0])
+        A = np.eye(2) - np.outer(k, [1.0, 0.0])
+        self.P = A @ self.P @ A.T + r_var * np.outer(k, k)
         return k
 
 
@@ -313,7 +322,7 @@ class BoxPoseFusion:
         if np.any(np.abs(n - 1.0) > 1e-6):
             raise DrakeLfdError("X_B_hands: quaternions must be unit")
         self.X_B_hands = X
-        self._X_hands_B = np.concatenate([-qrotate(qconj(X[:, 3:]), X[:, :3]), qconj(X[:, 3:])], axis=1)
+        self._X_hands_B = np.concatenate([-quat_rotate(quat_conjugate(X[:, 3:]), X[:, :3]), quat_conjugate(X[:, 3:])], axis=1)
         self.lever = np.linalg.norm(X[:, :3], axis=1)  # hand -> box centre, m
         self.settings = settings or FusionSettings()
         if not isinstance(self.settings, FusionSettings):
@@ -332,6 +341,7 @@ class BoxPoseFusion:
         self.pose = None            # (7,) estimate, None before the first fix
         self.twist = np.zeros(6)
         self.last_update = None     # time of the last measurement update
+        self.last_rotation_update = None  # ... of the last one that measured the rotation
         self._pos = _CV(self.settings.acceleration_sigma)
         self._rot = _CV(self.settings.angular_acceleration_sigma)
         self._disagree_since = None
@@ -372,7 +382,7 @@ class BoxPoseFusion:
         poses = np.tile(IDENTITY_POSE7, (2, 1))
         measured = np.zeros(2, bool)
         if obs.has_orientation:
-            est = compose(obs.poses, self._X_hands_B)
+            est = compose_pose7(obs.poses, self._X_hands_B, validate=False)
             poses[valid] = est[valid]
             measured[:] = valid
             sp_box = np.sqrt(sp ** 2 + (self.lever * sr) ** 2)
@@ -388,7 +398,7 @@ class BoxPoseFusion:
         else:
             q = q_ref
         for k in np.flatnonzero(valid):
-            poses[k] = np.r_[obs.poses[k, :3] - qrotate(q, self.X_B_hands[k, :3]), q]
+            poses[k] = np.r_[obs.poses[k, :3] - quat_rotate(q, self.X_B_hands[k, :3]), q]
         # The rotation's error moves the implied centre by the lever; with a held rotation it is not counted
         # (it is the prediction's, and it moves both hands' implied centres alike).
         sp_box = np.where(measured, np.sqrt(sp ** 2 + (self.lever * np.where(measured, sr_box, 0.0)) ** 2), sp)
@@ -404,8 +414,12 @@ class BoxPoseFusion:
         return np.r_[self.pose[:3] + self.twist[:3] * dt, _world_turn(self.twist[3:] * dt, self.pose[3:])]
 
     def _within_horizon(self, t: float) -> bool:
-        # Tick times are multiples of 1/30 s in floating point: a gap of exactly the horizon counts as within.
-        return t - self.last_update <= self.settings.prediction_horizon + 1e-9
+        # The older of the last update and the last one that measured the rotation: a keypoint source's one
+        # wrist keeps the position current, not the orientation.  Tick times are multiples of 1/30 s in
+        # floating point: a gap of exactly the horizon counts as within.
+        last = self.last_update if self.last_rotation_update is None else min(self.last_update,
+                                                                             self.last_rotation_update)
+        return t - last <= self.settings.prediction_horizon + 1e-9
 
     def _gated(self, m: HandBoxMeasurements, k: int, pred) -> tuple[bool, str]:
         """Whether hand k's implied pose agrees with the prediction, and if not why."""
@@ -470,7 +484,7 @@ class BoxPoseFusion:
                     reasons.append(what)
                     reasons += [w for w in (why0, why1) if w]
         else:
-            self._disagree_since = None
+            # A disagreement is cleared only by the two hands agreeing, not by a frame that misses one.
             if m.valid.any() and pred is not None:
                 k = int(np.flatnonzero(m.valid)[0])
                 ok, why = self._gated(m, k, pred)
@@ -478,6 +492,14 @@ class BoxPoseFusion:
                     use[k] = False
                     reasons.append(why)
         restart = pred is None
+        if use.any() and not restart and not (use & m.rotation_measured).any() and not self._within_horizon(t):
+            # One wrist: positions only.  Its orientation is the prediction's, and no longer than the
+            # prediction horizon (a box turning meanwhile would be followed a horizon late, then corrected
+            # all at once).
+            use[:] = False
+            reasons.append(f"no orientation measured for {t - self.last_rotation_update:.2f} s "
+                           f"> {s.prediction_horizon} s (one wrist gives a position only)")
+            pred = self.predicted(t)
         if use.any() and restart and not use.all():
             use[:] = False
             reasons.append("one hand alone does not start the estimate: it needs both hands, agreeing")
@@ -533,24 +555,26 @@ class BoxPoseFusion:
                                    s.initial_angular_speed_sigma ** 2])
         else:
             self._advance(t)
-            k = self._pos.gain(var_p)
+            k = self._pos.gain(var_p, s.max_gain)
             r = z[:3] - self.pose[:3]
             self.pose[:3] += k[0] * r
             self.twist[:3] += k[1] * r
             if np.isfinite(var_r):
-                k = self._rot.gain(var_r)
+                k = self._rot.gain(var_r, s.max_gain)
                 r = _rotvec(z[3:], self.pose[3:])  # body frame of the estimate ...
-                r = qrotate(self.pose[3:], r)              # ... turned into the world frame
+                r = quat_rotate(self.pose[3:], r)              # ... turned into the world frame
                 self.pose[3:] = _world_turn(k[0] * r, self.pose[3:])
                 self.twist[3:] += k[1] * r
         self.time = t
         self.last_update = t
+        if np.isfinite(var_r):
+            self.last_rotation_update = t
         return (np.array([np.sqrt(var_p), np.sqrt(var_r)]),)
 
 
 def _world_turn(rotvec_world, q):
     """``exp(rotvec_world) * q``: q turned about a world-frame rotation vector."""
-    return _unit(qmul(_exp(rotvec_world, _Q_IDENTITY), q))
+    return _unit(quat_multiply(_exp(rotvec_world, _Q_IDENTITY), q))
 
 
 def _unit(q):
