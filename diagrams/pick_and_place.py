@@ -99,7 +99,7 @@ def build_parser():
     gov.add_argument("--governor", action="store_true",
                      help="the speed governor (the default in both modes; kept for older command lines): it slows "
                           "the phase where the adapted plan would ask a joint for more than 80 %% of its speed "
-                          "(kinematic: 85 %%)")
+                          "(kinematic: 70 %%)")
     gov.add_argument("--no-governor", action="store_true",
                      help="for comparison: follow the adapted trajectories at the clock's rate, however fast they "
                           "ask the joints to move")

@@ -62,7 +62,9 @@ DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 #: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
 #: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
-KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.85, 0.8, 0.92
+#: (kinematic: the IK may use all of a joint's speed, but the governor's demand, from Jacobians at predicted joint
+#: angles, runs behind the IK's near the elbow's limit; planning for 70 % leaves the two arms that margin)
+KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.7, 0.8, 0.92
 #: clearance (m) the box and the robot keep along a goal's carry in the pre-run check (a few mm of the
 #: controller's tracking error; the slot's own hold keeps the solver's full margin)
 CARRY_CLEARANCE_M = 0.003
