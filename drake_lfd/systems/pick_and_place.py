@@ -170,14 +170,17 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
             msgs.append(f"the box ({scenario.box.width:.3f} m wide) cannot be held at the pick pose by both arms "
                         f"at once (IK: {getattr(res, 'message', 'no solution')}): too wide or too narrow for the palms")
     for g in goals:
-        res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose))
+        # The carry first (from the run's start posture): where it reaches the slot, its joints seed the
+        # slot's own check, so that is made in the elbow family the run's IK will be in.
+        clear = (carry_clearance(ik, g.keyframes, q_start, margin=CARRY_CLEARANCE_M)
+                 if q_start is not None else None)
+        res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
+                           q_seed=clear.q if clear is not None and clear.ok else None)
         if not res.success:
             msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
                         f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
-        elif q_start is not None:
-            clear = carry_clearance(ik, g.keyframes, q_start, margin=CARRY_CLEARANCE_M)
-            if not clear.ok:
-                msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
+        elif clear is not None and not clear.ok:
+            msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
 
 
