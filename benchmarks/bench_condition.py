@@ -11,19 +11,34 @@ In one run, on the same 6-D pose trajectory and the same via-points:
   and a goal, then its mean trajectory on the same 300 steps;
 * ``fit``                 -- learning the primitive (ABC-SMC search included).
 
-Prints medians and ratios.  Run: ``python benchmarks/bench_condition.py``.
-Needs the ``bench`` extra (movement-primitives).
+Then the fit itself, the library's fit next to the reference fit (the same
+search with the BLAS library's default threads, as every fit ran before the
+search was made single-threaded), alternated in the same run, on the shipped
+box demonstration (left arm) and on the synthetic pose trajectory: wall time,
+held-out RMSE (fitted on four samples in five, predicting the fifth, in the
+position + tangent coordinates) and the negative log marginal likelihood of
+the fit on all samples, with the ratios.
+
+Prints medians and ratios.  Run: ``python benchmarks/bench_condition.py``
+(``--fit-only`` for the fit table).  Needs the ``bench`` extra (movement-primitives).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from drake_lfd.abc_smc import ABCSettings
+from drake_lfd.demos import load_demo
 from drake_lfd.gp import GaussianMovementPrimitive, PosePrimitive
+
+BOX_DEMO = Path(__file__).resolve().parent.parent / "models" / "demos" / "box_demo_left.csv"
+#: the two fits compared: the library's, and the reference (the same search on default BLAS threads)
+FITS = {"library": ABCSettings(), "reference": ABCSettings(blas_threads=None)}
 
 
 def pose_demo(n=300, duration=3.0):
@@ -44,10 +59,47 @@ def median_time(fn, repeat, number=1):
     return float(np.median(times))
 
 
+def fit_scores(t, poses, settings):
+    """(wall time of one fit on all samples, held-out RMSE, NLML of that fit)."""
+    t0 = time.perf_counter()
+    pp = PosePrimitive.fit(t, poses, seed=0, abc=settings)
+    wall = time.perf_counter() - t0
+    held = np.arange(t.size) % 5 == 2
+    part = PosePrimitive.fit(t[~held], poses[~held], seed=0, abc=settings)
+    err = part.gmp.predict(t[held])[0] - part.to_tangent(poses[held])
+    return wall, float(np.sqrt(np.mean(err**2))), float(pp.gmp.negative_log_marginal_likelihood().sum())
+
+
+def fit_table(repeat: int):
+    box = load_demo(BOX_DEMO)
+    demos = [(f"box demo, left arm ({box.t.size} samples)", box.t, box.values),
+             ("synthetic pose arc (300 samples)", *pose_demo())]
+    print(f"\n| {'demonstration (6-D pose)':<36} | {'fit':<9} | {'wall (median)':>13} | {'held-out RMSE':>13} | "
+          f"{'NLML (all samples)':>18} |")
+    print(f"|{'-' * 38}|{'-' * 11}|{'-' * 15}|{'-' * 15}|{'-' * 20}|")
+    for name, t, poses in demos:
+        res = {k: [] for k in FITS}
+        for _ in range(repeat):  # alternated, so both fits see the same machine load
+            for k, st in FITS.items():
+                res[k].append(fit_scores(t, poses, st))
+        med = {k: (float(np.median([r[0] for r in v])), v[0][1], v[0][2]) for k, v in res.items()}
+        for k in FITS:
+            w, e, n = med[k]
+            print(f"| {name:<36} | {k:<9} | {w:>11.2f} s | {e:>13.4e} | {n:>18.2f} |")
+        (wl, el, nl), (wr, er, nr) = med["library"], med["reference"]
+        print(f"| {'':<36} | {'ratio':<9} | {wl / wr:>12.2f}x | {el / er - 1:>+12.3%} | "
+              f"{(nl - nr) / abs(nr):>+17.3%} |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=200)
+    ap.add_argument("--fit-repeat", type=int, default=3, help="fits of each kind per demonstration")
+    ap.add_argument("--fit-only", action="store_true", help="print the fit table only")
     args = ap.parse_args(argv)
+    if args.fit_only:
+        fit_table(args.fit_repeat)
+        return
 
     t, poses = pose_demo()
     via_t = np.array([0.0, 1.0, 2.0, 3.0])
@@ -107,6 +159,7 @@ def main(argv=None):
         print(f"| {name:<58} | {v * 1e3:>9.3f} ms | {v / t_cond:>10.1f}x |")
     print(f"\nrecompute / condition = {t_re / t_cond:.0f}x (goal >= 100x); "
           f"ProMP / condition = {t_promp / t_cond:.2f}x (goal >= 1x)")
+    fit_table(args.fit_repeat)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,15 @@
 import numpy as np
 import pytest
 
-from drake_lfd.abc_smc import (ABCSettings, ScoringData, abc_smc, negative_log_marginal_likelihood,
-                               polish_marginal_likelihood, prior_bounds, reproduction_error)
+from drake_lfd.abc_smc import (
+    ABCSettings,
+    ScoringData,
+    abc_smc,
+    negative_log_marginal_likelihood,
+    polish_marginal_likelihood,
+    prior_bounds,
+    reproduction_error,
+)
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import GaussianMovementPrimitive
 

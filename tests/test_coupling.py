@@ -3,8 +3,13 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drake_lfd.coupling import (closed_chain_error, couple, grasp_transform_from_demo, grasp_transform_from_size,
-                                palm_grasp_in_object)
+from drake_lfd.coupling import (
+    closed_chain_error,
+    couple,
+    grasp_transform_from_demo,
+    grasp_transform_from_size,
+    palm_grasp_in_object,
+)
 from drake_lfd.se3 import compose_pose7, relative_pose7
 
 

@@ -9,7 +9,6 @@ from drake_lfd.gp import MERGE_LENGTHSCALES, GaussianMovementPrimitive, Hyperpar
 from drake_lfd.kernels import base_kernel
 
 
-
 def _closed_form(mp, t_query, via_times, via_values, velocity_times=(), velocity_values=None):
     """Posterior mean of GP(h, K) given exact via rows, from the joint Gaussian.
 

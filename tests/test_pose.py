@@ -1,13 +1,19 @@
 """The 6-D pose primitive: exact via-poses in position and orientation, unit quaternions."""
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from drake_lfd.se3 import (compose_pose7, hemisphere_continuous, invert, matrix_to_pose7, pose7_to_matrix,
-                           relative_pose7, rotation_angle_between)
+from drake_lfd.se3 import (
+    compose_pose7,
+    hemisphere_continuous,
+    invert,
+    matrix_to_pose7,
+    pose7_to_matrix,
+    relative_pose7,
+    rotation_angle_between,
+)
 
 
 def test_pose_primitive_reproduces_the_demo(pose_primitive):

@@ -12,17 +12,15 @@ ahead -- and a value anchor at the last command (position and orientation, no
 rate) condition it by the pathwise rule (eq. 7-8).  The via times are fixed,
 so their factorization is computed once and a tick is matrix-vector work
 plus a one-row border for the anchor (see :class:`ApproachReplanner`).
-Measured on the box demonstration: a 4 cm correction bends the approach by
-4.3 cm with the base kernel and by 6.3 cm with the learned one.
 
 Why the stationary base kernel for the approach (:class:`~drake_lfd.primitive.BaseKernelView`):
 the learned heteroscedastic kernel ``K = (a a^T) o K_base`` (eq. 3) makes the
 gain of a correction at a via-point T on the query t proportional to
 ``a(t) / a(T)``.  The demonstration's local spread ``a`` is small where the
 palm stood still (at the grasp) and large where it moved, so a few
-centimetres of correction at the grasp were amplified into a 25 cm swing in
-between (seen in the world-frame attempt of an earlier revision), and with an
-anchor on every tick that amplification was fed back tick after tick.  The
+centimetres of correction at the grasp are amplified into a much larger swing
+in between, and with an anchor on every tick that amplification is fed back
+tick after tick (``tests/perception/test_follower.py`` checks both kernels).  The
 base kernel keeps the learned length-scale and signal variance -- the time
 scale on which the motion may bend -- and drops only the amplitude
 modulation, so a correction decays smoothly from its via-point and never
@@ -30,8 +28,7 @@ exceeds what the via-points ask for.  The prior *mean* stays the learned
 primitive's.
 
 Anchor.  Only the value is pinned: anchoring the rate too, on every tick,
-feeds each adaptation's slope into the next and the trajectory runs away
-(seen: metres off within a second).
+feeds each adaptation's slope into the next and the trajectory runs away.
 
 Carry (after the grasp).  The coupled via-point of the palm (eq. 9-10) is
 conditioned, on every tick, into a short receding window ``tau in [-dt, H]``

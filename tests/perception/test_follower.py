@@ -65,7 +65,6 @@ def test_anchored_update_equals_conditioning_on_the_anchor_as_a_via_point(approa
 
 def test_base_kernel_does_not_amplify_a_correction(approach):
     """With the learned amplitude the correction between the via-points exceeds the via-points' own."""
-    from drake_lfd.perception.follower import ApproachReplanner
 
     pp, rp, world, target0, rel_pre = approach
     via = _vias(world, _moved(target0, (0.03, -0.02, 0.02), 0.0), rel_pre)
