@@ -220,6 +220,11 @@ class PathwiseAdapter:
             r = rows_t[m].size
             if r:
                 self._Kinv[m, :r, :r] = scipy.linalg.cho_solve((self._L[m], True), np.eye(r), check_finite=False)
+        self._rows_t_pad = np.full((M, r_max), np.inf)
+        self._rows_o_pad = np.full((M, r_max), -1)
+        for m in range(M):
+            self._rows_t_pad[m, :rows_t[m].size] = rows_t[m]
+            self._rows_o_pad[m, :rows_t[m].size] = rows_o[m]
         self._shared_rows = M > 0 and all(np.array_equal(rt, rows_t[0]) and np.array_equal(ro, rows_o[0])
                                           for rt, ro in self._rows)
         mp._amp(self.t_query)
@@ -494,10 +499,10 @@ class PathwiseAdapter:
         """
         mp = self.mp
         M = mp.n_dims
-        ta = float(check_times_in_span(mp, [anchor.time], "anchor.time")[0])
-        values = [check_values(np.asarray(anchor.value, float).reshape(1, -1), 1, M, "anchor.value")[0]]
+        ta = _check_anchor_time(mp, anchor.time)
+        values = [_check_anchor_row(anchor.value, M, "anchor.value")]
         if anchor.velocity is not None:
-            values.append(check_values(np.asarray(anchor.velocity, float).reshape(1, -1), 1, M, "anchor.velocity")[0])
+            values.append(_check_anchor_row(anchor.velocity, M, "anchor.velocity"))
         k = len(values)
         at, ao = np.full(k, ta), np.arange(k)
         zq = np.zeros(self.t_query.size, int)
@@ -519,11 +524,8 @@ class PathwiseAdapter:
             rA = rA - np.einsum("mrk,mr->mk", B, resid)
         else:
             S, Geff = KAA, KqA
-        drop = np.zeros((M, k), bool)
-        for m, (rt, ro) in enumerate(self._rows):
-            near = np.abs(rt - ta) <= self._merge_tol
-            for o in range(k):
-                drop[m, o] = bool(np.any(near & (ro == o)))
+        near = np.abs(self._rows_t_pad - ta) <= self._merge_tol                   # (M, r_max), padding never near
+        drop = np.any(near[:, :, None] & (self._rows_o_pad[:, :, None] == ao[None, None, :]), axis=1)   # (M, k)
         if drop.any():
             S = S.copy()
             for m, o in zip(*np.nonzero(drop)):
@@ -561,6 +563,28 @@ class PathwiseAdapter:
             r = rt.size
             out[:, :, m] = f[:, iq] + (y[m, :r] - f[:, ir]) @ self._G[m, :, :r].T
         return out
+
+
+def _check_anchor_time(mp, time) -> float:
+    """:func:`check_times_in_span` for one scalar time, in scalar arithmetic (it runs on every tick)."""
+    try:
+        ta = float(time)
+    except (TypeError, ValueError):
+        raise DrakeLfdError(f"anchor.time: expected a time in s, got {time!r}") from None
+    t0, t1 = mp.t_span
+    tol = 1e-9 * max(1.0, abs(t1 - t0))
+    if not t0 - tol <= ta <= t1 + tol:  # also refuses NaN
+        raise DrakeLfdError(f"anchor.time: time {ta:.6g} is outside the demonstration's time span [{t0:.6g}, {t1:.6g}]")
+    return min(max(ta, t0), t1)
+
+
+def _check_anchor_row(values, M: int, name: str) -> np.ndarray:
+    v = np.asarray(values, dtype=float).reshape(-1)
+    if v.shape != (M,):
+        raise DrakeLfdError(f"{name}: expected {M} values (one per dimension), got shape {np.shape(values)}")
+    if not np.isfinite(v).all():
+        raise DrakeLfdError(f"{name}: contains NaN or inf")
+    return v
 
 
 def _index_of(pts, t, o):

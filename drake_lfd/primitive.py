@@ -252,6 +252,7 @@ class GaussianMovementPrimitive:
         self._amp_spline, self._amp_floor = _amplitude(self._t_ref, self._sigma_ref)
         self._sigma_spline = CubicSpline(self._t_ref, self._sigma_ref, axis=0)
         self._amp_memo = {}
+        self._kernel_sum = None
         x = np.asarray(x, float)
         y, noise = np.asarray(y, float), np.asarray(noise, float)
         # One times array shared by every dimension: the adapter's batched updates rely on it.
@@ -425,9 +426,13 @@ class GaussianMovementPrimitive:
 
     def _mean_is_kernel_sum(self) -> bool:
         """Whether the mean is the spline plus one kernel sum over shared value rows (the closed form
-        the adapter's batched anchor update evaluates); False for the variants that override the mean."""
-        return type(self) is GaussianMovementPrimitive and all(
-            ob.t is self._obs[0].t and not ob.order.any() for ob in self._obs)
+        :meth:`_post_mean_all` evaluates for all dimensions at once); False for the variants that
+        override the mean."""
+        if self._kernel_sum is None:
+            self._kernel_sum = type(self) is GaussianMovementPrimitive and all(
+                ob.t is self._obs[0].t and not ob.order.any() for ob in self._obs)
+            self._alpha_all = np.array(self._alpha) if self._kernel_sum else None
+        return self._kernel_sum
 
     def _amp(self, t):
         """a(t), a'(t), each (Q, M); constant outside the demonstrated span.
@@ -446,6 +451,17 @@ class GaussianMovementPrimitive:
             memo[id(t)] = (t, out)
             return out
         return self._amp_eval(np.asarray(t, float))
+
+    def _amp_values(self, t):
+        """a(t) (Q, M) alone: :meth:`_amp` without the derivative for short arrays (the run-time anchor)."""
+        t = np.asarray(t, float)
+        if t.size > 16:
+            return self._amp(t)[0]
+        return self._amp_value_eval(t)
+
+    def _amp_value_eval(self, t):
+        t0, t1 = self.t_span
+        return np.maximum(self._amp_spline(np.clip(t, t0, t1)), self._amp_floor)
 
     def _amp_eval(self, t):
         t0, t1 = self.t_span
@@ -470,9 +486,15 @@ class GaussianMovementPrimitive:
 
     def _prior_cov_all(self, t, ot, s, os_):
         """Prior covariances of every dimension at once, (M, len(t), len(s))."""
+        hp = self.hyperparameters
+        if not (np.any(ot) or np.any(os_)):
+            # Values only: a(t) a(s) kb(t - s), no derivative of the amplitude needed.
+            at, as_ = self._amp_values(t), self._amp_values(s)
+            r = np.asarray(t, float)[:, None] - np.asarray(s, float)[None, :]
+            return (hp.signal_variance[:, None, None] * (at.T[:, :, None] * as_.T[:, None, :])
+                    * base_kernel(self._kernel, r, hp.length_scale[:, None, None]))
         at, dat = self._amp(t)
         as_, das = self._amp(s)
-        hp = self.hyperparameters
         return hp.signal_variance[:, None, None] * typed_cov(
             self._kernel, hp.length_scale[:, None, None], np.asarray(t, float), ot, np.asarray(s, float), os_,
             at.T, dat.T, as_.T, das.T)
@@ -492,7 +514,7 @@ class GaussianMovementPrimitive:
         out = np.where(order[:, None] == 1, self._mean_spline(t, 1), self._mean_spline(t)) if order.any() \
             else self._mean_spline(t)
         K = self._prior_cov_all(t, order, ob.t, ob.order)                            # (M, n, n_obs)
-        return out + np.einsum("mij,mj->im", K, np.array(self._alpha))
+        return out + np.einsum("mij,mj->im", K, self._alpha_all)
 
     def _whitened(self, m, t, order):
         """L^-1 k(X, t) for dimension m (n, Q)."""
@@ -688,6 +710,9 @@ class BaseKernelView(GaussianMovementPrimitive):
         t = np.asarray(t, float).reshape(-1)
         return np.ones((t.size, self.n_dims)), np.zeros((t.size, self.n_dims))
 
+    def _amp_value_eval(self, t):
+        return np.ones((np.asarray(t).size, self.n_dims))
+
     def _post_mean(self, m, t, order):
         return self.base._post_mean(m, t, order)
 
@@ -730,10 +755,14 @@ class ZeroMeanStationaryGP(GaussianMovementPrimitive):
         self.abc_results = []
         self._obs = []
         self._amp_memo = {}
+        self._kernel_sum = False
 
     def _amp_eval(self, t):
         t = np.asarray(t, float).reshape(-1)
         return np.ones((t.size, self.n_dims)), np.zeros((t.size, self.n_dims))
+
+    def _amp_value_eval(self, t):
+        return np.ones((np.asarray(t).size, self.n_dims))
 
     def _post_mean(self, m, t, order):
         return np.zeros(np.asarray(t).size)

@@ -108,3 +108,17 @@ def test_zero_mean_stationary_gp_adapts_increments():
     assert np.abs(out[idx] - vals).max() < 1e-9
     with pytest.raises(DrakeLfdError, match="t_span"):
         ZeroMeanStationaryGP("matern52", hp, (1.0, 0.0), 2)
+
+
+def test_bad_anchors_are_refused_naming_the_field(mp):
+    t, y, g = mp
+    ad = g.adapter(np.linspace(0, 2, 21), [0.0, 2.0])
+    vals = y[[0, -1]]
+    with pytest.raises(DrakeLfdError, match="anchor.time.*outside"):
+        ad.condition(vals, anchor=Anchor(2.5, y[0]))
+    with pytest.raises(DrakeLfdError, match="anchor.time"):
+        ad.condition(vals, anchor=Anchor(float("nan"), y[0]))
+    with pytest.raises(DrakeLfdError, match="anchor.value.*3 values"):
+        ad.condition(vals, anchor=Anchor(1.0, y[0, :2]))
+    with pytest.raises(DrakeLfdError, match="anchor.velocity.*NaN"):
+        ad.condition(vals, anchor=Anchor(1.0, y[0], np.array([0.0, np.nan, 0.0])))
