@@ -35,11 +35,14 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import numpy as np  # noqa: E402
+from pydrake.common.value import AbstractValue  # noqa: E402
+from pydrake.math import RigidTransform  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
-from pydrake.systems.primitives import TrajectorySource  # noqa: E402
+from pydrake.systems.primitives import ConstantValueSource, TrajectorySource  # noqa: E402
 from pydrake.trajectories import PiecewisePolynomial  # noqa: E402
 
 from drake_lfd.systems.adam import load_adam_plant  # noqa: E402
+from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators  # noqa: E402
 from drake_lfd.systems.lfd import TICK_HZ  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
 from drake_lfd.systems.physical_station import initialize_physical_station  # noqa: E402
@@ -101,6 +104,21 @@ def run_replay(task, record, t, q, phase, duration):
     return result.duration / result.wall, np.asarray(box)
 
 
+def run_ik_alone(task, duration):
+    """The C++ dual-arm differential IK on its own, held on fixed targets 5 cm above the start: its RTF."""
+    control_plant, _ = load_adam_plant()
+    X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
+    builder = DiagramBuilder()
+    ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=control_plant))
+    for side in ("left", "right"):
+        target = RigidTransform(X0[side].rotation(), X0[side].translation() + [0.0, 0.0, 0.05])
+        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(target)))
+        builder.Connect(source.get_output_port(), ik.GetInputPort(f"{side}_pose_desired"))
+    diagram = builder.Build()
+    result = simulate(make_simulator(diagram, [lambda ctx: ik.initialize(ctx, diagram)]), duration)
+    return result.duration / result.wall
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="runs of each pair (the median ratio is shown)")
@@ -110,6 +128,7 @@ def main(argv=None) -> int:
                  for mode in ("kinematic", "physical")}
     configs = [(mode, record) for mode in ("kinematic", "physical") for record in (False, True)]
     rows = {c: [] for c in configs}
+    ik_alone = []
     for i in range(args.repeat):
         # Round robin, and the diagram and its replay back to back: a busy spell of a shared machine
         # then slows a pair alike rather than one side of it.
@@ -120,6 +139,8 @@ def main(argv=None) -> int:
             gc.collect()
             rtf_r, box_r = run_replay(task, record, t, q, phase, float(t[-1]) + 1e-9)
             rows[(mode, record)].append((rtf_d, rtf_r, float(np.linalg.norm(box_d[:3] - box_r[:3]))))
+        gc.collect()
+        ik_alone.append(run_ik_alone(tasks["kinematic"], tasks["kinematic"].duration))
         print(f"  round {i + 1}/{args.repeat}", file=sys.stderr, flush=True)
     print(f"\n{args.repeat} pairs per row, default goal schedule of each mode; medians over the pairs\n")
     print("| station | recording | RTF diagram | RTF replay (Drake alone) | ratio | ratios of the pairs | "
@@ -133,6 +154,8 @@ def main(argv=None) -> int:
         print(f"| {mode} | {'on' if record else 'off'} | {np.median(r[:, 0]):.1f} | {np.median(r[:, 1]):.1f} | "
               f"{np.median(ratios):.2f} | {', '.join(f'{x:.2f}' for x in ratios)} | {r[:, 2].max() * 1e3:.2f} | "
               f"{verdict} |")
+    print(f"\nFor scale, in the same run: the C++ dual-arm differential IK alone (two QPs a tick, fixed targets) "
+          f"runs at RTF {np.median(ik_alone):.0f} (median of {len(ik_alone)}); the diagram runs it every tick.")
     return 0
 
 
