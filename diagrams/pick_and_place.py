@@ -4,7 +4,7 @@
     python diagrams/pick_and_place.py --html out/pick_and_place.html --summary out/summary.json
 
 The Diagram (30 Hz): GP primitive -> goal source -> task via-points -> leader pathwise
-adapter -> SE(3) coupling -> follower pathwise adapter -> speed governor (the phase) ->
+adapter -> SE(3) coupling -> follower pathwise adapter -> speed governor (the phase, in both modes; ``--no-governor`` for comparison) ->
 pose samplers -> dual-arm differential IK -> ADAM station -> Meshcat.  The station is
 physical by default (discrete plant, PD + gravity compensation and the grasp's
 feed-forward, the box held by friction); ``--kinematic`` makes the IK's joint angles the
@@ -13,6 +13,12 @@ robot's.  ``--goal`` changes the slot during the carry (``SLOT[+yawDEG]@TIME`` i
 skill is cached (``--cache-dir``; ``--refit`` fits anew).  ``--realtime`` paces the run to
 the wall clock and serves live Meshcat on localhost.  The parts are in
 :mod:`drake_lfd.systems.pick_and_place`, the summary in :mod:`~drake_lfd.systems.pick_and_place_summary`.
+
+Exit status: 0 when every target was met (README's pick-and-place section),
+2 when the run was refused before it started (bad settings, a goal out of
+reach or one that would bring the box into an arm), 3 when a target was
+missed, 4 when the physical run's watchdog stopped it safely; the summary's
+``targets_missed`` and messages say which and why.
 """
 
 from __future__ import annotations
@@ -43,7 +49,12 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     default_cache_dir,
     prepare_task,
 )
-from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, summarize, write_trace  # noqa: E402
+from drake_lfd.systems.pick_and_place_summary import (  # noqa: E402
+    PRINTED_KEYS,
+    exit_status,
+    summarize,
+    write_trace,
+)
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
 
 
@@ -86,9 +97,9 @@ def build_parser():
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     gov = ap.add_mutually_exclusive_group()
     gov.add_argument("--governor", action="store_true",
-                     help="the speed governor in kinematic mode too (physical mode always has it unless "
-                          "--no-governor): it slows the phase where the adapted plan would ask a joint for more "
-                          "than 85 %% of its speed (physical: 80 %%)")
+                     help="the speed governor (the default in both modes; kept for older command lines): it slows "
+                          "the phase where the adapted plan would ask a joint for more than 80 %% of its speed "
+                          "(kinematic: 70 %%)")
     gov.add_argument("--no-governor", action="store_true",
                      help="for comparison: follow the adapted trajectories at the clock's rate, however fast they "
                           "ask the joints to move")
@@ -97,6 +108,10 @@ def build_parser():
                          "(physical default: the scenario's grasp.carry_speed_limit)")
     ap.add_argument("--python-ik", action="store_true",
                     help="use the Python dual-arm IK (several passes per tick) instead of Drake's C++ integrators")
+    ap.add_argument("--no-watchdog", action="store_true",
+                    help="physical mode, for comparison: no watchdog (by default a departure from the plan -- the "
+                         "box slipping out, an arm that cannot follow, a joint past its limit, a diverging "
+                         "simulation -- stops the run safely: the arms hold, the grasp stays as it was)")
     return ap
 
 
@@ -143,7 +158,8 @@ def main(argv=None) -> int:
             print(f"  {key}: {summary[key]}")
     for msg in summary["messages"]:
         print(f"  note: {msg}")
-    return 0
+    # A run that missed a target says so in its exit status too (a safe stop is one of those).
+    return exit_status(summary)
 
 
 if __name__ == "__main__":
