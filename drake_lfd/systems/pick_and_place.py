@@ -68,6 +68,11 @@ KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 
 #: clearance (m) the box and the robot keep along a goal's carry in the pre-run check (a few mm of the
 #: controller's tracking error; the slot's own hold keeps the solver's full margin)
 CARRY_CLEARANCE_M = 0.003
+#: a change to a slot on another board must come this long (s) before the box is due in front of the rack: later,
+#: the box arrives there at the old board's height and the adapted path to the other board leaves the arms' reach
+LEVEL_CHANGE_LEAD_S = 0.3
+#: goals further apart in height than this (m) are on different boards
+LEVEL_CHANGE_HEIGHT_M = 0.05
 #: after a watchdog's safe stop the run goes on this long (s), to show what the stop left
 STOPPED_RUN_ON_S = 1.0
 #: where the replay opens: the robot, the table and the shelf from the front right (camera, target), m
@@ -181,6 +186,28 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
                         f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
         elif clear is not None and not clear.ok:
             msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
+    return msgs
+
+
+def late_change_report(goal_events, via_names, via_times) -> list:
+    """Goal changes too late to make: to another board less than LEVEL_CHANGE_LEAD_S before the box is in front.
+
+    ``goal_events``: ``[(time, GoalCommand), ...]``; ``via_names``, ``via_times``:
+    the skill's (``in_front`` is when the box is due in front of the rack, on
+    its way in).  A change of slot on the same board, or a turn or shift of the
+    slot, can come at any time: the box slides to it.
+    """
+    names = list(via_names)
+    if "in_front" not in names:
+        return []
+    t_front = float(via_times[names.index("in_front")])
+    msgs = []
+    for (_, before), (t, goal) in zip(goal_events[:-1], goal_events[1:]):
+        rise = float(goal.goal_pose[2] - before.goal_pose[2])
+        if abs(rise) > LEVEL_CHANGE_HEIGHT_M and t > t_front - LEVEL_CHANGE_LEAD_S:
+            msgs.append(f"the change at {t:g} s from {before.name!r} to {goal.name!r} ({rise * 100:+.0f} cm, another "
+                        f"board) is too late: the box is due in front of the rack at {t_front:.2f} s, at the old "
+                        f"board's height, and a change of board needs at least {LEVEL_CHANGE_LEAD_S:g} s before that")
     return msgs
 
 
@@ -311,6 +338,9 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
                                               left, right, keys_demo)
     messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
+    late = late_change_report(goal_events, skill.via_names, skill.via_times)
+    if late:
+        raise DrakeLfdError("--goal: " + "; ".join(late))
     messages += reach
     coupling_cls = None
     if o.uncoupled:
