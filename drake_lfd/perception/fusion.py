@@ -545,7 +545,7 @@ class BoxPoseFusion:
         var_p = 1.0 / wp.sum()
         var_r = 1.0 / wr.sum() if wr.sum() > 0 else np.inf
         s = self.settings
-        if restart or self.pose is None:
+        if self.pose is None:
             self.pose = z.copy()
             if not np.isfinite(var_r):  # never measured: the nominal rotation
                 self.pose[3:] = self.q_nominal
@@ -554,6 +554,14 @@ class BoxPoseFusion:
             self._rot.P = np.diag([var_r if np.isfinite(var_r) else s.gate_angle ** 2,
                                    s.initial_angular_speed_sigma ** 2])
         else:
+            if restart:
+                # After a gap beyond the horizon: the held estimate is no prediction (its velocity is gone, its
+                # variance that of a gate), so the estimate converges on the hands at the capped gain over a few
+                # ticks instead of jumping to them in one (which made the palms jump and the IK lag).
+                self.twist = np.zeros(6)
+                self.time = t
+                self._pos.P = np.diag([s.gate_distance ** 2, s.initial_speed_sigma ** 2])
+                self._rot.P = np.diag([s.gate_angle ** 2, s.initial_angular_speed_sigma ** 2])
             self._advance(t)
             k = self._pos.gain(var_p, s.max_gain)
             r = z[:3] - self.pose[:3]

@@ -180,10 +180,16 @@ def test_constant_velocity_prediction_through_a_short_gap_then_held():
     held = f.step(_aruco_obs(k * DT, _moving(k * DT), valid=(False, False)))
     assert held.mode == LOST and not held.valid and np.all(held.twist == 0)
     np.testing.assert_array_equal(held.pose, f.step(_aruco_obs((k + 1) * DT, box := _moving(0), (False, False))).pose)
-    # After the horizon one hand does not restart it; both agreeing do, with the velocity reset.
+    # After the horizon one hand does not restart it; both agreeing do, with the velocity reset, converging
+    # on them at the capped gain (no jump).
     assert f.step(_aruco_obs((k + 2) * DT, box, valid=(True, False))).mode == LOST
+    gap = _err(held.pose, box)[0]
     out = f.step(_aruco_obs((k + 3) * DT, box))
-    assert out.mode == BOTH and np.all(out.twist == 0) and _err(out.pose, box)[0] < 1e-9
+    assert out.mode == BOTH and np.all(out.twist[:3] == 0)
+    assert _err(out.pose, box)[0] == pytest.approx((1 - f.settings.max_gain) * gap, rel=1e-6)
+    for j in range(k + 4, k + 40):
+        out = f.step(_aruco_obs(j * DT, box))
+    assert _err(out.pose, box)[0] < 0.002
 
 
 def test_one_wrist_updates_the_position_with_the_predicted_orientation():
