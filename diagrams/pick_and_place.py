@@ -322,11 +322,14 @@ def run(args) -> dict:
         visualizer.PublishRecording()
 
     rows = telemetry.rows(simulator.get_context())
+    leader_history = telemetry.history(simulator.get_context(), "leader")
     if physical:
         summary = compute_physical_summary(skill, stages, ik, rows, measured_log.FindLog(simulator.get_context()),
+                                           leader_history,
                                            station, goal_events, scenario, duration, wall, messages)
     else:
-        summary = compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages)
+        summary = compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages,
+                                  leader_history)
     series = summary.pop("_series", None)
     if args.trace is not None and series is not None:
         args.trace.parent.mkdir(parents=True, exist_ok=True)
@@ -390,7 +393,7 @@ def reachability_report(scenario, goals, check_pick=False):
     return msgs
 
 
-def compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages):
+def compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages, leader_history):
     from drake_lfd.coupling import closed_chain_error
 
     t = np.array([r["t"] for r in rows])
@@ -412,7 +415,7 @@ def compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wa
     ep, erot = closed_chain_error(el[transport], er[transport], T_obj)
     # Via-points of every adaptation that lie ahead of it.
     via_err = 0.0
-    for t_adapt, traj in stages.leader.history:
+    for t_adapt, traj in leader_history:
         goal = [g for te, g in goal_events if g.revision == traj.revision][0]
         plan = stages.task.plan(goal)
         anchor = traj.meta.get("anchor_time", t_adapt)  # on the trajectory's own time axis
@@ -465,8 +468,8 @@ def compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wa
     }
 
 
-def compute_physical_summary(skill, stages, ik, rows, measured, station, goal_events, scenario, duration, wall,
-                             messages):
+def compute_physical_summary(skill, stages, ik, rows, measured, leader_history, station, goal_events, scenario,
+                             duration, wall, messages):
     """The kinematic summary, executed figures from the *measured* joints, and what only contact shows.
 
     Commanded figures (IK tracking, commanded closed chain, via-points) come
@@ -489,9 +492,9 @@ def compute_physical_summary(skill, stages, ik, rows, measured, station, goal_ev
     t_meas, q_meas = measured.sample_times(), measured.data().T
     n = min(len(rows), len(t_meas))
     rows = rows[:n]
-    summary = compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages)
+    summary = compute_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages, leader_history)
     executed = compute_summary(skill, stages, ik, [dict(r, q=q_meas[k]) for k, r in enumerate(rows)],
-                               goal_events, scenario, duration, wall, [])
+                               goal_events, scenario, duration, wall, [], leader_history)
     summary["mode"] = "physical"
     summary["commanded_joint_limit_violations"] = summary["joint_limit_violations"]
     summary["joint_limit_violations"] = executed["joint_limit_violations"]

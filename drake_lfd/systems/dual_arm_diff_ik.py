@@ -17,16 +17,18 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import (ARM_SIDES, arm_joint_indices, control_plant_instance, load_adam_arm_plant,
                                     tcp_frame_name)
 from drake_lfd.systems.lfd import TICK_HZ
+from drake_lfd.systems.settings import DiffIkSettings, load_control_settings
 
 
-#: How far from straight (rad) the IK keeps each elbow, on the side it starts on: a straight
-#: elbow is a singularity, where the IK's joint speeds flip from tick to tick at their limits.
-ELBOW_MARGIN = 0.15
 ELBOW_INDEX = 2  # base, shoulder, elbow, wrist 1-3
 
 
-def elbow_limited(lo, hi, q_elbow, margin=ELBOW_MARGIN):
-    """(lo, hi) of one arm's six joints with the elbow kept ``margin`` away from 0 on q_elbow's side."""
+def elbow_limited(lo, hi, q_elbow, margin):
+    """(lo, hi) of one arm's six joints with the elbow kept ``margin`` (rad) away from 0 on q_elbow's side.
+
+    A straight elbow is a singularity, where the IK's joint speeds flip from
+    tick to tick at their limits (``diff_ik.elbow_margin`` in control.yaml).
+    """
     lo, hi = np.array(lo, float), np.array(hi, float)
     if q_elbow >= 0.0:
         lo[ELBOW_INDEX] = max(lo[ELBOW_INDEX], min(margin, q_elbow))
@@ -62,16 +64,22 @@ class DualArmDiffIK(LeafSystem):
         q0: initial joint angles (12,).
         period: update period (s).
         velocity_scale: fraction of the joint velocity limits used (in (0, 1]).
-        iterations: linearize-and-solve passes per tick (>= 1).
+        iterations: linearize-and-solve passes per tick (>= 1); default the settings'.
         plant: the run's ADAM-only control plant (:func:`~drake_lfd.systems.adam.load_adam_plant`);
             one is loaded if omitted.
+        settings: a :class:`~drake_lfd.systems.settings.DiffIkSettings` (default:
+            ``models/scenarios/control.yaml``'s).
     """
 
-    def __init__(self, q0, period: float = 1.0 / TICK_HZ, velocity_scale: float = 1.0, iterations: int = 3,
-                 plant=None):
+    def __init__(self, q0, period: float = 1.0 / TICK_HZ, velocity_scale: float = 1.0, iterations: int | None = None,
+                 plant=None, settings: DiffIkSettings | None = None):
         super().__init__()
-        self.iterations = int(iterations)
-        self.tolerance = 2e-5  # m and rad: below this the linearization error is not worth another pass
+        self.settings = load_control_settings().diff_ik if settings is None else settings
+        self.iterations = int(self.settings.iterations if iterations is None else iterations)
+        if self.iterations < 1:
+            raise DrakeLfdError(f"iterations: expected at least 1 pass per tick, got {iterations}")
+        # m and rad: below this the linearization error is not worth another pass
+        self.tolerance = float(self.settings.tolerance)
         self.plant, self.adam = control_plant_instance(plant)
         self._ctx = self.plant.CreateDefaultContext()
         q0 = np.asarray(q0, float)
@@ -93,7 +101,7 @@ class DualArmDiffIK(LeafSystem):
             p.set_time_step(self.period)
             # The IK's own position limits: the joints', with the elbow kept off straight.
             p.set_joint_position_limits(elbow_limited(lo[self._idx[s]], hi[self._idx[s]],
-                                                      q0[self._slice(s)][ELBOW_INDEX]))
+                                                      q0[self._slice(s)][ELBOW_INDEX], self.settings.elbow_margin))
             v = velocity_scale * vmax[self._vidx[s]]
             p.set_joint_velocity_limits((-v, v))
             p.set_nominal_joint_position(q0[self._slice(s)])
@@ -198,8 +206,8 @@ class DualArmDiffIKIntegrators(Diagram):
     variables), and C++ gains and an adder that assemble the 12 commanded
     angles (left then right).  Nothing of it runs in Python on the tick.
     Accuracy: one linearized step per tick, like :class:`DualArmDiffIK` with
-    ``iterations=1``.  The integrators' default state is ``q0``, so a
-    simulator built on it starts (and resets) there.
+    ``iterations=1``.  Drake's integrators start at zero joint angles:
+    :meth:`initialize` puts ``q0`` into a context (after a reset too).
 
     Input ports
     -----------
@@ -216,16 +224,17 @@ class DualArmDiffIKIntegrators(Diagram):
         velocity_scale: fraction of the joint velocity limits used (in (0, 1]).
         plant: the run's ADAM-only control plant (:func:`~drake_lfd.systems.adam.load_adam_plant`)
             for :meth:`tcp_poses` and the limits; one is loaded if omitted.
+        settings: a :class:`~drake_lfd.systems.settings.DiffIkSettings` (default: control.yaml's).
     """
 
     def __init__(self, q0, period: float = 1.0 / TICK_HZ, velocity_scale: float = 1.0, plant=None,
-                 name: str = "dual_arm_diff_ik"):
+                 name: str = "dual_arm_diff_ik", settings: DiffIkSettings | None = None):
         super().__init__()
         q0 = np.asarray(q0, float)
         if q0.shape != (12,) or not np.all(np.isfinite(q0)):
             raise DrakeLfdError(f"q0: expected 12 finite joint angles, got shape {q0.shape}")
         #: FK and limits on the control plant, for callers (its step is not used on the tick)
-        self.helper = DualArmDiffIK(q0, period, velocity_scale, plant=plant)
+        self.helper = DualArmDiffIK(q0, period, velocity_scale, plant=plant, settings=settings)
         self.plant = self.helper.plant
         self.q0 = q0
         builder = DiagramBuilder()
@@ -237,19 +246,17 @@ class DualArmDiffIKIntegrators(Diagram):
             p = DifferentialInverseKinematicsParameters(plant_s.num_positions(), plant_s.num_velocities())
             p.set_time_step(period)
             lo_arm, hi_arm = plant_s.GetPositionLowerLimits(), plant_s.GetPositionUpperLimits()
-            lo_arm[idx], hi_arm[idx] = elbow_limited(lo_arm[idx], hi_arm[idx], q0[DualArmDiffIK._slice(s)][ELBOW_INDEX])
+            lo_arm[idx], hi_arm[idx] = elbow_limited(lo_arm[idx], hi_arm[idx], q0[DualArmDiffIK._slice(s)][ELBOW_INDEX],
+                                                     self.helper.settings.elbow_margin)
             p.set_joint_position_limits((lo_arm, hi_arm))
             v = velocity_scale * plant_s.GetVelocityUpperLimits()
             p.set_joint_velocity_limits((-v, v))
             q_arm0 = np.zeros(plant_s.num_positions())
             q_arm0[idx] = q0[DualArmDiffIK._slice(s)]
             p.set_nominal_joint_position(q_arm0)
-            # The integrator's default state is the positions of the context it is given.
-            robot_context = plant_s.CreateDefaultContext()
-            plant_s.SetPositions(robot_context, q_arm0)
             frame = plant_s.GetFrameByName(tcp_frame_name(s), adam)
             integ = builder.AddNamedSystem(f"{s}_integrator", DifferentialInverseKinematicsIntegrator(
-                plant_s, frame, period, p, robot_context, True))
+                plant_s, frame, period, p, None, True))
             # Place this arm's six angles into its slots of the 12-vector.
             S = np.zeros((12, plant_s.num_positions()))
             S[np.arange(6) + (0 if s == "left" else 6), idx] = 1.0
@@ -257,15 +264,15 @@ class DualArmDiffIKIntegrators(Diagram):
             builder.Connect(integ.GetOutputPort("joint_positions"), gain.get_input_port())
             builder.Connect(gain.get_output_port(), adder.get_input_port(k))
             builder.ExportInput(integ.GetInputPort("X_AE_desired"), f"{s}_pose_desired")
-            # The integrator keeps references to the plant and the context: they live as long as this diagram.
-            self._arm_plants[s] = (plant_s, adam, q_arm0, robot_context)
+            # The integrator keeps a reference to its plant: it lives as long as this diagram.
+            self._arm_plants[s] = (plant_s, adam, q_arm0)
             self.integrators[s] = integ
         builder.ExportOutput(adder.get_output_port(), "arm_positions")
         builder.BuildInto(self)
         self.set_name(name)
 
     def initialize(self, root_context, diagram=None):
-        """Set both integrators' joint positions to q0 in ``root_context`` (their default already is q0)."""
+        """Set both integrators' joint positions to q0 in ``root_context`` (before the simulator's Initialize)."""
         for s, integ in self.integrators.items():
             integ.SetPositions(integ.GetMyMutableContextFromRoot(root_context), self._arm_plants[s][2])
 

@@ -44,7 +44,7 @@ BOX_PENETRATION_TOLERANCE = 1e-4
 
 #: Extra IK seeds (left arm, right arm) tried after the caller's seed and
 #: the nominal posture when ``alternates`` is on: the other two collision-free
-#: elbow families seen for a box in front of the chest.
+#: elbow families of a box in front of the chest.
 ALTERNATE_SEEDS = (
     np.array([-1.0, -2.05, -1.84, -0.33, 2.21, -0.83,
               -2.14, -1.09, 1.84, -2.81, -2.21, -2.31]),

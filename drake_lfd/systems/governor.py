@@ -4,8 +4,8 @@ A goal that changes late in the carry leaves the adapted trajectories little
 time to reach it: followed at the clock's rate, they can ask the arms for more
 joint speed than the motors have.  Each arm's differential IK then saturates
 on its own, the two arms fall behind by *different* amounts, and the closed
-chain through the carried box opens (seen in the physical carry: 20 mm
-between the palms, joint velocities 6 % over their limits).
+chain through the carried box opens (``docs/physical_station.md`` has the
+figures).
 
 The :class:`SpeedGovernor` keeps the chain closed by slowing the *phase* --
 the time at which every trajectory is read -- instead of the arms: both arms,
@@ -24,6 +24,8 @@ smoothly); the phase advances by ``scale * dt``.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -34,6 +36,7 @@ from drake_lfd.se3 import quat_conjugate, quat_multiply
 from drake_lfd.systems.adam import (ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance,
                                     tcp_frame_name)
 from drake_lfd.systems.lfd import TICK_HZ
+from drake_lfd.systems.settings import GovernorSettings, load_control_settings
 from drake_lfd.trajectory import PoseTrajectory
 
 
@@ -49,6 +52,16 @@ def twists(poses: np.ndarray, dt: float) -> np.ndarray:
     angle = 2.0 * np.arctan2(s, rel[:, 3])
     factor = np.where(s < 1e-12, 2.0, angle / np.maximum(s, 1e-12))
     return np.hstack([rel[:, :3] * factor[:, None] / dt, v])
+
+
+def trajectory_key(trajectory) -> tuple:
+    """What identifies an adapted trajectory: its revision and its leader's (-1 if none), as floats."""
+    lead = trajectory.meta.get("leader_revision")
+    return (float(trajectory.revision), -1.0 if lead is None else float(lead))
+
+
+#: Layout of the governor's discrete state: the phase clock, then the demand profile.
+_PHASE, _SCALE, _TICK, _LAG, _CHEAP, _KEY, _P0, _N, _CLEAR, _DEMAND = 0, 1, 2, 3, 4, 5, 9, 10, 11, 12
 
 
 class SpeedGovernor(LeafSystem):
@@ -67,25 +80,42 @@ class SpeedGovernor(LeafSystem):
     phase_ahead : BasicVector (1), s -- the phase of the next tick (what the IK should reach).
     speed_scale : BasicVector (1), in [min_scale, 1].
 
+    State
+    -----
+    One discrete vector, updated at the tick (a discrete update, so the IK
+    stepping at the same tick reads this tick's phase, not the next):
+    ``phase, scale, tick, lag, cheap_ticks`` (the ticks with adapted
+    trajectories, the last measured tracking lag in m, how many ticks took the
+    cheap path), then the demand profile: the revisions it was computed for
+    (4), its first phase, its length n, the phase until which nothing ahead
+    nears the fraction, and the demand at n ticks (zero-padded).
+    :attr:`log` is telemetry only (one row per tick, for summaries).
+
     Args:
         velocity_limits: (12,) joint-velocity limits, rad/s (left then right).
         leader_side: which arm the leader trajectory drives.
         speed_fraction: the largest fraction of a velocity limit the plan may ask for.
-        horizon: how many ticks ahead the demand is looked at (the slowing starts that early).
-        max_scale_step: the largest fall of the speed scale per tick.
-        max_scale_rise: the largest rise of the speed scale per tick (back to full speed gently).
-        min_scale: the scale never drops below this (the motion always progresses).
+        horizon, max_scale_step, max_scale_rise, min_scale: override the settings' values
+            (ticks ahead; the largest fall and rise of the scale per tick; its floor).
         held_interval, held_speed_limit: optionally, the tool-centre speed (m/s) is also kept
             below ``held_speed_limit`` between the skill times ``held_interval`` (the carry).
         period: the tick, s.
         plant: the run's ADAM-only control plant, for the Jacobians (loaded if omitted).
+        settings: a :class:`~drake_lfd.systems.settings.GovernorSettings`
+            (default: ``models/scenarios/control.yaml``'s).
     """
 
     def __init__(self, velocity_limits, leader_side: str = "left", speed_fraction: float = 0.85,
-                 horizon: int = 15, max_scale_step: float = 0.2, max_scale_rise: float = 0.05,
-                 min_scale: float = 0.1, held_interval=None, held_speed_limit: float | None = None,
-                 period: float = 1.0 / TICK_HZ, plant=None):
+                 horizon: int | None = None, max_scale_step: float | None = None,
+                 max_scale_rise: float | None = None, min_scale: float | None = None, held_interval=None,
+                 held_speed_limit: float | None = None, period: float = 1.0 / TICK_HZ, plant=None,
+                 settings: GovernorSettings | None = None):
         super().__init__()
+        settings = load_control_settings().speed_governor if settings is None else settings
+        overrides = {k: v for k, v in (("horizon", horizon), ("max_scale_step", max_scale_step),
+                                        ("max_scale_rise", max_scale_rise), ("min_scale", min_scale))
+                     if v is not None}
+        settings = replace(settings, **overrides)
         vmax = np.asarray(velocity_limits, float)
         if vmax.shape != (12,) or not np.all(vmax > 0):
             raise DrakeLfdError(f"velocity_limits: expected 12 positive joint-velocity limits, got {vmax}")
@@ -93,32 +123,28 @@ class SpeedGovernor(LeafSystem):
             raise DrakeLfdError(f"leader_side: expected one of {ARM_SIDES}, got {leader_side!r}")
         if not 0.0 < speed_fraction <= 1.0:
             raise DrakeLfdError(f"speed_fraction: expected a value in (0, 1], got {speed_fraction}")
-        if int(horizon) < 1:
-            raise DrakeLfdError(f"horizon: expected at least 1 tick, got {horizon}")
-        if not 0.0 < max_scale_step <= 1.0 or not 0.0 < min_scale <= 1.0:
-            raise DrakeLfdError(f"max_scale_step, min_scale: expected values in (0, 1], got {max_scale_step}, "
-                                f"{min_scale}")
-        self.vmax = vmax
-        self.leader_side = leader_side
-        self.speed_fraction, self.horizon = float(speed_fraction), int(horizon)
-        if not 0.0 < max_scale_rise <= 1.0:
-            raise DrakeLfdError(f"max_scale_rise: expected a value in (0, 1], got {max_scale_rise}")
-        self.max_scale_step, self.min_scale, self.period = float(max_scale_step), float(min_scale), float(period)
-        self.max_scale_rise = float(max_scale_rise)
+        if int(settings.horizon) < 1:
+            raise DrakeLfdError(f"horizon: expected at least 1 tick, got {settings.horizon}")
+        if not 0.0 < settings.max_scale_step <= 1.0 or not 0.0 < settings.min_scale <= 1.0:
+            raise DrakeLfdError(f"max_scale_step, min_scale: expected values in (0, 1], got "
+                                f"{settings.max_scale_step}, {settings.min_scale}")
+        if not 0.0 < settings.max_scale_rise <= 1.0:
+            raise DrakeLfdError(f"max_scale_rise: expected a value in (0, 1], got {settings.max_scale_rise}")
         if held_speed_limit is not None and not (held_speed_limit > 0 and held_interval is not None):
             raise DrakeLfdError(f"held_speed_limit: expected a speed > 0 m/s with a held_interval, got "
                                 f"{held_speed_limit}, {held_interval}")
+        self.settings = settings
+        self.vmax = vmax
+        self.leader_side = leader_side
+        self.speed_fraction, self.horizon = float(speed_fraction), int(settings.horizon)
+        self.max_scale_step, self.min_scale, self.period = (float(settings.max_scale_step),
+                                                            float(settings.min_scale), float(period))
+        self.max_scale_rise = float(settings.max_scale_rise)
         self.held_speed_limit = None if held_speed_limit is None else float(held_speed_limit) / self.speed_fraction
         self.held_interval = None if held_interval is None else tuple(float(x) for x in held_interval)
-        self.jacobian_every = 4
-        #: the demand profile covers this far ahead (s) and is renewed this often (s)
-        self.profile_window, self.profile_every = 2.0, 1.0
-        #: tracking lag (m) up to which the phase runs freely, and at which it waits for the IK
-        self.lag_ok, self.lag_stop = 0.005, 0.03
-        #: (trajectory ids, phases, demand, trajectories, clear-until phase) of the current revisions
-        self._profile = None
-        self._tick, self._last_lag = 0, 0.0
-        self.cheap_ticks = 0  # how many ticks took the cheap path
+        self.jacobian_every = int(settings.jacobian_every)
+        self.profile_window, self.profile_every = float(settings.profile_window), float(settings.profile_every)
+        self.lag_ok, self.lag_stop = float(settings.lag_ok), float(settings.lag_stop)
         self.plant, self.adam = control_plant_instance(plant)
         self._ctx = self.plant.CreateDefaultContext()
         self._full = np.zeros(self.plant.num_positions())
@@ -126,23 +152,36 @@ class SpeedGovernor(LeafSystem):
         self._v_idx = {s: np.array([self.plant.GetJointByName(n, self.adam).velocity_start()
                                     for n in arm_joint_names(s)]) for s in ARM_SIDES}
         self._frames = {s: self.plant.GetFrameByName(tcp_frame_name(s), self.adam) for s in ARM_SIDES}
-        #: per tick (t, phase, speed scale, next tick's demand at full speed (nan on a cheap tick), IK lag in m)
+        #: telemetry, per tick: (t, phase, speed scale, next tick's demand at full speed (nan on a cheap
+        #: tick), IK lag in m)
         self.log = []
         empty = PoseTrajectory(np.array([0.0, 1.0]), np.tile([0, 0, 0, 0, 0, 0, 1.0], (2, 1)), -1)
         self._traj = {r: self.DeclareAbstractInputPort(f"{r}_trajectory", AbstractValue.Make(empty))
                       for r in ("leader", "follower")}
         self._q = self.DeclareVectorInputPort("arm_positions", 12)
-        # state: [phase, scale]
-        self._state = self.DeclareDiscreteState(BasicVector([0.0, 1.0]))
+        self._n_profile = int(np.ceil(self.profile_window / self.period)) + 2
+        x0 = np.zeros(_DEMAND + self._n_profile)
+        x0[_SCALE], x0[_KEY:_P0], x0[_CLEAR] = 1.0, -2.0, -np.inf  # full speed, no profile yet
+        self._state = self.DeclareDiscreteState(BasicVector(x0))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetFromVector(
-            c.get_discrete_state(self._state).get_value()[:1]), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareForcedDiscreteUpdateEvent(self._update)  # lets tests and tools step it by hand
+        self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetAtIndex(
+            0, c.get_discrete_state(self._state).get_value()[_PHASE]), prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("phase_ahead", 1, self._calc_ahead, prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("speed_scale", 1, lambda c, o: o.SetFromVector(
-            c.get_discrete_state(self._state).get_value()[1:]), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("speed_scale", 1, lambda c, o: o.SetAtIndex(
+            0, c.get_discrete_state(self._state).get_value()[_SCALE]), prerequisites_of_calc={self.xd_ticket()})
+
+    def cheap_ticks(self, context) -> int:
+        """How many ticks took the cheap path (nothing ahead near the limits), in ``context``."""
+        return int(context.get_discrete_state(self._state).get_value()[_CHEAP])
+
+    def set_phase(self, context, phase: float, scale: float = 1.0) -> None:
+        """Put the phase and the speed scale into ``context`` (e.g. to start a run part-way)."""
+        x = context.get_mutable_discrete_state(self._state).get_mutable_value()
+        x[_PHASE], x[_SCALE] = float(phase), float(scale)
 
     def _calc_ahead(self, context, out):
-        phase, scale = context.get_discrete_state(self._state).get_value()
+        phase, scale = context.get_discrete_state(self._state).get_value()[:2]
         out.SetFromVector([phase + scale * self.period])
 
     def demand(self, q, trajectories: dict, phase: float, n_ticks: int | None = None) -> np.ndarray:
@@ -179,7 +218,7 @@ class SpeedGovernor(LeafSystem):
                                                            np.zeros(3), world, world)[:, self._v_idx[s]]
                 block = V[k0:k0 + self.jacobian_every]
                 # Damped least squares: near a singularity the demand is large but finite.
-                dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), block.T)  # (6, block)
+                dq = J.T @ np.linalg.solve(J @ J.T + self.settings.damping * np.eye(6), block.T)  # (6, block)
                 worst[k0:k0 + block.shape[0]] = np.maximum(worst[k0:k0 + block.shape[0]],
                                                            np.max(np.abs(dq) / vmax[:, None], axis=0))
                 qs[self._q_idx[s]] += dq.sum(axis=1) * self.period
@@ -216,43 +255,49 @@ class SpeedGovernor(LeafSystem):
         than that plus ``k * max_scale_step`` now.
         """
         need = self.speed_fraction / np.maximum(demand, 1e-12)
-        # One tick of slack: the scale chosen now is first applied one tick later (seen: the
-        # commanded joint speeds followed the demand of the tick before with the scale of this one).
+        # One tick of slack: the scale chosen now is first applied one tick later (the commanded
+        # joint speeds follow the demand of the tick before with the scale of this one).
         slack = np.maximum(np.arange(demand.size) - 1, 0)
         return float(min(1.0, need[0], np.min(need + self.max_scale_step * slack)))
 
-    def _update(self, context, state):
-        phase_now, scale_now = context.get_discrete_state(self._state).get_value()
+    def _update(self, context, discrete_state):
+        old = context.get_discrete_state(self._state).get_value()
+        phase_now, scale_now, tick, last_lag, cheap = old[:_KEY]
         phase = phase_now + scale_now * self.period  # the next tick's phase, at the scale this one has
+        x = discrete_state.get_mutable_vector(self._state).get_mutable_value()
         follower_side = "right" if self.leader_side == "left" else "left"
         trajectories = {self.leader_side: self._traj["leader"].Eval(context),
                         follower_side: self._traj["follower"].Eval(context)}
         if min(tr.revision for tr in trajectories.values()) < 0:
             self.log.append((context.get_time(), phase_now, scale_now, 0.0, 0.0))
-            state.get_mutable_vector(self._state).SetFromVector([phase, 1.0])  # nothing adapted yet
+            x[_PHASE], x[_SCALE] = phase, 1.0  # nothing adapted yet
             return
-        key = tuple(id(tr) for tr in trajectories.values())
-        # New trajectories, or a second since the last profile (its joint angles were predicted
+        tick += 1  # the ticks with adapted trajectories
+        key = np.array([k for tr in trajectories.values() for k in trajectory_key(tr)])
+        # New trajectories, or a while since the last profile (its joint angles were predicted
         # open loop): profile the motion ahead from the joint angles of this tick.
-        if self._profile is None or self._profile[0] != key or phase > self._profile[1][0] + self.profile_every:
+        if np.any(old[_KEY:_P0] != key) or phase > old[_P0] + self.profile_every:
             phases, table = self.profile(self._q.Eval(context), trajectories, phase)
             # Until this phase the horizon ahead asks for well under the fraction: a tick at full
             # speed there need not look at the profile.
-            busy = np.flatnonzero(table > 0.9 * self.speed_fraction)
+            busy = np.flatnonzero(table > self.settings.busy_fraction * self.speed_fraction)
             clear = phases[busy[0]] if busy.size else phases[-1]
-            self._profile = (key, phases, table, trajectories, clear - self.horizon * self.period)
-        _, phases, table, _, clear_until = self._profile
-        self._tick += 1
-        if scale_now == 1.0 and phase < clear_until and self._last_lag < 0.5 * self.lag_ok and self._tick % 3:
+            n = min(table.size, self._n_profile)
+            x[_KEY:_P0], x[_P0], x[_N], x[_CLEAR] = key, phases[0], n, clear - self.horizon * self.period
+            x[_DEMAND:] = 0.0
+            x[_DEMAND:_DEMAND + n] = table[:n]
+        p0, n, clear_until = x[_P0], int(x[_N]), x[_CLEAR]
+        if (scale_now == 1.0 and phase < clear_until and last_lag < 0.5 * self.lag_ok
+                and int(tick) % self.settings.lag_check_every):
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
-            # (checked every third tick).
-            self.log.append((context.get_time(), phase_now, 1.0, float("nan"), self._last_lag))
-            state.get_mutable_vector(self._state).SetFromVector([phase, 1.0])
-            self.cheap_ticks += 1
+            # (checked every few ticks).
+            self.log.append((context.get_time(), phase_now, 1.0, float("nan"), last_lag))
+            x[_PHASE], x[_SCALE], x[_TICK], x[_CHEAP] = phase, 1.0, tick, cheap + 1
             return
-        demand = np.interp(phase + self.period * np.arange(self.horizon), phases, table, right=0.0)
+        phases = p0 + self.period * np.arange(n)
+        demand = np.interp(phase + self.period * np.arange(self.horizon), phases, x[_DEMAND:_DEMAND + n], right=0.0)
         target = self.scale_target(demand)
-        lag = self._last_lag = self.tracking_lag(self._q.Eval(context), trajectories, phase_now)
+        lag = self.tracking_lag(self._q.Eval(context), trajectories, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for
             # it, so that it is not caught up at full joint speed when it comes back into reach.
@@ -260,4 +305,4 @@ class SpeedGovernor(LeafSystem):
         new = min(max(target, scale_now - self.max_scale_step), scale_now + self.max_scale_rise)
         new = min(max(new, self.min_scale), 1.0)
         self.log.append((context.get_time(), phase_now, scale_now, float(demand[0]), float(lag)))
-        state.get_mutable_vector(self._state).SetFromVector([phase, new])
+        x[_PHASE], x[_SCALE], x[_TICK], x[_LAG] = phase, new, tick, lag

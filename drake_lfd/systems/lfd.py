@@ -54,6 +54,23 @@ class GoalCommand:
 
 
 @dataclass(frozen=True)
+class AdaptationHistory:
+    """Every adaptation of a :class:`PathwiseAdapter`: ``entries`` of (clock time, PoseTrajectory).
+
+    Abstract state of the adapter; immutable (a new adaptation makes a new
+    history), so Drake's state copies share it.
+    """
+
+    entries: tuple = ()
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def appended(self, t: float, trajectory) -> "AdaptationHistory":
+        return AdaptationHistory(self.entries + ((float(t), trajectory),))
+
+
+@dataclass(frozen=True)
 class ViaPoses:
     """Via-poses (V, 7) at fixed times (V,), with the revision of their goal."""
 
@@ -305,13 +322,12 @@ class PathwiseAdapter(LeafSystem):
         self._adapter = primitive.adapter(self.t_grid, self.via_times)
         self._warm_up()
         self._latency = latency
-        #: (clock time, PoseTrajectory) of every adaptation, for replays and metrics; the trajectory's
-        #: ``meta["anchor_time"]`` is where on its own time axis (the phase) it was anchored
-        self.history = []
         nominal = PoseTrajectory(self.t_grid, self._adapter.prior, -1, label=label)
         self._via = self.DeclareAbstractInputPort(
             "via_poses", AbstractValue.Make(ViaPoses(-1, self.via_times, np.zeros((self.via_times.size, 7)))))
+        # State: the trajectory in effect (its revision is the via-poses') and every adaptation so far.
         self._state = self.DeclareAbstractState(AbstractValue.Make(nominal))
+        self._history = self.DeclareAbstractState(AbstractValue.Make(AdaptationHistory()))
         self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(nominal), self._calc,
                                        prerequisites_of_calc={self.abstract_state_ticket(self._state)})
         # With a phase input (a SpeedGovernor's), the anchor of a re-adaptation is the phase the
@@ -320,6 +336,20 @@ class PathwiseAdapter(LeafSystem):
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # lets tests and tools step it by hand
+
+    def get_history(self, context) -> list:
+        """(clock time, PoseTrajectory) of every adaptation in ``context``, oldest first.
+
+        Each trajectory's ``meta["anchor_time"]`` is where on its own time
+        axis (the phase) it was anchored.
+        """
+        return list(context.get_abstract_state(self._history).get_value().entries)
+
+    def set_trajectory(self, context, trajectory: PoseTrajectory) -> None:
+        """Put ``trajectory`` into ``context`` as the one in effect (its revision decides re-adaptation)."""
+        if not isinstance(trajectory, PoseTrajectory):
+            raise DrakeLfdError(f"trajectory: expected a PoseTrajectory, got {type(trajectory).__name__}")
+        context.get_mutable_abstract_state(self._state).set_value(trajectory)
 
     def _calc(self, context, out):
         out.set_value(context.get_abstract_state(self._state).get_value())
@@ -363,7 +393,8 @@ class PathwiseAdapter(LeafSystem):
         current = context.get_abstract_state(self._state).get_value()
         if via.revision != current.revision:
             traj = self.adapt(via, now, current)
-            self.history.append((context.get_time(), traj))
+            history = context.get_abstract_state(self._history).get_value()
+            state.get_mutable_abstract_state(self._history).set_value(history.appended(context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
         if self._latency is not None:
             self._latency.add(now, _time.perf_counter() - t1, f"{self.label}_adapter")

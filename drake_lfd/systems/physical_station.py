@@ -1,9 +1,10 @@
-"""ADAM's physically simulated station: the same ports as the kinematic one.
+"""ADAM's physically simulated station: a sub-diagram with the kinematic one's ports.
 
-* input ``arm_positions`` (12): commanded joint angles, left then right;
-* output ``arm_positions_measured`` (12): the plant's joint angles;
-* output ``box_pose`` (7): the free box's pose7 (x, y, z, qx, qy, qz, qw);
-* the station's SceneGraph and MultibodyPlant (for visualizers and contact results).
+The ports are the station contract of :mod:`drake_lfd.systems.station`
+(inputs ``adam_position_command``, ``phase``; outputs
+``adam_position_measured`` -- the plant's joint angles --, ``box_pose`` -- the
+free box's pose7 --, ``query_object``), plus ``adam_state_estimated`` (24) and
+``contact_results``.
 
 Inside, everything on the plant's step is one of Drake's C++ systems: a
 discrete :class:`MultibodyPlant` (time step, contact model, solver from the
@@ -14,7 +15,7 @@ scenario's ``box`` and the URDF's palm pads), the plant-side PD of the URDF's
 their finite-difference velocities), gravity compensation by
 :class:`InverseDynamics` (``kGravityCompensation``) on an ADAM-only plant, and
 :class:`MatrixGain` selections that turn the plant's state into ``box_pose``
-and ``arm_positions_measured``.  The only Python system, :class:`SqueezeMonitor`,
+and ``adam_position_measured``.  The only Python system, :class:`SqueezeMonitor`,
 reads the contact results at the 30 Hz tick, not every plant step.
 
 Contact: each palm carries a 3 x 3 grid of 1 cm point-contact pads
@@ -46,6 +47,7 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ARM_SIDES, control_plant_instance
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.scenario import Scenario, build_scene, load_scenario
+from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.station import Station, connect_phase
 
 #: Centres of a palm's contact pads span +-PAD_SPAN m about the tcp; pad radius PAD_RADIUS.
@@ -260,11 +262,12 @@ class GraspFeedforward(LeafSystem):
         squeeze_force: N per palm.
         payload_mass: kg carried (0: no payload compensation).
         t_grasp, t_slot, t_release: the skill's grasp, on-the-slot and release times.
-        ramp: the squeeze's ramp-in time around the grasp, s.
+        ramp: the squeeze's ramp-in time around the grasp, s (default: ``grasp_feedforward.ramp``
+            in ``models/scenarios/control.yaml``).
     """
 
     def __init__(self, controller_plant, adam, squeeze_force: float, payload_mass: float, t_grasp: float,
-                 t_slot: float, t_release: float, ramp: float = 0.2, phase_input: bool = True,
+                 t_slot: float, t_release: float, ramp: float | None = None, phase_input: bool = True,
                  period: float = 1.0 / TICK_HZ):
         super().__init__()
         from drake_lfd.systems.adam import arm_joint_indices, arm_joint_names, tcp_frame_name
@@ -275,6 +278,7 @@ class GraspFeedforward(LeafSystem):
         self.plant, self.adam = controller_plant, adam
         self._ctx = controller_plant.CreateDefaultContext()
         self.squeeze_force, self.payload_mass = float(squeeze_force), float(payload_mass)
+        ramp = load_control_settings().grasp_feedforward.ramp if ramp is None else ramp
         self.t_grasp, self.t_slot, self.t_release, self.ramp = (float(t_grasp), float(t_slot), float(t_release),
                                                                  float(ramp))
         self._q_idx = {s: arm_joint_indices(controller_plant, adam, s) for s in ARM_SIDES}
@@ -286,8 +290,8 @@ class GraspFeedforward(LeafSystem):
         self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
         self._tau = self.DeclareDiscreteState(nv)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)  # lets tests and tools step it by hand
         self.DeclareStateOutputPort("generalized_force", self._tau)
-        self.log = []  # (t, squeeze weight, payload weight) per tick
 
     def weights(self, phase: float):
         """(squeeze, payload) ramp weights in [0, 1] at the skill's time ``phase``."""
@@ -327,7 +331,6 @@ class GraspFeedforward(LeafSystem):
         phase = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])
         q = np.asarray(self._q.Eval(context), float)
         tau = self.torques(q, phase) if np.all(np.isfinite(q)) else np.zeros(self.plant.num_velocities())
-        self.log.append((context.get_time(), *self.weights(phase)))
         state.get_mutable_vector(self._tau).SetFromVector(tau)
 
 

@@ -195,12 +195,9 @@ class TransportSpec:
 class SimulationSpec:
     """Plant settings: the MultibodyPlantConfig fields we use.
 
-    Measured with the shipped scene: hydroelastic_with_fallback + sap and
-    point + lagged both carry the box (the recorded demo replayed open-loop
-    under PD and gravity compensation places it within a few mm). With
-    point + sap the resting box sinks about 9 mm into the table at a 4 ms
-    step (one box-box contact point, softened by SAP's near-rigid
-    regularization); use ``lagged`` for point contact.
+    For point contact use ``lagged``, not ``sap`` (SAP's near-rigid
+    regularization lets a resting box sink into its support;
+    ``docs/physical_station.md``).
     """
 
     time_step: float = 0.004

@@ -163,7 +163,7 @@ class Telemetry:
     Joint angles and the box pose are logged every tick by ``VectorLogSink``
     systems; the commanded trajectories need no logging at all: the adapters
     keep every trajectory they produced with the instant it took effect
-    (:attr:`PathwiseAdapter.history`), and the follower's command is rebuilt
+    (:meth:`PathwiseAdapter.get_history`), and the follower's command is rebuilt
     from those with the same coupling the diagram used.
     """
 
@@ -185,6 +185,11 @@ class Telemetry:
         return np.where(t <= log[-1, 0], np.interp(t, log[:, 0], log[:, 1]),
                         log[-1, 1] + (t - log[-1, 0]) * log[-1, 2])
 
+    def history(self, root_context, role: str = "leader"):
+        """(clock time, PoseTrajectory) of every adaptation of the ``role``'s adapter in ``root_context``."""
+        adapter = self.stages.leader if role == "leader" else self.stages.follower
+        return adapter.get_history(adapter.GetMyContextFromRoot(root_context))
+
     def rows(self, root_context):
         """One dict per tick: t, phase, q (12,), box (7,), leader_cmd (7,), follower_cmd (7,) (at the phase)."""
         ql = self._q.FindLog(root_context)
@@ -192,8 +197,7 @@ class Telemetry:
         t = ql.sample_times()
         q = ql.data().T
         box = bl.data().T
-        lead_hist = self.stages.leader.history
-        foll_hist = self.stages.follower.history
+        lead_hist, foll_hist = self.history(root_context, "leader"), self.history(root_context, "follower")
 
         def in_effect(hist, tk):
             cur = hist[0][1]

@@ -1,9 +1,7 @@
 # Wide-box variant of box_shelf.yaml: a 0.26 m wide, 1.5 kg box (the palms
 # stand 6 cm further apart), picked 3 cm further right, and the rack 1 cm
-# further out so that the wider arms keep their clearance while carrying (at
-# the same rack position the left upper arm meets the box on the carry to
-# low_front; 2 cm further out, the left palm's release pose at the turned
-# back slot lay 45 mm out of reach).
+# further out so that the wider arms keep their clearance while carrying
+# (docs/physical_station.md says why 1 cm).
 # The arms hold the box from its sides with elbows out and sweep ~0.3 m
 # beside it, so the rack's boards are narrower than the box and sit above the
 # arms at the pick pose; the box is carried in front of the rack, slid in and

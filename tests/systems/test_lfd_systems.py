@@ -108,9 +108,9 @@ def test_pathwise_adapter_meets_via_poses_and_stays_continuous_when_they_change(
     v_new = (traj1.at(t_change + h) - traj1.at(t_change))[:3] / h
     assert np.linalg.norm(v_new - v_old) < 0.02
     # Unchanged via-poses: no new adaptation.
-    n = len(ad.history)
+    n = len(ad.get_history(ctx))
     ad.CalcForcedUnrestrictedUpdate(ctx, ctx.get_mutable_state())
-    assert len(ad.history) == n
+    assert len(ad.get_history(ctx)) == n
 
 
 def test_se3_coupling_keeps_the_follower_on_the_closed_chain(box_skill, goal_factory):

@@ -1,0 +1,68 @@
+# Tuning of the robot-side systems: the speed governor, the differential IK,
+# the grasp's feed-forward and the two execution modes.  Loaded into
+# drake_lfd.systems.settings.ControlSettings (yaml_load_typed); the systems
+# read it when no settings are given.  Units are in the comments.
+
+speed_governor:
+  # How far ahead the joints' demand is looked at, ticks (1/30 s each): the
+  # slowing starts this early, so the brake never has to exceed max_scale_step.
+  horizon: 15
+  # Largest fall of the speed scale per tick (fraction of full speed): from
+  # full speed to the slowest in under half a second, smooth enough for the PD.
+  max_scale_step: 0.2
+  # Largest rise per tick: back to full speed over ~0.6 s, gentler than the
+  # brake, so a released joint does not overshoot its limit on the way up.
+  max_scale_rise: 0.05
+  # The scale never drops below this (the motion always progresses).
+  min_scale: 0.1
+  # Ticks between re-evaluations of each arm's Jacobian along the predicted
+  # path: near a singularity the Jacobian changes fast enough that the current
+  # one alone under-estimates the demand a few ticks ahead.
+  jacobian_every: 4
+  # Damping of the least-squares joint velocities (m^2, rad^2): near a
+  # singularity the demand is large but finite.
+  damping: 1.0e-6
+  # The demand profile covers this far ahead, s, and is renewed this often,
+  # s, from the joint angles of that tick (its joint angles are predicted
+  # open loop in between).
+  profile_window: 2.0
+  profile_every: 1.0
+  # A tick at full speed skips the profile until the demand ahead reaches
+  # this fraction of speed_fraction (the cheap tick of most of the run).
+  busy_fraction: 0.9
+  # On the cheap path the IK's tracking lag is checked every this many ticks.
+  lag_check_every: 3
+  # Tracking lag of either palm, m, up to which the phase runs freely, and at
+  # which it stops to wait for the IK (out of reach, or at a joint limit), so
+  # that a target coming back into reach is not caught up at full joint speed.
+  lag_ok: 0.005
+  lag_stop: 0.03
+
+diff_ik:
+  # How far from straight each elbow is kept, rad, on the side it starts on:
+  # a straight elbow is a singularity, where the IK's joint speeds flip from
+  # tick to tick at their limits.
+  elbow_margin: 0.15
+  # Python IK: linearize-and-solve passes per tick, and the pose error (m and
+  # rad) below which another pass is not worth its linearization error.
+  iterations: 3
+  tolerance: 2.0e-5
+
+grasp_feedforward:
+  # Ramp time of the squeeze around the grasp and of the weight as the box is
+  # set on the slot, s: a step in joint torque would jolt the box in the palms.
+  ramp: 0.2
+
+execution:
+  kinematic:
+    # The IK's joint angles are the robot's, and its own velocity clamp keeps
+    # them within the limits: the governor is off unless asked for (--governor).
+    governor: false
+    speed_fraction: 0.85      # of each joint's velocity limit, when governed
+    ik_velocity_scale: 1.0    # fraction of the velocity limits the IK may command
+  physical:
+    # The PD overshoots a commanded joint speed by a few per cent, so the IK
+    # commands at most 92 % of a joint's limit and the governor plans for 80 %.
+    governor: true
+    speed_fraction: 0.8
+    ik_velocity_scale: 0.92
