@@ -5,14 +5,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.systems.framework import LeafSystem
 
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
-from drake_lfd.systems.lfd import (TICK_HZ, GoalCommand, GoalSchedule, GpPrimitive, LatencyLog, PathwiseAdapter,
-                                   PoseSampler, Se3Coupling, TaskViaPoints, rigid_transform_to_pose7)
+from drake_lfd.systems.lfd import (
+    TICK_HZ,
+    GoalSchedule,
+    GpPrimitive,
+    LatencyLog,
+    PathwiseAdapter,
+    PoseSampler,
+    Se3Coupling,
+    TaskViaPoints,
+    rigid_transform_to_pose7,
+)
 
 
 def goal_keyframes(scenario, X_WO_slot: RigidTransform) -> np.ndarray:
