@@ -20,7 +20,9 @@ Names other code relies on:
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -294,6 +296,54 @@ def load_adam_plant(time_step=0.0):
     return plant, instance
 
 
+@dataclass(frozen=True)
+class PalmPads:
+    """The contact pads of a palm, as the URDF has them.
+
+    ``span``: the pad centres lie within +-span of the palm centre along both
+    palm axes, m; ``radius``: the pads' sphere radius, m; ``count``: pads per palm.
+    """
+
+    span: float
+    radius: float
+    count: int
+
+    @property
+    def extent(self) -> float:
+        """Side of the square the pads cover, m."""
+        return 2.0 * (self.span + self.radius)
+
+
+def palm_pads(side="left") -> PalmPads:
+    """Read one palm's contact pads from ``models/adam/adam.urdf`` (the collision spheres ``*_palm_link_pad_*``).
+
+    The physical station's set-up checks use these, so they always match
+    the model the plant is built from.
+
+    Raises
+    ------
+    DrakeLfdError
+        If the URDF has no pads for the palm, or they are not spheres of one size.
+    """
+    check_side(side)
+    path = models_dir() / "adam" / "adam.urdf"
+    link = ElementTree.parse(path).getroot().find(f"link[@name='{side}_palm_link']")
+    pads = [] if link is None else [c for c in link.findall("collision")
+                                    if c.get("name", "").startswith(f"{side}_palm_link_pad_")]
+    radii, span = set(), 0.0
+    for c in pads:
+        sphere = c.find("geometry/sphere")
+        if sphere is None:
+            raise DrakeLfdError(f"{path}: palm pad {c.get('name')!r} is not a sphere")
+        radii.add(float(sphere.get("radius")))
+        xyz = [float(v) for v in c.find("origin").get("xyz").split()]
+        span = max(span, abs(xyz[0]), abs(xyz[1]))
+    if not pads or len(radii) != 1:
+        raise DrakeLfdError(f"{path}: expected {side}_palm_link pads as spheres of one radius, got {len(pads)} "
+                            f"pads with radii {sorted(radii)}")
+    return PalmPads(span, radii.pop(), len(pads))
+
+
 def control_plant_instance(plant=None):
     """``(plant, adam)`` of a run's ADAM-only control plant; a new one if ``plant`` is None.
 
@@ -349,7 +399,7 @@ __all__ = [
     "load_adam_arm_plant",
     "ADAM_NOMINAL_ARM_Q", "ADAM_NOMINAL_Q", "ADAM_ROOT_LINK", "ADAM_URL",
     "ARM_JOINT_SUFFIXES", "ARM_SIDES", "MODELS_ENV_VAR", "MODELS_PACKAGE",
-    "add_adam", "arm_base_frame_name", "control_plant_instance",
+    "PalmPads", "add_adam", "arm_base_frame_name", "control_plant_instance", "palm_pads",
     "arm_joint_indices", "arm_joint_names", "check_side", "load_adam_plant",
     "make_parser", "models_dir", "register_models_package",
     "resolve_model_url", "set_arm_positions", "tcp_frame_name",

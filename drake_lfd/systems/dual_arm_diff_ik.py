@@ -5,20 +5,27 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.multibody.inverse_kinematics import (DifferentialInverseKinematicsIntegrator,
-                                                  DifferentialInverseKinematicsParameters,
-                                                  DifferentialInverseKinematicsStatus,
-                                                  DoDifferentialInverseKinematics)
+from pydrake.multibody.inverse_kinematics import (
+    DifferentialInverseKinematicsIntegrator,
+    DifferentialInverseKinematicsParameters,
+    DifferentialInverseKinematicsStatus,
+    DoDifferentialInverseKinematics,
+)
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, MatrixGain
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import (ARM_SIDES, arm_joint_indices, control_plant_instance, load_adam_arm_plant,
-                                    tcp_frame_name)
+from drake_lfd.systems.adam import (
+    ARM_SIDES,
+    arm_joint_indices,
+    arm_joint_names,
+    control_plant_instance,
+    load_adam_arm_plant,
+    tcp_frame_name,
+)
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import DiffIkSettings, load_control_settings
-
 
 ELBOW_INDEX = 2  # base, shoulder, elbow, wrist 1-3
 
@@ -122,8 +129,6 @@ class DualArmDiffIK(LeafSystem):
 
     @staticmethod
     def _joint_names(side):
-        from drake_lfd.systems.adam import arm_joint_names
-
         return arm_joint_names(side)
 
     @staticmethod

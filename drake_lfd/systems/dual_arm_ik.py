@@ -28,10 +28,8 @@ from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import (ADAM_NOMINAL_Q, ARM_SIDES,
-                                    arm_joint_indices)
-from drake_lfd.systems.scenario import (Scenario, build_scene, carry_waypoints,
-                                       load_scenario)
+from drake_lfd.systems.adam import ADAM_NOMINAL_Q, ARM_SIDES, arm_joint_indices
+from drake_lfd.systems.scenario import Scenario, build_scene, carry_waypoints, load_scenario
 
 #: Default collision margin (m): robot geometry closer than this to the
 #: world or to the box (other than the palms touching the box) counts as a

@@ -33,8 +33,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.se3 import quat_conjugate, quat_multiply
-from drake_lfd.systems.adam import (ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance,
-                                    tcp_frame_name)
+from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import GovernorSettings, load_control_settings
 from drake_lfd.trajectory import PoseTrajectory

@@ -38,20 +38,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.multibody.plant import ContactResults
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.multibody.plant import ContactResults, MultibodyPlantConfig
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, MatrixGain, PassThrough, StateInterpolatorWithDiscreteDerivative
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import ARM_SIDES, control_plant_instance
+from drake_lfd.systems.adam import (
+    ARM_SIDES,
+    arm_joint_indices,
+    arm_joint_names,
+    control_plant_instance,
+    models_dir,
+    palm_pads,
+    tcp_frame_name,
+)
 from drake_lfd.systems.lfd import TICK_HZ
-from drake_lfd.systems.scenario import Scenario, build_scene, load_scenario
+from drake_lfd.systems.scenario import Scenario, ScenarioError, build_scene, load_scenario, validate_simulation
 from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.station import Station, connect_phase
-
-#: Centres of a palm's contact pads span +-PAD_SPAN m about the tcp; pad radius PAD_RADIUS.
-PAD_SPAN, PAD_RADIUS = 0.045, 0.005
 
 
 class PhysicalSetupError(DrakeLfdError):
@@ -60,26 +67,20 @@ class PhysicalSetupError(DrakeLfdError):
 
 def default_simulation_path():
     """``models/scenarios/physical_simulation.yaml``: the physical run's plant settings."""
-    from drake_lfd.systems.adam import models_dir
-
     return models_dir() / "scenarios" / "physical_simulation.yaml"
 
 
 def load_simulation_spec(path=None):
-    """A :class:`~drake_lfd.systems.scenario.SimulationSpec` from a YAML file (the fields at top level).
+    """Drake's :class:`MultibodyPlantConfig` from a YAML file (its fields at top level).
 
     Raises
     ------
     PhysicalSetupError
         If the file cannot be read or a field is unknown or has a bad value (names the file).
     """
-    from pydrake.common.yaml import yaml_load_typed
-
-    from drake_lfd.systems.scenario import SimulationSpec, ScenarioError, validate_simulation
-
     path = default_simulation_path() if path is None else path
     try:
-        spec = yaml_load_typed(schema=SimulationSpec, data=open(path).read())
+        spec = yaml_load_typed(schema=MultibodyPlantConfig, data=open(path).read())
     except (OSError, RuntimeError) as err:
         raise PhysicalSetupError(f"simulation settings {str(path)!r}: {err}") from err
     try:
@@ -113,13 +114,14 @@ def check_physical_scenario(scenario: Scenario) -> None:
     if not sim.time_step > 0.0:
         raise PhysicalSetupError(f"{src}: simulation.time_step must be > 0 (the PD acts through a discrete "
                                  f"plant's desired-state port), got {sim.time_step}")
-    pad_extent = 2.0 * (PAD_SPAN + PAD_RADIUS)
+    pads = palm_pads()  # from the URDF the plant is built from
+    pad_extent = pads.extent
     depth, width, height = (float(v) for v in box.size)
     for name, v in (("depth (size[0])", depth), ("height (size[2])", height)):
         if v < pad_extent:
             raise PhysicalSetupError(f"{src}: box {name} {v:.3f} m is smaller than the palm pads' grid "
                                      f"({pad_extent:.2f} m): the palms cannot press on the face with every pad")
-    min_width = 2.0 * (scenario.grasp.press_depth + PAD_RADIUS)
+    min_width = 2.0 * (scenario.grasp.press_depth + pads.radius)
     if width < min_width:
         raise PhysicalSetupError(f"{src}: box width (size[1]) {width:.3f} m is too narrow: the palms, pressing "
                                  f"{scenario.grasp.press_depth * 1e3:.1f} mm into each face, would meet inside it "
@@ -132,9 +134,9 @@ def check_physical_scenario(scenario: Scenario) -> None:
         raise PhysicalSetupError(f"{src}: grasp.squeeze_force {squeeze:g} N cannot hold the {box.mass:g} kg box by "
                                  f"friction {box.friction:g}: two palms need >= {need:.1f} N each (about "
                                  f"{2 * need:.0f} N for a safety factor of 2)")
-    if not 0.0 <= scenario.grasp.press_depth <= PAD_RADIUS:
+    if not 0.0 <= scenario.grasp.press_depth <= pads.radius:
         raise PhysicalSetupError(f"{src}: grasp.press_depth {scenario.grasp.press_depth} m must be in "
-                                 f"[0, {PAD_RADIUS}] (deeper and the palm plate, not the pads, meets the box)")
+                                 f"[0, {pads.radius}] (deeper and the palm plate, not the pads, meets the box)")
 
 
 @dataclass
@@ -270,8 +272,6 @@ class GraspFeedforward(LeafSystem):
                  t_slot: float, t_release: float, ramp: float | None = None, phase_input: bool = True,
                  period: float = 1.0 / TICK_HZ):
         super().__init__()
-        from drake_lfd.systems.adam import arm_joint_indices, arm_joint_names, tcp_frame_name
-
         if not (t_grasp < t_slot <= t_release):
             raise DrakeLfdError(f"t_grasp, t_slot, t_release: expected increasing times, got "
                                 f"{t_grasp}, {t_slot}, {t_release}")
@@ -306,8 +306,6 @@ class GraspFeedforward(LeafSystem):
 
     def torques(self, q, phase: float) -> np.ndarray:
         """The feed-forward generalized forces for joint angles q (12,) at ``phase``."""
-        from pydrake.multibody.tree import JacobianWrtVariable
-
         squeeze, payload = self.weights(phase)
         tau = np.zeros(self.plant.num_velocities())
         if squeeze == 0.0 and payload == 0.0:

@@ -40,6 +40,7 @@ from drake_lfd.systems.physical_station import (
 from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
+from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.simulation import make_simulator, simulate
 from drake_lfd.systems.station import add_station
 from drake_lfd.systems.wiring import (
@@ -55,8 +56,6 @@ from drake_lfd.systems.wiring import (
 DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 #: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
-#: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
-KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.85, 0.8, 0.92
 #: where the replay opens: the robot, the table and the shelf from the front right (camera, target), m
 CAMERA = ((1.35, -0.95, 1.55), (0.38, -0.02, 1.0))
 
@@ -241,10 +240,9 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         coupling_cls = make_uncoupled_follower(o.follower_goal_yaw)
         messages.append(f"uncoupled follower (its own goal, turned {o.follower_goal_yaw:g} deg)")
     demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
-    # Physical: the governor keeps the PD within the joints' speed limits and the chain closed on late
-    # goal changes. Kinematic: the IK's own velocity clamp already keeps the joints within their limits
-    # and the chain within 0.5 mm, and the governor's Python tick would cost ~15 % of the real-time factor.
-    governed = (physical or o.governor) and not o.no_governor
+    # Whether each mode runs governed by default, and why: models/scenarios/control.yaml (execution).
+    mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
+    governed = (mode.governor or o.governor) and not o.no_governor
     return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
                             o.duration if o.duration is not None else skill.t_end + 0.5,
                             _start_posture(scenario, demo_scenario, o.demo, demo_width), physical, governed,
@@ -286,12 +284,11 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
                             rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
                             coupling_cls=task.coupling_cls, phased=task.governed)
-    # Physical: the PD overshoots a commanded joint speed by up to ~6 %, so the IK commands at most
-    # 92 % of a joint's limit, and the governor plans for at most 80 %.
+    # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
+    mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
-                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0, plant=control_plant)
-    governor = (add_speed_governor(builder, stages, ik, "left",
-                                   PHYSICAL_SPEED_FRACTION if physical else KINEMATIC_SPEED_FRACTION,
+                              velocity_scale=mode.ik_velocity_scale, plant=control_plant)
+    governor = (add_speed_governor(builder, stages, ik, "left", mode.speed_fraction,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
     names = list(skill.via_names)

@@ -244,7 +244,7 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     in_hold = (ph_s >= t_a) & (ph_s <= t_b - 1.0 / 30)
     per_tick = sq[in_hold].mean(axis=1) if in_hold.any() else np.zeros(1)
     touched = sorted({name for k in np.flatnonzero(in_hold) for name in log.touching[k]
-                      if name not in [m.name for m in scenario.fixed_models]})
+                      if name not in scenario.fixed_model_names})
     goal_final = goal_events[-1][1].goal_pose
     box_err = float(np.linalg.norm(box[-1, :3] - goal_final[:3]))
     left_palms = bool(mid_gap.size and mid_gap.max() > 0.03)

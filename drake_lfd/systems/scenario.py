@@ -16,6 +16,7 @@ box-centre poses in the world frame, with the box resting on its support.
 """
 
 
+import copy
 import dataclasses
 import typing
 from pathlib import Path
@@ -23,19 +24,25 @@ from pathlib import Path
 import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.geometry import (AddCompliantHydroelasticProperties,
-                              AddContactMaterial, Box, ProximityProperties)
+from pydrake.geometry import AddCompliantHydroelasticProperties, AddContactMaterial, Box, ProximityProperties
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.plant import (AddMultibodyPlant, CoulombFriction,
-                                     MultibodyPlantConfig)
+from pydrake.multibody.parsing import ModelDirective, ModelDirectives, ProcessModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
 from pydrake.multibody.tree import SpatialInertia
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import (ADAM_NOMINAL_ARM_Q, ARM_SIDES, add_adam,
-                                    arm_base_frame_name, arm_joint_names,
-                                    make_parser, models_dir,
-                                    resolve_model_url, tcp_frame_name,
-                                    tool0_frame_name)
+from drake_lfd.systems.adam import (
+    ADAM_NOMINAL_ARM_Q,
+    ARM_SIDES,
+    add_adam,
+    arm_base_frame_name,
+    arm_joint_names,
+    make_parser,
+    models_dir,
+    resolve_model_url,
+    tcp_frame_name,
+    tool0_frame_name,
+)
 
 #: Contact models accepted by MultibodyPlantConfig.contact_model.
 CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")
@@ -68,28 +75,6 @@ class Pose:
             if len(values) != 3 or not np.all(np.isfinite(values)):
                 raise ScenarioError(f"{where}.{name} must be 3 finite "
                                     f"numbers, got {values}")
-
-
-@dataclasses.dataclass
-class FixedModel:
-    """A model file welded to the world.
-
-    Attributes
-    ----------
-    name : str
-        Model instance name (``table``, ``shelf``).
-    file : str
-        ``package://drake_lfd_models/...`` URL of an SDFormat/URDF file.
-    frame : str
-        Frame of the model welded to the world (its root link).
-    X_WF : Pose
-        Pose of that frame in the world.
-    """
-
-    name: str = ""
-    file: str = ""
-    frame: str = ""
-    X_WF: Pose = dataclasses.field(default_factory=Pose)
 
 
 @dataclasses.dataclass
@@ -191,21 +176,15 @@ class TransportSpec:
     carry_above_slot: float = 0.015
 
 
-@dataclasses.dataclass
-class SimulationSpec:
-    """Plant settings: the MultibodyPlantConfig fields we use.
+def default_plant_config():
+    """The scenarios' default plant settings (Drake's own :class:`MultibodyPlantConfig`).
 
     For point contact use ``lagged``, not ``sap`` (SAP's near-rigid
     regularization lets a resting box sink into its support;
     ``docs/physical_station.md``).
     """
-
-    time_step: float = 0.004
-    contact_model: str = "hydroelastic_with_fallback"
-    discrete_contact_approximation: str = "sap"
-    penetration_allowance: float = 0.001
-    #: SAP's near-rigid regularization (Drake's default 1.0; 0 switches it off)
-    sap_near_rigid_threshold: float = 1.0
+    return MultibodyPlantConfig(time_step=0.004, contact_model="hydroelastic_with_fallback",
+                                discrete_contact_approximation="sap", penetration_allowance=0.001)
 
 
 @dataclasses.dataclass
@@ -233,8 +212,10 @@ class ArmPosture:
 class Scenario:
     """A whole scene: robot, fixed models, box, places, grasp, simulation.
 
-    Load with :func:`load_scenario`; see the module docstring for the
-    conventions. ``X_WRobot`` is the pose of ADAM's base_footprint and
+    ``directives`` are Drake's model directives (``add_model``, ``add_weld``,
+    ...: which fixed models, welded where) and ``simulation`` Drake's
+    ``MultibodyPlantConfig``.  Load with :func:`load_scenario`; see the
+    module docstring for the conventions. ``X_WRobot`` is the pose of ADAM's base_footprint and
     ``initial_arm_q`` the arms' posture in the scene's default state (chosen
     clear of the box, the table and the rack).
     """
@@ -242,16 +223,21 @@ class Scenario:
     X_WRobot: Pose = dataclasses.field(default_factory=Pose)
     initial_arm_q: ArmPosture = dataclasses.field(
         default_factory=ArmPosture)
-    fixed_models: list[FixedModel] = dataclasses.field(default_factory=list)
+    directives: list[ModelDirective] = dataclasses.field(default_factory=list)
     box: BoxSpec = dataclasses.field(default_factory=BoxSpec)
     pick: Slot = dataclasses.field(default_factory=lambda: Slot(name="pick"))
     slots: list[Slot] = dataclasses.field(default_factory=list)
     grasp: GraspSpec = dataclasses.field(default_factory=GraspSpec)
     transport: TransportSpec = dataclasses.field(
         default_factory=TransportSpec)
-    simulation: SimulationSpec = dataclasses.field(
-        default_factory=SimulationSpec)
+    simulation: MultibodyPlantConfig = dataclasses.field(
+        default_factory=default_plant_config)
     source: str = ""
+
+    @property
+    def fixed_model_names(self):
+        """The model instance names the ``directives`` add (table, shelf, ...)."""
+        return [d.add_model.name for d in self.directives if d.add_model is not None]
 
     def slot(self, name):
         """The slot called ``name`` (the pick place is called ``pick``)."""
@@ -265,13 +251,17 @@ class Scenario:
                             f"{known}")
 
 
-def carry_waypoints(scenario, slot_name):
+def carry_waypoints(scenario, slot):
     """Box-centre poses along the carry from the pick pose to a slot.
+
+    The one implementation of the carry path (the goal keyframes of
+    :func:`drake_lfd.systems.wiring.goal_keyframes` are these poses).
 
     Parameters
     ----------
     scenario : Scenario
-    slot_name : str
+    slot : str or pydrake.math.RigidTransform
+        A slot name, or any slot pose (e.g. a slot turned about the vertical).
 
     Returns
     -------
@@ -282,7 +272,7 @@ def carry_waypoints(scenario, slot_name):
         box keeps the pick orientation until ``in_front``, then the slot's.
     """
     X_pick = scenario.pick.X_WO.to_rigid_transform()
-    X_slot = scenario.slot(slot_name).X_WO.to_rigid_transform()
+    X_slot = slot if isinstance(slot, RigidTransform) else scenario.slot(slot).X_WO.to_rigid_transform()
     path = scenario.transport
     p_pick, p_slot = X_pick.translation(), X_slot.translation()
     z_carry = p_slot[2] + path.carry_above_slot
@@ -329,7 +319,7 @@ def load_scenario(path=None):
         raise ScenarioError(f"scenario file {str(path)!r}: cannot be read "
                             f"({err.strerror})") from err
     try:
-        raw = yaml.safe_load(text)
+        raw = load_raw_yaml(text)
     except yaml.YAMLError as err:
         raise ScenarioError(f"scenario file {str(path)!r} is not valid "
                             f"YAML: {err}") from err
@@ -357,6 +347,36 @@ def resolve_scenario_path(path):
     return path
 
 
+class _TaggedSafeLoader(yaml.SafeLoader):
+    """``yaml.safe_load`` that reads Drake's tagged values (``!Rpy {deg: [...]}``) as plain data."""
+
+
+def _plain(loader, suffix, node):
+    if isinstance(node, yaml.MappingNode):
+        return loader.construct_mapping(node, deep=True)
+    if isinstance(node, yaml.SequenceNode):
+        return loader.construct_sequence(node, deep=True)
+    return loader.construct_scalar(node)
+
+
+_TaggedSafeLoader.add_multi_constructor("!", _plain)
+
+
+def load_raw_yaml(text):
+    """The YAML ``text`` as plain Python data (Drake's ``!Tag`` values read as their contents)."""
+    return yaml.load(text, Loader=_TaggedSafeLoader)
+
+
+def _schema_fields(schema):
+    """{name: type} of a dataclass or of one of Drake's config structs (``__fields__``); else None."""
+    if dataclasses.is_dataclass(schema):
+        return {f.name: f.type for f in dataclasses.fields(schema)}
+    fields = getattr(schema, "__fields__", None)
+    if isinstance(schema, type) and isinstance(fields, tuple):
+        return {f.name: f.type for f in fields}
+    return None
+
+
 def schema_mismatch(schema, value, where=""):
     """First place where YAML data does not fit a dataclass schema.
 
@@ -366,7 +386,9 @@ def schema_mismatch(schema, value, where=""):
     Parameters
     ----------
     schema : type
-        A dataclass, ``float``, ``str``, ``int``, ``bool`` or ``list[...]``.
+        A dataclass or one of Drake's config structs (``MultibodyPlantConfig``,
+        ``ModelDirective``, ...), ``float``, ``str``, ``int``, ``bool``,
+        ``list[...]`` or ``Optional[...]``; anything else is left to Drake's loader.
     value : object
         Data from ``yaml.safe_load``.
     where : str
@@ -379,10 +401,15 @@ def schema_mismatch(schema, value, where=""):
         number, got 'heavy'"``.
     """
     label = where or "<top level>"
-    if dataclasses.is_dataclass(schema):
+    if typing.get_origin(schema) is typing.Union:  # Optional[X], and Drake's variants
+        args = [a for a in typing.get_args(schema) if a is not type(None)]
+        if np.ndarray in args and isinstance(value, list):  # an untagged vector: the plain-array variant
+            return schema_mismatch(list[float], value, where)
+        return schema_mismatch(args[0], value, where) if len(args) == 1 and value is not None else ""
+    fields = _schema_fields(schema)
+    if fields is not None:
         if not isinstance(value, dict):
             return f"field {label}: expected a mapping, got {value!r}"
-        fields = {f.name: f.type for f in dataclasses.fields(schema)}
         for key, item in value.items():
             path = f"{where}.{key}" if where else str(key)
             if key not in fields or key == "source":
@@ -424,22 +451,7 @@ def validate_scenario(scenario):
             raise ScenarioError(f"{src} initial_arm_q.{side} must be 6 "
                                 f"angles (or empty for the nominal), got "
                                 f"{values}")
-    names = set()
-    for i, model in enumerate(scenario.fixed_models):
-        where = f"{src} fixed_models[{i}]"
-        if not model.name or model.name in names or model.name in (
-                "adam", "box"):
-            raise ScenarioError(f"{where}.name must be a unique, non-empty "
-                                f"name other than adam/box, got "
-                                f"{model.name!r}")
-        names.add(model.name)
-        if not model.frame:
-            raise ScenarioError(f"{where}.frame must name the frame to weld")
-        try:
-            resolve_model_url(model.file)
-        except DrakeLfdError as err:
-            raise ScenarioError(f"{where}.file: {err}") from err
-        model.X_WF.validate(f"{where}.X_WF")
+    validate_directives(scenario.directives, f"{src} directives")
     validate_box(scenario.box, f"{src} box")
     slot_names = set()
     for where, slot in [(f"{src} pick", scenario.pick)] + [
@@ -466,6 +478,31 @@ def validate_scenario(scenario):
             raise ScenarioError(f"{src} transport.{name} must be >= 0, got "
                                 f"{getattr(scenario.transport, name)}")
     validate_simulation(scenario.simulation, f"{src} simulation")
+
+
+def validate_directives(directives, where):
+    """Raise ScenarioError naming the directive unless the models' names and files are usable.
+
+    Each ``add_model`` needs a unique name other than ``adam`` and ``box``
+    and a ``package://drake_lfd_models/...`` file that exists; each
+    ``add_weld`` a parent and a child frame (whether the frames exist is
+    checked when the scene is built).
+    """
+    names = set()
+    for i, d in enumerate(directives):
+        if d.add_model is not None:
+            model = d.add_model
+            if not model.name or model.name in names or model.name in ("adam", "box"):
+                raise ScenarioError(f"{where}[{i}].add_model.name must be a unique, non-empty name other than "
+                                    f"adam/box, got {model.name!r}")
+            names.add(model.name)
+            try:
+                resolve_model_url(model.file)
+            except DrakeLfdError as err:
+                raise ScenarioError(f"{where}[{i}].add_model.file: {err}") from err
+        if d.add_weld is not None and not (d.add_weld.parent and d.add_weld.child):
+            raise ScenarioError(f"{where}[{i}].add_weld must name a parent and a child frame, got "
+                                f"{d.add_weld.parent!r}, {d.add_weld.child!r}")
 
 
 def validate_box(box, where):
@@ -539,24 +576,23 @@ class SceneHandles:
 
 
 def plant_config(simulation, time_step=None):
-    """MultibodyPlantConfig from a scenario's simulation settings.
+    """The scenario's MultibodyPlantConfig, with ``time_step`` overridden if given.
 
     Parameters
     ----------
-    simulation : SimulationSpec
+    simulation : MultibodyPlantConfig
     time_step : float, optional
-        Overrides ``simulation.time_step`` (0 gives a continuous plant).
+        Overrides ``simulation.time_step`` (0 gives a continuous plant, with no
+        discrete contact approximation).
     """
     step = simulation.time_step if time_step is None else float(time_step)
     if step < 0.0:
         raise DrakeLfdError(f"time_step must be >= 0, got {step}")
-    approximation = simulation.discrete_contact_approximation
-    return MultibodyPlantConfig(
-        time_step=step,
-        contact_model=simulation.contact_model,
-        discrete_contact_approximation=approximation if step > 0 else "",
-        penetration_allowance=simulation.penetration_allowance,
-        sap_near_rigid_threshold=simulation.sap_near_rigid_threshold)
+    config = copy.deepcopy(simulation)
+    config.time_step = step
+    if step == 0:
+        config.discrete_contact_approximation = ""
+    return config
 
 
 def add_box(plant, box, name="box"):
@@ -642,9 +678,7 @@ def populate_scene(plant, scenario, scene_graph=None):
     """
     parser = make_parser(plant)
     adam = add_adam(plant, parser, scenario.X_WRobot.to_rigid_transform())
-    fixed = {model.name: add_fixed_model(plant, parser, model,
-                                         scenario.source)
-             for model in scenario.fixed_models}
+    fixed = add_directives(plant, parser, scenario.directives, scenario.source)
     box, box_body = add_box(plant, scenario.box)
     plant.SetDefaultFloatingBaseBodyPose(box_body,
                                          scenario.pick.X_WO.to_rigid_transform())
@@ -662,29 +696,26 @@ def populate_scene(plant, scenario, scene_graph=None):
         scenario=scenario)
 
 
-def add_fixed_model(plant, parser, model, source=""):
-    """Parse one fixed model and weld its frame to the world.
+def add_directives(plant, parser, directives, source=""):
+    """Add the scenario's model directives (Drake's ``ProcessModelDirectives``) to ``plant``.
+
+    Returns
+    -------
+    dict of str to ModelInstanceIndex
+        The models the directives added, by name.
 
     Raises
     ------
     ScenarioError
-        If the file has no frame of the given name.
+        If Drake refuses a directive (e.g. a weld to a frame the model does not have).
     """
-    resolve_model_url(model.file)
-    instances = parser.AddModels(url=model.file)
-    if len(instances) != 1:
-        raise ScenarioError(f"{source}: fixed model {model.name!r} file "
-                            f"{model.file!r} must hold exactly one model, "
-                            f"got {len(instances)}")
-    (instance,) = instances
-    plant.RenameModelInstance(instance, model.name)
-    if not plant.HasFrameNamed(model.frame, instance):
-        raise ScenarioError(f"{source}: fixed model {model.name!r}: frame "
-                            f"{model.frame!r} is not in {model.file!r}")
-    plant.WeldFrames(plant.world_frame(),
-                     plant.GetFrameByName(model.frame, instance),
-                     model.X_WF.to_rigid_transform())
-    return instance
+    if not directives:
+        return {}
+    try:
+        infos = ProcessModelDirectives(ModelDirectives(directives=list(directives)), plant, parser)
+    except RuntimeError as err:
+        raise ScenarioError(f"{source}: model directives: {err}") from err
+    return {info.model_name: info.model_instance for info in infos}
 
 
 def set_default_arm_positions(plant, adam, posture=None):

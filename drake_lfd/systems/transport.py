@@ -186,7 +186,7 @@ def prepare_transport(options: TransportOptions) -> TransportTask:
     source, length = _hand_source(o, camera, cfg, X_B_hands)
     # The scene: ADAM and the box, nothing else (the person stands where the furniture was).
     scenario = load_scenario(None)
-    scenario.fixed_models = []
+    scenario.directives = []
     scenario.box.size = [float(v) for v in cfg.box_size]
     X_WB0 = np.r_[cfg.box_center, 0, 0, 0, 1.0]
     inset = np.r_[-(0.5 * cfg.box_size[0] - PALM_INSET), 0, 0, 0, 0, 0, 1.0]

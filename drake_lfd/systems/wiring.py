@@ -20,26 +20,12 @@ from drake_lfd.systems.lfd import (
     TaskViaPoints,
     rigid_transform_to_pose7,
 )
+from drake_lfd.systems.scenario import carry_waypoints
 
 
 def goal_keyframes(scenario, X_WO_slot: RigidTransform) -> np.ndarray:
-    """Box keyframes (5, 7) from the pick pose to a slot pose, along the scenario's carry path.
-
-    The same path as :func:`drake_lfd.systems.scenario.carry_waypoints`, for
-    any slot pose (e.g. a slot rotated about the vertical).
-    """
-    X_pick = scenario.pick.X_WO.to_rigid_transform()
-    path = scenario.transport
-    p_pick, p_slot = X_pick.translation(), X_WO_slot.translation()
-    z_carry = p_slot[2] + path.carry_above_slot
-    Xs = [
-        X_pick,
-        RigidTransform(X_pick.rotation(), [path.carry_x, p_pick[1], p_pick[2] + path.lift]),
-        RigidTransform(X_WO_slot.rotation(), [path.carry_x, p_slot[1], z_carry]),
-        RigidTransform(X_WO_slot.rotation(), [p_slot[0], p_slot[1], z_carry]),
-        X_WO_slot,
-    ]
-    return np.array([rigid_transform_to_pose7(X) for X in Xs])
+    """Box keyframes (5, 7) from the pick pose to a slot pose: :func:`~drake_lfd.systems.scenario.carry_waypoints`."""
+    return np.array([rigid_transform_to_pose7(X) for X in carry_waypoints(scenario, X_WO_slot)])
 
 
 def slot_pose(scenario, spec: str) -> RigidTransform:

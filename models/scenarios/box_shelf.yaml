@@ -6,20 +6,18 @@
 # Both arms squeeze a 0.20 m wide box across its width (box y); the pick pose
 # and every slot, and the carry path to each slot, were checked reachable by
 # both arms at once, collision-free (tests/systems/test_dual_arm_ik.py).
-# Poses: xyz in m, rpy_deg fixed-axis roll/pitch/yaw in degrees.
+# Poses: xyz in m, rpy_deg fixed-axis roll/pitch/yaw in degrees (the directives'
+# X_PC: Drake's translation in m, rotation e.g. !Rpy {deg: [...]}).
+# simulation: Drake's MultibodyPlantConfig fields.
 X_WRobot: {xyz: [0.0, 0.0, 0.0]}
 initial_arm_q:                  # palms 0.06 m beside the box at the pick pose
   left: [2.047, -0.892, 1.262, -2.371, -0.891, -0.94]
   right: [1.569, -1.792, -0.892, -2.027, 0.785, -1.573]
-fixed_models:
-  - name: table
-    file: package://drake_lfd_models/scene/table.sdf
-    frame: table
-    X_WF: {xyz: [0.53, -0.31, 0.0]}
-  - name: shelf
-    file: package://drake_lfd_models/scene/shelf.sdf
-    frame: shelf
-    X_WF: {xyz: [0.38, 0.13, 0.0]}
+directives:                     # Drake's model directives: the fixed models, welded to the world
+  - add_model: {name: table, file: "package://drake_lfd_models/scene/table.sdf"}
+  - add_weld: {parent: world, child: "table::table", X_PC: {translation: [0.53, -0.31, 0.0]}}
+  - add_model: {name: shelf, file: "package://drake_lfd_models/scene/shelf.sdf"}
+  - add_weld: {parent: world, child: "shelf::shelf", X_PC: {translation: [0.38, 0.13, 0.0]}}
 box:
   size: [0.16, 0.20, 0.16]     # [depth x, width y (squeezed), height z]
   mass: 1.0

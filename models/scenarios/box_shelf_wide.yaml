@@ -9,20 +9,18 @@
 # Both arms squeeze the box across its width (box y); the pick pose
 # and every slot, and the carry path to each slot, were checked reachable by
 # both arms at once, collision-free (tests/systems/test_dual_arm_ik.py).
-# Poses: xyz in m, rpy_deg fixed-axis roll/pitch/yaw in degrees.
+# Poses: xyz in m, rpy_deg fixed-axis roll/pitch/yaw in degrees (the directives'
+# X_PC: Drake's translation in m, rotation e.g. !Rpy {deg: [...]}).
+# simulation: Drake's MultibodyPlantConfig fields.
 X_WRobot: {xyz: [0.0, 0.0, 0.0]}
 initial_arm_q:                  # palms 0.03 m beside the box at the pick pose
   left: [2.09, -0.789, 1.193, -2.435, -0.91, -0.891]
   right: [1.634, -1.839, -0.683, -2.253, 0.787, -1.481]
-fixed_models:
-  - name: table
-    file: package://drake_lfd_models/scene/table.sdf
-    frame: table
-    X_WF: {xyz: [0.53, -0.31, 0.0]}
-  - name: shelf
-    file: package://drake_lfd_models/scene/shelf.sdf
-    frame: shelf
-    X_WF: {xyz: [0.39, 0.13, 0.0]}
+directives:                     # Drake's model directives: the fixed models, welded to the world
+  - add_model: {name: table, file: "package://drake_lfd_models/scene/table.sdf"}
+  - add_weld: {parent: world, child: "table::table", X_PC: {translation: [0.53, -0.31, 0.0]}}
+  - add_model: {name: shelf, file: "package://drake_lfd_models/scene/shelf.sdf"}
+  - add_weld: {parent: world, child: "shelf::shelf", X_PC: {translation: [0.39, 0.13, 0.0]}}
 box:
   size: [0.16, 0.26, 0.16]     # [depth x, width y (squeezed), height z]
   mass: 1.5

@@ -11,17 +11,23 @@ import pytest
 from pydrake.geometry import Box, Role, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import PackageMap, Parser
-from pydrake.multibody.plant import (AddMultibodyPlantSceneGraph,
-                                     MultibodyPlant)
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems import adam
-from drake_lfd.systems.adam import (ADAM_NOMINAL_Q, ADAM_URL, ARM_SIDES,
-                                    add_adam, arm_base_frame_name,
-                                    arm_joint_names, load_adam_plant,
-                                    tcp_frame_name, tool0_frame_name)
+from drake_lfd.systems.adam import (
+    ADAM_NOMINAL_Q,
+    ADAM_URL,
+    ARM_SIDES,
+    add_adam,
+    arm_base_frame_name,
+    arm_joint_names,
+    load_adam_plant,
+    tcp_frame_name,
+    tool0_frame_name,
+)
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
 
@@ -351,3 +357,22 @@ def test_head_camera_frames(plant_and_context):
     assert X.rotation().matrix()[2, 2] < -0.7  # looks down
     np.testing.assert_allclose(X.rotation().matrix()[:, 0], [0, -1, 0],
                                atol=1e-12)
+
+
+def test_palm_pads_read_from_the_urdf_are_the_plants_collision_spheres():
+    """The physical set-up checks use adam.palm_pads(): it must be the geometry Drake parses."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    instance = add_adam(plant)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    for side in ARM_SIDES:
+        pads = adam.palm_pads(side)
+        body = plant.GetBodyByName(f"{side}_palm_link", instance)
+        spheres = [g for g in plant.GetCollisionGeometriesForBody(body)
+                   if isinstance(inspector.GetShape(g), Sphere)]
+        assert len(spheres) == pads.count == 9
+        radii = {inspector.GetShape(g).radius() for g in spheres}
+        assert radii == {pads.radius}
+        span = max(np.abs(inspector.GetPoseInFrame(g).translation()[:2]).max() for g in spheres)
+        assert span == pytest.approx(pads.span, abs=1e-12)

@@ -6,9 +6,13 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ADAM_NOMINAL_Q, ARM_SIDES
-from drake_lfd.systems.dual_arm_ik import (DualArmIK, carry_path_reachability,
-                                           grasp_transform, palm_target_poses,
-                                           scenario_reachability)
+from drake_lfd.systems.dual_arm_ik import (
+    DualArmIK,
+    carry_path_reachability,
+    grasp_transform,
+    palm_target_poses,
+    scenario_reachability,
+)
 
 #: Smallest acceptable singular value of an arm's tcp Jacobian at a place.
 MIN_SINGULAR_VALUE = 0.05

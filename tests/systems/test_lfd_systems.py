@@ -2,14 +2,21 @@
 
 import numpy as np
 import pytest
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
 
 from drake_lfd.coupling import closed_chain_error, couple
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.se3 import rotation_angle_between
-from drake_lfd.systems.lfd import (DemoSource, GoalCommand, GoalSchedule, GpPrimitive, PathwiseAdapter, PoseSampler,
-                                   Se3Coupling, TaskViaPoints, ViaPoses, rigid_transform_to_pose7)
+from drake_lfd.systems.lfd import (
+    DemoSource,
+    GoalCommand,
+    GoalSchedule,
+    GpPrimitive,
+    PathwiseAdapter,
+    PoseSampler,
+    Se3Coupling,
+    TaskViaPoints,
+    ViaPoses,
+)
 from drake_lfd.trajectory import PoseTrajectory
 
 

@@ -2,17 +2,23 @@
 
 import numpy as np
 import pytest
-from pydrake.multibody.plant import (ContactModel,
-                                     DiscreteContactApproximation)
+from pydrake.multibody.plant import ContactModel, DiscreteContactApproximation
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ADAM_NOMINAL_Q, ARM_SIDES
-from drake_lfd.systems.scenario import (BoxSpec, Scenario, ScenarioError,
-                                        Slot, build_scene, carry_waypoints,
-                                        default_scenario_path, load_scenario)
+from drake_lfd.systems.scenario import (
+    BoxSpec,
+    Scenario,
+    ScenarioError,
+    Slot,
+    build_scene,
+    carry_waypoints,
+    default_scenario_path,
+    load_scenario,
+)
 
 SCENARIOS = ["box_shelf", "box_shelf_wide"]
 
@@ -170,6 +176,27 @@ def test_carry_waypoints_run_from_pick_to_slot():
         way[-1].translation()[2] + scenario.transport.carry_above_slot)
 
 
+def test_a_turned_slot_pose_gives_the_goal_keyframes():
+    """goal_keyframes (the goals' keyframes) are carry_waypoints for any slot pose."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from drake_lfd.systems.lfd import rigid_transform_to_pose7
+    from drake_lfd.systems.wiring import goal_keyframes, slot_pose
+
+    scenario = load_scenario()
+    X = slot_pose(scenario, "low_back+yaw12")
+    keys = goal_keyframes(scenario, X)
+    way = carry_waypoints(scenario, X)
+    np.testing.assert_array_equal(keys, [rigid_transform_to_pose7(w) for w in way])
+    turned = RollPitchYaw(0, 0, np.deg2rad(12)).ToRotationMatrix()
+    expected = turned @ scenario.slot("low_back").X_WO.to_rigid_transform().rotation()
+    np.testing.assert_allclose(way[-1].rotation().matrix(), expected.matrix(), atol=1e-12)
+    np.testing.assert_array_equal(way[2].rotation().matrix(), X.rotation().matrix())  # the slot's from in_front on
+    np.testing.assert_array_equal(goal_keyframes(scenario, scenario.slot("low_back").X_WO.to_rigid_transform()),
+                                  [rigid_transform_to_pose7(w) for w in carry_waypoints(scenario, "low_back")])
+    assert isinstance(way[0], RigidTransform)
+
+
 # -- errors ----------------------------------------------------------------
 
 
@@ -192,10 +219,16 @@ def write(tmp_path, text):
     ("grasp: {press_depth: 0.5}", "grasp.press_depth"),
     ("initial_arm_q: {left: [0.0, 1.0]}", "initial_arm_q.left"),
     ("initial_arm_q: {right: 0.3}", "initial_arm_q.right"),
-    ("fixed_models: [{name: t, file: 'package://drake_lfd_models/nope.sdf',"
-     " frame: t}]", "fixed_models[0].file"),
-    ("fixed_models: [{name: t, file: scene/table.sdf, frame: t}]",
-     "fixed_models[0].file"),
+    ("directives: [{add_model: {name: t, file: 'package://drake_lfd_models/nope.sdf'}}]",
+     "directives[0].add_model.file"),
+    ("directives: [{add_model: {name: t, file: scene/table.sdf}}]",
+     "directives[0].add_model.file"),
+    ("directives: [{add_model: {name: box, file: 'package://drake_lfd_models/scene/table.sdf'}}]",
+     "directives[0].add_model.name"),
+    ("directives: [{add_modell: {name: t}}]", "directives[0].add_modell"),
+    ("directives: [{add_weld: {parent: world, child: t, X_PC: {translation: [0, x, 0]}}}]",
+     "directives[0].add_weld.X_PC"),
+    ("simulation: {time_stepp: 0.1}", "simulation.time_stepp"),
 ])
 def test_bad_scenario_errors_name_file_and_field(tmp_path, text, field):
     path = write(tmp_path, text)
@@ -222,10 +255,10 @@ def test_invalid_yaml_names_the_file(tmp_path):
 
 
 def test_missing_weld_frame_names_model_and_frame(tmp_path):
-    path = write(tmp_path, "fixed_models: [{name: t, file: "
-                           "'package://drake_lfd_models/scene/table.sdf', "
-                           "frame: legs}]")
-    with pytest.raises(ScenarioError, match="'legs'"):
+    path = write(tmp_path, "directives: [{add_model: {name: t, file: "
+                           "'package://drake_lfd_models/scene/table.sdf'}}, "
+                           "{add_weld: {parent: world, child: 't::legs'}}]")
+    with pytest.raises(ScenarioError, match="legs"):
         build(load_scenario(path))
 
 
