@@ -16,6 +16,7 @@ stages alone.
 
 from __future__ import annotations
 
+import functools
 import time as _time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -490,6 +491,38 @@ class Se3Coupling(LeafSystem):
             if self._latency is not None:
                 self._latency.add(context.get_time(), _time.perf_counter() - t0, "coupling_command")
         out.set_value(self._cmd_cache[1])
+
+
+class UncoupledFollower(Se3Coupling):
+    """:class:`Se3Coupling`'s ports without the coupling, for comparison.
+
+    The follower is adapted on its own to its own goal
+    (:meth:`~drake_lfd.skill.DualArmSkill.uncoupled_follower_via`: its own
+    grasp offset composed with the goal keyframes, turned ``goal_yaw_deg``
+    about the vertical as an arm with its own goal estimate would see them),
+    and its command is its own adapted trajectory, never ``X_W1(t) * T_obj``.
+
+    Args:
+        As :class:`Se3Coupling`, and ``goal_yaw_deg``: the follower's own goal turn, degrees.
+    """
+
+    def __init__(self, skill: DualArmSkill, leader_start, follower_start, T_obj=None,
+                 latency: LatencyLog | None = None, goal_yaw_deg: float = 0.0):
+        super().__init__(skill, leader_start, follower_start, T_obj, latency)
+        self.goal_yaw = float(np.deg2rad(goal_yaw_deg))
+
+    def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
+        poses = self.skill.uncoupled_follower_via(goal.keyframes, *self._starts, self.goal_yaw, self.T_obj)
+        return ViaPoses(leader.revision, self.skill.via_times, poses)
+
+    def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
+        return follower
+
+
+def make_uncoupled_follower(goal_yaw_deg: float = 0.0):
+    """A coupling class for :func:`~drake_lfd.systems.wiring.add_lfd_stages` (``coupling_cls``):
+    :class:`UncoupledFollower` with the follower's own goal turned ``goal_yaw_deg``."""
+    return functools.partial(UncoupledFollower, goal_yaw_deg=goal_yaw_deg)
 
 
 class PoseSampler(LeafSystem):

@@ -27,15 +27,19 @@ from drake_lfd.skill import DualArmSkill
 from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
-from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, pose7_to_rigid_transform, rigid_transform_to_pose7
+from drake_lfd.systems.lfd import (
+    TICK_HZ,
+    GoalCommand,
+    make_uncoupled_follower,
+    pose7_to_rigid_transform,
+    rigid_transform_to_pose7,
+)
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay
 from drake_lfd.systems.physical_station import (
     PhysicalSetupError,
     check_physical_scenario,
     initialize_physical_station,
     load_simulation_spec,
-    make_uncoupled_follower,
-    skill_for_box_width,
 )
 from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
@@ -178,8 +182,9 @@ def _resized(skill, scenario, demo_scenario, meta, messages):
             and abs(g.approach_clearance - demo_clearance) <= 1e-9):
         return skill, None
     # A box of another size: T_obj and the grasp offsets from its width, the GPs unchanged (no retraining).
-    skill, T_obj = skill_for_box_width(skill, demo_width, scenario.box.width, g.press_depth, demo_press,
-                                       g.approach_clearance, demo_clearance)
+    skill = skill.for_box_width(demo_width, scenario.box.width, g.press_depth, demo_press,
+                                g.approach_clearance, demo_clearance)
+    T_obj = skill.T_obj
     messages.append(f"box width {scenario.box.width:.3f} m, press {g.press_depth * 1e3:.1f} mm "
                     f"(demo {demo_width:.3f} m, {demo_press * 1e3:.1f} mm): T_obj from the size")
     return skill, T_obj

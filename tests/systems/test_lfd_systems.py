@@ -16,6 +16,7 @@ from drake_lfd.systems.lfd import (
     Se3Coupling,
     TaskViaPoints,
     ViaPoses,
+    make_uncoupled_follower,
 )
 from drake_lfd.trajectory import PoseTrajectory
 
@@ -161,3 +162,25 @@ def test_pose_sampler_samples_ahead(box_skill):
     ctx.SetTime(0.3)
     X = sampler.GetOutputPort("pose").Eval(ctx)
     assert X.translation()[0] == pytest.approx(0.35, abs=1e-12)
+
+
+def test_uncoupled_follower_is_the_coupling_only_when_its_own_goal_is_right(box_skill, goal_factory):
+    """Without T_obj on the leader's trajectory the follower's held via-poses come from its own goal:
+    with the right goal they are where the coupling puts them (the leader meets its via-poses exactly);
+    a goal estimate turned 10 degrees turns the follower's slot pose by as much."""
+    _, skill = box_skill
+    L0, F0 = skill.leader_demo.values[0], skill.follower_demo.values[0]
+    goal = goal_factory("low_back")
+    lad = PathwiseAdapter(skill.leader, skill.via_times, _grid(skill), "leader")
+    leader = lad.adapt(_via(skill, goal, 0)[0], 0.0, None)
+    coupled = Se3Coupling(skill, L0, F0).follower_via(leader, goal)
+    held = skill.held_via_mask
+    right = make_uncoupled_follower(0.0)(skill, L0, F0).follower_via(leader, goal)
+    np.testing.assert_allclose(right.poses[held, :3], coupled.poses[held, :3], atol=1e-9)
+    np.testing.assert_array_equal(right.poses[~held], coupled.poses[~held])
+    turned = make_uncoupled_follower(10.0)(skill, L0, F0)
+    slot = list(skill.via_names).index("slot")
+    off = turned.follower_via(leader, goal).poses[slot, 3:]
+    assert rotation_angle_between(off, coupled.poses[slot, 3:]) == pytest.approx(np.deg2rad(10.0), abs=1e-9)
+    follower = PoseTrajectory(leader.t, leader.poses, 3)
+    assert turned.command(leader, follower) is follower

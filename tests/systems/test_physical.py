@@ -22,7 +22,6 @@ from drake_lfd.systems.physical_station import (
     check_physical_scenario,
     initialize_physical_station,
     load_simulation_spec,
-    skill_for_box_width,
 )
 from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, prepare_task
 from drake_lfd.systems.scenario import load_scenario
@@ -159,7 +158,8 @@ def test_bad_friction_in_a_scenario_file_is_refused_before_the_fit(tmp_path):
 
 def test_box_width_moves_the_grasp_offsets_and_T_obj(box_skill):
     _, skill = box_skill
-    wide, T_obj = skill_for_box_width(skill, 0.20, 0.26, 0.004)
+    wide = skill.for_box_width(0.20, 0.26, 0.004)
+    T_obj = wide.T_obj
     assert wide is not skill and skill.T_obj is not T_obj
     # The palms' targets move 3 cm out each; the leader (left) along +y of the box.
     assert wide.X_O_leader[1] - skill.X_O_leader[1] == pytest.approx(0.03)
