@@ -47,6 +47,7 @@ class DiffIkSettings:
     elbow_margin: float = 0.15
     iterations: int = 3
     tolerance: float = 2e-5
+    start_posture_steps: int = 400
 
 
 @dataclasses.dataclass
@@ -54,6 +55,13 @@ class GraspFeedforwardSettings:
     """:class:`~drake_lfd.systems.physical_station.GraspFeedforward` tuning (see control.yaml)."""
 
     ramp: float = 0.2
+
+
+@dataclasses.dataclass
+class TransportSettings:
+    """Human-robot transport grasp (see control.yaml)."""
+
+    palm_inset: float = 0.07
 
 
 @dataclasses.dataclass
@@ -78,6 +86,7 @@ class ControlSettings:
     speed_governor: GovernorSettings = dataclasses.field(default_factory=GovernorSettings)
     diff_ik: DiffIkSettings = dataclasses.field(default_factory=DiffIkSettings)
     grasp_feedforward: GraspFeedforwardSettings = dataclasses.field(default_factory=GraspFeedforwardSettings)
+    transport: TransportSettings = dataclasses.field(default_factory=TransportSettings)
     execution: ExecutionSettings = dataclasses.field(default_factory=ExecutionSettings)
 
 
@@ -131,6 +140,8 @@ def validate_control_settings(settings: ControlSettings, where: str = "control s
         ("diff_ik.elbow_margin", settings.diff_ik.elbow_margin >= 0.0, ">= 0 rad"),
         ("diff_ik.iterations", settings.diff_ik.iterations >= 1, "at least 1"),
         ("diff_ik.tolerance", settings.diff_ik.tolerance > 0.0, "> 0"),
+        ("diff_ik.start_posture_steps", settings.diff_ik.start_posture_steps >= 1, "at least 1"),
+        ("transport.palm_inset", settings.transport.palm_inset >= 0.0, ">= 0 m"),
         ("grasp_feedforward.ramp", settings.grasp_feedforward.ramp > 0.0, "> 0 s"),
     ]
     for mode in ("kinematic", "physical"):

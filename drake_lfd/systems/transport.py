@@ -50,14 +50,11 @@ from drake_lfd.systems.lfd import TICK_HZ, LatencyLog, ViaPoses, pose7_to_rigid_
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario
+from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.simulation import make_simulator, simulate
 from drake_lfd.systems.transport_summary import summarize
 from drake_lfd.trajectory import PoseTrajectory
 
-#: palm grasp: how far in from the box's near end the palms press its sides, m
-PALM_INSET = 0.07
-#: passes of the Python dual-arm IK that bring the arms to the start posture before the run
-START_POSTURE_IK_STEPS = 400
 #: where the replay opens (camera, target), m
 CAMERA = ((1.4, -1.1, 1.5), (0.5, 0.0, 0.8))
 ROLES = ("leader", "follower")
@@ -164,7 +161,7 @@ def _start_posture(scenario, want: dict, messages: list):
     helper = DualArmDiffIK(scenario.initial_arm_q.q())
     q0 = scenario.initial_arm_q.q()
     desired = {s: pose7_to_rigid_transform(want[s]) for s in ("left", "right")}
-    for _ in range(START_POSTURE_IK_STEPS):
+    for _ in range(load_control_settings().diff_ik.start_posture_steps):
         q0, _status = helper.step(q0, desired)
     X0 = helper.tcp_poses(q0)
     starts = np.array([rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])])
@@ -189,7 +186,7 @@ def prepare_transport(options: TransportOptions) -> TransportTask:
     scenario.directives = []
     scenario.box.size = [float(v) for v in cfg.box_size]
     X_WB0 = np.r_[cfg.box_center, 0, 0, 0, 1.0]
-    inset = np.r_[-(0.5 * cfg.box_size[0] - PALM_INSET), 0, 0, 0, 0, 0, 1.0]
+    inset = np.r_[-(0.5 * cfg.box_size[0] - load_control_settings().transport.palm_inset), 0, 0, 0, 0, 0, 1.0]
     X_B_palm = {s: compose_pose7(inset, palm_grasp_in_object(s, cfg.box_size[1], scenario.grasp.press_depth))
                 for s in ("left", "right")}
     # The approach primitive of each palm, placed on the nominal grasp target (the box where the person is

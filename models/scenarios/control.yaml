@@ -47,11 +47,21 @@ diff_ik:
   # rad) below which another pass is not worth its linearization error.
   iterations: 3
   tolerance: 2.0e-5
+  # Passes of the Python IK that bring the arms from the scenario's posture to
+  # a run's start posture before the run (human-robot transport): at one tick
+  # each within the velocity limits that is about 13 s of motion, enough to
+  # converge from anywhere in the workspace.
+  start_posture_steps: 400
 
 grasp_feedforward:
   # Ramp time of the squeeze around the grasp and of the weight as the box is
   # set on the slot, s: a step in joint torque would jolt the box in the palms.
   ramp: 0.2
+
+transport:
+  # Human-robot transport: how far in from the box's near end (the robot's)
+  # the palms press its sides, m.
+  palm_inset: 0.07
 
 execution:
   kinematic:
