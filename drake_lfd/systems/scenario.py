@@ -251,7 +251,7 @@ class Scenario:
                             f"{known}")
 
 
-def carry_waypoints(scenario, slot):
+def carry_waypoints(scenario, slot, in_front=None):
     """Box-centre poses along the carry from the pick pose to a slot.
 
     The one implementation of the carry path (the goal keyframes of
@@ -262,6 +262,14 @@ def carry_waypoints(scenario, slot):
     scenario : Scenario
     slot : str or pydrake.math.RigidTransform
         A slot name, or any slot pose (e.g. a slot turned about the vertical).
+    in_front : str or pydrake.math.RigidTransform, optional
+        Where the box is carried in front of the rack: its orientation and
+        sideways position there (default: the slot's).  For a slot turned or
+        shifted from a named one, the box is carried in front of the named
+        slot as demonstrated and turned and shifted while it slides in: in
+        front of the rack the box passes close to the shoulders, and a turn or
+        a sideways shift there swings its corners into an upper arm; sliding
+        in, it moves away from them.
 
     Returns
     -------
@@ -271,8 +279,11 @@ def carry_waypoints(scenario, slot):
         ``carry_above_slot`` above the slot; slid in over it; set down. The
         box keeps the pick orientation until ``in_front``, then the slot's.
     """
-    X_pick = scenario.pick.X_WO.to_rigid_transform()
-    X_slot = slot if isinstance(slot, RigidTransform) else scenario.slot(slot).X_WO.to_rigid_transform()
+    def pose(place):
+        return place if isinstance(place, RigidTransform) else scenario.slot(place).X_WO.to_rigid_transform()
+
+    X_pick, X_slot = scenario.pick.X_WO.to_rigid_transform(), pose(slot)
+    X_front = X_slot if in_front is None else pose(in_front)
     path = scenario.transport
     p_pick, p_slot = X_pick.translation(), X_slot.translation()
     z_carry = p_slot[2] + path.carry_above_slot
@@ -280,7 +291,7 @@ def carry_waypoints(scenario, slot):
         X_pick,
         RigidTransform(X_pick.rotation(),
                        [path.carry_x, p_pick[1], p_pick[2] + path.lift]),
-        RigidTransform(X_slot.rotation(), [path.carry_x, p_slot[1], z_carry]),
+        RigidTransform(X_front.rotation(), [path.carry_x, X_front.translation()[1], z_carry]),
         RigidTransform(X_slot.rotation(), [p_slot[0], p_slot[1], z_carry]),
         X_slot,
     ]

@@ -256,7 +256,10 @@ def _connect(builder, pairs):
 
 
 def add_transport_stages(builder, task: TransportTask) -> TransportStages:
-    """Hand source -> safety filter -> grasp targets, phase clock -> palm followers -> carry command -> IK -> station."""
+    """Hand source -> safety filter -> grasp targets, phase clock -> palm followers -> carry command -> IK -> station.
+
+    Every connection by port name; returns the :class:`TransportStages`.
+    """
     latency = LatencyLog()
     fused = task.fusion is not None
     src = builder.AddNamedSystem("hand_source", HandSourceSystem(task.source))

@@ -27,9 +27,22 @@ from drake_lfd.systems.lfd import (
 from drake_lfd.systems.scenario import carry_waypoints
 
 
-def goal_keyframes(scenario, X_WO_slot: RigidTransform) -> np.ndarray:
-    """Box keyframes (5, 7) from the pick pose to a slot pose: :func:`~drake_lfd.systems.scenario.carry_waypoints`."""
-    return np.array([rigid_transform_to_pose7(X) for X in carry_waypoints(scenario, X_WO_slot)])
+def goal_keyframes(scenario, X_WO_slot: RigidTransform, X_WO_in_front: RigidTransform | None = None) -> np.ndarray:
+    """Box keyframes (5, 7) from the pick pose to a slot pose: :func:`~drake_lfd.systems.scenario.carry_waypoints`.
+
+    ``X_WO_in_front`` (default: the slot pose itself) gives the box's
+    orientation and sideways position where it is carried in front of the
+    rack (:func:`slot_keyframes`: in front of the named slot, as demonstrated).
+    """
+    return np.array([rigid_transform_to_pose7(X) for X in carry_waypoints(scenario, X_WO_slot, X_WO_in_front)])
+
+
+def slot_keyframes(scenario, spec: str) -> np.ndarray:
+    """:func:`goal_keyframes` for a goal ``NAME[+yawDEG][+dxM][+dyM][+dzM]`` (:func:`slot_pose`).
+
+    Carried in front of the named slot, turned and shifted while sliding in.
+    """
+    return goal_keyframes(scenario, slot_pose(scenario, spec), slot_pose(scenario, spec.split("+")[0]))
 
 
 def slot_pose(scenario, spec: str) -> RigidTransform:

@@ -65,10 +65,14 @@ transport:
 
 execution:
   kinematic:
-    # The IK's joint angles are the robot's, and its own velocity clamp keeps
-    # them within the limits: the governor is off unless asked for (--governor).
-    governor: false
-    speed_fraction: 0.85      # of each joint's velocity limit, when governed
+    # Governed too: where a late goal change asks a joint for more than it has,
+    # each arm's IK would saturate on its own and the chain through the box open
+    # (the IK's clamp keeps each joint within its limit, not the two arms together).
+    governor: true
+    # Of each joint's velocity limit: the IK may use all of it, but the
+    # governor's demand (Jacobians at predicted joint angles) runs behind the
+    # IK's near the elbow's limit, and this leaves the two arms that margin.
+    speed_fraction: 0.7
     ik_velocity_scale: 1.0    # fraction of the velocity limits the IK may command
   physical:
     # The PD overshoots a commanded joint speed by a few per cent, so the IK
