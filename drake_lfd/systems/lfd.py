@@ -16,14 +16,15 @@ stages alone.
 
 from __future__ import annotations
 
+import functools
 import time as _time
 from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.eigen_geometry import Quaternion
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from drake_lfd.coupling import couple
@@ -51,6 +52,23 @@ class GoalCommand:
     @property
     def goal_pose(self) -> np.ndarray:
         return self.keyframes[-1]
+
+
+@dataclass(frozen=True)
+class AdaptationHistory:
+    """Every adaptation of a :class:`PathwiseAdapter`: ``entries`` of (clock time, PoseTrajectory).
+
+    Abstract state of the adapter; immutable (a new adaptation makes a new
+    history), so Drake's state copies share it.
+    """
+
+    entries: tuple = ()
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def appended(self, t: float, trajectory) -> "AdaptationHistory":
+        return AdaptationHistory(self.entries + ((float(t), trajectory),))
 
 
 @dataclass(frozen=True)
@@ -305,13 +323,12 @@ class PathwiseAdapter(LeafSystem):
         self._adapter = primitive.adapter(self.t_grid, self.via_times)
         self._warm_up()
         self._latency = latency
-        #: (clock time, PoseTrajectory) of every adaptation, for replays and metrics; the trajectory's
-        #: ``meta["anchor_time"]`` is where on its own time axis (the phase) it was anchored
-        self.history = []
         nominal = PoseTrajectory(self.t_grid, self._adapter.prior, -1, label=label)
         self._via = self.DeclareAbstractInputPort(
             "via_poses", AbstractValue.Make(ViaPoses(-1, self.via_times, np.zeros((self.via_times.size, 7)))))
+        # State: the trajectory in effect (its revision is the via-poses') and every adaptation so far.
         self._state = self.DeclareAbstractState(AbstractValue.Make(nominal))
+        self._history = self.DeclareAbstractState(AbstractValue.Make(AdaptationHistory()))
         self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(nominal), self._calc,
                                        prerequisites_of_calc={self.abstract_state_ticket(self._state)})
         # With a phase input (a SpeedGovernor's), the anchor of a re-adaptation is the phase the
@@ -320,6 +337,20 @@ class PathwiseAdapter(LeafSystem):
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # lets tests and tools step it by hand
+
+    def get_history(self, context) -> list:
+        """(clock time, PoseTrajectory) of every adaptation in ``context``, oldest first.
+
+        Each trajectory's ``meta["anchor_time"]`` is where on its own time
+        axis (the phase) it was anchored.
+        """
+        return list(context.get_abstract_state(self._history).get_value().entries)
+
+    def set_trajectory(self, context, trajectory: PoseTrajectory) -> None:
+        """Put ``trajectory`` into ``context`` as the one in effect (its revision decides re-adaptation)."""
+        if not isinstance(trajectory, PoseTrajectory):
+            raise DrakeLfdError(f"trajectory: expected a PoseTrajectory, got {type(trajectory).__name__}")
+        context.get_mutable_abstract_state(self._state).set_value(trajectory)
 
     def _calc(self, context, out):
         out.set_value(context.get_abstract_state(self._state).get_value())
@@ -363,7 +394,8 @@ class PathwiseAdapter(LeafSystem):
         current = context.get_abstract_state(self._state).get_value()
         if via.revision != current.revision:
             traj = self.adapt(via, now, current)
-            self.history.append((context.get_time(), traj))
+            history = context.get_abstract_state(self._history).get_value()
+            state.get_mutable_abstract_state(self._history).set_value(history.appended(context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
         if self._latency is not None:
             self._latency.add(now, _time.perf_counter() - t1, f"{self.label}_adapter")
@@ -459,6 +491,38 @@ class Se3Coupling(LeafSystem):
             if self._latency is not None:
                 self._latency.add(context.get_time(), _time.perf_counter() - t0, "coupling_command")
         out.set_value(self._cmd_cache[1])
+
+
+class UncoupledFollower(Se3Coupling):
+    """:class:`Se3Coupling`'s ports without the coupling, for comparison.
+
+    The follower is adapted on its own to its own goal
+    (:meth:`~drake_lfd.skill.DualArmSkill.uncoupled_follower_via`: its own
+    grasp offset composed with the goal keyframes, turned ``goal_yaw_deg``
+    about the vertical as an arm with its own goal estimate would see them),
+    and its command is its own adapted trajectory, never ``X_W1(t) * T_obj``.
+
+    Args:
+        As :class:`Se3Coupling`, and ``goal_yaw_deg``: the follower's own goal turn, degrees.
+    """
+
+    def __init__(self, skill: DualArmSkill, leader_start, follower_start, T_obj=None,
+                 latency: LatencyLog | None = None, goal_yaw_deg: float = 0.0):
+        super().__init__(skill, leader_start, follower_start, T_obj, latency)
+        self.goal_yaw = float(np.deg2rad(goal_yaw_deg))
+
+    def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
+        poses = self.skill.uncoupled_follower_via(goal.keyframes, *self._starts, self.goal_yaw, self.T_obj)
+        return ViaPoses(leader.revision, self.skill.via_times, poses)
+
+    def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
+        return follower
+
+
+def make_uncoupled_follower(goal_yaw_deg: float = 0.0):
+    """A coupling class for :func:`~drake_lfd.systems.wiring.add_lfd_stages` (``coupling_cls``):
+    :class:`UncoupledFollower` with the follower's own goal turned ``goal_yaw_deg``."""
+    return functools.partial(UncoupledFollower, goal_yaw_deg=goal_yaw_deg)
 
 
 class PoseSampler(LeafSystem):

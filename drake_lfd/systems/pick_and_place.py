@@ -31,19 +31,24 @@ from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
-from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, pose7_to_rigid_transform, rigid_transform_to_pose7
+from drake_lfd.systems.lfd import (
+    TICK_HZ,
+    GoalCommand,
+    make_uncoupled_follower,
+    pose7_to_rigid_transform,
+    rigid_transform_to_pose7,
+)
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay
 from drake_lfd.systems.physical_station import (
     PhysicalSetupError,
     check_physical_scenario,
     initialize_physical_station,
     load_simulation_spec,
-    make_uncoupled_follower,
-    skill_for_box_width,
 )
 from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
+from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.simulation import make_simulator, simulate
 from drake_lfd.systems.station import Clock, add_station
 from drake_lfd.systems.watchdog import add_watchdog
@@ -61,10 +66,6 @@ from drake_lfd.systems.wiring import (
 DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 #: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
-#: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
-#: (kinematic: the IK may use all of a joint's speed, but the governor's demand, from Jacobians at predicted joint
-#: angles, runs behind the IK's near the elbow's limit; planning for 70 % leaves the two arms that margin)
-KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.7, 0.8, 0.92
 #: clearance (m) the box and the robot keep along a goal's carry in the pre-run check (a few mm of the
 #: controller's tracking error; the slot's own hold keeps the solver's full margin)
 CARRY_CLEARANCE_M = 0.003
@@ -170,14 +171,17 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
             msgs.append(f"the box ({scenario.box.width:.3f} m wide) cannot be held at the pick pose by both arms "
                         f"at once (IK: {getattr(res, 'message', 'no solution')}): too wide or too narrow for the palms")
     for g in goals:
-        res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose))
+        # The carry first (from the run's start posture): where it reaches the slot, its joints seed the
+        # slot's own check, so that is made in the elbow family the run's IK will be in.
+        clear = (carry_clearance(ik, g.keyframes, q_start, margin=CARRY_CLEARANCE_M)
+                 if q_start is not None else None)
+        res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
+                           q_seed=clear.q if clear is not None and clear.ok else None)
         if not res.success:
             msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
                         f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
-        elif q_start is not None:
-            clear = carry_clearance(ik, g.keyframes, q_start, margin=CARRY_CLEARANCE_M)
-            if not clear.ok:
-                msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
+        elif clear is not None and not clear.ok:
+            msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
 
 
@@ -209,8 +213,9 @@ def _resized(skill, scenario, demo_scenario, meta, messages):
             and abs(g.approach_clearance - demo_clearance) <= 1e-9):
         return skill, None
     # A box of another size: T_obj and the grasp offsets from its width, the GPs unchanged (no retraining).
-    skill, T_obj = skill_for_box_width(skill, demo_width, scenario.box.width, g.press_depth, demo_press,
-                                       g.approach_clearance, demo_clearance)
+    skill = skill.for_box_width(demo_width, scenario.box.width, g.press_depth, demo_press,
+                                g.approach_clearance, demo_clearance)
+    T_obj = skill.T_obj
     messages.append(f"box width {scenario.box.width:.3f} m, press {g.press_depth * 1e3:.1f} mm "
                     f"(demo {demo_width:.3f} m, {demo_press * 1e3:.1f} mm): T_obj from the size")
     return skill, T_obj
@@ -313,10 +318,9 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     if o.uncoupled:
         coupling_cls = make_uncoupled_follower(o.follower_goal_yaw)
         messages.append(f"uncoupled follower (its own goal, turned {o.follower_goal_yaw:g} deg)")
-    # The governor in both modes: where a late goal change asks a joint for more than it has, each arm's IK
-    # would saturate on its own and the chain through the box open (kinematic too, where the IK's clamp
-    # keeps the joints within their limits but not the two arms together). --no-governor for comparison.
-    governed = not o.no_governor
+    # Whether each mode runs governed by default, and why: models/scenarios/control.yaml (execution).
+    mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
+    governed = (mode.governor or o.governor) and not o.no_governor
     return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
                             o.duration if o.duration is not None else skill.t_end + 0.5,
                             q0, physical, governed,
@@ -369,12 +373,11 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
                             rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
                             coupling_cls=task.coupling_cls, phased=task.governed)
-    # Physical: the PD overshoots a commanded joint speed by up to ~6 %, so the IK commands at most
-    # 92 % of a joint's limit, and the governor plans for at most 80 %.
+    # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
+    mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
-                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0, plant=control_plant)
-    governor = (add_speed_governor(builder, stages, ik, "left",
-                                   PHYSICAL_SPEED_FRACTION if physical else KINEMATIC_SPEED_FRACTION,
+                              velocity_scale=mode.ik_velocity_scale, plant=control_plant)
+    governor = (add_speed_governor(builder, stages, ik, "left", mode.speed_fraction,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
     names = list(skill.via_names)
