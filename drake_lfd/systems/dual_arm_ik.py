@@ -28,10 +28,8 @@ from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import (ADAM_NOMINAL_Q, ARM_SIDES,
-                                    arm_joint_indices)
-from drake_lfd.systems.scenario import (Scenario, build_scene, carry_waypoints,
-                                       load_scenario)
+from drake_lfd.systems.adam import ADAM_NOMINAL_Q, ARM_SIDES, arm_joint_indices
+from drake_lfd.systems.scenario import Scenario, build_scene, carry_waypoints, load_scenario
 
 #: Default collision margin (m): robot geometry closer than this to the
 #: world or to the box (other than the palms touching the box) counts as a
@@ -44,7 +42,7 @@ BOX_PENETRATION_TOLERANCE = 1e-4
 
 #: Extra IK seeds (left arm, right arm) tried after the caller's seed and
 #: the nominal posture when ``alternates`` is on: the other two collision-free
-#: elbow families seen for a box in front of the chest.
+#: elbow families of a box in front of the chest.
 ALTERNATE_SEEDS = (
     np.array([-1.0, -2.05, -1.84, -0.33, 2.21, -0.83,
               -2.14, -1.09, 1.84, -2.81, -2.21, -2.31]),

@@ -46,12 +46,14 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     context, duration, planned = result.context, result.duration, result.planned
     messages = list(task.messages)
     rows = carry.telemetry.rows(context)
+    leader_history = carry.telemetry.history(context, "leader")
     args = (task.skill, carry.stages, carry.ik)
     if task.physical:
         summary = physical_summary(*args, rows, carry.measured_log.FindLog(context), carry.station,
-                                   task.goal_events, task.scenario, duration, result.wall, messages)
+                                   task.goal_events, task.scenario, duration, result.wall, messages, leader_history)
     else:
-        summary = kinematic_summary(*args, rows, task.goal_events, task.scenario, duration, result.wall, messages)
+        summary = kinematic_summary(*args, rows, task.goal_events, task.scenario, duration, result.wall, messages,
+                                    leader_history)
     series = summary.pop("_series", None)
     summary["box_width_m"] = task.scenario.box.width
     summary["speed_governor"] = task.governed
@@ -100,7 +102,7 @@ def governor_summary(governor, duration: float, planned: float, messages: list) 
     return out
 
 
-def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages):
+def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages, leader_history):
     t = np.array([r["t"] for r in rows])
     ph = np.array([r.get("phase", r["t"]) for r in rows])  # the skill's time (the governor's phase)
     q = np.array([r["q"] for r in rows])
@@ -118,7 +120,7 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
     ep, erot = closed_chain_error(el[transport], er[transport], T_obj)
     # Via-points of every adaptation that lie ahead of it.
     via_err = 0.0
-    for t_adapt, traj in stages.leader.history:
+    for t_adapt, traj in leader_history:
         goal = [g for te, g in goal_events if g.revision == traj.revision][0]
         plan = stages.task.plan(goal)
         anchor = traj.meta.get("anchor_time", t_adapt)  # on the trajectory's own time axis
@@ -172,7 +174,7 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
 
 
 def physical_summary(skill, stages, ik, rows, measured, station, goal_events, scenario, duration, wall,
-                             messages):
+                     messages, leader_history):
     """The kinematic summary, executed figures from the *measured* joints, and what only contact shows.
 
     Commanded figures (IK tracking, commanded closed chain, via-points) come
@@ -191,9 +193,10 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     t_meas, q_meas = measured.sample_times(), measured.data().T
     n = min(len(rows), len(t_meas))
     rows, t_meas, q_meas = rows[:n], t_meas[:n], q_meas[:n]
-    summary = kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages)
+    summary = kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages,
+                                leader_history)
     executed = kinematic_summary(skill, stages, ik, [dict(r, q=q_meas[k]) for k, r in enumerate(rows)],
-                                 goal_events, scenario, duration, wall, [])
+                                 goal_events, scenario, duration, wall, [], leader_history)
     summary["mode"] = "physical"
     summary["commanded_joint_limit_violations"] = summary["joint_limit_violations"]
     summary["joint_limit_violations"] = executed["joint_limit_violations"]
@@ -302,7 +305,7 @@ def _squeeze(log, scenario, t, ph, t_a, t_b):
     in_hold = (ph_s >= t_a) & (ph_s <= t_b - 1.0 / TICK_HZ)
     per_tick = sq[in_hold].mean(axis=1) if in_hold.any() else np.zeros(1)
     touched = sorted({name for k in np.flatnonzero(in_hold) for name in log.touching[k]
-                      if name not in [m.name for m in scenario.fixed_models]})
+                      if name not in scenario.fixed_model_names})
     return per_tick, touched
 
 
