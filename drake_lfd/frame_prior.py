@@ -157,12 +157,14 @@ class BlendedTransforms:
     ----------
     R, Rdot : ndarray (P, d, d)
     b, bdot : ndarray (P, d)
+    q : ndarray (P, 4) or None
+        In 3-D, ``R`` as unit quaternions (x, y, z, w), for carrying orientations.
     """
 
-    __slots__ = ("R", "b", "Rdot", "bdot")
+    __slots__ = ("R", "Rdot", "b", "bdot", "q")
 
-    def __init__(self, R, b, Rdot, bdot):
-        self.R, self.b, self.Rdot, self.bdot = R, b, Rdot, bdot
+    def __init__(self, R, b, Rdot, bdot, q=None):
+        self.R, self.b, self.Rdot, self.bdot, self.q = R, b, Rdot, bdot, q
 
     def apply(self, h):
         """Points (P, d) pushed forward: ``R h + b``."""
@@ -328,8 +330,12 @@ class FrameBlend:
         sdot = np.where(moving, rate_t / safe, sdot_time)
         return s, sdot
 
-    def evaluate(self, transforms) -> BlendedTransforms:
-        """``T(t)`` and its rate for knot transforms (K, d+1, d+1) (validated by the caller)."""
+    def evaluate(self, transforms, quaternions=None) -> BlendedTransforms:
+        """``T(t)`` and its rate for knot transforms (K, d+1, d+1) (validated by the caller).
+
+        ``quaternions`` (K, 4), in 3-D: the knots' rotations, when the caller has
+        them (they are then not recovered from the matrices).
+        """
         d, K = self.d, self.knot_times.size
         T = np.asarray(transforms, dtype=float)
         if d == 2:
@@ -350,15 +356,16 @@ class FrameBlend:
         Rk, bk = T[:, :d, :d], T[:, :d, d]
         new_piv = np.einsum("kij,kj->ki", Rk, self.pivots) + bk          # T_i h(t_i)
         seg, w, wdot = self._seg, self._w, self._wdot
-        qk = _matrix_to_quat(Rk)
+        qk = _matrix_to_quat(Rk) if quaternions is None else np.asarray(quaternions, dtype=float)
         omega = np.zeros((max(K - 1, 1), 3))
         if K > 1:
             rel = quat_multiply(np.concatenate([-qk[:-1, :3], qk[:-1, 3:]], 1), qk[1:])
             omega = log_map(rel, _IDENTITY_Q)
         om = omega[np.minimum(seg, omega.shape[0] - 1)] * (K > 1)
         q = exp_map(w[:, None] * om, _IDENTITY_Q)
-        R = _quat_to_matrix(quat_multiply(qk[seg], q))
+        q = quat_multiply(qk[seg], q)
+        R = _quat_to_matrix(q)
         Rdot = R @ _hat(om * wdot[:, None])
         b = self._W @ new_piv - np.einsum("pij,pj->pi", R, self._c)
         bdot = self._Wd @ new_piv - np.einsum("pij,pj->pi", Rdot, self._c) - np.einsum("pij,pj->pi", R, self._cdot)
-        return BlendedTransforms(R, b, Rdot, bdot)
+        return BlendedTransforms(R, b, Rdot, bdot, q)

@@ -147,7 +147,7 @@ class PathwiseAdapter:
                  prior: str = "additive", frame_phase: str = "path"):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
-        self.prior = prior
+        self.prior_mode = prior
         self.mp = mp
         M = mp.n_dims
         self.t_query = mp._check_query(t_query)
@@ -375,7 +375,7 @@ class PathwiseAdapter:
         (translations then, which turn nothing).
         """
         var = self.predictive_variance
-        if self.prior != "frames" or frames is None:
+        if self.prior_mode != "frames" or frames is None:
             out = np.zeros(var.shape + (var.shape[1],))
             idx = np.arange(var.shape[1])
             out[:, idx, idx] = var
@@ -465,7 +465,7 @@ class PathwiseAdapter:
             frames are the translations taking the mean onto the via-points.
             Refused with ``prior="additive"``.
         """
-        if self.prior == "frames":
+        if self.prior_mode == "frames":
             return self._condition_frames(via_values, velocity_values, anchor, frames)
         if frames is not None:
             raise DrakeLfdError("frames: given to an adapter built with prior='additive'; build it with "

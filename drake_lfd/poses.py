@@ -10,12 +10,22 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.frame_prior import FrameBlend
 from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take, write_model
-from drake_lfd.pathwise import Anchor, PathwiseAdapter
+from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, check_times_in_span
 from drake_lfd.primitive import GaussianMovementPrimitive
-from drake_lfd.se3 import as_unit_quaternions, exp_map, hemisphere_continuous, log_map, mean_rotation
+from drake_lfd.se3 import (
+    as_unit_quaternions,
+    exp_map,
+    hemisphere_continuous,
+    log_map,
+    mean_rotation,
+    quat_conjugate,
+    quat_multiply,
+)
 
 
 class PosePrimitive:
@@ -107,13 +117,16 @@ class PosePrimitive:
         mean6, var6 = self.gmp.predict(t_query, include_noise)
         return self.to_pose7(mean6), var6
 
-    def adapter(self, t_query, via_times, velocity_times=(), via_mask=None):
+    def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, *, prior: str = "additive",
+                frame_phase: str = "path"):
         """A :class:`PoseAdapter` for via-poses at ``via_times``.
 
         via_mask : ndarray of bool (V, 2), optional
             Per via-pose, whether it constrains [position, orientation].
+        prior : {"additive", "frames"}
+            See :class:`PoseAdapter` (``"frames"``: the frame-aware prior, step 5b).
         """
-        return PoseAdapter(self, t_query, via_times, velocity_times, via_mask)
+        return PoseAdapter(self, t_query, via_times, velocity_times, via_mask, prior=prior, frame_phase=frame_phase)
 
 
 @dataclass(frozen=True)
@@ -130,9 +143,25 @@ class PoseAdapter:
     """Pathwise adaptation of a :class:`PosePrimitive` to via-poses.
 
     Velocity via-points, when given, constrain the linear velocity (W, 3).
+
+    ``prior="frames"`` (method step 5b, :mod:`drake_lfd.frame_prior` on SE(3)):
+    each via-pose ``X'_i`` defines the rigid motion ``T_i = X'_i X_i^-1`` of the
+    primitive's own mean pose ``X_i`` there (rotation only if the position is
+    masked out, translation only if the orientation is); the mean pose
+    trajectory is carried by the blended ``T(t)`` -- positions
+    ``R(t) p(t) + b(t)``, orientations ``R(t) R_h(t)`` -- and the pathwise update
+    (in position + tangent coordinates) corrects only what is left in the moving
+    frame: the via-poses pulled back by ``T_i^-1`` are the mean's own, so it acts
+    on the run-time anchor and velocity via-points alone. A goal turned by yaw
+    thus turns the approach and the insertion with it, rather than only their
+    end poses. Velocity via-points must then be at via-pose times.
     """
 
-    def __init__(self, pp: PosePrimitive, t_query, via_times, velocity_times=(), via_mask=None):
+    def __init__(self, pp: PosePrimitive, t_query, via_times, velocity_times=(), via_mask=None,
+                 prior: str = "additive", frame_phase: str = "path"):
+        if prior not in PRIOR_MODES:
+            raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
+        self.prior_mode = prior
         self.pp = pp
         vt = np.asarray(via_times, dtype=float).reshape(-1)
         wt = np.asarray(velocity_times, dtype=float).reshape(-1)
@@ -147,6 +176,103 @@ class PoseAdapter:
         vel6 = np.zeros((wt.size, 6), bool)
         vel6[:, :3] = True
         self._ad = PathwiseAdapter(pp.gmp, t_query, vt, wt, mask6, vel6)
+        if prior == "frames":
+            self._init_frames(mask6, frame_phase)
+
+    # ------------------------------------------------------------ frame-aware prior (step 5b)
+    def _init_frames(self, mask6, phase):
+        ad, gmp = self._ad, self.pp.gmp
+        vt, wt = ad.via_times, ad.velocity_times
+        if phase not in ("path", "time"):
+            raise DrakeLfdError(f"frame_phase: expected 'path' or 'time', got {phase!r}")
+        if vt.size == 0:
+            raise DrakeLfdError("prior='frames' needs at least one via-pose (a frame)")
+        order = np.argsort(vt, kind="stable")
+        if np.any(np.diff(vt[order]) <= 0):
+            raise DrakeLfdError("prior='frames': via_times must be distinct (each via-pose is one frame)")
+        self._vel_knot = np.empty(wt.size, int)
+        for j, tw in enumerate(wt):
+            hit = np.flatnonzero(np.isclose(vt, tw, rtol=0.0, atol=1e-9 * max(1.0, float(np.ptp(vt)))))
+            if hit.size == 0:
+                raise DrakeLfdError(f"prior='frames': velocity time {tw:.6g} is not a via time")
+            self._vel_knot[j] = hit[0]
+        self._knot_order = order
+        self._mask_pos, self._mask_rot = mask6[:, 0], mask6[:, 3]
+        mean_six = gmp.predict(vt)[0]
+        self._mean_six_via = mean_six                      # what every via-pose pulls back to
+        mean7 = self.pp.to_pose7(mean_six)
+        self._mean_p, self._mean_q = mean7[:, :3], mean7[:, 3:]
+        path = None
+        if phase == "path":
+            t0, t1 = gmp.t_span
+            tp = np.linspace(t0, t1, 512)
+            path = (tp, gmp.predict(tp)[0][:, :3])
+        self._frame_path = path
+        self._blend_knots = (vt[order], self._mean_p[order])
+        self._blend = FrameBlend(*self._blend_knots, ad.t_query, path)
+
+    def _frames_from_poses(self, poses7):
+        """Knot transforms (V, 4, 4) and their quaternions (V, 4) from validated via-poses."""
+        q_new = as_unit_quaternions(poses7[:, 3:], "via_poses quaternions")
+        qT = quat_multiply(q_new, quat_conjugate(self._mean_q))
+        qT = np.where(self._mask_rot[:, None], qT, [0.0, 0.0, 0.0, 1.0])
+        R = Rotation.from_quat(qT).as_matrix()
+        Rp = np.einsum("vij,vj->vi", R, self._mean_p)
+        # A masked-out position keeps the mean's point fixed (the turn is about it).
+        b = np.where(self._mask_pos[:, None], poses7[:, :3] - Rp, self._mean_p - Rp)
+        T = np.zeros((poses7.shape[0], 4, 4))
+        T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, b, 1.0
+        return T, qT
+
+    def _condition_frames(self, via_poses7, vel3, anchor6):
+        """The frame-aware adaptation: via-poses (V, 7), linear velocities (W, 3) or None, an Anchor in six or None."""
+        T, qT = self._frames_from_poses(via_poses7)
+        o = self._knot_order
+        blended = self._blend.evaluate(T[o], qT[o])
+        vel6 = None
+        if self._ad.velocity_times.size:
+            vel6 = np.full((self._ad.velocity_times.size, 6), np.nan)
+            R = T[self._vel_knot, :3, :3]
+            vel6[:, :3] = np.einsum("wji,wj->wi", R, vel3)
+        z_anchor = None
+        if anchor6 is not None:
+            z_anchor = self._pull_back_anchor(anchor6, T[o], qT[o])
+        z6 = self._ad.condition(self._mean_six_via, vel6, z_anchor)
+        z7 = self.pp.to_pose7(z6)
+        pos = np.einsum("qij,qj->qi", blended.R, z7[:, :3]) + blended.b
+        quat = quat_multiply(blended.q, z7[:, 3:])
+        return np.concatenate([pos, quat / np.linalg.norm(quat, axis=1, keepdims=True)], axis=1)
+
+    def _pull_back_anchor(self, anchor6, T, qT):
+        """An anchor (time, six, rate6) in world coordinates, pulled back to the moving frame.
+
+        The pose is pulled back by ``T(t_a)^-1``; its rate by differencing the
+        poses a short time either side, each pulled back by the transform at its
+        own time (second-order accurate).
+        """
+        ta = float(check_times_in_span(self.pp.gmp, [anchor6.time], "anchor.time")[0])
+        six = np.asarray(anchor6.value, float).reshape(1, 6)
+        if anchor6.velocity is None:
+            times, sixes = np.array([ta]), six
+        else:
+            rate = np.asarray(anchor6.velocity, float).reshape(1, 6)
+            dt = 1e-4 * max(float(np.ptp(self._ad.t_query)), 1e-6)
+            times, sixes = np.array([ta, ta - dt, ta + dt]), np.vstack([six, six - dt * rate, six + dt * rate])
+        bt = FrameBlend(*self._blend_knots, times, self._frame_path).evaluate(T, qT)
+        x7 = self.pp.to_pose7(sixes)
+        p = np.einsum("pji,pj->pi", bt.R, x7[:, :3] - bt.b)
+        q = quat_multiply(quat_conjugate(bt.q), x7[:, 3:])
+        z6 = self.pp.to_tangent(np.concatenate([p, q], axis=1), "anchor.pose")
+        if anchor6.velocity is None:
+            return Anchor(ta, z6[0], None)
+        return Anchor(ta, z6[0], (z6[2] - z6[1]) / (2.0 * dt))
+
+    @property
+    def predictive_variance(self):
+        """The primitive's predictive variance given the via-poses (Q, 6), see
+        :attr:`PathwiseAdapter.predictive_variance`; with ``prior="frames"``, in the
+        moving frame (its position trace is the same in the world)."""
+        return self._ad.predictive_variance
 
     @property
     def t_query(self):
@@ -177,6 +303,8 @@ class PoseAdapter:
         six = self.pp.to_tangent(via_poses, "via_poses")
         a6 = None
         if anchor is not None:
+            if anchor.rate is not None and (np.shape(anchor.rate) != (6,) or not np.all(np.isfinite(anchor.rate))):
+                raise DrakeLfdError(f"anchor.rate: expected 6 finite numbers, got {anchor.rate!r}")
             a6 = Anchor(anchor.time, self.pp.to_tangent(np.asarray(anchor.pose, float).reshape(1, 7), "anchor.pose")[0],
                         None if anchor.rate is None else np.asarray(anchor.rate, float))
         vel = None
@@ -187,6 +315,10 @@ class PoseAdapter:
                 raise DrakeLfdError(f"velocity_values: expected shape ({self._ad.velocity_times.size}, 3), "
                                     f"got {None if vv is None else vv.shape}")
             vel[:, :3] = vv
+            if not np.all(np.isfinite(vv)):
+                raise DrakeLfdError("velocity_values: contains NaN or inf")
+        if self.prior_mode == "frames":
+            return self._condition_frames(np.asarray(via_poses, float), None if vel is None else vel[:, :3], a6)
         return self.pp.to_pose7(self._ad.condition(six, vel, a6))
 
     def condition_six(self, via_six, anchor: "Anchor | None" = None) -> np.ndarray:
@@ -195,6 +327,14 @@ class PoseAdapter:
         For callers that map many poses to the tangent space in one call (the
         control tick); :meth:`condition` is the validating front door.
         """
+        if self.prior_mode == "frames":
+            if self._ad.velocity_times.size:
+                raise DrakeLfdError("condition_six: this adapter has velocity via-points; use condition")
+            via = np.asarray(via_six, float)
+            if via.shape != (self._ad.via_times.size, 6) or not np.all(np.isfinite(via)):
+                raise DrakeLfdError(f"via_six: expected finite rows of shape ({self._ad.via_times.size}, 6), "
+                                    f"got {via.shape}")
+            return self._condition_frames(self.pp.to_pose7(via), None, anchor)
         return self.pp.to_pose7(self._ad.condition(via_six, None, anchor))
 
     def condition_tangent(self, via_poses, velocity_values=None, anchor=None) -> np.ndarray:

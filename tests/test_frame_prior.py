@@ -222,3 +222,70 @@ def test_frames_mode_bad_input(planar):
         mp.adapter(t, ends, velocity_times=[0.3], prior="frames")
     with pytest.raises(DrakeLfdError, match="prior"):
         mp.adapter(t, ends, prior="rigid")
+
+
+# ----------------------------------------------------------------- poses (SE(3))
+from drake_lfd.gp import PoseAnchor, PosePrimitive  # noqa: E402
+from drake_lfd.se3 import compose_pose7, rotation_angle_between  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def poses():
+    t = np.linspace(0.0, 2.0, 100)
+    pos = np.column_stack([0.4 * np.sin(t), 0.3 * np.cos(1.5 * t), 0.1 * t])
+    rot = Rotation.from_rotvec(np.column_stack([0.3 * t, 0.2 * np.sin(t), -0.1 * t]))
+    demo = np.concatenate([pos, rot.as_quat()], axis=1)
+    hp = Hyperparameters(np.full(6, 0.3), np.full(6, 0.5), np.full(6, 1.0))
+    return t, PosePrimitive.fit(t, demo, hyperparameters=hp)
+
+
+def _turned(pose7, rotvec, shift):
+    U = np.concatenate([shift, Rotation.from_rotvec(rotvec).as_quat()])
+    return compose_pose7(np.broadcast_to(U, pose7.shape), pose7)
+
+
+def test_pose_frames_meet_via_poses_reproduce_the_mean_and_are_equivariant(poses):
+    t, pp = poses
+    vt = np.array([0.0, 0.9, 2.0])
+    ad = pp.adapter(t, vt, prior="frames")
+    mean7 = pp.predict(vt)[0]
+    np.testing.assert_allclose(ad.condition(mean7), pp.predict(t)[0], atol=1e-9)   # identity frames
+    via = mean7.copy()
+    via[1] = _turned(mean7[1:2], [0.0, 0.0, 0.6], [0.05, -0.1, 0.02])[0]
+    via[2] = _turned(mean7[2:3], [0.2, 0.0, -0.9], [0.2, 0.1, 0.0])[0]
+    at_via = pp.adapter(vt, vt, prior="frames").condition(via)
+    np.testing.assert_allclose(at_via[:, :3], via[:, :3], atol=1e-9)
+    assert rotation_angle_between(at_via[:, 3:], via[:, 3:]).max() < 1e-9
+    out = ad.condition(via)
+    np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, atol=1e-12)
+    moved = ad.condition(_turned(via, [0.3, -0.5, 1.1], [1.0, -2.0, 0.5]))
+    expect = _turned(out, [0.3, -0.5, 1.1], [1.0, -2.0, 0.5])
+    np.testing.assert_allclose(moved[:, :3], expect[:, :3], atol=1e-9)
+    assert rotation_angle_between(moved[:, 3:], expect[:, 3:]).max() < 1e-9
+
+
+def test_pose_frames_anchor_and_six_entry(poses):
+    t, pp = poses
+    vt = np.array([0.0, 0.9, 2.0])
+    ad = pp.adapter(t, vt, prior="frames")
+    via = pp.predict(vt)[0]
+    via[2] = _turned(via[2:3], [0.0, 0.0, 0.8], [0.1, 0.0, 0.0])[0]
+    k = 60
+    anchor_pose = _turned(pp.predict(t[k:k + 1])[0], [0.0, 0.1, 0.0], [0.01, 0.02, 0.0])[0]
+    rate = np.array([0.1, -0.2, 0.05, 0.0, 0.1, 0.0])
+    out = ad.condition(via, anchor=PoseAnchor(t[k], anchor_pose, rate))
+    np.testing.assert_allclose(out[k, :3], anchor_pose[:3], atol=1e-7)
+    assert rotation_angle_between(out[k, 3:], anchor_pose[3:]) < 1e-7
+    dt = 1e-5
+    near = pp.adapter([t[k] - dt, t[k] + dt], vt, prior="frames").condition(
+        via, anchor=PoseAnchor(t[k], anchor_pose, rate))
+    six = pp.to_tangent(near)
+    np.testing.assert_allclose((six[1] - six[0]) / (2 * dt), rate, atol=1e-3)
+    # The tick's entry point (position + tangent rows) gives the same trajectory.
+    np.testing.assert_allclose(ad.condition_six(pp.to_tangent(via)), ad.condition(via), atol=1e-12)
+    pv = ad.predictive_variance
+    assert pv.shape == (t.size, 6) and np.all(pv >= 0.0) and np.abs(pv[[0, -1]]).max() < 1e-12
+    with pytest.raises(DrakeLfdError, match="NaN"):
+        bad = via.copy()
+        bad[1, 4] = np.nan
+        ad.condition(bad)
