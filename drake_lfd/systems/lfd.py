@@ -293,16 +293,19 @@ class PathwiseAdapter(LeafSystem):
         t_grid: the tick grid (Q,).
         label: name used in messages and plots.
         latency: a :class:`LatencyLog`, optional.
+        prior: ``"additive"`` (eq. 7-8 on the unmoved mean) or ``"frames"`` (the
+            frame-aware prior: the mean is carried by the via-poses' rigid motions
+            first, see :class:`~drake_lfd.gp.PoseAdapter`).
     """
 
     def __init__(self, primitive, via_times, t_grid, label="", latency: LatencyLog | None = None,
-                 phase_input: bool = False):
+                 phase_input: bool = False, prior: str = "additive"):
         super().__init__()
         self.primitive = primitive
         self.label = label
         self.t_grid = np.asarray(t_grid, float)
         self.via_times = np.asarray(via_times, float)
-        self._adapter = primitive.adapter(self.t_grid, self.via_times)
+        self._adapter = primitive.adapter(self.t_grid, self.via_times, prior=prior)
         self._warm_up()
         self._latency = latency
         #: (clock time, PoseTrajectory) of every adaptation, for replays and metrics; the trajectory's
@@ -347,10 +350,9 @@ class PathwiseAdapter(LeafSystem):
             poses = self._adapter.condition_six(six[:V], Anchor(now, six[V], rate))
         else:
             poses = self._adapter.condition(via.poses)
-        # The variance carried along is the adapted GP's own (the learned kernel conditioned on
-        # the via-points): zero at the via-points, growing between them -- how tightly the task
-        # pins the motion, which is what the replay's uncertainty tube shows.
-        return PoseTrajectory(self.t_grid, poses, via.revision, self._adapter.variance, label=self.label,
+        # The variance carried along (the replay's uncertainty tube) is the primitive's predictive
+        # variance given the via-points: zero there, the demonstrations' variability between them.
+        return PoseTrajectory(self.t_grid, poses, via.revision, self._adapter.predictive_variance, label=self.label,
                               meta={"anchor_time": float(now)})
 
     def _update(self, context, state):

@@ -99,8 +99,10 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events))
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     task.prepare([g for _, g in goal_events])
+    # The leader carries its mean with the task frames (a turned slot turns the approach and the
+    # insertion with it); the follower is tied to it through the object, so it stays additive.
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
-                                                                      "leader", latency, phased))
+                                                                      "leader", latency, phased, prior="frames"))
     follower = builder.AddNamedSystem("follower_adapter", PathwiseAdapter(skill.follower, skill.via_times, t_grid,
                                                                           "follower", latency, phased))
     coupling = builder.AddNamedSystem("se3_coupling", (coupling_cls or Se3Coupling)(
