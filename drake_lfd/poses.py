@@ -118,7 +118,7 @@ class PosePrimitive:
         return self.to_pose7(mean6), var6
 
     def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, *, prior: str = "additive",
-                frame_phase: str = "path"):
+                frame_phase: str = "time"):
         """A :class:`PoseAdapter` for via-poses at ``via_times``.
 
         via_mask : ndarray of bool (V, 2), optional
@@ -155,10 +155,16 @@ class PoseAdapter:
     on the run-time anchor and velocity via-points alone. A goal turned by yaw
     thus turns the approach and the insertion with it, rather than only their
     end poses. Velocity via-points must then be at via-pose times.
+
+    The blend's phase is in time by default (``frame_phase="time"``): the arc
+    length of the *position* path does not measure the progress of a hand that
+    turns in place (a grasp, an insertion), and a phase that stalls there
+    compresses the turn into the translation that follows -- a fast rotation
+    the arms' IK lags behind. ``"path"`` is selectable.
     """
 
     def __init__(self, pp: PosePrimitive, t_query, via_times, velocity_times=(), via_mask=None,
-                 prior: str = "additive", frame_phase: str = "path"):
+                 prior: str = "additive", frame_phase: str = "time"):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
         self.prior_mode = prior
