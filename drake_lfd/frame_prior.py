@@ -125,6 +125,14 @@ def check_transforms(transforms, n: int, d: int, name: str = "frames") -> np.nda
                             f"got {T.shape}")
     if not np.isfinite(T).all():
         raise DrakeLfdError(f"{name}: contains NaN or inf")
+    if d == 2 and n <= 16:
+        # A handful of planar frames: plain floats, no array temporaries (this runs on every adaptation).
+        for (a, b, _), (c, e, _), (z0, z1, one) in T.tolist():
+            if abs(e - a) > 1e-6 or abs(b + c) > 1e-6 or abs(a * a + c * c - 1.0) > 1e-6:
+                raise DrakeLfdError(f"{name}: the upper-left 2x2 blocks must be rotations (orthonormal, det +1)")
+            if abs(z0) > 1e-12 or abs(z1) > 1e-12 or abs(one - 1.0) > 1e-12:
+                raise DrakeLfdError(f"{name}: the last row of each transform must be (0, ..., 0, 1)")
+        return T
     R = T[:, :d, :d]
     # Orthonormal with det +1 (this runs on every adaptation: no LAPACK, no (n, d, d) temporaries in 2-D).
     if d == 2:
@@ -201,10 +209,29 @@ class _Planar(BlendedTransforms):
     """:class:`BlendedTransforms` for d = 2 in complex form: a rotation is ``e = exp(i phi)``,
     so the per-adaptation work is a few element-wise products on (P,) arrays."""
 
-    __slots__ = ("e", "rate", "bc", "bdotc")
+    __slots__ = ("_bdotc", "_lazy", "_rate", "bc", "e")
 
-    def __init__(self, e, rate, bc, bdotc):
-        self.e, self.rate, self.bc, self.bdotc = e, rate, bc, bdotc
+    def __init__(self, e, rate, bc, bdotc, lazy=None):
+        self.e, self._rate, self.bc, self._bdotc, self._lazy = e, rate, bc, bdotc, lazy
+
+    def _rates(self):
+        # The rates are only needed to pull back or push forward velocities: computed on first use.
+        step, chord, wdot, cc, cdotc = self._lazy
+        self._rate = wdot * step
+        self._bdotc = chord * wdot - self.e * (1j * self._rate * cc + cdotc)
+        self._lazy = None
+
+    @property
+    def rate(self):
+        if self._lazy is not None:
+            self._rates()
+        return self._rate
+
+    @property
+    def bdotc(self):
+        if self._lazy is not None:
+            self._rates()
+        return self._bdotc
 
     @property
     def R(self):
@@ -345,8 +372,15 @@ class FrameBlend:
                 a = math.atan2(T[k, 1, 0], T[k, 0, 0])
                 ang.append(ang[-1] + (a - ang[-1] + math.pi) % (2.0 * math.pi) - math.pi)  # shorter way round
             piv = self._pivc
-            new_piv = np.array([complex(math.cos(a), math.sin(a)) * piv[k] + complex(T[k, 0, 2], T[k, 1, 2])
-                                for k, a in enumerate(ang)])
+            new_piv = [complex(math.cos(a), math.sin(a)) * piv[k] + complex(T[k, 0, 2], T[k, 1, 2])
+                       for k, a in enumerate(ang)]
+            if K == 2:
+                # One segment (a start and a goal frame): scalars times (P,) arrays, no matrix products.
+                step, chord = ang[1] - ang[0], new_piv[1] - new_piv[0]
+                e = np.exp((1j * step) * self._w + 1j * ang[0])
+                bc = (chord * self._w + new_piv[0]) - e * self._cc
+                return _Planar(e, None, bc, None, (step, chord, self._wdot, self._cc, self._cdotc))
+            new_piv = np.array(new_piv)
             ang = np.array(ang)
             phi, rate = self._W @ ang, self._Wd @ ang
             e = np.exp(1j * phi)

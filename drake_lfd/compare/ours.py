@@ -72,14 +72,14 @@ class Ours(Method):
         self.adapter_ = self.primitive_.adapter(t, ends, velocity_times=ends, prior=self.prior)
 
     def _constraints(self, start, goal):
-        via = np.array([[start.x, start.y], [goal.x, goal.y]])
+        # Built from floats in one go: this is most of what an adaptation costs besides the adapter.
         (ax, ay), (bx, by) = self.local_velocities_
         cs, ss, cg, sg = math.cos(start.theta), math.sin(start.theta), math.cos(goal.theta), math.sin(goal.theta)
+        via = np.array([[start.x, start.y], [goal.x, goal.y]])
         velocity = np.array([[cs * ax - ss * ay, ss * ax + cs * ay], [cg * bx - sg * by, sg * bx + cg * by]])
         frames = None
         if self.prior == "frames":
-            s, g = self.frames_
-            frames = np.array([s.transform_to(start), g.transform_to(goal)])
+            frames = np.array([_motion(self.frames_[0], start), _motion(self.frames_[1], goal)])
         return via, velocity, frames
 
     def adapt(self, start, goal):
@@ -91,3 +91,11 @@ class Ours(Method):
         self._check_adapt_args(start, goal)
         via, velocity, frames = self._constraints(start, goal)
         return self.adapter_.condition(via, velocity, frames=frames), self.adapter_.covariance(frames)
+
+
+def _motion(a, b):
+    """Nested list of the SE(2) motion ``X_b X_a^-1`` carrying frame ``a`` onto ``b``
+    (as :meth:`Frame2D.transform_to`, without the array per frame)."""
+    turn = b.theta - a.theta
+    c, s = math.cos(turn), math.sin(turn)
+    return [[c, -s, b.x - (c * a.x - s * a.y)], [s, c, b.y - (s * a.x + c * a.y)], [0.0, 0.0, 1.0]]
