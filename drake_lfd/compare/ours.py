@@ -46,18 +46,25 @@ class Ours(Method):
         Seed of the primitive's hyperparameter search (ABC).
     prior : {"frames", "additive"}
         The frame-aware prior (default) or eq. 7-8 on the unmoved mean (module docstring).
+    frame_phase : {"path", "time"}
+        Phase of the frames' blend with ``prior="frames"``: along the mean's arc
+        length (default: a demonstration that starts or ends nearly at rest is not
+        deformed there) or in time (as the ``frame-blend`` reference).
     """
 
     name = "ours"
 
-    def __init__(self, seed: int = 0, prior: str = "frames"):
+    def __init__(self, seed: int = 0, prior: str = "frames", frame_phase: str = "path"):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior must be one of {PRIOR_MODES}, got {prior!r}")
+        if frame_phase not in ("path", "time"):
+            raise DrakeLfdError(f"frame_phase must be 'path' or 'time', got {frame_phase!r}")
         self.seed = int(seed)
         self.prior = prior
+        self.frame_phase = frame_phase
 
     def hyperparameters(self) -> dict:
-        return {"seed": self.seed, "prior": self.prior,
+        return {"seed": self.seed, "prior": self.prior, "frame_phase": self.frame_phase,
                 "constraints": "positions and first derivatives at t_0 and t_N only",
                 "gp": "drake_lfd.gp defaults (hyperparameters by ABC-SMC)"}
 
@@ -69,7 +76,8 @@ class Ours(Method):
         deriv = self.primitive_.predict_derivative(ends)
         start, goal = self.frames_
         self.local_velocities_ = np.stack([deriv[0] @ start.rotation, deriv[1] @ goal.rotation])
-        self.adapter_ = self.primitive_.adapter(t, ends, velocity_times=ends, prior=self.prior)
+        self.adapter_ = self.primitive_.adapter(t, ends, velocity_times=ends, prior=self.prior,
+                                                frame_phase=self.frame_phase)
 
     def _constraints(self, start, goal):
         # Built from floats in one go: this is most of what an adaptation costs besides the adapter.
