@@ -364,6 +364,9 @@ class PathwiseAdapter:
             L, _ = robust_cholesky(0.5 * (S_rr + S_rr.T), f"predictive covariance of the via rows, dimension {m}")
             A = scipy.linalg.solve_triangular(L, S_qr.T, lower=True, check_finite=False)
             out[:, m] = np.clip(with_noise[:, m] - np.sum(A**2, axis=0), 0.0, with_noise[:, m])
+            # At a position via time the conditioned variance is exactly zero; the subtraction above
+            # leaves the rounding of the O(1) prior terms the posterior covariance is made of.
+            out[same.any(axis=1), m] = 0.0
         return out
 
     def covariance(self, frames=None, via_values=None) -> np.ndarray:
@@ -394,20 +397,18 @@ class PathwiseAdapter:
 
     @property
     def variance(self) -> np.ndarray:
-        """Posterior variance (Q, M) of the latent trajectory given the via-points."""
+        """The learned kernel's variance (Q, M) of the latent trajectory given the via rows.
+
+        How much freedom eq. 7-8 leave the latent trajectory: zero at the via-points and
+        as wide as the kernel's amplitude between them. It is not the skill's uncertainty;
+        that is :attr:`predictive_variance`.
+        """
         return self._var.copy()
 
     @property
     def band_variance(self) -> np.ndarray:
-        """A display band (Q, M): the primitive's predictive variance (the
-        demonstrations' variability, :meth:`GaussianMovementPrimitive.predict`)
-        times the fraction of the learned kernel's variance the via-points
-        leave, so it pinches to zero at the via-points."""
-        if getattr(self, "_predict_var", None) is None:
-            self._predict_var = self.mp.predict(self.t_query)[1]
-        v = self._predict_var
-        frac = np.divide(self._var, self._prior_var, out=np.ones_like(self._var), where=self._prior_var > 0)
-        return v * np.clip(frac, 0.0, 1.0)
+        """The band to draw (Q, M): the same as :attr:`predictive_variance`."""
+        return self.predictive_variance
 
     @property
     def prior_mean(self) -> np.ndarray:
