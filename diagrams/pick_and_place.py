@@ -3,22 +3,15 @@
 
     python diagrams/pick_and_place.py --html out/pick_and_place.html --summary out/summary.json
 
-The Diagram (30 Hz): GP primitive -> goal source -> task via-points -> leader pathwise
-adapter -> SE(3) coupling -> follower pathwise adapter -> speed governor (the phase, in both modes; ``--no-governor`` for comparison) ->
-pose samplers -> dual-arm differential IK -> ADAM station -> Meshcat.  The station is
-physical by default (discrete plant, PD + gravity compensation and the grasp's
-feed-forward, the box held by friction); ``--kinematic`` makes the IK's joint angles the
-robot's.  ``--goal`` changes the slot during the carry (``SLOT[+yawDEG]@TIME`` items);
-``--box-width`` carries another box (T_obj from its size, no retraining).  The fitted
-skill is cached (``--cache-dir``; ``--refit`` fits anew).  ``--realtime`` paces the run to
-the wall clock and serves live Meshcat on localhost.  The parts are in
-:mod:`drake_lfd.systems.pick_and_place`, the summary in :mod:`~drake_lfd.systems.pick_and_place_summary`.
-
-Exit status: 0 when every target was met (README's pick-and-place section),
-2 when the run was refused before it started (bad settings, a goal out of
-reach or one that would bring the box into an arm), 3 when a target was
-missed, 4 when the physical run's watchdog stopped it safely; the summary's
-``targets_missed`` and messages say which and why.
+The Diagram (30 Hz): GP primitive -> goal source -> task via-points -> leader pathwise adapter ->
+SE(3) coupling -> follower pathwise adapter -> speed governor (the phase) -> pose samplers ->
+dual-arm differential IK -> ADAM station (physical by default, ``--kinematic``) -> Meshcat.
+``--goal`` changes the slot during the carry (``SLOT[+yawDEG]@TIME`` items); ``--box-width``
+carries another box (T_obj from its size, no retraining); the fitted skill is cached
+(``--cache-dir``; ``--refit`` fits anew).  The parts are in :mod:`drake_lfd.systems.pick_and_place`,
+the summary in :mod:`drake_lfd.systems.pick_and_place_summary`.  Exit status: 0 every target
+met, 2 refused before the run, 3 a target missed, 4 the physical run's watchdog stopped it
+safely (the summary's ``targets_missed`` and messages say which and why).
 """
 
 from __future__ import annotations
@@ -49,12 +42,7 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     default_cache_dir,
     prepare_task,
 )
-from drake_lfd.systems.pick_and_place_summary import (  # noqa: E402
-    PRINTED_KEYS,
-    exit_status,
-    summarize,
-    write_trace,
-)
+from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, exit_status, summarize, write_trace  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
 
 
@@ -67,8 +55,7 @@ def build_parser():
     mode.add_argument("--kinematic", action="store_true",
                       help="kinematic execution: the IK's joint angles are the robot's, the box rides with the palm")
     mode.add_argument("--physical", action="store_true",
-                      help="physical execution (the default): discrete plant, PD + gravity compensation and the grasp's "
-                           "feed-forward, the box held by contact and friction")
+                      help="physical execution (the default): PD + gravity compensation, the box held by friction")
     ap.add_argument("--scenario", default=None, help="scenario YAML (default: models/scenarios/box_shelf.yaml)")
     ap.add_argument("--sim", default=None,
                     help="physical mode: plant settings YAML (default: models/scenarios/physical_simulation.yaml; "
@@ -91,15 +78,13 @@ def build_parser():
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
     ap.add_argument("--cache-dir", type=Path, default=default_cache_dir(),
-                    help="fitted skills, keyed by the demonstration files and the fit settings: a second run loads "
-                         "the skill instead of fitting it (default: %(default)s)")
+                    help="fitted skills by demonstration files and fit settings (default: %(default)s)")
     ap.add_argument("--refit", action="store_true", help="fit the skill even if it is cached (and cache the new fit)")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     gov = ap.add_mutually_exclusive_group()
     gov.add_argument("--governor", action="store_true",
-                     help="the speed governor (the default in both modes; kept for older command lines): it slows "
-                          "the phase where the adapted plan would ask a joint for more than 80 %% of its speed "
-                          "(kinematic: 70 %%)")
+                     help="the speed governor (the default; kept for older command lines): it slows the phase where "
+                          "the plan would ask a joint for more than 80 %% of its speed (kinematic: 70 %%)")
     gov.add_argument("--no-governor", action="store_true",
                      help="for comparison: follow the adapted trajectories at the clock's rate, however fast they "
                           "ask the joints to move")
@@ -109,9 +94,8 @@ def build_parser():
     ap.add_argument("--python-ik", action="store_true",
                     help="use the Python dual-arm IK (several passes per tick) instead of Drake's C++ integrators")
     ap.add_argument("--no-watchdog", action="store_true",
-                    help="physical mode, for comparison: no watchdog (by default a departure from the plan -- the "
-                         "box slipping out, an arm that cannot follow, a joint past its limit, a diverging "
-                         "simulation -- stops the run safely: the arms hold, the grasp stays as it was)")
+                    help="physical mode, for comparison: no watchdog (by default the box slipping out, an arm that "
+                         "cannot follow, a joint past its limit or a diverging simulation stops the run safely)")
     return ap
 
 
