@@ -1,9 +1,10 @@
-"""ADAM's physically simulated station: the same ports as the kinematic one.
+"""ADAM's physically simulated station: a sub-diagram with the kinematic one's ports.
 
-* input ``arm_positions`` (12): commanded joint angles, left then right;
-* output ``arm_positions_measured`` (12): the plant's joint angles;
-* output ``box_pose`` (7): the free box's pose7 (x, y, z, qx, qy, qz, qw);
-* the station's SceneGraph and MultibodyPlant (for visualizers and contact results).
+The ports are the station contract of :mod:`drake_lfd.systems.station`
+(inputs ``adam_position_command``, ``phase``; outputs
+``adam_position_measured`` -- the plant's joint angles --, ``box_pose`` -- the
+free box's pose7 --, ``query_object``), plus ``adam_state_estimated`` (24) and
+``contact_results``.
 
 Inside, everything on the plant's step is one of Drake's C++ systems: a
 discrete :class:`MultibodyPlant` (time step, contact model, solver from the
@@ -14,7 +15,7 @@ scenario's ``box`` and the URDF's palm pads), the plant-side PD of the URDF's
 their finite-difference velocities), gravity compensation by
 :class:`InverseDynamics` (``kGravityCompensation``) on an ADAM-only plant, and
 :class:`MatrixGain` selections that turn the plant's state into ``box_pose``
-and ``arm_positions_measured``.  The only Python system, :class:`SqueezeMonitor`,
+and ``adam_position_measured``.  The only Python system, :class:`SqueezeMonitor`,
 reads the contact results at the 30 Hz tick, not every plant step.
 
 Contact: each palm carries a 3 x 3 grid of 1 cm point-contact pads
@@ -37,19 +38,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.multibody.plant import ContactResults
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.multibody.plant import ContactResults, MultibodyPlantConfig
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Adder, MatrixGain, PassThrough, StateInterpolatorWithDiscreteDerivative
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.systems.adam import ARM_SIDES, control_plant_instance
+from drake_lfd.systems.adam import (
+    ARM_SIDES,
+    arm_joint_indices,
+    arm_joint_names,
+    control_plant_instance,
+    models_dir,
+    palm_pads,
+    tcp_frame_name,
+)
 from drake_lfd.systems.lfd import TICK_HZ
-from drake_lfd.systems.scenario import Scenario, build_scene, load_scenario
+from drake_lfd.systems.scenario import Scenario, ScenarioError, build_scene, load_scenario, validate_simulation
+from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.station import Station, connect_phase
-
-#: Centres of a palm's contact pads span +-PAD_SPAN m about the tcp; pad radius PAD_RADIUS.
-PAD_SPAN, PAD_RADIUS = 0.045, 0.005
 
 
 class PhysicalSetupError(DrakeLfdError):
@@ -58,26 +67,20 @@ class PhysicalSetupError(DrakeLfdError):
 
 def default_simulation_path():
     """``models/scenarios/physical_simulation.yaml``: the physical run's plant settings."""
-    from drake_lfd.systems.adam import models_dir
-
     return models_dir() / "scenarios" / "physical_simulation.yaml"
 
 
 def load_simulation_spec(path=None):
-    """A :class:`~drake_lfd.systems.scenario.SimulationSpec` from a YAML file (the fields at top level).
+    """Drake's :class:`MultibodyPlantConfig` from a YAML file (its fields at top level).
 
     Raises
     ------
     PhysicalSetupError
         If the file cannot be read or a field is unknown or has a bad value (names the file).
     """
-    from pydrake.common.yaml import yaml_load_typed
-
-    from drake_lfd.systems.scenario import SimulationSpec, ScenarioError, validate_simulation
-
     path = default_simulation_path() if path is None else path
     try:
-        spec = yaml_load_typed(schema=SimulationSpec, data=open(path).read())
+        spec = yaml_load_typed(schema=MultibodyPlantConfig, data=open(path).read())
     except (OSError, RuntimeError) as err:
         raise PhysicalSetupError(f"simulation settings {str(path)!r}: {err}") from err
     try:
@@ -111,13 +114,14 @@ def check_physical_scenario(scenario: Scenario) -> None:
     if not sim.time_step > 0.0:
         raise PhysicalSetupError(f"{src}: simulation.time_step must be > 0 (the PD acts through a discrete "
                                  f"plant's desired-state port), got {sim.time_step}")
-    pad_extent = 2.0 * (PAD_SPAN + PAD_RADIUS)
+    pads = palm_pads()  # from the URDF the plant is built from
+    pad_extent = pads.extent
     depth, width, height = (float(v) for v in box.size)
     for name, v in (("depth (size[0])", depth), ("height (size[2])", height)):
         if v < pad_extent:
             raise PhysicalSetupError(f"{src}: box {name} {v:.3f} m is smaller than the palm pads' grid "
                                      f"({pad_extent:.2f} m): the palms cannot press on the face with every pad")
-    min_width = 2.0 * (scenario.grasp.press_depth + PAD_RADIUS)
+    min_width = 2.0 * (scenario.grasp.press_depth + pads.radius)
     if width < min_width:
         raise PhysicalSetupError(f"{src}: box width (size[1]) {width:.3f} m is too narrow: the palms, pressing "
                                  f"{scenario.grasp.press_depth * 1e3:.1f} mm into each face, would meet inside it "
@@ -130,9 +134,9 @@ def check_physical_scenario(scenario: Scenario) -> None:
         raise PhysicalSetupError(f"{src}: grasp.squeeze_force {squeeze:g} N cannot hold the {box.mass:g} kg box by "
                                  f"friction {box.friction:g}: two palms need >= {need:.1f} N each (about "
                                  f"{2 * need:.0f} N for a safety factor of 2)")
-    if not 0.0 <= scenario.grasp.press_depth <= PAD_RADIUS:
+    if not 0.0 <= scenario.grasp.press_depth <= pads.radius:
         raise PhysicalSetupError(f"{src}: grasp.press_depth {scenario.grasp.press_depth} m must be in "
-                                 f"[0, {PAD_RADIUS}] (deeper and the palm plate, not the pads, meets the box)")
+                                 f"[0, {pads.radius}] (deeper and the palm plate, not the pads, meets the box)")
 
 
 @dataclass
@@ -260,21 +264,21 @@ class GraspFeedforward(LeafSystem):
         squeeze_force: N per palm.
         payload_mass: kg carried (0: no payload compensation).
         t_grasp, t_slot, t_release: the skill's grasp, on-the-slot and release times.
-        ramp: the squeeze's ramp-in time around the grasp, s.
+        ramp: the squeeze's ramp-in time around the grasp, s (default: ``grasp_feedforward.ramp``
+            in ``models/scenarios/control.yaml``).
     """
 
     def __init__(self, controller_plant, adam, squeeze_force: float, payload_mass: float, t_grasp: float,
-                 t_slot: float, t_release: float, ramp: float = 0.2, phase_input: bool = True,
+                 t_slot: float, t_release: float, ramp: float | None = None, phase_input: bool = True,
                  period: float = 1.0 / TICK_HZ):
         super().__init__()
-        from drake_lfd.systems.adam import arm_joint_indices, arm_joint_names, tcp_frame_name
-
         if not (t_grasp < t_slot <= t_release):
             raise DrakeLfdError(f"t_grasp, t_slot, t_release: expected increasing times, got "
                                 f"{t_grasp}, {t_slot}, {t_release}")
         self.plant, self.adam = controller_plant, adam
         self._ctx = controller_plant.CreateDefaultContext()
         self.squeeze_force, self.payload_mass = float(squeeze_force), float(payload_mass)
+        ramp = load_control_settings().grasp_feedforward.ramp if ramp is None else ramp
         self.t_grasp, self.t_slot, self.t_release, self.ramp = (float(t_grasp), float(t_slot), float(t_release),
                                                                  float(ramp))
         self._q_idx = {s: arm_joint_indices(controller_plant, adam, s) for s in ARM_SIDES}
@@ -286,8 +290,8 @@ class GraspFeedforward(LeafSystem):
         self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
         self._tau = self.DeclareDiscreteState(nv)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)  # lets tests and tools step it by hand
         self.DeclareStateOutputPort("generalized_force", self._tau)
-        self.log = []  # (t, squeeze weight, payload weight) per tick
 
     def weights(self, phase: float):
         """(squeeze, payload) ramp weights in [0, 1] at the skill's time ``phase``."""
@@ -302,8 +306,6 @@ class GraspFeedforward(LeafSystem):
 
     def torques(self, q, phase: float) -> np.ndarray:
         """The feed-forward generalized forces for joint angles q (12,) at ``phase``."""
-        from pydrake.multibody.tree import JacobianWrtVariable
-
         squeeze, payload = self.weights(phase)
         tau = np.zeros(self.plant.num_velocities())
         if squeeze == 0.0 and payload == 0.0:
@@ -327,7 +329,6 @@ class GraspFeedforward(LeafSystem):
         phase = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])
         q = np.asarray(self._q.Eval(context), float)
         tau = self.torques(q, phase) if np.all(np.isfinite(q)) else np.zeros(self.plant.num_velocities())
-        self.log.append((context.get_time(), *self.weights(phase)))
         state.get_mutable_vector(self._tau).SetFromVector(tau)
 
 
@@ -435,92 +436,3 @@ def initialize_physical_station(station: Station, root_context, diagram=None, q0
     plant.SetPositions(plant.GetMyMutableContextFromRoot(root_context), station.adam, q0)
     interp = station.systems["interpolator"]
     interp.set_initial_position(interp.GetMyMutableContextFromRoot(root_context), q0)
-
-
-def skill_for_box_width(skill, demo_width: float, width: float, press_depth: float, demo_press_depth=None,
-                        clearance=None, demo_clearance=None):
-    """The skill for a box of another width (or squeeze): grasp offsets and T_obj from the size, GPs unchanged.
-
-    Each hand's offsets in the object frame (grasp, pre-grasp, release) move
-    out along the box's y axis (left +y, right -y) by the change of
-    ``width / 2 - press_depth``; ``T_obj`` is
-    :func:`~drake_lfd.coupling.grasp_transform_from_size` for the new width
-    and press depth.  Nothing is refitted.  Returns ``(new_skill, T_obj)``;
-    the given skill is not modified.
-
-    Parameters
-    ----------
-    skill : DualArmSkill
-    demo_width, width : float
-        The demonstration's box width and the new one, m.
-    press_depth : float
-        How far the palm targets lie inside the new box's faces, m.
-    demo_press_depth : float, optional
-        The demonstration's press depth (default: the same as ``press_depth``).
-    clearance, demo_clearance : float, optional
-        The gap between palm and face before the grasp and after the release,
-        for the new box and in the demonstration: the pre-grasp and release
-        poses move out by the width change plus the clearance change (default:
-        the demonstration's clearance).
-    """
-    import copy
-
-    from drake_lfd.coupling import grasp_transform_from_size
-
-    if not (np.isfinite(width) and width > 2.0 * press_depth):
-        raise PhysicalSetupError(f"box width {width} m must exceed twice the press depth {press_depth} m")
-    demo_press = press_depth if demo_press_depth is None else float(demo_press_depth)
-    new = copy.copy(skill)
-    new.__dict__.pop("_plan_cache", None)  # plans of the old size must not be reused
-    shift = (0.5 * float(width) - press_depth) - (0.5 * float(demo_width) - demo_press)
-    extra = 0.0 if clearance is None or demo_clearance is None else float(clearance) - float(demo_clearance)
-    sides = {"leader": skill.leader_side, "follower": skill.follower_side}
-    for attr in ("X_O_leader", "X_O_leader_pre", "X_O_leader_rel", "X_O_follower_pre", "X_O_follower_rel"):
-        side = sides["leader" if "leader" in attr else "follower"]
-        pose = np.array(getattr(skill, attr), float)
-        # Pre-grasp and release poses keep their clearance from the (moved) face: the same shift
-        # (plus the change of clearance, if the new box asks for another).
-        d = shift + (extra if attr != "X_O_leader" else 0.0)
-        pose[1] += d if side == "left" else -d
-        setattr(new, attr, pose)
-    T_obj = grasp_transform_from_size(width, skill.leader_side, press_depth)
-    new.T_obj = T_obj
-    return new, T_obj
-
-
-def make_uncoupled_follower(goal_yaw_deg: float = 0.0):
-    """A drop-in replacement for :class:`~drake_lfd.systems.lfd.Se3Coupling` without the coupling.
-
-    For comparison only: the follower is adapted on its own to its own goal --
-    its held via-poses are its own grasp offset in the object frame composed
-    with the goal keyframes (turned ``goal_yaw_deg`` about the vertical, as an
-    arm with its own goal estimate would see them), and its command is its own
-    adapted trajectory, never ``X_W1(t) * T_obj``.
-    """
-    from pydrake.math import RigidTransform, RollPitchYaw
-
-    from drake_lfd.se3 import compose_pose7
-    from drake_lfd.skill import CARRY_KEYS
-    from drake_lfd.systems.lfd import Se3Coupling, ViaPoses, pose7_to_rigid_transform, rigid_transform_to_pose7
-
-    yaw = RollPitchYaw(0.0, 0.0, np.deg2rad(goal_yaw_deg)).ToRotationMatrix()
-
-    class UncoupledFollower(Se3Coupling):
-        """Se3Coupling's ports; the follower's command is its own adapted trajectory (no T_obj)."""
-
-        def follower_via(self, leader, goal):
-            keys = np.array(goal.keyframes, float)
-            for k in range(2, keys.shape[0]):  # the keyframes in the slot's orientation
-                X = pose7_to_rigid_transform(keys[k])
-                keys[k] = rigid_transform_to_pose7(RigidTransform(yaw @ X.rotation(), X.translation()))
-            plan = self.skill.plan(keys, *self._starts)
-            poses = plan.follower.copy()
-            X_O_follower = compose_pose7(self.skill.X_O_leader, self.T_obj)  # its own grasp offset
-            held_keys = keys[: 1 + len(CARRY_KEYS)]
-            poses[self._held] = compose_pose7(held_keys, np.tile(X_O_follower, (len(held_keys), 1)))
-            return ViaPoses(leader.revision, plan.times, poses)
-
-        def command(self, leader, follower):
-            return follower
-
-    return UncoupledFollower
