@@ -34,6 +34,8 @@ from drake_lfd.se3 import as_unit_quaternions
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
+#: The LfD loop's rate, Hz: every LfD stage, the IK and the station's grasp logic tick at it
+#: (the rate the demonstrations are recorded at, and the hand-tracking video's frame rate).
 TICK_HZ = 30.0
 
 

@@ -1,15 +1,18 @@
 """Scenes as data: the scenario YAML, its dataclasses and :func:`build_scene`.
 
 A scenario says which fixed models to add and where they are welded (table,
-shelf), where the robot stands and its initial arm posture, the carried box
-(size, mass, contact parameters), the box's pick pose on the table, the
-shelf slots it may be placed in, the grasp (how far the palms press into the
-box), the carry path and the simulation settings (time step, contact model).
-A new scene is a new YAML file, not new code; the default is
+shelf: Drake's own model directives, ``directives``), where the robot stands
+and its initial arm posture, the carried box (size, mass, contact
+parameters), the box's pick pose on the table, the shelf slots it may be
+placed in, the grasp (how far the palms press into the box), the carry path
+and the simulation settings (Drake's ``MultibodyPlantConfig``: time step,
+contact model).  :func:`populate_scene` is the one place a scene is
+assembled.  A new scene is a new YAML file, not new code; the default is
 ``models/scenarios/box_shelf.yaml``.
 
 Conventions: poses are ``xyz`` (m) plus ``rpy_deg`` (fixed-axis roll, pitch,
-yaw in degrees, as in Drake's model directives). The box frame ``O`` is at
+yaw in degrees); the directives' ``X_PC`` are Drake's (``translation`` in m,
+``rotation: !Rpy {deg: [...]}``). The box frame ``O`` is at
 the box centre; its ``y`` axis is the *width* across which the palms squeeze
 it, so ``size`` is ``[depth_x, width_y, height_z]``. Slot and pick poses are
 box-centre poses in the world frame, with the box resting on its support.
