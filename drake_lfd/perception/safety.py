@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.perception.quat import slerp
+from drake_lfd.se3 import slerp
 
 TRACKING, HOLDING, STOPPING, STOPPED, WAITING = "tracking", "holding", "stopping", "stopped", "waiting"
 

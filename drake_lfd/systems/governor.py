@@ -32,7 +32,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.se3 import quat_conjugate, quat_multiply
+from drake_lfd.se3 import world_rotation_vector
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import GovernorSettings, load_control_settings
@@ -43,14 +43,8 @@ def twists(poses: np.ndarray, dt: float) -> np.ndarray:
     """World-frame spatial velocities [w, v] (K-1, 6) between consecutive pose7 rows (K, 7), over ``dt``."""
     poses = np.asarray(poses, float)
     v = np.diff(poses[:, :3], axis=0) / dt
-    qa, qb = poses[:-1, 3:], poses[1:, 3:]
-    # R_b R_a^T as a quaternion: the rotation between the rows, in the world frame.
-    rel = quat_multiply(qb, quat_conjugate(qa))
-    rel = np.where(rel[:, 3:] < 0, -rel, rel)
-    s = np.linalg.norm(rel[:, :3], axis=1)
-    angle = 2.0 * np.arctan2(s, rel[:, 3])
-    factor = np.where(s < 1e-12, 2.0, angle / np.maximum(s, 1e-12))
-    return np.hstack([rel[:, :3] * factor[:, None] / dt, v])
+    w = world_rotation_vector(poses[:-1, 3:], poses[1:, 3:]) / dt
+    return np.hstack([w, v])
 
 
 def trajectory_key(trajectory) -> tuple:
