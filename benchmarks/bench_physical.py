@@ -3,7 +3,7 @@
 
     python benchmarks/bench_physical.py                 # RTF at the chosen settings, recording off / on
     python benchmarks/bench_physical.py --matrix        # 3 slots x 2 box sizes x 2 goal-change times
-    python benchmarks/bench_physical.py --sim FILE      # other plant settings (a SimulationSpec YAML)
+    python benchmarks/bench_physical.py --sim FILE      # other plant settings (a MultibodyPlantConfig YAML, see models/scenarios/physical_simulation.yaml)
 
 Each row is one physical run of the pick-and-place diagram
 (:func:`drake_lfd.systems.pick_and_place.run_pick_and_place`, what

@@ -2,8 +2,13 @@ import numpy as np
 import pytest
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.perception.camera import (CameraModel, adam_head_camera_pose, camera_from_dict, default_camera_path,
-                                         load_camera)
+from drake_lfd.perception.camera import (
+    CameraModel,
+    adam_head_camera_pose,
+    camera_from_dict,
+    default_camera_path,
+    load_camera,
+)
 
 
 def test_default_camera_is_adams_head_d435i():

@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.perception.synth import (LEFT_WRIST, RIGHT_WRIST, SynthConfig, carry_motion, frame_events,
-                                        keypoint_columns)
+from drake_lfd.perception.synth import (
+    LEFT_WRIST,
+    RIGHT_WRIST,
+    SynthConfig,
+    carry_motion,
+    frame_events,
+    keypoint_columns,
+)
 from drake_lfd.se3 import relative_pose7, rotation_angle_between
 
 
