@@ -2,14 +2,18 @@
 """Human-robot box transport on ADAM: the person's tracked hands lead, the robot follows on the closed chain.
 
 The Diagram: hand source (ArUco markers in a video, or COCO-17 wrist keypoints
-with depth) -> via-point safety filter -> box pose and palm targets from the
-hands (eq. 9) -> one PalmFollower per palm: on every tick the approach GP
-primitive (learned from the demonstration's approach, in the world frame on
-the nominal box) is conditioned on the hand-given pre-grasp and grasp
-via-points and a value anchor at the last command (eq. 10), on a clock that
-runs at the filter's speed scale; from the grasp on the coupled via-point is
+with depth) -> both hands fused into one box pose (gated weighted SE(3) mean,
+constant-velocity prediction; settings in models/perception/hand_fusion.yaml)
+-> safety filter on that box -> both palm targets from the one box pose (eq. 9)
+-> one PalmFollower per palm: on every tick the approach GP primitive (learned
+from the demonstration's approach, in the world frame on the nominal box) is
+conditioned on the box-given pre-grasp and grasp via-points, the grasp's
+velocity on the moving box, and a value anchor at the last command (eq. 10),
+on a clock that runs at the filter's speed scale; from the grasp on the
+coupled via-point (the follower's: the leader's command times T_obj) is
 conditioned into a receding window and commanded -> dual-arm differential IK
--> ADAM station (kinematic) -> Meshcat.  See docs/human_robot_transport.md.
+-> ADAM station (kinematic) -> Meshcat.  ``--per-hand`` runs the previous
+pipeline (the filter on each hand).  See docs/human_robot_transport.md.
 
     drake-lfd synth-hands --out synth --duration 8 --hold-start 4 --long-occlusion 0.8
     python diagrams/human_robot_transport.py --source video --input synth/hands.avi \\
@@ -20,25 +24,7 @@ the input when it is there (the generator's defaults otherwise); the true hand
 poses from ``truth_left.csv`` / ``truth_right.csv`` beside it, when present,
 give ``hand_tracking_error_m``.
 
-Summary keys (SI units): ``hand_tracking_error_m`` (mean, also ``_p95``/``_max``,
-position of valid tracked hands vs truth), ``via_point_vs_truth_error_*`` (the
-filtered via-points vs truth, including the holds), ``follower_error_max_m``
-(palms, by forward kinematics of the joint angles, vs the coupled target they
-were commanded towards, on ticks after the grasp with valid tracking; ``_any``
-over every tick), ``closed_chain_position_error_max_m`` (follower palm vs
-leader palm * T_obj after the grasp), ``frames_lost`` (frames with a hand
-invalid), ``holds`` / ``stops`` / ``resumes`` (entries into those filter
-modes), ``via_point_speed_max_m_s`` and the limit, ``realtime_factor``,
-``tick_latency_ms_p50/p99`` (wall time per 30 Hz step of the whole diagram),
-``vision_ms_p99``, ``lfd_latency_ms_p99``, ``stopped`` (no hand ever seen);
-per follower ``*_adaptations_approach/_carry`` (adaptations, one a tick),
-``*_adapter_via_error_max_m/_rad`` (each adaptation's trajectory at its via
-times vs the via-points it was conditioned on), ``*_rate_limited_ticks``;
-``command_speed_max_m_s`` / ``command_angular_speed_max_rad_s`` (palm
-commands, tick to tick) and their limits, ``command_step_while_stopped_max_m``,
-``follower_to_coupled_via_point_max_m`` (palms vs the coupled via-point of the
-carry adaptation), ``stage_ms`` (p50/p99 per stage of the tick, wall; and
-``tick_cpu``).
+The summary's keys (SI units) are listed in :mod:`drake_lfd.systems.transport_summary`.
 """
 
 from __future__ import annotations
@@ -94,6 +80,11 @@ def build_parser():
                     help="write a figure of the run (follower error, speeds vs limits, filter mode) to this PNG")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
+    ap.add_argument("--per-hand", action="store_true",
+                    help="the previous pipeline: the safety filter on each hand, the box from their mean, the "
+                         "approach without the box's velocity (default: both hands fused into one box pose)")
+    ap.add_argument("--perception", default=None,
+                    help="fusion settings YAML (default: models/perception/hand_fusion.yaml)")
     ap.add_argument("--cv-threads", type=int, default=1,
                     help="OpenCV worker threads (default: %(default)s; on 2 cores its worker threads made the tick "
                          "wait: p99 21 ms with OpenCV's default against 10 ms with one)")
@@ -106,7 +97,8 @@ def run(args) -> dict:
     stages = add_transport_stages(builder, task)
     replay = None
     if not args.no_meshcat:
-        replay = add_meshcat_replay(builder, stages.station.GetOutputPort("query_object"), host=args.host, camera=CAMERA)
+        replay = add_meshcat_replay(builder, stages.station.GetOutputPort("query_object"), host=args.host,
+                                    camera=CAMERA)
         add_transport_drawings(builder, stages, task, replay)
     diagram = builder.Build()
     diagram.set_name("human_robot_transport")

@@ -12,17 +12,15 @@ ahead -- and a value anchor at the last command (position and orientation, no
 rate) condition it by the pathwise rule (eq. 7-8).  The via times are fixed,
 so their factorization is computed once and a tick is matrix-vector work
 plus a one-row border for the anchor (see :class:`ApproachReplanner`).
-Measured on the box demonstration: a 4 cm correction bends the approach by
-4.3 cm with the base kernel and by 6.3 cm with the learned one.
 
 Why the stationary base kernel for the approach (:class:`~drake_lfd.primitive.BaseKernelView`):
 the learned heteroscedastic kernel ``K = (a a^T) o K_base`` (eq. 3) makes the
 gain of a correction at a via-point T on the query t proportional to
 ``a(t) / a(T)``.  The demonstration's local spread ``a`` is small where the
 palm stood still (at the grasp) and large where it moved, so a few
-centimetres of correction at the grasp were amplified into a 25 cm swing in
-between (seen in the world-frame attempt of an earlier revision), and with an
-anchor on every tick that amplification was fed back tick after tick.  The
+centimetres of correction at the grasp are amplified into a much larger swing
+in between, and with an anchor on every tick that amplification is fed back
+tick after tick (``tests/perception/test_follower.py`` checks both kernels).  The
 base kernel keeps the learned length-scale and signal variance -- the time
 scale on which the motion may bend -- and drops only the amplitude
 modulation, so a correction decays smoothly from its via-point and never
@@ -30,8 +28,7 @@ exceeds what the via-points ask for.  The prior *mean* stays the learned
 primitive's.
 
 Anchor.  Only the value is pinned: anchoring the rate too, on every tick,
-feeds each adaptation's slope into the next and the trajectory runs away
-(seen: metres off within a second).
+feeds each adaptation's slope into the next and the trajectory runs away.
 
 Carry (after the grasp).  The coupled via-point of the palm (eq. 9-10) is
 conditioned, on every tick, into a short receding window ``tau in [-dt, H]``
@@ -50,8 +47,8 @@ import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor, PosePrimitive
-from drake_lfd.perception.quat import from_rotvec, qconj, qmul, relative_rotvec
 from drake_lfd.primitive import ZeroMeanStationaryGP
+from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply
 from drake_lfd.trajectory import PoseTrajectory
 
 
@@ -131,7 +128,7 @@ class ApproachReplanner:
         """As :meth:`PosePrimitive.to_tangent` for the tick's own (finite, unit) poses, without its overhead."""
         if not np.all(np.isfinite(poses)):
             raise DrakeLfdError("via_poses: contains NaN or inf")
-        return np.concatenate([poses[:, :3], relative_rotvec(poses[:, 3:], self.primitive.q_ref)], axis=1)
+        return np.concatenate([poses[:, :3], log_map(poses[:, 3:], self.primitive.q_ref)], axis=1)
 
     def step(self, live_vias, used_vias, anchor_phase: float, anchor_pose, phase: float):
         """One tick: the via-poses used, the adapted trajectory, and the command at ``phase``.
@@ -162,7 +159,7 @@ class ApproachReplanner:
 
 def increment_pose7(anchor, a_at, b_at) -> np.ndarray:
     """``anchor`` moved by the increment from ``a_at`` to ``b_at`` (pose7 each; rotation applied in the world)."""
-    q = qmul(qmul(b_at[3:], qconj(a_at[3:])), anchor[3:])
+    q = quat_multiply(quat_multiply(b_at[3:], quat_conjugate(a_at[3:])), anchor[3:])
     return np.concatenate([anchor[:3] + (b_at[:3] - a_at[:3]), q / np.linalg.norm(q)])
 
 
@@ -173,14 +170,14 @@ def rate_limit_pose7(prev, cmd, max_step_m: float, max_step_rad: float) -> tuple
     """
     prev, cmd = np.asarray(prev, float), np.asarray(cmd, float)
     dp = float(np.linalg.norm(cmd[:3] - prev[:3]))
-    v = relative_rotvec(cmd[3:], prev[3:])
+    v = log_map(cmd[3:], prev[3:])
     da = float(np.linalg.norm(v))
     # A via-point that moves at exactly the filter's limit must pass: rounding is not a violation.
     fp = 1.0 if dp <= max_step_m * (1.0 + 1e-9) else max_step_m / dp
     fr = 1.0 if da <= max_step_rad * (1.0 + 1e-9) else max_step_rad / da
     if fp == 1.0 and fr == 1.0:
         return cmd, False
-    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), from_rotvec(fr * v, prev[3:])]), True
+    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), exp_map(fr * v, prev[3:])]), True
 
 
 class CarryWindow:
@@ -213,9 +210,9 @@ class CarryWindow:
         """Window poses (len(tau), 7) through ``before`` (-dt), ``last`` (0) and ``target`` (dt)."""
         P = np.vstack([before, last, target]).astype(float)
         q0 = last[3:] / np.linalg.norm(last[3:])
-        rel = np.concatenate([P[:, :3] - last[:3], relative_rotvec(P[:, 3:], q0)], axis=1)
+        rel = np.concatenate([P[:, :3] - last[:3], log_map(P[:, 3:], q0)], axis=1)
         six = self._ad.condition(rel)
-        out = np.concatenate([six[:, :3] + last[:3], from_rotvec(six[:, 3:], q0)], axis=1)
+        out = np.concatenate([six[:, :3] + last[:3], exp_map(six[:, 3:], q0)], axis=1)
         return out
 
     @property

@@ -30,21 +30,28 @@ from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
-from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, pose7_to_rigid_transform, rigid_transform_to_pose7
+from drake_lfd.systems.goal_check import carry_clearance
+from drake_lfd.systems.lfd import (
+    TICK_HZ,
+    GoalCommand,
+    make_uncoupled_follower,
+    pose7_to_rigid_transform,
+    rigid_transform_to_pose7,
+)
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay
 from drake_lfd.systems.physical_station import (
     PhysicalSetupError,
     check_physical_scenario,
     initialize_physical_station,
     load_simulation_spec,
-    make_uncoupled_follower,
-    skill_for_box_width,
 )
 from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
+from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.simulation import make_simulator, simulate
-from drake_lfd.systems.station import add_station
+from drake_lfd.systems.station import Clock, add_station
+from drake_lfd.systems.watchdog import add_watchdog
 from drake_lfd.systems.wiring import (
     LfdStages,
     Telemetry,
@@ -52,14 +59,23 @@ from drake_lfd.systems.wiring import (
     add_lfd_stages,
     add_speed_governor,
     goal_keyframes,
+    slot_keyframes,
     slot_pose,
 )
 
 DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 #: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
-#: the fraction of a joint's velocity limit the speed governor plans for, and the IK's own cap (physical)
-KINEMATIC_SPEED_FRACTION, PHYSICAL_SPEED_FRACTION, PHYSICAL_IK_VELOCITY_SCALE = 0.85, 0.8, 0.92
+#: clearance (m) the box and the robot keep along a goal's carry in the pre-run check (a few mm of the
+#: controller's tracking error; the slot's own hold keeps the solver's full margin)
+CARRY_CLEARANCE_M = 0.003
+#: a change to a slot on another board must come this long (s) before the box is due in front of the rack: later,
+#: the box arrives there at the old board's height and the adapted path to the other board leaves the arms' reach
+LEVEL_CHANGE_LEAD_S = 0.3
+#: goals further apart in height than this (m) are on different boards
+LEVEL_CHANGE_HEIGHT_M = 0.05
+#: after a watchdog's safe stop the run goes on this long (s), to show what the stop left
+STOPPED_RUN_ON_S = 1.0
 #: where the replay opens: the robot, the table and the shelf from the front right (camera, target), m
 CAMERA = ((1.35, -0.95, 1.55), (0.38, -0.02, 1.0))
 
@@ -83,6 +99,7 @@ class PickAndPlaceOptions:
     no_governor: bool = False
     carry_speed_limit: float | None = None
     python_ik: bool = False
+    no_watchdog: bool = False
     #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
     cache_dir: str | Path | None = None
     refit: bool = False
@@ -135,15 +152,22 @@ def goal_events_from_text(scenario, text: str) -> list:
     out = []
     for i, (spec, t) in enumerate(parse_goals(text)):
         try:
-            X = slot_pose(scenario, spec)
+            keys = slot_keyframes(scenario, spec)
         except DrakeLfdError as e:
             raise DrakeLfdError(f"--goal: {spec!r}: {e}") from e
-        out.append((t, GoalCommand(i, spec, goal_keyframes(scenario, X))))
+        out.append((t, GoalCommand(i, spec, keys)))
     return out
 
 
-def reachability_report(scenario, goals, check_pick: bool = False) -> list:
-    """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose)."""
+def reachability_report(scenario, goals, check_pick: bool = False, q_start=None) -> list:
+    """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose).
+
+    With ``q_start`` (the joints the run starts from), each goal's carry is
+    also followed along its keyframes from there
+    (:func:`~drake_lfd.systems.goal_check.carry_clearance`): a goal whose
+    carry would bring the box into an arm, or an arm into the robot, is
+    reported too.
+    """
     msgs = []
     ik = DualArmIK(scenario)
     if check_pick:
@@ -152,10 +176,39 @@ def reachability_report(scenario, goals, check_pick: bool = False) -> list:
             msgs.append(f"the box ({scenario.box.width:.3f} m wide) cannot be held at the pick pose by both arms "
                         f"at once (IK: {getattr(res, 'message', 'no solution')}): too wide or too narrow for the palms")
     for g in goals:
-        res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose))
+        # The carry first (from the run's start posture): where it reaches the slot, its joints seed the
+        # slot's own check, so that is made in the elbow family the run's IK will be in.
+        clear = (carry_clearance(ik, g.keyframes, q_start, margin=CARRY_CLEARANCE_M)
+                 if q_start is not None else None)
+        res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
+                           q_seed=clear.q if clear is not None and clear.ok else None)
         if not res.success:
             msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
                         f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
+        elif clear is not None and not clear.ok:
+            msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
+    return msgs
+
+
+def late_change_report(goal_events, via_names, via_times) -> list:
+    """Goal changes too late to make: to another board less than LEVEL_CHANGE_LEAD_S before the box is in front.
+
+    ``goal_events``: ``[(time, GoalCommand), ...]``; ``via_names``, ``via_times``:
+    the skill's (``in_front`` is when the box is due in front of the rack, on
+    its way in).  A change of slot on the same board, or a turn or shift of the
+    slot, can come at any time: the box slides to it.
+    """
+    names = list(via_names)
+    if "in_front" not in names:
+        return []
+    t_front = float(via_times[names.index("in_front")])
+    msgs = []
+    for (_, before), (t, goal) in zip(goal_events[:-1], goal_events[1:]):
+        rise = float(goal.goal_pose[2] - before.goal_pose[2])
+        if abs(rise) > LEVEL_CHANGE_HEIGHT_M and t > t_front - LEVEL_CHANGE_LEAD_S:
+            msgs.append(f"the change at {t:g} s from {before.name!r} to {goal.name!r} ({rise * 100:+.0f} cm, another "
+                        f"board) is too late: the box is due in front of the rack at {t_front:.2f} s, at the old "
+                        f"board's height, and a change of board needs at least {LEVEL_CHANGE_LEAD_S:g} s before that")
     return msgs
 
 
@@ -187,8 +240,9 @@ def _resized(skill, scenario, demo_scenario, meta, messages):
             and abs(g.approach_clearance - demo_clearance) <= 1e-9):
         return skill, None
     # A box of another size: T_obj and the grasp offsets from its width, the GPs unchanged (no retraining).
-    skill, T_obj = skill_for_box_width(skill, demo_width, scenario.box.width, g.press_depth, demo_press,
-                                       g.approach_clearance, demo_clearance)
+    skill = skill.for_box_width(demo_width, scenario.box.width, g.press_depth, demo_press,
+                                g.approach_clearance, demo_clearance)
+    T_obj = skill.T_obj
     messages.append(f"box width {scenario.box.width:.3f} m, press {g.press_depth * 1e3:.1f} mm "
                     f"(demo {demo_width:.3f} m, {demo_press * 1e3:.1f} mm): T_obj from the size")
     return skill, T_obj
@@ -266,6 +320,15 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     if carry_speed_limit is not None and not carry_speed_limit > 0:
         raise DrakeLfdError(f"--carry-speed-limit: expected a speed > 0 m/s, got {carry_speed_limit}")
 
+    demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
+    q0 = _start_posture(scenario, demo_scenario, o.demo, demo_width)
+    # Each distinct goal once (a schedule may name one slot twice).
+    goals = list({g.name: g for _, g in goal_events}.values())
+    # Before the (slow) fit: none of this depends on it.
+    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0)
+    if physical and reach:
+        # A physical run with an unreachable hold would drop or crush the box: refuse it.
+        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
     keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
 
     def learn(*args):
@@ -277,23 +340,20 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
                                               left, right, keys_demo)
     messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
-    reach = reachability_report(scenario, [g for _, g in goal_events], check_pick=physical)
-    if physical and reach:
-        # A physical run with an unreachable hold would drop or crush the box: refuse it.
-        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
+    late = late_change_report(goal_events, skill.via_names, skill.via_times)
+    if late:
+        raise DrakeLfdError("--goal: " + "; ".join(late))
     messages += reach
     coupling_cls = None
     if o.uncoupled:
         coupling_cls = make_uncoupled_follower(o.follower_goal_yaw)
         messages.append(f"uncoupled follower (its own goal, turned {o.follower_goal_yaw:g} deg)")
-    demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
-    # Physical: the governor keeps the PD within the joints' speed limits and the chain closed on late
-    # goal changes. Kinematic: the IK's own velocity clamp already keeps the joints within their limits
-    # and the chain within 0.5 mm, and the governor's Python tick would cost ~15 % of the real-time factor.
-    governed = (physical or o.governor) and not o.no_governor
+    # Whether each mode runs governed by default, and why: models/scenarios/control.yaml (execution).
+    mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
+    governed = (mode.governor or o.governor) and not o.no_governor
     return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
                             o.duration if o.duration is not None else skill.t_end + 0.5,
-                            _start_posture(scenario, demo_scenario, o.demo, demo_width), physical, governed,
+                            q0, physical, governed,
                             carry_speed_limit, coupling_cls, messages, fit_report)
 
 
@@ -307,10 +367,13 @@ class PickAndPlace:
     station: object
     telemetry: Telemetry
     measured_log: object | None = None
+    watchdog: object | None = None
+    _root: object = field(default=None, repr=False)  # the simulator's root context, once initialized
 
     def initialize(self, task: PickAndPlaceTask, diagram):
         """A function of the root context that sets the IK's and the plant's initial state (for make_simulator)."""
         def init(root_context):
+            self._root = root_context
             if hasattr(self.ik, "initialize"):
                 self.ik.initialize(root_context, diagram)
             if task.physical:
@@ -319,9 +382,17 @@ class PickAndPlace:
 
     def unfinished(self, planned: float):
         """True at clock time t while the governor's phase has not reached ``planned`` (the run goes on)."""
-        if self.governor is None:
+        if self.governor is None and self.watchdog is None:
             return None
-        return lambda t: self.telemetry.phase_at(t) < planned - 1e-6
+
+        def unfinished(t):
+            if self.watchdog is not None and self._root is not None:
+                stop = self.watchdog.state(self._root)
+                if stop.stopped:
+                    # Safely stopped: run on a second, to show the box stays held, then end.
+                    return t < stop.stop_time + STOPPED_RUN_ON_S
+            return self.governor is not None and self.telemetry.phase_at(t) < planned - 1e-6
+        return unfinished
 
 
 def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
@@ -332,25 +403,33 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
                             rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
                             coupling_cls=task.coupling_cls, phased=task.governed)
-    # Physical: the PD overshoots a commanded joint speed by up to ~6 %, so the IK commands at most
-    # 92 % of a joint's limit, and the governor plans for at most 80 %.
+    # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
+    mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
-                              velocity_scale=PHYSICAL_IK_VELOCITY_SCALE if physical else 1.0, plant=control_plant)
-    governor = (add_speed_governor(builder, stages, ik, "left",
-                                   PHYSICAL_SPEED_FRACTION if physical else KINEMATIC_SPEED_FRACTION,
+                              velocity_scale=mode.ik_velocity_scale, plant=control_plant)
+    governor = (add_speed_governor(builder, stages, ik, "left", mode.speed_fraction,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
     names = list(skill.via_names)
     grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
+    watched = physical and not task.options.no_watchdog
     station = add_station(builder, task.scenario, "physical" if physical else "kinematic", grip_times, holder="left",
-                          phase_input=task.governed, controller_plant=control_plant)
-    if governor is not None:
-        builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))
-    builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
+                          phase_input=task.governed or watched, controller_plant=control_plant)
+    watchdog = None
+    if watched:
+        # Physical: the command and the phase reach the station through the watchdog (a safe stop holds both).
+        phase = (governor.GetOutputPort("phase") if governor is not None
+                 else builder.AddNamedSystem("clock", Clock()).GetOutputPort("phase"))
+        watchdog = add_watchdog(builder, station, ik.GetOutputPort("arm_positions"), phase, ik, skill.hold_interval,
+                                "left", plant=control_plant)
+    else:
+        if governor is not None:
+            builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))
+        builder.Connect(ik.GetOutputPort("arm_positions"), station.arm_positions_input)
     measured_log = (LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / TICK_HZ)
                     if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
-    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log)
+    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog)
 
 
 def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:

@@ -15,6 +15,7 @@ from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
 from drake_lfd.files import write_atomic
 from drake_lfd.se3 import pose7_to_matrix
 from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
+from drake_lfd.targets import missed_targets
 
 #: the physical run's own figures (printed by the script beside the common ones)
 PHYSICAL_KEYS = ("box_slip_max_m", "box_tilt_max_rad", "squeeze_force_n_mean", "squeeze_force_n_max", "box_dropped",
@@ -23,7 +24,16 @@ PHYSICAL_KEYS = ("box_slip_max_m", "box_tilt_max_rad", "squeeze_force_n_mean", "
 PRINTED_KEYS = ("mode", "goal_changes", "box_final_position_error_m", "closed_chain_command_error_max_m",
                 "closed_chain_position_error_max_m", "closed_chain_rotation_error_max_rad", "via_point_error_max_m",
                 "joint_limit_violations", "realtime_factor", "realtime_factor_cpu", "tick_latency_ms_p50",
-                "tick_latency_ms_p99", *PHYSICAL_KEYS)
+                "tick_latency_ms_p99", *PHYSICAL_KEYS, "stopped", "stop_time_s", "stop_reason")
+#: exit statuses of ``diagrams/pick_and_place.py`` beyond 0 (every target met) and 2 (refused before the run)
+EXIT_TARGET_MISSED, EXIT_SAFE_STOP = 3, 4
+
+
+def exit_status(summary: dict) -> int:
+    """The script's exit status for a run's summary: 0 every target met, 4 a safe stop, 3 a target missed."""
+    if summary.get("stopped"):
+        return EXIT_SAFE_STOP
+    return EXIT_TARGET_MISSED if summary.get("targets_missed") else 0
 
 
 def summarize(task, carry, result) -> tuple[dict, dict | None]:
@@ -36,18 +46,30 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     context, duration, planned = result.context, result.duration, result.planned
     messages = list(task.messages)
     rows = carry.telemetry.rows(context)
+    leader_history = carry.telemetry.history(context, "leader")
     args = (task.skill, carry.stages, carry.ik)
     if task.physical:
         summary = physical_summary(*args, rows, carry.measured_log.FindLog(context), carry.station,
-                                   task.goal_events, task.scenario, duration, result.wall, messages)
+                                   task.goal_events, task.scenario, duration, result.wall, messages, leader_history)
     else:
-        summary = kinematic_summary(*args, rows, task.goal_events, task.scenario, duration, result.wall, messages)
+        summary = kinematic_summary(*args, rows, task.goal_events, task.scenario, duration, result.wall, messages,
+                                    leader_history)
     series = summary.pop("_series", None)
     summary["box_width_m"] = task.scenario.box.width
     summary["speed_governor"] = task.governed
     if carry.governor is not None:
         summary.update(governor_summary(carry.governor, duration, planned, messages))
     summary["coupled"] = not task.options.uncoupled
+    if getattr(carry, "watchdog", None) is not None:
+        stop = carry.watchdog.stop_record(context)
+        summary.update(stop)
+        if stop["stopped"]:
+            summary["messages"].append(f"safe stop at {stop['stop_time_s']:.2f} s (skill time "
+                                       f"{stop['stop_phase_s']:.2f} s): {stop['stop_reason']}; the arms held "
+                                       "where they were and the grasp as it was")
+    summary["targets_missed"] = missed_targets(summary)
+    for miss in summary["targets_missed"]:
+        summary["messages"].append(f"target missed: {miss}")
     # CPU time as well: on a shared machine wall time also measures the neighbours.
     summary["realtime_factor_cpu"] = float(duration / result.cpu) if result.cpu > 0 else float("inf")
     summary["recording"] = result.recorded
@@ -80,7 +102,7 @@ def governor_summary(governor, duration: float, planned: float, messages: list) 
     return out
 
 
-def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages):
+def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages, leader_history):
     t = np.array([r["t"] for r in rows])
     ph = np.array([r.get("phase", r["t"]) for r in rows])  # the skill's time (the governor's phase)
     q = np.array([r["q"] for r in rows])
@@ -98,7 +120,7 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
     ep, erot = closed_chain_error(el[transport], er[transport], T_obj)
     # Via-points of every adaptation that lie ahead of it.
     via_err = 0.0
-    for t_adapt, traj in stages.leader.history:
+    for t_adapt, traj in leader_history:
         goal = [g for te, g in goal_events if g.revision == traj.revision][0]
         plan = stages.task.plan(goal)
         anchor = traj.meta.get("anchor_time", t_adapt)  # on the trajectory's own time axis
@@ -152,7 +174,7 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
 
 
 def physical_summary(skill, stages, ik, rows, measured, station, goal_events, scenario, duration, wall,
-                             messages):
+                     messages, leader_history):
     """The kinematic summary, executed figures from the *measured* joints, and what only contact shows.
 
     Commanded figures (IK tracking, commanded closed chain, via-points) come
@@ -171,9 +193,10 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     t_meas, q_meas = measured.sample_times(), measured.data().T
     n = min(len(rows), len(t_meas))
     rows, t_meas, q_meas = rows[:n], t_meas[:n], q_meas[:n]
-    summary = kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages)
+    summary = kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, wall, messages,
+                                leader_history)
     executed = kinematic_summary(skill, stages, ik, [dict(r, q=q_meas[k]) for k, r in enumerate(rows)],
-                                 goal_events, scenario, duration, wall, [])
+                                 goal_events, scenario, duration, wall, [], leader_history)
     summary["mode"] = "physical"
     summary["commanded_joint_limit_violations"] = summary["joint_limit_violations"]
     summary["joint_limit_violations"] = executed["joint_limit_violations"]
@@ -282,7 +305,7 @@ def _squeeze(log, scenario, t, ph, t_a, t_b):
     in_hold = (ph_s >= t_a) & (ph_s <= t_b - 1.0 / TICK_HZ)
     per_tick = sq[in_hold].mean(axis=1) if in_hold.any() else np.zeros(1)
     touched = sorted({name for k in np.flatnonzero(in_hold) for name in log.touching[k]
-                      if name not in [m.name for m in scenario.fixed_models]})
+                      if name not in scenario.fixed_model_names})
     return per_tick, touched
 
 

@@ -24,26 +24,25 @@ from drake_lfd.systems.lfd import (
     TaskViaPoints,
     rigid_transform_to_pose7,
 )
+from drake_lfd.systems.scenario import carry_waypoints
 
 
-def goal_keyframes(scenario, X_WO_slot: RigidTransform) -> np.ndarray:
-    """Box keyframes (5, 7) from the pick pose to a slot pose, along the scenario's carry path.
+def goal_keyframes(scenario, X_WO_slot: RigidTransform, X_WO_in_front: RigidTransform | None = None) -> np.ndarray:
+    """Box keyframes (5, 7) from the pick pose to a slot pose: :func:`~drake_lfd.systems.scenario.carry_waypoints`.
 
-    The same path as :func:`drake_lfd.systems.scenario.carry_waypoints`, for
-    any slot pose (e.g. a slot rotated about the vertical).
+    ``X_WO_in_front`` (default: the slot pose itself) gives the box's
+    orientation and sideways position where it is carried in front of the
+    rack (:func:`slot_keyframes`: in front of the named slot, as demonstrated).
     """
-    X_pick = scenario.pick.X_WO.to_rigid_transform()
-    path = scenario.transport
-    p_pick, p_slot = X_pick.translation(), X_WO_slot.translation()
-    z_carry = p_slot[2] + path.carry_above_slot
-    Xs = [
-        X_pick,
-        RigidTransform(X_pick.rotation(), [path.carry_x, p_pick[1], p_pick[2] + path.lift]),
-        RigidTransform(X_WO_slot.rotation(), [path.carry_x, p_slot[1], z_carry]),
-        RigidTransform(X_WO_slot.rotation(), [p_slot[0], p_slot[1], z_carry]),
-        X_WO_slot,
-    ]
-    return np.array([rigid_transform_to_pose7(X) for X in Xs])
+    return np.array([rigid_transform_to_pose7(X) for X in carry_waypoints(scenario, X_WO_slot, X_WO_in_front)])
+
+
+def slot_keyframes(scenario, spec: str) -> np.ndarray:
+    """:func:`goal_keyframes` for a goal ``NAME[+yawDEG][+dxM][+dyM][+dzM]`` (:func:`slot_pose`).
+
+    Carried in front of the named slot, turned and shifted while sliding in.
+    """
+    return goal_keyframes(scenario, slot_pose(scenario, spec), slot_pose(scenario, spec.split("+")[0]))
 
 
 def slot_pose(scenario, spec: str) -> RigidTransform:
@@ -170,7 +169,7 @@ class Telemetry:
     Joint angles and the box pose are logged every tick by ``VectorLogSink``
     systems; the commanded trajectories need no logging at all: the adapters
     keep every trajectory they produced with the instant it took effect
-    (:attr:`PathwiseAdapter.history`), and the follower's command is rebuilt
+    (:meth:`PathwiseAdapter.get_history`), and the follower's command is rebuilt
     from those with the same coupling the diagram used.
     """
 
@@ -190,6 +189,11 @@ class Telemetry:
         return np.where(t <= log[-1, 0], np.interp(t, log[:, 0], log[:, 1]),
                         log[-1, 1] + (t - log[-1, 0]) * log[-1, 2])
 
+    def history(self, root_context, role: str = "leader"):
+        """(clock time, PoseTrajectory) of every adaptation of the ``role``'s adapter in ``root_context``."""
+        adapter = self.stages.leader if role == "leader" else self.stages.follower
+        return adapter.get_history(adapter.GetMyContextFromRoot(root_context))
+
     def arm_positions(self, root_context):
         """``(t (K,), q (K, 12))``: the IK's joint angles at every tick of the run in ``root_context``."""
         log = self._q.FindLog(root_context)
@@ -207,8 +211,7 @@ class Telemetry:
         t = ql.sample_times()
         q = ql.data().T
         box = bl.data().T
-        lead_hist = self.stages.leader.history
-        foll_hist = self.stages.follower.history
+        lead_hist, foll_hist = self.history(root_context, "leader"), self.history(root_context, "follower")
 
         def in_effect(hist, tk):
             cur = hist[0][1]

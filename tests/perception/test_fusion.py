@@ -180,10 +180,16 @@ def test_constant_velocity_prediction_through_a_short_gap_then_held():
     held = f.step(_aruco_obs(k * DT, _moving(k * DT), valid=(False, False)))
     assert held.mode == LOST and not held.valid and np.all(held.twist == 0)
     np.testing.assert_array_equal(held.pose, f.step(_aruco_obs((k + 1) * DT, box := _moving(0), (False, False))).pose)
-    # After the horizon one hand does not restart it; both agreeing do, with the velocity reset.
+    # After the horizon one hand does not restart it; both agreeing do, with the velocity reset, converging
+    # on them at the capped gain (no jump).
     assert f.step(_aruco_obs((k + 2) * DT, box, valid=(True, False))).mode == LOST
+    gap = _err(held.pose, box)[0]
     out = f.step(_aruco_obs((k + 3) * DT, box))
-    assert out.mode == BOTH and np.all(out.twist == 0) and _err(out.pose, box)[0] < 1e-9
+    assert out.mode == BOTH and np.all(out.twist[:3] == 0)
+    assert _err(out.pose, box)[0] == pytest.approx((1 - f.settings.max_gain) * gap, rel=1e-6)
+    for j in range(k + 4, k + 40):
+        out = f.step(_aruco_obs(j * DT, box))
+    assert _err(out.pose, box)[0] < 0.002
 
 
 def test_one_wrist_updates_the_position_with_the_predicted_orientation():
@@ -272,3 +278,20 @@ def test_the_trackers_report_what_the_fusion_weighs(seq20, tracked20, camera):
     depth = np.array([o.depth_m for o in kp])
     kv = np.array([o.valid for o in kp])
     assert np.all(conf[kv] >= 0.5) and np.all(np.isfinite(depth[kv]))
+
+
+def test_a_correction_after_a_gap_is_spread_over_ticks():
+    box = np.r_[0.5, 0.0, 0.8, 0, 0, 0, 1.0]
+    f = BoxPoseFusion(X_B_HANDS)
+    for k in range(10):
+        f.step(_aruco_obs(k * DT, box))
+    for k in range(10, 14):  # a gap: the prediction's variance grows
+        f.step(_aruco_obs(k * DT, box, valid=(False, False)))
+    moved = box + [0.01, 0, 0, 0, 0, 0, 0]
+    out = f.step(_aruco_obs(14 * DT, moved))
+    assert out.mode == BOTH
+    assert 0.0 < out.pose[0] - box[0] <= f.settings.max_gain * 0.01 + 1e-12
+    # ... and the rest over the next ticks.
+    for k in range(15, 45):
+        out = f.step(_aruco_obs(k * DT, moved))
+    assert abs(out.pose[0] - moved[0]) < 0.002

@@ -22,7 +22,6 @@ from drake_lfd.systems.physical_station import (
     check_physical_scenario,
     initialize_physical_station,
     load_simulation_spec,
-    skill_for_box_width,
 )
 from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, prepare_task
 from drake_lfd.systems.scenario import load_scenario
@@ -38,7 +37,8 @@ def coupled(run_pick_and_place):
 
 @pytest.fixture(scope="module")
 def uncoupled(run_pick_and_place):
-    return run_pick_and_place(uncoupled=True)
+    # Unwatched, to show what the coupling does (the watchdog would stop the run when the box slips out).
+    return run_pick_and_place(uncoupled=True, no_watchdog=True)
 
 
 def test_station_ports_hold_still_and_report_the_box():
@@ -159,7 +159,8 @@ def test_bad_friction_in_a_scenario_file_is_refused_before_the_fit(tmp_path):
 
 def test_box_width_moves_the_grasp_offsets_and_T_obj(box_skill):
     _, skill = box_skill
-    wide, T_obj = skill_for_box_width(skill, 0.20, 0.26, 0.004)
+    wide = skill.for_box_width(0.20, 0.26, 0.004)
+    T_obj = wide.T_obj
     assert wide is not skill and skill.T_obj is not T_obj
     # The palms' targets move 3 cm out each; the leader (left) along +y of the box.
     assert wide.X_O_leader[1] - skill.X_O_leader[1] == pytest.approx(0.03)
@@ -214,7 +215,7 @@ def test_governor_keeps_a_late_goal_change_within_the_joint_limits(run_pick_and_
     """The same late change (5.0 s / 6.5 s to high_back) with and without the speed governor."""
     goals = "high_front@0,low_back@5.0,high_back@6.5"
     governed = run_pick_and_place(goal=goals)
-    free = run_pick_and_place(goal=goals, no_governor=True)
+    free = run_pick_and_place(goal=goals, no_governor=True, no_watchdog=True)  # unwatched: to show what happens
     assert governed["speed_governor"] and not free["speed_governor"]
     assert governed["speed_scale_min"] < 0.9 and governed["time_scaling_extra_s"] > 0
     # At the clock's pace the IK runs into its speed cap, and the PD past the joints' limits...
