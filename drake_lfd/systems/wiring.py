@@ -83,13 +83,17 @@ class LfdStages:
 
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
-                   T_obj=None, coupling_cls=None, phased: bool = False) -> LfdStages:
+                   T_obj=None, coupling_cls=None, phased: bool = False,
+                   leader_prior: str = "additive") -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
     ``coupling_cls`` replaces :class:`Se3Coupling` (same constructor and ports),
     e.g. with an uncoupled follower for comparison.  ``phased`` gives the
     adapters and samplers a ``phase`` input, for :func:`add_speed_governor`.
+    ``leader_prior="frames"`` adapts the leader with the frame-aware prior (a turned
+    slot turns the final approach and insertion with it); the follower is tied to
+    the leader through the object and stays additive.
     """
     t_grid = np.unique(np.r_[np.arange(0.0, max(duration, skill.t_end) + 1e-9, 1.0 / TICK_HZ), skill.via_times])
     t_grid = t_grid[t_grid <= skill.t_end + 1e-9]
@@ -98,10 +102,8 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events))
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     task.prepare([g for _, g in goal_events])
-    # The leader carries its mean with the task frames (a turned slot turns the approach and the
-    # insertion with it); the follower is tied to it through the object, so it stays additive.
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
-                                                                      "leader", latency, phased, prior="frames"))
+                                                                      "leader", latency, phased, prior=leader_prior))
     follower = builder.AddNamedSystem("follower_adapter", PathwiseAdapter(skill.follower, skill.via_times, t_grid,
                                                                           "follower", latency, phased))
     coupling = builder.AddNamedSystem("se3_coupling", (coupling_cls or Se3Coupling)(
