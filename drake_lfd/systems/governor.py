@@ -261,7 +261,7 @@ class SpeedGovernor(LeafSystem):
 
     def _update(self, context, discrete_state):
         old = context.get_discrete_state(self._state).get_value()
-        phase_now, scale_now, tick, last_lag, cheap = old[:_KEY]
+        phase_now, scale_now, tick, last_lag, cheap = old[:_KEY].tolist()  # floats: cheaper scalar arithmetic
         phase = phase_now + scale_now * self.period  # the next tick's phase, at the scale this one has
         x = discrete_state.get_mutable_vector(self._state).get_mutable_value()
         follower_side = "right" if self.leader_side == "left" else "left"
@@ -272,10 +272,12 @@ class SpeedGovernor(LeafSystem):
             x[_PHASE], x[_SCALE] = phase, 1.0  # nothing adapted yet
             return
         tick += 1  # the ticks with adapted trajectories
-        key = np.array([k for tr in trajectories.values() for k in trajectory_key(tr)])
+        # Plain floats: this comparison runs every tick, and numpy's per-call overhead on four
+        # values costs more than the comparison.
+        key = [k for tr in trajectories.values() for k in trajectory_key(tr)]
         # New trajectories, or a while since the last profile (its joint angles were predicted
         # open loop): profile the motion ahead from the joint angles of this tick.
-        if np.any(old[_KEY:_P0] != key) or phase > old[_P0] + self.profile_every:
+        if old[_KEY:_P0].tolist() != key or phase > old[_P0] + self.profile_every:
             phases, table = self.profile(self._q.Eval(context), trajectories, phase)
             # Until this phase the horizon ahead asks for well under the fraction: a tick at full
             # speed there need not look at the profile.
@@ -285,7 +287,8 @@ class SpeedGovernor(LeafSystem):
             x[_KEY:_P0], x[_P0], x[_N], x[_CLEAR] = key, phases[0], n, clear - self.horizon * self.period
             x[_DEMAND:] = 0.0
             x[_DEMAND:_DEMAND + n] = table[:n]
-        p0, n, clear_until = x[_P0], int(x[_N]), x[_CLEAR]
+        p0, n, clear_until = x[_P0:_CLEAR + 1].tolist()
+        n = int(n)
         if (scale_now == 1.0 and phase < clear_until and last_lag < 0.5 * self.lag_ok
                 and int(tick) % self.settings.lag_check_every):
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target

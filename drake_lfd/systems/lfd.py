@@ -25,7 +25,7 @@ import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
@@ -37,6 +37,11 @@ from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 #: The LfD loop's rate, Hz: every LfD stage, the IK and the station's grasp logic tick at it
 #: (the rate the demonstrations are recorded at, and the hand-tracking video's frame rate).
 TICK_HZ = 30.0
+
+# An update that changed nothing returns the first, so that Drake leaves the state (and every cache
+# computed from it) alone; made once, not per tick.
+_DID_NOTHING = EventStatus.DidNothing()
+_SUCCEEDED = EventStatus.Succeeded()
 
 
 # ------------------------------------------------------------------ values
@@ -229,7 +234,8 @@ class GoalSchedule(LeafSystem):
         if not events or events[0][0] > 0:
             raise DrakeLfdError("events: the first goal must start at time 0")
         self.events = [(float(t), validate_goal(g, f"events[{i}]")) for i, (t, g) in enumerate(events)]
-        self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(self.events[0][1]), self._calc)
+        self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(self.events[0][1]), self._calc,
+                                       prerequisites_of_calc={self.time_ticket()})
 
     def _calc(self, context, out):
         t = context.get_time()
@@ -267,7 +273,8 @@ class TaskViaPoints(LeafSystem):
         self._goal = self.DeclareAbstractInputPort("goal", AbstractValue.Make(
             GoalCommand(0, "none", np.tile([0, 0, 0, 0, 0, 0, 1.0], (1 + len(CARRY_KEYS), 1)))))
         self.DeclareAbstractOutputPort("leader_via_poses", lambda: AbstractValue.Make(
-            ViaPoses(0, skill.via_times, np.zeros((skill.via_times.size, 7)))), self._calc)
+            ViaPoses(0, skill.via_times, np.zeros((skill.via_times.size, 7)))), self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self._goal.get_index())})
 
     def plan(self, goal: GoalCommand):
         return self.skill.plan(goal.keyframes, *self._starts)
@@ -394,14 +401,19 @@ class PathwiseAdapter(LeafSystem):
         via = self._via.Eval(context)
         t1 = _time.perf_counter()
         current = context.get_abstract_state(self._state).get_value()
+        # Most ticks nothing changed: saying so keeps Drake from writing the state back, which would
+        # invalidate the trajectory output and make every consumer recompute from it.
+        status = _DID_NOTHING
         if via.revision != current.revision:
             traj = self.adapt(via, now, current)
             history = context.get_abstract_state(self._history).get_value()
             state.get_mutable_abstract_state(self._history).set_value(history.appended(context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
+            status = _SUCCEEDED
         if self._latency is not None:
             self._latency.add(now, _time.perf_counter() - t1, f"{self.label}_adapter")
         del t0
+        return status
 
 
 class Se3Coupling(LeafSystem):
@@ -454,7 +466,9 @@ class Se3Coupling(LeafSystem):
             self._calc_via,
             prerequisites_of_calc={self.input_port_ticket(self._leader.get_index()),
                                    self.input_port_ticket(self._goal.get_index())})
-        self.DeclareAbstractOutputPort("follower_command", lambda: AbstractValue.Make(empty), self._calc_command)
+        self.DeclareAbstractOutputPort("follower_command", lambda: AbstractValue.Make(empty), self._calc_command,
+                                       prerequisites_of_calc={self.input_port_ticket(self._leader.get_index()),
+                                                              self.input_port_ticket(self._follower.get_index())})
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
         plan = self.skill.plan(goal.keyframes, *self._starts)
@@ -554,7 +568,11 @@ class PoseSampler(LeafSystem):
         # With a phase input the trajectory is read at that phase (a SpeedGovernor's
         # ``phase_ahead``: the next tick's phase), not at the clock plus the look-ahead.
         self._phase = self.DeclareVectorInputPort("phase", 1) if phase_input else None
-        self.DeclareAbstractOutputPort("pose", lambda: AbstractValue.Make(RigidTransform()), self._calc)
+        # What the pose depends on, so that Drake recomputes it only when one of them changed.
+        needs = {self.input_port_ticket(self._traj.get_index()),
+                 self.time_ticket() if self._phase is None else self.input_port_ticket(self._phase.get_index())}
+        self.DeclareAbstractOutputPort("pose", lambda: AbstractValue.Make(RigidTransform()), self._calc,
+                                       prerequisites_of_calc=needs)
 
     def _calc(self, context, out):
         traj = self._traj.Eval(context)

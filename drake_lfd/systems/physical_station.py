@@ -42,7 +42,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import ContactResults, MultibodyPlantConfig
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.controllers import InverseDynamics
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import Adder, MatrixGain, PassThrough, StateInterpolatorWithDiscreteDerivative
 
 from drake_lfd.errors import DrakeLfdError
@@ -327,6 +327,11 @@ class GraspFeedforward(LeafSystem):
 
     def _update(self, context, state):
         phase = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])
+        squeeze, payload = self.weights(phase)
+        if squeeze == 0.0 and payload == 0.0 and not context.get_discrete_state(self._tau).get_value().any():
+            # Outside the grasp, and the torques already zero: leave the state (and the plant's
+            # input computed from it) alone.
+            return EventStatus.DidNothing()
         q = np.asarray(self._q.Eval(context), float)
         tau = self.torques(q, phase) if np.all(np.isfinite(q)) else np.zeros(self.plant.num_velocities())
         state.get_mutable_vector(self._tau).SetFromVector(tau)

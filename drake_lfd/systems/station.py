@@ -44,7 +44,7 @@ import numpy as np
 from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import PassThrough
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
@@ -163,7 +163,9 @@ class KinematicBox(LeafSystem):
         # state: [held flag, X_1O (7), X_WO (7)]
         self._state = self.DeclareDiscreteState(BasicVector(np.r_[0.0, np.zeros(6), 1.0, np.asarray(X_WO0, float)]))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
-        self.DeclareVectorOutputPort("plant_positions", plant.num_positions(), self._calc_positions)
+        self.DeclareVectorOutputPort("plant_positions", plant.num_positions(), self._calc_positions,
+                                     prerequisites_of_calc={self.xd_ticket(),
+                                                            self.input_port_ticket(self._q.get_index())})
         self.DeclareVectorOutputPort("box_pose", 7, self._calc_box, prerequisites_of_calc={self.xd_ticket()})
 
     def _tcp(self, q) -> RigidTransform:
@@ -183,7 +185,9 @@ class KinematicBox(LeafSystem):
         t = float(self._phase.Eval(context)[0])
         held = self.hold_interval[0] - 1e-9 <= t < self.hold_interval[1] - 1e-9
         if not held and s[0] < 0.5:
-            return  # resting: nothing moves
+            # Resting: nothing moves, and saying so keeps Drake from writing the state back (and
+            # invalidating what is computed from it).
+            return EventStatus.DidNothing()
         X_W1 = self._tcp(self._q.Eval(context))
         if held and s[0] < 0.5:
             s[1:8] = rigid_transform_to_pose7(X_W1.inverse() @ pose7_to_rigid_transform(s[8:15]))  # X_1O at grasp
