@@ -46,18 +46,25 @@ class Ours(Method):
         Seed of the primitive's hyperparameter search (ABC).
     prior : {"frames", "additive"}
         The frame-aware prior (default) or eq. 7-8 on the unmoved mean (module docstring).
+    frame_phase : {"path", "time"}
+        Phase of the frames' blend with ``prior="frames"``: along the mean's arc
+        length (default: a demonstration that starts or ends nearly at rest is not
+        deformed there) or in time (as the ``frame-blend`` reference).
     """
 
     name = "ours"
 
-    def __init__(self, seed: int = 0, prior: str = "frames"):
+    def __init__(self, seed: int = 0, prior: str = "frames", frame_phase: str = "path"):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior must be one of {PRIOR_MODES}, got {prior!r}")
+        if frame_phase not in ("path", "time"):
+            raise DrakeLfdError(f"frame_phase must be 'path' or 'time', got {frame_phase!r}")
         self.seed = int(seed)
         self.prior = prior
+        self.frame_phase = frame_phase
 
     def hyperparameters(self) -> dict:
-        return {"seed": self.seed, "prior": self.prior,
+        return {"seed": self.seed, "prior": self.prior, "frame_phase": self.frame_phase,
                 "constraints": "positions and first derivatives at t_0 and t_N only",
                 "gp": "drake_lfd.gp defaults (hyperparameters by ABC-SMC)"}
 
@@ -69,17 +76,18 @@ class Ours(Method):
         deriv = self.primitive_.predict_derivative(ends)
         start, goal = self.frames_
         self.local_velocities_ = np.stack([deriv[0] @ start.rotation, deriv[1] @ goal.rotation])
-        self.adapter_ = self.primitive_.adapter(t, ends, velocity_times=ends, prior=self.prior)
+        self.adapter_ = self.primitive_.adapter(t, ends, velocity_times=ends, prior=self.prior,
+                                                frame_phase=self.frame_phase)
 
     def _constraints(self, start, goal):
-        via = np.array([[start.x, start.y], [goal.x, goal.y]])
+        # Built from floats in one go: this is most of what an adaptation costs besides the adapter.
         (ax, ay), (bx, by) = self.local_velocities_
         cs, ss, cg, sg = math.cos(start.theta), math.sin(start.theta), math.cos(goal.theta), math.sin(goal.theta)
+        via = np.array([[start.x, start.y], [goal.x, goal.y]])
         velocity = np.array([[cs * ax - ss * ay, ss * ax + cs * ay], [cg * bx - sg * by, sg * bx + cg * by]])
         frames = None
         if self.prior == "frames":
-            s, g = self.frames_
-            frames = np.array([s.transform_to(start), g.transform_to(goal)])
+            frames = np.array([_motion(self.frames_[0], start), _motion(self.frames_[1], goal)])
         return via, velocity, frames
 
     def adapt(self, start, goal):
@@ -91,3 +99,11 @@ class Ours(Method):
         self._check_adapt_args(start, goal)
         via, velocity, frames = self._constraints(start, goal)
         return self.adapter_.condition(via, velocity, frames=frames), self.adapter_.covariance(frames)
+
+
+def _motion(a, b):
+    """Nested list of the SE(2) motion ``X_b X_a^-1`` carrying frame ``a`` onto ``b``
+    (as :meth:`Frame2D.transform_to`, without the array per frame)."""
+    turn = b.theta - a.theta
+    c, s = math.cos(turn), math.sin(turn)
+    return [[c, -s, b.x - (c * a.x - s * a.y)], [s, c, b.y - (s * a.x + c * a.y)], [0.0, 0.0, 1.0]]
