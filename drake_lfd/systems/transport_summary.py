@@ -5,7 +5,8 @@ writes; :func:`plot_run` draws the run's figure.
 
 Summary keys (SI units): ``hand_tracking_error_m`` (mean, also ``_p95``/``_max``,
 position of valid tracked hands vs truth), ``via_point_vs_truth_error_*`` (the
-filtered via-points vs truth, including the holds), ``follower_error_max_m``
+filtered via-points vs truth, including the holds: the fused box pose vs the true box,
+or with ``--per-hand`` each filtered hand vs its true hand), ``follower_error_max_m``
 (palms, by forward kinematics of the joint angles, vs the coupled target they
 were commanded towards, on ticks after the grasp with valid tracking; ``_any``
 over every tick), ``closed_chain_position_error_max_m`` (follower palm vs
@@ -50,6 +51,15 @@ def truth_beside(path: Path):
     if tl.exists() and tr.exists():
         a, b = load_demo(tl), load_demo(tr)
         return a.t, np.stack([a.values, b.values], axis=1)
+    return None, None
+
+
+def truth_box_beside(path: Path):
+    """``(t, poses (T, 1, 7))`` of the true box from truth_box.csv beside the input, or ``(None, None)``."""
+    tb = path.parent / "truth_box.csv"
+    if tb.exists():
+        b = load_demo(tb)
+        return b.t, b.values[:, None, :]
     return None, None
 
 
@@ -322,8 +332,15 @@ def _tracking_figures(args, obs, valid, hist, messages) -> dict:
         out["hand_tracking_rotation_error_max_rad"] = float(a.max())
     fpos, ft = np.array([h.poses for h in hist]), np.array([h.time for h in hist])
     fvalid = np.array([h.valid for h in hist])
-    ti = np.clip(np.searchsorted(t_truth, ft - 1e-9), 0, len(t_truth) - 1)
-    ev = np.linalg.norm(fpos[..., :3] - truth[ti, :, :3], axis=2).max(axis=1)
+    t_ref, ref = t_truth, truth
+    if fpos.shape[1] == 1:
+        # The filter holds one fused box pose: its truth is the box's, not a hand's.
+        t_ref, ref = truth_box_beside(args.input)
+        if ref is None:
+            messages.append("no truth_box.csv beside the input: via_point_vs_truth_error_* not computed")
+            return out
+    ti = np.clip(np.searchsorted(t_ref, ft - 1e-9), 0, len(t_ref) - 1)
+    ev = np.linalg.norm(fpos[..., :3] - ref[ti, :, :3], axis=2).max(axis=1)
     out["via_point_vs_truth_error_mean_m"] = float(ev[fvalid].mean()) if fvalid.any() else float("nan")
     out["via_point_vs_truth_error_max_m"] = float(ev[fvalid].max()) if fvalid.any() else float("nan")
     return out

@@ -40,6 +40,13 @@ def test_no_via_point_jump_above_the_limits(transport):
     assert s["via_point_angular_speed_max_rad_s"] <= s["via_point_angular_speed_limit_rad_s"] + 1e-9
 
 
+def test_the_fused_box_via_point_is_scored_against_the_true_box(transport):
+    # The filter holds one box pose: scored against the hands it would read ~0.19 m (the grasp offsets).
+    s, _ = transport
+    assert s["via_point_vs_truth_error_mean_m"] < 0.01
+    assert s["via_point_vs_truth_error_max_m"] < 0.03
+
+
 def test_follower_on_its_coupled_targets_and_the_chain_closed(transport):
     s, _ = transport
     assert s["grasped_ticks"] > 60
