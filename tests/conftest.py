@@ -1,5 +1,23 @@
+import os
+
 import numpy as np
 import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _skill_cache_of_the_session(tmp_path_factory):
+    """The main job's skill cache in a directory of this test session, never the user's ~/.cache.
+
+    Runs within the session share it (one fit), subprocesses inherit it, and a stale cache
+    of the user's can neither hide nor feed a test.
+    """
+    old = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg_cache"))
+    yield
+    if old is None:
+        os.environ.pop("XDG_CACHE_HOME", None)
+    else:
+        os.environ["XDG_CACHE_HOME"] = old
 
 
 def s_curve(n=200, duration=2.0):
