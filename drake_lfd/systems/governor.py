@@ -75,8 +75,9 @@ class SpeedGovernor(LeafSystem):
 
     State
     -----
-    One discrete vector, updated at the tick (a discrete update, so the IK
-    stepping at the same tick reads this tick's phase, not the next):
+    One discrete vector (and a copy of each output, its own group), updated at
+    the tick (a discrete update, so the IK stepping at the same tick reads this
+    tick's phase, not the next):
     ``phase, scale, tick, lag, cheap_ticks`` (the ticks with adapted
     trajectories, the last measured tracking lag in m, how many ticks took the
     cheap path), then the demand profile: the revisions it was computed for
@@ -156,13 +157,14 @@ class SpeedGovernor(LeafSystem):
         x0 = np.zeros(_DEMAND + self._n_profile)
         x0[_SCALE], x0[_KEY:_P0], x0[_CLEAR] = 1.0, -2.0, -np.inf  # full speed, no profile yet
         self._state = self.DeclareDiscreteState(BasicVector(x0))
+        # The three outputs are copies of the state, each its own group so that Drake serves them
+        # without a Python call on every tick (every adapter, sampler and the station reads them).
+        self._out = {name: self.DeclareDiscreteState(BasicVector([v])) for name, v in (
+            ("phase", 0.0), ("phase_ahead", 0.0 + 1.0 * self.period), ("speed_scale", 1.0))}
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # lets tests and tools step it by hand
-        self.DeclareVectorOutputPort("phase", 1, lambda c, o: o.SetAtIndex(
-            0, c.get_discrete_state(self._state).get_value()[_PHASE]), prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("phase_ahead", 1, self._calc_ahead, prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("speed_scale", 1, lambda c, o: o.SetAtIndex(
-            0, c.get_discrete_state(self._state).get_value()[_SCALE]), prerequisites_of_calc={self.xd_ticket()})
+        for name, group in self._out.items():
+            self.DeclareStateOutputPort(name, group)
 
     def cheap_ticks(self, context) -> int:
         """How many ticks took the cheap path (nothing ahead near the limits), in ``context``."""
@@ -172,10 +174,14 @@ class SpeedGovernor(LeafSystem):
         """Put the phase and the speed scale into ``context`` (e.g. to start a run part-way)."""
         x = context.get_mutable_discrete_state(self._state).get_mutable_value()
         x[_PHASE], x[_SCALE] = float(phase), float(scale)
+        self._write_outputs(context.get_mutable_state(), float(phase), float(scale))
 
-    def _calc_ahead(self, context, out):
-        phase, scale = context.get_discrete_state(self._state).get_value()[:2]
-        out.SetFromVector([phase + scale * self.period])
+    def _write_outputs(self, state, phase: float, scale: float) -> None:
+        """The output groups from the phase and scale just written (``state``: a State or DiscreteValues)."""
+        get = getattr(state, "get_mutable_discrete_state", None)
+        values = get() if get is not None else state
+        for name, v in (("phase", phase), ("phase_ahead", phase + scale * self.period), ("speed_scale", scale)):
+            values.get_mutable_vector(self._out[name]).SetAtIndex(0, v)
 
     def demand(self, q, trajectories: dict, phase: float, n_ticks: int | None = None) -> np.ndarray:
         """Per tick ahead (``n_ticks``,): largest |joint velocity| / limit of both arms at full speed.
@@ -264,6 +270,7 @@ class SpeedGovernor(LeafSystem):
         if min(tr.revision for tr in trajectories.values()) < 0:
             self.log.append((context.get_time(), phase_now, scale_now, 0.0, 0.0))
             x[_PHASE], x[_SCALE] = phase, 1.0  # nothing adapted yet
+            self._write_outputs(discrete_state, phase, 1.0)
             return
         tick += 1  # the ticks with adapted trajectories
         # Plain floats: this comparison runs every tick, and numpy's per-call overhead on four
@@ -289,6 +296,7 @@ class SpeedGovernor(LeafSystem):
             # (checked every few ticks).
             self.log.append((context.get_time(), phase_now, 1.0, float("nan"), last_lag))
             x[_PHASE], x[_SCALE], x[_TICK], x[_CHEAP] = phase, 1.0, tick, cheap + 1
+            self._write_outputs(discrete_state, phase, 1.0)
             return
         phases = p0 + self.period * np.arange(n)
         demand = np.interp(phase + self.period * np.arange(self.horizon), phases, x[_DEMAND:_DEMAND + n], right=0.0)
@@ -302,3 +310,4 @@ class SpeedGovernor(LeafSystem):
         new = min(max(new, self.min_scale), 1.0)
         self.log.append((context.get_time(), phase_now, scale_now, float(demand[0]), float(lag)))
         x[_PHASE], x[_SCALE], x[_TICK], x[_LAG] = phase, new, tick, lag
+        self._write_outputs(discrete_state, phase, new)
