@@ -55,7 +55,7 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     prepare_task,
 )
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
-from drake_lfd.systems.station import add_station  # noqa: E402
+from drake_lfd.systems.wiring import add_station  # noqa: E402
 
 TARGETS = {("physical", False): 0.8, ("physical", True): 0.8, ("kinematic", True): 0.5}
 

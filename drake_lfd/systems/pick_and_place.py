@@ -50,7 +50,7 @@ from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
 from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.simulation import make_simulator, simulate
-from drake_lfd.systems.station import Clock, add_station
+from drake_lfd.systems.station import Clock
 from drake_lfd.systems.watchdog import add_watchdog
 from drake_lfd.systems.wiring import (
     LfdStages,
@@ -58,6 +58,7 @@ from drake_lfd.systems.wiring import (
     add_dual_arm_diff_ik,
     add_lfd_stages,
     add_speed_governor,
+    add_station,
     goal_keyframes,
     slot_keyframes,
     slot_pose,

@@ -3,7 +3,8 @@
 The LfD stages and the IK talk to the robot only through the station's
 exported ports, the same for the kinematic station here and the physical one
 (:func:`drake_lfd.systems.physical_station.add_physical_station`), so a
-diagram is wired once and the station chosen by mode (:func:`add_station`):
+diagram is wired once and the station chosen by mode
+(:func:`drake_lfd.systems.wiring.add_station`):
 
 Input ports
 -----------
@@ -48,7 +49,6 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Even
 from pydrake.systems.primitives import PassThrough
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ, pose7_to_rigid_transform, rigid_transform_to_pose7
 from drake_lfd.systems.scenario import Scenario, load_scenario, populate_scene
@@ -57,7 +57,7 @@ from drake_lfd.systems.scenario import Scenario, load_scenario, populate_scene
 STATION_INPUTS = ("adam_position_command", "phase")
 #: The output ports every station exports.
 STATION_OUTPUTS = ("adam_position_measured", "box_pose", "query_object")
-#: The station modes :func:`add_station` knows.
+#: The station modes :func:`drake_lfd.systems.wiring.add_station` knows.
 STATION_MODES = ("kinematic", "physical")
 
 
@@ -276,36 +276,3 @@ def add_kinematic_station(builder, scenario, hold_interval, holder="left", phase
                       {"box": box, "to_pose": to_pose, "plant": scene.plant, "scene": scene})
     connect_phase(builder, station, phase_input)
     return station
-
-
-def add_station(builder, scenario, mode: str, grip_times, holder: str = "left", phase_input: bool = False,
-                controller_plant=None) -> Station:
-    """The kinematic or the physical station (``mode``), behind the same ports.
-
-    Parameters
-    ----------
-    builder : DiagramBuilder
-    scenario : Scenario or str or Path
-    mode : {"kinematic", "physical"}
-    grip_times : (t_grasp, t_slot, t_release)
-        The skill's grasp, on-the-slot and release times (phase): the
-        kinematic box rides with the ``holder`` from the grasp to the
-        release; the physical grasp's feed-forward ramps on them.
-    holder : {"left", "right"}
-        Kinematic: the tcp the box rides with.
-    phase_input : bool
-        The caller connects ``phase`` (a speed governor's); otherwise the clock drives it.
-    controller_plant : MultibodyPlant, optional
-        Physical: the run's ADAM-only control plant (shared with the IK and the governor).
-    """
-    if mode not in STATION_MODES:
-        raise DrakeLfdError(f"mode: expected one of {STATION_MODES}, got {mode!r}")
-    grip_times = tuple(float(t) for t in grip_times)
-    if len(grip_times) != 3:
-        raise DrakeLfdError(f"grip_times: expected (t_grasp, t_slot, t_release), got {grip_times}")
-    if mode == "kinematic":
-        return add_kinematic_station(builder, scenario, (grip_times[0], grip_times[2]), holder, phase_input)
-    from drake_lfd.systems.physical_station import add_physical_station  # it builds on this module
-
-    return add_physical_station(builder, scenario, grip_times=grip_times, phase_input=phase_input,
-                                controller_plant=controller_plant)

@@ -24,7 +24,9 @@ from drake_lfd.systems.lfd import (
     TaskViaPoints,
     rigid_transform_to_pose7,
 )
+from drake_lfd.systems.physical_station import add_physical_station
 from drake_lfd.systems.scenario import carry_waypoints
+from drake_lfd.systems.station import STATION_MODES, Station, add_kinematic_station
 
 
 def goal_keyframes(scenario, X_WO_slot: RigidTransform, X_WO_in_front: RigidTransform | None = None) -> np.ndarray:
@@ -230,3 +232,34 @@ class Telemetry:
             out.append({"t": float(tk), "phase": float(phase[k]), "q": q[k], "box": box[min(k, len(box) - 1)],
                         "leader_cmd": lt.at(phase[k]), "follower_cmd": cmd.at(phase[k])})
         return out
+
+
+def add_station(builder, scenario, mode: str, grip_times, holder: str = "left", phase_input: bool = False,
+                controller_plant=None) -> Station:
+    """The kinematic or the physical station (``mode``), behind the same ports.
+
+    Parameters
+    ----------
+    builder : DiagramBuilder
+    scenario : Scenario or str or Path
+    mode : {"kinematic", "physical"}
+    grip_times : (t_grasp, t_slot, t_release)
+        The skill's grasp, on-the-slot and release times (phase): the
+        kinematic box rides with the ``holder`` from the grasp to the
+        release; the physical grasp's feed-forward ramps on them.
+    holder : {"left", "right"}
+        Kinematic: the tcp the box rides with.
+    phase_input : bool
+        The caller connects ``phase`` (a speed governor's); otherwise the clock drives it.
+    controller_plant : MultibodyPlant, optional
+        Physical: the run's ADAM-only control plant (shared with the IK and the governor).
+    """
+    if mode not in STATION_MODES:
+        raise DrakeLfdError(f"mode: expected one of {STATION_MODES}, got {mode!r}")
+    grip_times = tuple(float(t) for t in grip_times)
+    if len(grip_times) != 3:
+        raise DrakeLfdError(f"grip_times: expected (t_grasp, t_slot, t_release), got {grip_times}")
+    if mode == "kinematic":
+        return add_kinematic_station(builder, scenario, (grip_times[0], grip_times[2]), holder, phase_input)
+    return add_physical_station(builder, scenario, grip_times=grip_times, phase_input=phase_input,
+                                controller_plant=controller_plant)

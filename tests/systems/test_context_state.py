@@ -16,7 +16,7 @@ from drake_lfd.systems.governor import SpeedGovernor
 from drake_lfd.systems.lfd import PathwiseAdapter, PoseSampler, ViaPoses, rigid_transform_to_pose7
 from drake_lfd.systems.physical_station import GraspFeedforward
 from drake_lfd.systems.scenario import load_scenario
-from drake_lfd.systems.station import add_station
+from drake_lfd.systems.wiring import add_station
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
 DT = 1.0 / 30.0

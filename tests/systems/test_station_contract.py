@@ -11,7 +11,8 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import load_adam_plant
 from drake_lfd.systems.physical_station import initialize_physical_station, load_simulation_spec
 from drake_lfd.systems.scenario import load_scenario
-from drake_lfd.systems.station import STATION_INPUTS, STATION_OUTPUTS, add_station
+from drake_lfd.systems.station import STATION_INPUTS, STATION_OUTPUTS
+from drake_lfd.systems.wiring import add_station
 
 GRIP_TIMES = (1.0, 2.0, 3.0)
 
