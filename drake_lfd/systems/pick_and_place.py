@@ -67,16 +67,6 @@ from drake_lfd.systems.wiring import (
 DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw12@6.0"
 #: The physical default: the rotated slot turned the other way (+12 deg brings the box into the left upper arm).
 PHYSICAL_DEFAULT_GOALS = "high_front@0,low_back@4.5,low_back+yaw-10@6.0"
-#: clearance (m) the box and the robot keep along a goal's carry in the pre-run check (a few mm of the
-#: controller's tracking error; the slot's own hold keeps the solver's full margin)
-CARRY_CLEARANCE_M = 0.003
-#: a change to a slot on another board must come this long (s) before the box is due in front of the rack: later,
-#: the box arrives there at the old board's height and the adapted path to the other board leaves the arms' reach
-LEVEL_CHANGE_LEAD_S = 0.3
-#: goals further apart in height than this (m) are on different boards
-LEVEL_CHANGE_HEIGHT_M = 0.05
-#: after a watchdog's safe stop the run goes on this long (s), to show what the stop left
-STOPPED_RUN_ON_S = 1.0
 #: where the replay opens: the robot, the table and the shelf from the front right (camera, target), m
 CAMERA = ((1.35, -0.95, 1.55), (0.38, -0.02, 1.0))
 
@@ -179,7 +169,7 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
     for g in goals:
         # The carry first (from the run's start posture): where it reaches the slot, its joints seed the
         # slot's own check, so that is made in the elbow family the run's IK will be in.
-        clear = (carry_clearance(ik, g.keyframes, q_start, margin=CARRY_CLEARANCE_M)
+        clear = (carry_clearance(ik, g.keyframes, q_start, margin=load_control_settings().pre_run.carry_clearance)
                  if q_start is not None else None)
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
@@ -192,7 +182,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
 
 
 def late_change_report(goal_events, via_names, via_times) -> list:
-    """Goal changes too late to make: to another board less than LEVEL_CHANGE_LEAD_S before the box is in front.
+    """Goal changes too late to make: to another board less than ``pre_run.level_change_lead`` (control.yaml)
+    before the box is in front.
 
     ``goal_events``: ``[(time, GoalCommand), ...]``; ``via_names``, ``via_times``:
     the skill's (``in_front`` is when the box is due in front of the rack, on
@@ -203,13 +194,14 @@ def late_change_report(goal_events, via_names, via_times) -> list:
     if "in_front" not in names:
         return []
     t_front = float(via_times[names.index("in_front")])
+    pre = load_control_settings().pre_run
     msgs = []
     for (_, before), (t, goal) in zip(goal_events[:-1], goal_events[1:]):
         rise = float(goal.goal_pose[2] - before.goal_pose[2])
-        if abs(rise) > LEVEL_CHANGE_HEIGHT_M and t > t_front - LEVEL_CHANGE_LEAD_S:
+        if abs(rise) > pre.level_change_height and t > t_front - pre.level_change_lead:
             msgs.append(f"the change at {t:g} s from {before.name!r} to {goal.name!r} ({rise * 100:+.0f} cm, another "
                         f"board) is too late: the box is due in front of the rack at {t_front:.2f} s, at the old "
-                        f"board's height, and a change of board needs at least {LEVEL_CHANGE_LEAD_S:g} s before that")
+                        f"board's height, and a change of board needs at least {pre.level_change_lead:g} s before that")
     return msgs
 
 
@@ -386,12 +378,14 @@ class PickAndPlace:
         if self.governor is None and self.watchdog is None:
             return None
 
+        run_on = load_control_settings().watchdog.run_on_after_stop
+
         def unfinished(t):
             if self.watchdog is not None and self._root is not None:
                 stop = self.watchdog.state(self._root)
                 if stop.stopped:
                     # Safely stopped: run on a second, to show the box stays held, then end.
-                    return t < stop.stop_time + STOPPED_RUN_ON_S
+                    return t < stop.stop_time + run_on
             return self.governor is not None and self.telemetry.phase_at(t) < planned - 1e-6
         return unfinished
 

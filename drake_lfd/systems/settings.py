@@ -62,6 +62,31 @@ class TransportSettings:
     """Human-robot transport grasp (see control.yaml)."""
 
     palm_inset: float = 0.07
+    approach_limit_factor: float = 2.0
+
+
+@dataclasses.dataclass
+class PreRunSettings:
+    """The pick-and-place's checks of a goal schedule before the run (see control.yaml)."""
+
+    carry_clearance: float = 0.003
+    level_change_lead: float = 0.3
+    level_change_height: float = 0.05
+
+
+@dataclasses.dataclass
+class WatchdogSettings:
+    """:class:`~drake_lfd.systems.watchdog.Watchdog` bounds and what follows a stop (see control.yaml)."""
+
+    box_slip: float = 0.015
+    box_tilt_deg: float = 10.0
+    box_palm_gap: float = 0.03
+    box_speed: float = 1.5
+    palm_tracking: float = 0.04
+    joint_velocity_fraction: float = 1.0
+    joint_position_margin: float = 0.0
+    contact_force: float = 500.0
+    run_on_after_stop: float = 1.0
 
 
 @dataclasses.dataclass
@@ -87,6 +112,8 @@ class ControlSettings:
     diff_ik: DiffIkSettings = dataclasses.field(default_factory=DiffIkSettings)
     grasp_feedforward: GraspFeedforwardSettings = dataclasses.field(default_factory=GraspFeedforwardSettings)
     transport: TransportSettings = dataclasses.field(default_factory=TransportSettings)
+    pre_run: PreRunSettings = dataclasses.field(default_factory=PreRunSettings)
+    watchdog: WatchdogSettings = dataclasses.field(default_factory=WatchdogSettings)
     execution: ExecutionSettings = dataclasses.field(default_factory=ExecutionSettings)
 
 
@@ -142,6 +169,11 @@ def validate_control_settings(settings: ControlSettings, where: str = "control s
         ("diff_ik.tolerance", settings.diff_ik.tolerance > 0.0, "> 0"),
         ("diff_ik.start_posture_steps", settings.diff_ik.start_posture_steps >= 1, "at least 1"),
         ("transport.palm_inset", settings.transport.palm_inset >= 0.0, ">= 0 m"),
+        ("transport.approach_limit_factor", settings.transport.approach_limit_factor >= 1.0, ">= 1"),
+        ("pre_run.carry_clearance", settings.pre_run.carry_clearance >= 0.0, ">= 0 m"),
+        ("pre_run.level_change_lead", settings.pre_run.level_change_lead >= 0.0, ">= 0 s"),
+        ("pre_run.level_change_height", settings.pre_run.level_change_height > 0.0, "> 0 m"),
+        ("watchdog.run_on_after_stop", settings.watchdog.run_on_after_stop >= 0.0, ">= 0 s"),
         ("grasp_feedforward.ramp", settings.grasp_feedforward.ramp > 0.0, "> 0 s"),
     ]
     for mode in ("kinematic", "physical"):

@@ -63,9 +63,6 @@ from drake_lfd.trajectory import PoseTrajectory
 #: where the replay opens (camera, target), m
 CAMERA = ((1.4, -1.1, 1.5), (0.5, 0.0, 0.8))
 ROLES = ("leader", "follower")
-#: the approach's last-resort limits, as a multiple of the carry's: before the grasp the palm moves with the box
-#: *and* along the demonstrated approach, which turns it on its own (see docs/human_robot_transport.md)
-APPROACH_LIMIT_FACTOR = 2.0
 
 
 @dataclass
@@ -277,7 +274,8 @@ def add_transport_stages(builder, task: TransportTask) -> TransportStages:
         followers[r] = builder.AddNamedSystem(f"{r}_follower", PalmFollower(
             replanner, carry, task.starts[k], r, latency, max_speed=task.limits[0], max_angular_speed=task.limits[1],
             limit_carry=not (fused and r == "follower"),
-            approach_limits=None if not fused else tuple(APPROACH_LIMIT_FACTOR * v for v in task.limits)))
+            approach_limits=None if not fused else tuple(load_control_settings().transport.approach_limit_factor * v
+                                                            for v in task.limits)))
     command = builder.AddNamedSystem("carry_command", CarryCommand(float(task.via_times[-1])))
     ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=task.control_plant))
     station = add_transport_station(builder, task.scenario, task.X_WB0, holder="left")

@@ -22,6 +22,7 @@ cloned, and a test can set or read it directly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, replace
 
@@ -34,11 +35,15 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.se3 import pose7_to_matrix
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
+from drake_lfd.systems.settings import load_control_settings
 
 
 @dataclass(frozen=True)
 class WatchdogLimits:
     """What counts as a departure from the plan (each a bound that stops the run when exceeded).
+
+    The run's bounds are ``control.yaml``'s ``watchdog`` block (:meth:`from_settings`);
+    the defaults here only give the fields their types.
 
     Args:
         box_slip: m, the box's centre in the leader palm's frame from where it sat at the grasp, while held.
@@ -59,6 +64,12 @@ class WatchdogLimits:
     joint_velocity_fraction: float = 1.0
     joint_position_margin: float = 0.0
     contact_force: float = 500.0
+
+    @classmethod
+    def from_settings(cls, settings=None) -> "WatchdogLimits":
+        """The bounds of ``control.yaml``'s ``watchdog`` block (or of a given :class:`ControlSettings`)."""
+        w = (settings or load_control_settings()).watchdog
+        return cls(**{f.name: getattr(w, f.name) for f in dataclasses.fields(cls)})
 
     def __post_init__(self):
         for name in ("box_slip", "box_tilt_deg", "box_palm_gap", "box_speed", "palm_tracking",
@@ -139,7 +150,7 @@ class Watchdog(LeafSystem):
             raise DrakeLfdError(f"period: expected a tick > 0 s, got {period}")
         self.lo, self.hi, self.vmax = lo, hi, vmax
         self.held_interval, self.leader_side, self.period = (t_a, t_b), leader_side, float(period)
-        self.limits = limits or WatchdogLimits()
+        self.limits = limits or WatchdogLimits.from_settings()
         self._box_index = box_body_index
         self.plant, self.adam = control_plant_instance(plant)
         self._ctx = self.plant.CreateDefaultContext()

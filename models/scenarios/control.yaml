@@ -62,6 +62,45 @@ transport:
   # Human-robot transport: how far in from the box's near end (the robot's)
   # the palms press its sides, m.
   palm_inset: 0.07
+  # The approach's last-resort command limits, as a multiple of the carry's:
+  # before the grasp the palm moves with the box *and* along the demonstrated
+  # approach, which turns it on its own.
+  approach_limit_factor: 2.0
+
+pre_run:
+  # Clearance the box and the robot keep along a goal's carry in the pre-run
+  # check, m: a few mm of the controller's tracking error (the slot's own hold
+  # keeps the solver's full margin).
+  carry_clearance: 0.003
+  # A change to a slot on another board must come this long before the box is
+  # due in front of the rack, s: later, the box arrives there at the old
+  # board's height and the adapted path to the other board leaves the reach.
+  level_change_lead: 0.3
+  # Goals further apart in height than this are on different boards, m.
+  level_change_height: 0.05
+
+watchdog:
+  # Bounds whose first excess latches the physical run's safe stop (the
+  # targets are tighter: a miss below these is reported, not stopped).
+  # The box's centre in the leader palm's frame from where it sat at the
+  # grasp, while held, m.
+  box_slip: 0.015
+  # The box's vertical axis from the world's while held, deg.
+  box_tilt_deg: 10.0
+  # The box's centre from the palms' midpoint while held, m: it left the palms.
+  box_palm_gap: 0.03
+  # The box's speed between ticks, m/s: thrown or falling.
+  box_speed: 1.5
+  # A palm's measured position from its command, m: the arm cannot follow.
+  palm_tracking: 0.04
+  # Of a joint's velocity limit, between ticks.
+  joint_velocity_fraction: 1.0
+  # Beyond a joint's position limit, rad.
+  joint_position_margin: 0.0
+  # The largest contact force on the box, N: the simulation diverges or crushes it.
+  contact_force: 500.0
+  # After a safe stop the run goes on this long, s, to show what the stop left.
+  run_on_after_stop: 1.0
 
 execution:
   kinematic:

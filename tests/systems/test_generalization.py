@@ -10,7 +10,10 @@ exit status says so.
 
 import pytest
 
-from drake_lfd.systems.pick_and_place import LEVEL_CHANGE_LEAD_S, late_change_report
+from drake_lfd.systems.pick_and_place import late_change_report
+from drake_lfd.systems.settings import load_control_settings
+
+LEVEL_CHANGE_LEAD_S = load_control_settings().pre_run.level_change_lead
 from drake_lfd.systems.pick_and_place_summary import exit_status
 
 REPORTED = (

@@ -34,6 +34,9 @@ def test_the_systems_take_their_tuning_from_the_yaml(tmp_path):
     (("lag_stop: 0.03", "lag_stop: 0.001"), "speed_governor.lag_stop"),
     (("ramp: 0.2", "ramp: fast"), "grasp_feedforward.ramp"),
     (("speed_fraction: 0.8\n", "speed_fraction: 1.8\n"), "execution.physical.speed_fraction"),
+    (("level_change_height: 0.05", "level_change_height: 0.0"), "pre_run.level_change_height"),
+    (("run_on_after_stop: 1.0", "run_on_after_stop: -1.0"), "watchdog.run_on_after_stop"),
+    (("approach_limit_factor: 2.0", "approach_limit_factor: 0.5"), "transport.approach_limit_factor"),
 ])
 def test_a_bad_settings_file_names_the_field(tmp_path, edit, field):
     text = load_control_settings.__globals__["default_control_settings_path"]().read_text()
@@ -42,3 +45,15 @@ def test_a_bad_settings_file_names_the_field(tmp_path, edit, field):
     bad.write_text(text.replace(*edit))
     with pytest.raises(SettingsError, match=field.replace(".", r"\.")):
         load_control_settings(bad)
+
+
+def test_the_watchdog_takes_its_bounds_from_the_yaml(tmp_path):
+    from drake_lfd.systems.watchdog import WatchdogLimits
+
+    text = load_control_settings.__globals__["default_control_settings_path"]().read_text()
+    changed = tmp_path / "control.yaml"
+    changed.write_text(text.replace("box_slip: 0.015", "box_slip: 0.02").replace("contact_force: 500.0",
+                                                                              "contact_force: 800.0"))
+    limits = WatchdogLimits.from_settings(load_control_settings(changed))
+    assert (limits.box_slip, limits.contact_force) == (0.02, 800.0)
+    assert WatchdogLimits.from_settings().box_slip == load_control_settings().watchdog.box_slip
