@@ -31,6 +31,7 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 
 from drake_lfd.errors import DrakeLfdError  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
+from drake_lfd.systems.cycles import CYCLE_KEYS  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
@@ -41,6 +42,7 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     add_trajectory_drawer,
     default_cache_dir,
     prepare_task,
+    run_cycles,
 )
 from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, exit_status, summarize, write_trace  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
@@ -93,6 +95,13 @@ def build_parser():
                          "(physical default: the scenario's grasp.carry_speed_limit)")
     ap.add_argument("--python-ik", action="store_true",
                     help="use the Python dual-arm IK (several passes per tick) instead of Drake's C++ integrators")
+    ap.add_argument("--cycles", type=int, default=None,
+                    help="run the goal schedule this many times over, a new box on the table each cycle (a goal "
+                         "after the skill's span also starts a new cycle); the summary reports every cycle")
+    ap.add_argument("--soak", type=float, default=None, metavar="MINUTES",
+                    help="simulate this many minutes of cycles with random goals (seeded by --soak-seed), without "
+                         "recording; print memory, tick latency and task outcomes every simulated minute")
+    ap.add_argument("--soak-seed", type=int, default=0, help="seed of the soak's goal generator (default: 0)")
     ap.add_argument("--no-watchdog", action="store_true",
                     help="physical mode, for comparison: no watchdog (by default the box slipping out, an arm that "
                          "cannot follow, a joint past its limit or a diverging simulation stops the run safely)")
@@ -105,7 +114,7 @@ def run(args) -> dict:
     builder = DiagramBuilder()
     carry = add_pick_and_place(builder, task)
     replay = None
-    if not args.no_meshcat:
+    if not args.no_meshcat and args.soak is None:  # a soak never records (its memory must stay flat)
         replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host,
                                     record=not args.realtime, camera=CAMERA)
         add_trajectory_drawer(builder, carry.stages, replay)
@@ -114,9 +123,14 @@ def run(args) -> dict:
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)], realtime=args.realtime)
-    print(f"simulating {task.duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
-    result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
-    summary, series = summarize(task, carry, result)
+    if task.cycles is not None:
+        print(f"simulating cycle after cycle{f' for {task.duration:.1f} s' if task.duration else ''} at 30 Hz ...",
+              file=sys.stderr, flush=True)
+        summary, series = run_cycles(task, carry, simulator, replay), None
+    else:
+        print(f"simulating {task.duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
+        result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
+        summary, series = summarize(task, carry, result)
 
     if args.trace is not None and series is not None:
         write_trace(args.trace, series)
@@ -137,7 +151,7 @@ def main(argv=None) -> int:
     except DrakeLfdError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    for key in PRINTED_KEYS:
+    for key in (CYCLE_KEYS if summary.get("cycles") else PRINTED_KEYS):
         if key in summary:
             print(f"  {key}: {summary[key]}")
     for msg in summary["messages"]:

@@ -42,7 +42,7 @@ def as_unit_quaternions(q, name: str = "quaternion") -> np.ndarray:
         idx = np.argwhere(np.atleast_1d(n < 1e-8))[0].tolist()
         raise DrakeLfdError(f"{name}: zero quaternion at index {idx}; a rotation needs a unit quaternion")
     dev = np.abs(n - 1.0)
-    worst = float(dev.max())
+    worst = float(dev.max()) if dev.size else 0.0  # no quaternions at all (an empty selection) are valid
     if worst > UNIT_TOL_WARN:
         raise DrakeLfdError(
             f"{name}: quaternion norm {float(np.atleast_1d(n)[np.argmax(np.atleast_1d(dev))]):.4g} is far from 1 "

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import functools
 import time as _time
-from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +29,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
+from drake_lfd.ring import TickRing
 from drake_lfd.se3 import as_unit_quaternions
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
@@ -47,11 +47,18 @@ _SUCCEEDED = EventStatus.Succeeded()
 # ------------------------------------------------------------------ values
 @dataclass(frozen=True)
 class GoalCommand:
-    """Where the object goes: pick pose plus carry keyframes (5, 7), named."""
+    """Where the object goes: pick pose plus carry keyframes (5, 7), named.
+
+    ``starts``: the leader's and the follower's tool-centre poses (7,) the
+    plan starts from, or None for the arms' poses at time 0 (the stages'
+    own); a later cycle of a task starts where the last one ended
+    (:mod:`drake_lfd.systems.cycles`).
+    """
 
     revision: int
     name: str
     keyframes: np.ndarray
+    starts: tuple | None = None
 
     def __deepcopy__(self, memo):  # immutable: Drake's value copies need not copy it
         return self
@@ -104,6 +111,11 @@ def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
     if np.any(np.abs(n - 1.0) > 1e-6):
         raise DrakeLfdError(f"{where}: goal {goal.name!r} has a non-unit quaternion (norm {n[np.argmax(np.abs(n - 1))]:.6g}); "
                             "goal orientations must be unit quaternions x,y,z,w")
+    if goal.starts is not None:
+        st = np.asarray(goal.starts, float)
+        if st.shape != (2, 7) or not np.all(np.isfinite(st)):
+            raise DrakeLfdError(f"{where}: starts of goal {goal.name!r} must be two finite pose7 rows (leader, "
+                                f"follower), got shape {st.shape}")
     return goal
 
 
@@ -124,21 +136,49 @@ def rigid_transform_to_pose7(X: RigidTransform) -> np.ndarray:
 
 
 class LatencyLog:
-    """Wall time of the LfD stages, summed per 30 Hz tick."""
+    """Wall time of the LfD stages, summed per 30 Hz tick, over the last ``window_s`` simulated seconds.
 
-    def __init__(self):
-        self._per_tick = defaultdict(float)
-        self.per_stage = defaultdict(lambda: defaultdict(float))  # stage -> tick -> seconds
+    The sums live in :class:`~drake_lfd.ring.TickRing` buffers (one for the
+    tick, one per stage), so a run of any length holds the same memory.
+    ``since`` (clock time, s) is where the default window of
+    :meth:`percentiles_ms` and :meth:`stage_max_ms` starts: a run of many
+    cycles moves it to each cycle's start.
+    """
+
+    def __init__(self, window_s: float = 300.0):
+        self._capacity = max(int(round(float(window_s) * TICK_HZ)), 1)
+        self._per_tick = TickRing(self._capacity)
+        self._stages = {}
+        self.since = float("-inf")
 
     def add(self, t: float, seconds: float, stage: str = ""):
         tick = int(round(t * TICK_HZ))
-        self._per_tick[tick] += seconds
+        self._per_tick.add(tick, seconds)
         if stage:
-            self.per_stage[stage][tick] += seconds
+            ring = self._stages.get(stage)
+            if ring is None:
+                ring = self._stages[stage] = TickRing(self._capacity)
+            ring.add(tick, seconds)
 
-    def stage_max_ms(self):
-        """The largest per-tick time of each stage (ms)."""
-        return {k: 1e3 * max(v.values()) for k, v in self.per_stage.items()}
+    def _first_tick(self, since):
+        since = self.since if since is None else since
+        return None if not np.isfinite(since) else int(round(since * TICK_HZ))
+
+    @property
+    def per_stage(self) -> dict:
+        """``{stage: {tick: seconds}}`` of the ticks in the window (from ``since``)."""
+        first = self._first_tick(None)
+        return {k: v.items(first) for k, v in self._stages.items()}
+
+    def stage_max_ms(self, since: float | None = None):
+        """The largest per-tick time of each stage (ms), from ``since`` (default: :attr:`since`)."""
+        first = self._first_tick(since)
+        out = {}
+        for k, ring in self._stages.items():
+            v = ring.values(first)
+            if v.size:
+                out[k] = 1e3 * float(v.max())
+        return out
 
     def timed(self, t):
         log = self
@@ -152,15 +192,26 @@ class LatencyLog:
 
         return _T()
 
-    def percentiles_ms(self, qs=(50, 99)):
-        v = np.array(list(self._per_tick.values())) * 1e3
+    def tick_ms(self, since: float | None = None, until: float | None = None) -> np.ndarray:
+        """Per-tick totals (ms) of the ticks between clock times ``since`` and ``until`` still held."""
+        last = None if until is None else int(round(until * TICK_HZ))
+        return self._per_tick.values(self._first_tick(since), last) * 1e3
+
+    def percentiles_ms(self, qs=(50, 99), since: float | None = None, until: float | None = None):
+        v = self.tick_ms(since, until)
         if v.size == 0:
             return {q: float("nan") for q in qs}
         return {q: float(np.percentile(v, q)) for q in qs}
 
     @property
     def n_ticks(self):
-        return len(self._per_tick)
+        """How many ticks were timed in the whole run (not only the window)."""
+        return self._per_tick.n_ticks
+
+    @property
+    def nbytes(self) -> int:
+        """The memory the buffers hold, bytes (one ring per stage seen, each fixed in size)."""
+        return self._per_tick.nbytes + sum(r.nbytes for r in self._stages.values())
 
 
 # ----------------------------------------------------------------- systems
@@ -277,7 +328,7 @@ class TaskViaPoints(LeafSystem):
             prerequisites_of_calc={self.input_port_ticket(self._goal.get_index())})
 
     def plan(self, goal: GoalCommand):
-        return self.skill.plan(goal.keyframes, *self._starts)
+        return self.skill.plan(goal.keyframes, *(self._starts if goal.starts is None else goal.starts))
 
     def prepare(self, goals):
         """Plan goals known in advance (a schedule) now, so their tick only looks them up."""
@@ -358,6 +409,16 @@ class PathwiseAdapter(LeafSystem):
         """
         return list(context.get_abstract_state(self._history).get_value().entries)
 
+    def restart(self, context, via: ViaPoses) -> PoseTrajectory:
+        """Start a new cycle of the task in ``context`` (this system's): the trajectory adapted to ``via``
+        from the skill's start, without an anchor (the plan starts where the arms are), is the one in
+        effect, and the history holds only it, so a run of many cycles keeps one cycle's adaptations."""
+        traj = self.adapt(via, float(self.t_grid[0]), None)
+        context.get_mutable_abstract_state(self._state).set_value(traj)
+        context.get_mutable_abstract_state(self._history).set_value(
+            AdaptationHistory().appended(context.get_time(), traj))
+        return traj
+
     def set_trajectory(self, context, trajectory: PoseTrajectory) -> None:
         """Put ``trajectory`` into ``context`` as the one in effect (its revision decides re-adaptation)."""
         if not isinstance(trajectory, PoseTrajectory):
@@ -413,7 +474,8 @@ class PathwiseAdapter(LeafSystem):
             state.get_mutable_abstract_state(self._state).set_value(traj)
             status = _SUCCEEDED
         if self._latency is not None:
-            self._latency.add(now, _time.perf_counter() - t1, f"{self.label}_adapter")
+            # Keyed by the clock's tick like every stage (the phase restarts with each cycle of a task).
+            self._latency.add(context.get_time(), _time.perf_counter() - t1, f"{self.label}_adapter")
         del t0
         return status
 
@@ -473,7 +535,7 @@ class Se3Coupling(LeafSystem):
                                                               self.input_port_ticket(self._follower.get_index())})
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
-        plan = self.skill.plan(goal.keyframes, *self._starts)
+        plan = self.skill.plan(goal.keyframes, *(self._starts if goal.starts is None else goal.starts))
         poses = plan.follower.copy()
         # eq. 9 on the leader's *adapted* trajectory at the held via times.
         leader_at = np.array([leader.at(t) for t in plan.times[self._held]])
@@ -530,7 +592,8 @@ class UncoupledFollower(Se3Coupling):
         self.goal_yaw = float(np.deg2rad(goal_yaw_deg))
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
-        poses = self.skill.uncoupled_follower_via(goal.keyframes, *self._starts, self.goal_yaw, self.T_obj)
+        starts = self._starts if goal.starts is None else goal.starts
+        poses = self.skill.uncoupled_follower_via(goal.keyframes, *starts, self.goal_yaw, self.T_obj)
         return ViaPoses(leader.revision, self.skill.via_times, poses)
 
     def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:

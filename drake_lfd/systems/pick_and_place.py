@@ -12,6 +12,7 @@ name; :func:`add_trajectory_drawer` draws the adapted paths into a replay.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -28,6 +29,7 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
+from drake_lfd.systems.cycles import CycleGoals, CycleRunner, repeat_cycles, soak_cycles, soak_goal_specs, split_cycles
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
@@ -94,6 +96,11 @@ class PickAndPlaceOptions:
     #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
     cache_dir: str | Path | None = None
     refit: bool = False
+    #: run the goal schedule this many times over, a new box each cycle (None: the schedule as given)
+    cycles: int | None = None
+    #: simulated minutes of random cycles (:func:`~drake_lfd.systems.cycles.soak_cycles`), goals drawn with soak_seed
+    soak: float | None = None
+    soak_seed: int = 0
 
     @classmethod
     def from_namespace(cls, ns) -> "PickAndPlaceOptions":
@@ -119,6 +126,9 @@ class PickAndPlaceTask:
     messages: list = field(default_factory=list)
     #: one line for the user: the skill was fitted (in how long, cached where) or loaded from the cache
     fit_report: str = ""
+    #: a run of many cycles: the :class:`~drake_lfd.systems.cycles.Cycle` list (or a soak's endless supply);
+    #: None: one cycle, the goal schedule as given
+    cycles: object = None
 
 
 def parse_goals(text: str) -> list:
@@ -303,10 +313,14 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     left_path, right_path = demo_dir / f"{o.demo}_left.csv", demo_dir / f"{o.demo}_right.csv"
     left, right = load_demo(left_path), load_demo(right_path)
     meta = yaml.safe_load((demo_dir / f"{o.demo}.yaml").read_text())
+    check_cycle_options(o)
     scenario, demo_scenario = _scenarios(o, meta)
     physical = not o.kinematic
-    goal_events = goal_events_from_text(scenario, o.goal if o.goal is not None else
-                                        (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS))
+    goal_text = o.goal if o.goal is not None else (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS)
+    if o.soak is not None:
+        # Every goal a soak may draw, checked for reach below like a schedule's.
+        goal_text = ",".join(f"{spec}@0" for spec in soak_goal_specs(scenario, "physical" if physical else "kinematic"))
+    goal_events = goal_events_from_text(scenario, goal_text)
     carry_speed_limit = o.carry_speed_limit
     if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
         carry_speed_limit = scenario.grasp.carry_speed_limit
@@ -333,7 +347,13 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
                                               left, right, keys_demo)
     messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
-    late = late_change_report(goal_events, skill.via_names, skill.via_times)
+    cycles = _cycles(o, goal_text, skill)
+    late = []
+    for cycle in (cycles if isinstance(cycles, list) else [None]):
+        # Each cycle's changes against its own earlier goals (a cycle's times are from its start).
+        events = goal_events if cycle is None else goal_events_from_text(
+            scenario, ",".join(f"{spec}@{t}" for t, spec in cycle.items))
+        late += late_change_report(events, skill.via_names, skill.via_times)
     if late:
         raise DrakeLfdError("--goal: " + "; ".join(late))
     messages += reach
@@ -344,10 +364,49 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     # Whether each mode runs governed by default, and why: models/scenarios/control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     governed = (mode.governor or o.governor) and not o.no_governor
-    return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
-                            o.duration if o.duration is not None else skill.t_end + 0.5,
-                            q0, physical, governed,
-                            carry_speed_limit, coupling_cls, messages, fit_report)
+    if cycles is not None:
+        duration = o.duration if o.soak is None else 60.0 * o.soak
+    else:
+        duration = o.duration if o.duration is not None else skill.t_end + 0.5
+    return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events, duration, q0, physical, governed,
+                            carry_speed_limit, coupling_cls, messages, fit_report, cycles)
+
+
+def check_cycle_options(o: PickAndPlaceOptions) -> None:
+    """Refuse ``--cycles`` and ``--soak`` settings that cannot run, before the fit (names the flag)."""
+    if o.cycles is not None and not (isinstance(o.cycles, int) and not isinstance(o.cycles, bool) and o.cycles >= 1):
+        raise DrakeLfdError(f"--cycles: expected a whole number of cycles >= 1, got {o.cycles!r}")
+    if o.soak is not None:
+        if not (isinstance(o.soak, (int, float)) and math.isfinite(o.soak) and o.soak > 0):
+            raise DrakeLfdError(f"--soak: expected simulated minutes > 0, got {o.soak!r}")
+        for flag, given in (("--goal", o.goal is not None), ("--cycles", o.cycles is not None),
+                            ("--duration", o.duration is not None)):
+            if given:
+                raise DrakeLfdError(f"--soak: draws its own goals for its own length; leave out {flag}")
+        if not (isinstance(o.soak_seed, int) and o.soak_seed >= 0):
+            raise DrakeLfdError(f"--soak-seed: expected a whole number >= 0, got {o.soak_seed!r}")
+    if (o.cycles is not None or o.soak is not None) and o.no_governor:
+        raise DrakeLfdError(f"{'--soak' if o.soak is not None else '--cycles'}: a run of many cycles needs the "
+                            "speed governor (its phase restarts with each cycle); leave out --no-governor")
+
+
+def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
+    """The run's cycles (:mod:`drake_lfd.systems.cycles`), or None for a run of one cycle as before."""
+    span = float(skill.t_end)
+    if o.soak is not None:
+        names = list(skill.via_names)
+        t_front = float(skill.via_times[names.index("in_front")])
+        # Changes early enough for any change of board (late_change_report's rule), with a tick to spare.
+        latest = t_front - load_control_settings().pre_run.level_change_lead - 2.0 / TICK_HZ
+        specs = [spec for spec, _ in parse_goals(goal_text)]
+        return soak_cycles(specs, np.random.default_rng(o.soak_seed), latest)
+    cycles = split_cycles(parse_goals(goal_text), span)
+    if o.cycles is None and len(cycles) == 1:
+        return None
+    if o.no_governor:
+        raise DrakeLfdError(f"--goal: a goal after the skill's span ({span:.2f} s) starts another cycle, and a run "
+                            "of many cycles needs the speed governor; leave out --no-governor")
+    return repeat_cycles(cycles, o.cycles or 1)
 
 
 @dataclass
@@ -395,9 +454,11 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     skill, physical = task.skill, task.physical
     control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
+    # A run of many cycles: its goal source takes each cycle's goals as it starts (CycleRunner).
+    source = CycleGoals(task.goal_events[:1]) if task.cycles is not None else None
     stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
-                            rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
-                            coupling_cls=task.coupling_cls, phased=task.governed)
+                            rigid_transform_to_pose7(X0["right"]), task.duration or skill.t_end, T_obj=task.T_obj,
+                            coupling_cls=task.coupling_cls, phased=task.governed, goal_source=source)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
@@ -457,6 +518,28 @@ def run_pick_and_place(task: PickAndPlaceTask, *, record: bool = False, host: st
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
+    if task.cycles is not None:
+        return run_cycles(task, carry, simulator, replay), None, replay
     result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
     summary, series = summarize(task, carry, result)
     return summary, series, replay
+
+
+def run_cycles(task: PickAndPlaceTask, carry: PickAndPlace, simulator, replay=None, log=None) -> dict:
+    """Run a task of many cycles (``task.cycles``) on a built diagram; the summary of the whole run.
+
+    A soak (``task.options.soak``) keeps only totals and prints a line every
+    simulated minute; otherwise each cycle's summary is kept.
+    """
+    soak = task.options.soak is not None
+    runner = CycleRunner(task, carry, simulator, keep_summaries=not soak, log=log)
+    if replay is not None:
+        replay.start()
+    summary = runner.run(task.cycles, task.duration, report_every=60.0 if soak else None)
+    if replay is not None:
+        replay.finish()
+    summary["recording"] = replay is not None
+    summary["messages"] = list(task.messages) + [f"target missed: {m}" for m in summary["targets_missed"]]
+    summary["speed_governor"] = task.governed
+    summary["box_width_m"] = task.scenario.box.width
+    return summary

@@ -49,6 +49,7 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Even
 from pydrake.systems.primitives import PassThrough
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ, pose7_to_rigid_transform, rigid_transform_to_pose7
 from drake_lfd.systems.scenario import Scenario, load_scenario, populate_scene
@@ -167,6 +168,13 @@ class KinematicBox(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket(),
                                                             self.input_port_ticket(self._q.get_index())})
         self.DeclareVectorOutputPort("box_pose", 7, self._calc_box, prerequisites_of_calc={self.xd_ticket()})
+
+    def place(self, context, pose7) -> None:
+        """Put the box, not held, at ``pose7`` in ``context`` (the next box of a task done cycle after cycle)."""
+        pose7 = np.asarray(pose7, float)
+        if pose7.shape != (7,) or not np.all(np.isfinite(pose7)):
+            raise DrakeLfdError(f"pose7: expected a finite (7,) pose, got {pose7}")
+        context.get_mutable_discrete_state(self._state).set_value(np.r_[0.0, np.zeros(6), 1.0, pose7])
 
     def _tcp(self, q) -> RigidTransform:
         full = np.zeros(self.plant.num_positions())

@@ -190,6 +190,18 @@ class Watchdog(LeafSystem):
         return {"stopped": True, "stop_time_s": float(s.stop_time), "stop_phase_s": float(s.stop_phase),
                 "stop_reason": s.reason}
 
+    def rearm(self, context) -> None:
+        """Start watching a new cycle of the task in ``context``: forget the grasp's reference pose and the
+        last tick's measurements (the next box was just put in place), keep a latched stop."""
+        try:
+            context = self.GetMyMutableContextFromRoot(context)
+        except RuntimeError:
+            pass  # already this system's own context
+        s = context.get_abstract_state(int(self._state)).get_value()
+        if not s.stopped:
+            context.get_mutable_abstract_state(int(self._state)).set_value(
+                replace(s, X_1O_ref=None, q_prev=None, box_prev=None, t_prev=float("nan")))
+
     # -- the checks (pure functions of the measurements; the update only gathers them) -------------------
 
     def tcp_positions_and_leader(self, q):

@@ -86,7 +86,7 @@ class LfdStages:
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
                    T_obj=None, coupling_cls=None, phased: bool = False,
-                   leader_prior: str = "additive") -> LfdStages:
+                   leader_prior: str = "additive", goal_source=None) -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
@@ -95,13 +95,15 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     adapters and samplers a ``phase`` input, for :func:`add_speed_governor`.
     ``leader_prior="frames"`` adapts the leader with the frame-aware prior (a turned
     slot turns the final approach and insertion with it); the follower is tied to
-    the leader through the object and stays additive.
+    the leader through the object and stays additive.  ``goal_source``: a system
+    with a ``goal`` output in place of a :class:`GoalSchedule` of ``goal_events``
+    (e.g. :class:`~drake_lfd.systems.cycles.CycleGoals`).
     """
     t_grid = np.unique(np.r_[np.arange(0.0, max(duration, skill.t_end) + 1e-9, 1.0 / TICK_HZ), skill.via_times])
     t_grid = t_grid[t_grid <= skill.t_end + 1e-9]
     latency = LatencyLog()
     prim = builder.AddNamedSystem("gp_primitive", GpPrimitive(skill, t_grid))
-    goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events))
+    goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events) if goal_source is None else goal_source)
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     task.prepare([g for _, g in goal_events])
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
@@ -207,6 +209,12 @@ class Telemetry:
         """``(t (K,), pose7 (K, 7))``: the box at every tick."""
         log = self._box.FindLog(root_context)
         return log.sample_times().copy(), log.data().T.copy()
+
+    def clear(self, root_context) -> None:
+        """Forget the joint angles and box poses logged so far in ``root_context`` (a run of many cycles
+        summarizes each cycle, then clears, so its logs hold one cycle however long the run)."""
+        for logger in (self._q, self._box):
+            logger.FindMutableLog(root_context).Clear()
 
     def rows(self, root_context):
         """One dict per tick: t, phase, q (12,), box (7,), leader_cmd (7,), follower_cmd (7,) (at the phase)."""
