@@ -346,9 +346,11 @@ class CycleRunner:
         simulator: the run's simulator (not initialized yet).
         keep_summaries: keep each cycle's full summary (a run of a few cycles); a soak keeps only totals.
         log: where progress lines go (default: stderr).
+        on_cycle: called with each :class:`CycleRecord` as the cycle is summarized, while the Context
+            still holds its records (for tests and tools).
     """
 
-    def __init__(self, task, carry, simulator, *, keep_summaries: bool = True, log=None):
+    def __init__(self, task, carry, simulator, *, keep_summaries: bool = True, log=None, on_cycle=None):
         if carry.governor is None:
             raise DrakeLfdError("--cycles: a run of many cycles needs the speed governor (its phase restarts "
                                 "with each cycle): leave out --no-governor")
@@ -370,6 +372,8 @@ class CycleRunner:
         self._X_pick = task.scenario.pick.X_WO.to_rigid_transform()
         self._home = None  # the start poses (leader, follower) of the first cycle's plan
         self.return_notes: list = []
+        self.on_cycle = on_cycle
+        self.not_started = 0  # cycles of a finite schedule the run ended before
 
     # -- contexts and state ---------------------------------------------------------------------------
     def _ctx(self, system):
@@ -508,6 +512,8 @@ class CycleRunner:
                 w0, c0 = self._wall, self._cpu
                 status = self._cycle(start, end, step)
                 record = self._finish(index, start, events, self._wall - w0, self._cpu - c0, status)
+                if self.on_cycle is not None:
+                    self.on_cycle(record)
                 self._progress(record)
                 index += 1
                 cycle = next(it, None) if status == "done" else None
@@ -525,6 +531,8 @@ class CycleRunner:
                 self.begin(events, False)
         finally:
             gc.unfreeze()
+        if cycle is not None and isinstance(cycles, (list, tuple)):
+            self.not_started = len(cycles) - index
         if self._report_every and self.root.get_time() > self._last_report[0] + 1e-6:
             self._report(self.root.get_time())
         self.rss_end = rss_mb()
@@ -676,6 +684,10 @@ class CycleRunner:
             [f"{self.totals.completed - self.totals.outcomes.get('met', 0)} of {self.totals.completed} cycles "
              "missed a target"])
         out["stopped"] = self.stopped()
+        out["cycles_not_started"] = self.not_started
+        if self.not_started:
+            out["notes"] = [f"{self.not_started} cycle(s) of the schedule not started: the run ended at {now:.1f} s "
+                            "(--duration)"]
         if self.return_notes:
             out["return_notes"] = self.return_notes
         return out

@@ -539,7 +539,8 @@ def run_cycles(task: PickAndPlaceTask, carry: PickAndPlace, simulator, replay=No
     if replay is not None:
         replay.finish()
     summary["recording"] = replay is not None
-    summary["messages"] = list(task.messages) + [f"target missed: {m}" for m in summary["targets_missed"]]
+    summary["messages"] = (list(task.messages) + summary.pop("notes", []) + summary.get("return_notes", [])
+                           + [f"target missed: {m}" for m in summary["targets_missed"]])
     summary["speed_governor"] = task.governed
     summary["box_width_m"] = task.scenario.box.width
     return summary
