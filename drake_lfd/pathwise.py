@@ -537,6 +537,68 @@ class PathwiseAdapter:
         coef = np.linalg.solve(S, rA[..., None])[..., 0]                        # (M, k)
         return np.einsum("mqk,mk->qm", Geff, coef)
 
+    def residual_covariance(self, extra_times, anchor_time: float | None = None, anchor_velocity: bool = False):
+        """The learned kernel given the via rows (and an anchor), at extra position rows.
+
+        For rows ``E`` at ``extra_times`` (on top of the via rows ``T`` and, if
+        ``anchor_time`` is given, the anchor's rows ``A``: a value, and a
+        velocity with ``anchor_velocity``), returns
+        ``K_post(t, E)`` (M, Q, e) on the query grid and ``K_post(E, E)`` (M, e, e) with
+        ``K_post = K - K(., C) K(C, C)^-1 K(C, .)``, ``C = T + A``. Conditioning a
+        trajectory ``x`` already through ``C`` on new targets ``y_E`` by
+        ``x + K_post(t, E) K_post(E, E)^-1 (y_E - x(E))`` is eq. 7-8 with the rows
+        ``C + E`` (Matheron's rule applied in two steps), and it leaves every row of
+        ``C`` exact: ``K_post(C, .) = 0``. It borders the precomputed factorization
+        of ``K(T, T)`` (Schur complements, as the anchor does): no refactorization.
+        An anchor row within the merge tolerance of a via row is left out, as in
+        :meth:`condition`.
+        """
+        mp = self.mp
+        M = mp.n_dims
+        te = check_times_in_span(mp, extra_times, "extra_times")
+        e = te.size
+        zq = np.zeros(self.t_query.size, int)
+        ze = np.zeros(e, int)
+        Kqe = mp._prior_cov_all(self.t_query, zq, te, ze)                       # (M, Q, e)
+        Kee = mp._prior_cov_all(te, ze, te, ze)                                 # (M, e, e)
+        r_max = self._G.shape[2]
+        if r_max:
+            KTe = np.zeros((M, r_max, e))
+            for m, (rt, ro) in enumerate(self._rows):
+                if rt.size:
+                    KTe[m, :rt.size] = mp._prior_cov_all(rt, ro, te, ze)[m]
+            Kqe = Kqe - self._G @ KTe
+            Kee = Kee - np.swapaxes(KTe, 1, 2) @ (self._Kinv @ KTe)
+        if anchor_time is not None:
+            ta = _check_anchor_time(mp, anchor_time)
+            k = 2 if anchor_velocity else 1
+            at, ao = np.full(k, ta), np.arange(k)
+            KqA = mp._prior_cov_all(self.t_query, zq, at, ao)                   # (M, Q, k)
+            KAA = mp._prior_cov_all(at, ao, at, ao)                             # (M, k, k)
+            KeA = mp._prior_cov_all(te, ze, at, ao)                             # (M, e, k)
+            if r_max:
+                KTA = np.zeros((M, r_max, k))
+                for m, (rt, ro) in enumerate(self._rows):
+                    if rt.size:
+                        KTA[m, :rt.size] = mp._prior_cov_all(rt, ro, at, ao)[m]
+                B = self._Kinv @ KTA
+                KAA = KAA - np.swapaxes(KTA, 1, 2) @ B
+                KqA = KqA - self._G @ KTA
+                KeA = KeA - np.swapaxes(KTe, 1, 2) @ B
+            near = np.abs(self._rows_t_pad - ta) <= self._merge_tol
+            drop = np.any(near[:, :, None] & (self._rows_o_pad[:, :, None] == ao[None, None, :]), axis=1)
+            keep = ~drop                                                        # (M, k)
+            for m in range(M):
+                kk = keep[m]
+                if not kk.any():
+                    continue
+                S = KAA[m][np.ix_(kk, kk)]
+                u_q, u_e = KqA[m][:, kk], KeA[m][:, kk]
+                Sinv_ue = np.linalg.solve(S, u_e.T)                             # (k', e)
+                Kqe[m] = Kqe[m] - u_q @ Sinv_ue
+                Kee[m] = Kee[m] - u_e @ Sinv_ue
+        return Kqe, 0.5 * (Kee + np.swapaxes(Kee, 1, 2))
+
     def sample(self, via_values, velocity_values=None, n_samples: int = 1, seed: int = 0) -> np.ndarray:
         """Pathwise samples through the via-points (Matheron's rule), (n_samples, Q, M).
 

@@ -285,6 +285,18 @@ class PoseAdapter:
         return self._ad.t_query
 
     @property
+    def via_times(self) -> np.ndarray:
+        return self._ad.via_times
+
+    def residual_covariance(self, extra_times, anchor_time: float | None = None, anchor_velocity: bool = False):
+        """:meth:`PathwiseAdapter.residual_covariance` of the six position + tangent dimensions.
+
+        Its first three dimensions are the positions: extra position rows there
+        (in the world frame) border the via-poses and the anchor of either prior.
+        """
+        return self._ad.residual_covariance(extra_times, anchor_time, anchor_velocity)
+
+    @property
     def variance(self):
         """Posterior variance (Q, 6) of position and tangent coordinates."""
         return self._ad.variance

@@ -1,0 +1,146 @@
+"""The clearance repair: a straight path through a sphere is pushed out, and nothing else moves."""
+
+import numpy as np
+import pytest
+
+from drake_lfd.abc_smc import ABCSettings
+from drake_lfd.errors import DrakeLfdError
+from drake_lfd.gp import PosePrimitive
+from drake_lfd.poses import PoseAnchor
+from drake_lfd.repair import RepairSettings, RigidProbe, SdfGrid, repair, sweep
+
+T = np.linspace(0.0, 4.0, 121)
+CENTRE = np.array([0.5, 0.0, 0.0])
+
+
+def _sphere(radius):
+    return lambda p: np.linalg.norm(p - CENTRE, axis=1) - radius
+
+
+@pytest.fixture(scope="module")
+def line():
+    """A pose primitive along a straight line x = 0 .. 1 (orientation fixed), and its adapter."""
+    x = np.linspace(0.0, 1.0, T.size)
+    x = 0.5 - 0.5 * np.cos(np.pi * x)  # at rest at both ends
+    poses = np.zeros((T.size, 7))
+    poses[:, 0] = x
+    poses[:, 1] = 0.002 * np.sin(3 * T)   # not exactly on the sphere's axis: the gradient has a direction
+    poses[:, 6] = 1.0
+    pp = PosePrimitive.fit(T, poses, seed=0, abc=ABCSettings(n_particles=64, n_generations=2))
+    via_t = np.array([0.0, 4.0])
+    ad = pp.adapter(T, via_t)
+    via = np.array([[0.0, 0.0, 0, 0, 0, 0, 1.0], [1.0, 0.0, 0, 0, 0, 0, 1.0]])
+    return pp, ad, via_t, via
+
+
+def _point_probe(radius=0.0):
+    return [RigidProbe("point", np.zeros((1, 3)), radius, (0.0, 4.0))]
+
+
+def test_grid_reads_a_sphere_and_its_gradient():
+    grid = SdfGrid.from_function(_sphere(0.2), [-0.2, -0.5, -0.5], [1.2, 0.5, 0.5], 0.02)
+    p = np.array([[0.5, 0.31, 0.0], [0.5, 0.0, -0.27], [0.9, 0.1, 0.1]])
+    assert np.allclose(grid.distance(p), _sphere(0.2)(p), atol=2e-3)
+    g = grid.gradient(p)
+    exact = (p - CENTRE) / np.linalg.norm(p - CENTRE, axis=1, keepdims=True)
+    assert np.all(np.sum(g * exact, axis=1) > 0.999)
+
+
+def test_straight_path_through_a_sphere_is_pushed_out_to_the_margin(line):
+    pp, ad, via_t, via = line
+    plan = ad.condition(via)
+    grid = SdfGrid.from_function(_sphere(0.15), [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
+    probes = _point_probe()
+    before = sweep(grid, T, plan, probes).minimum
+    assert before < -0.1                       # the line goes through the sphere's middle
+    settings = RepairSettings(margin=0.03, max_rounds=6)
+    res = repair(grid, ad, plan, probes, settings)
+    assert res.ok, res.reason
+    assert res.repairs >= 1
+    # The repaired path's clearance, against the exact sphere, is the margin (to the grid's interpolation).
+    exact = np.linalg.norm(res.poses[:, :3] - CENTRE, axis=1) - 0.15
+    assert exact.min() >= settings.margin - 2e-3
+    assert np.isclose(res.clearance_after, sweep(grid, T, res.poses, probes).minimum)
+    # Orientations are the plan's; the repair via-points are met exactly.
+    assert np.array_equal(res.poses[:, 3:], plan[:, 3:])
+    for tv, pv in zip(res.via_times, res.via_positions):
+        k = int(np.argmin(np.abs(T - tv)))
+        assert np.allclose(res.poses[k, :3], pv, atol=1e-9)
+
+
+def test_repair_keeps_the_via_points_and_the_anchor_exact(line):
+    pp, ad, via_t, via = line
+    ta = 0.8
+    plan0 = ad.condition(via)
+    k = int(np.argmin(np.abs(T - ta)))
+    rate = (plan0[k + 1, :3] - plan0[k - 1, :3]) / (T[k + 1] - T[k - 1])
+    anchor = PoseAnchor(ta, plan0[k] + [0.0, 0.05, 0.0, 0, 0, 0, 0], np.r_[rate, 0, 0, 0])
+    plan = ad.condition(via, anchor=anchor)
+    grid = SdfGrid.from_function(_sphere(0.15), [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
+    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=6),
+                 anchor_time=ta, anchor_velocity=True)
+    assert res.ok and res.repairs >= 1
+    for tv, pv in zip(via_t, via):
+        kv = int(np.argmin(np.abs(T - tv)))
+        assert np.abs(res.poses[kv, :3] - pv[:3]).max() < 1e-9
+    # The anchor: its value exactly; its rate -- the correction is flat there (a Matern kernel's paths are
+    # only twice differentiable, so a central difference sees their curvature): compared with a repair
+    # that keeps the anchor's value only, its slope there is a small fraction.
+    d = res.poses[:, :3] - plan[:, :3]
+    assert np.abs(d[k]).max() < 1e-9
+    value_only = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=6),
+                        anchor_time=ta, anchor_velocity=False).poses[:, :3] - plan[:, :3]
+    assert np.abs(value_only[k]).max() < 1e-9
+    slope, slope_value_only = (np.abs(x[k + 1] - x[k - 1]).max() for x in (d, value_only))
+    assert slope < 0.1 * slope_value_only
+    # The past (before the anchor) is not replanned: repair rows only after it.
+    assert np.all(res.via_times > ta)
+
+
+def test_an_obstacle_far_from_the_path_changes_nothing(line):
+    pp, ad, via_t, via = line
+    plan = ad.condition(via)
+    far = lambda p: np.linalg.norm(p - np.array([0.5, 2.0, 0.0]), axis=1) - 0.1  # noqa: E731
+    grid = SdfGrid.from_function(far, [-0.3, -0.5, -0.5], [1.3, 2.5, 0.5], 0.05)
+    res = repair(grid, ad, plan, _point_probe(0.01), RepairSettings(margin=0.05))
+    assert res.ok and res.repairs == 0
+    assert res.poses is plan and np.array_equal(res.poses, plan)
+
+
+def test_a_pinned_collision_is_reported_not_repaired(line):
+    pp, ad, via_t, via = line
+    plan = ad.condition(via)
+    # The goal itself inside the obstacle: no via-point may move it.
+    grid = SdfGrid.from_function(lambda p: np.linalg.norm(p - [1.0, 0.0, 0.0], axis=1) - 0.1,
+                                 [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
+    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.02))
+    assert not res.ok
+    assert "pinned" in res.reason and "t = 4.00 s" in res.reason
+    assert np.all(np.isfinite(res.poses))
+
+
+def test_bad_settings_and_probes_are_refused():
+    with pytest.raises(DrakeLfdError, match="clearance.margin"):
+        RepairSettings(margin=float("nan"))
+    with pytest.raises(DrakeLfdError, match="max_rounds"):
+        RepairSettings(max_rounds=0)
+    with pytest.raises(DrakeLfdError, match="window"):
+        RigidProbe("palm", np.zeros((1, 3)), 0.0, (2.0, 1.0))
+    with pytest.raises(DrakeLfdError, match="values"):
+        SdfGrid(np.zeros(3), 0.1, np.full((3, 3, 3), np.nan))
+
+
+def test_extra_rows_border_the_via_rows_as_one_conditioning(line):
+    """Matheron's rule in two steps (the plan, then the extra rows on K_post) is eq. 7-8 with all the rows."""
+    pp, ad, via_t, via = line
+    plan = ad.condition(via)
+    te = np.array([1.5, 2.5])
+    k = [int(np.argmin(np.abs(T - x))) for x in te]
+    y = plan[k].copy()
+    y[:, 1] += [0.1, -0.05]
+    Kqe, Kee = ad.residual_covariance(te)
+    two_step = plan.copy()
+    for m in range(3):
+        two_step[:, m] = plan[:, m] + Kqe[m] @ np.linalg.solve(Kee[m], y[:, m] - plan[k, m])
+    joint = pp.adapter(T, np.r_[via_t, te]).condition(np.vstack([via, y]))
+    assert np.abs(two_step - joint).max() < 1e-9
