@@ -96,6 +96,8 @@ def build_parser():
     ap.add_argument("--no-watchdog", action="store_true",
                     help="physical mode, for comparison: no watchdog (by default the box slipping out, an arm that "
                          "cannot follow, a joint past its limit or a diverging simulation stops the run safely)")
+    ap.add_argument("--no-repair", action="store_true",
+                    help="for comparison: check each adapted plan's clearance against the scene but do not repair it")
     return ap
 
 

@@ -323,16 +323,21 @@ class PathwiseAdapter(LeafSystem):
         prior: ``"additive"`` (eq. 7-8 on the unmoved mean) or ``"frames"`` (the
             frame-aware prior: the mean is carried by the via-poses' rigid motions
             first, see :class:`~drake_lfd.gp.PoseAdapter`).
+        repair: called after each adaptation as ``repair(pose_adapter, poses, anchor_time,
+            anchor_velocity) -> (poses, meta)`` (a
+            :class:`~drake_lfd.systems.clearance.ClearanceRepair`): the poses it returns are
+            the trajectory, ``meta`` goes into the trajectory's.
     """
 
     def __init__(self, primitive, via_times, t_grid, label="", latency: LatencyLog | None = None,
-                 phase_input: bool = False, prior: str = "additive"):
+                 phase_input: bool = False, prior: str = "additive", repair=None):
         super().__init__()
         self.primitive = primitive
         self.label = label
         self.t_grid = np.asarray(t_grid, float)
         self.via_times = np.asarray(via_times, float)
         self._adapter = primitive.adapter(self.t_grid, self.via_times, prior=prior)
+        self._repair = repair
         self._warm_up()
         self._latency = latency
         nominal = PoseTrajectory(self.t_grid, self._adapter.prior, -1, label=label)
@@ -388,12 +393,18 @@ class PathwiseAdapter(LeafSystem):
                 np.vstack([via.poses, current.at(now)[None, :], current.poses[[k - 1, k + 1]]]), "via_poses")
             rate = (six[V + 2] - six[V + 1]) / (self.t_grid[k + 1] - self.t_grid[k - 1])
             poses = self._adapter.condition_six(six[:V], Anchor(now, six[V], rate))
+            anchored = float(now)
         else:
             poses = self._adapter.condition(via.poses)
+            anchored = None
+        meta = {"anchor_time": float(now)}
+        if self._repair is not None:
+            poses, found = self._repair(self._adapter, poses, anchored, anchored is not None)
+            meta.update(found)
         # The variance carried along (the replay's uncertainty tube) is the primitive's predictive
         # variance given the via-points: zero there, the demonstrations' variability between them.
         return PoseTrajectory(self.t_grid, poses, via.revision, self._adapter.predictive_variance, label=self.label,
-                              meta={"anchor_time": float(now)})
+                              meta=meta)
 
     def _update(self, context, state):
         now = context.get_time() if self._phase is None else float(self._phase.Eval(context)[0])

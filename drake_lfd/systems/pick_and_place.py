@@ -28,6 +28,7 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
+from drake_lfd.systems.clearance import prepare_clearance
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
@@ -60,6 +61,7 @@ from drake_lfd.systems.wiring import (
     add_speed_governor,
     add_station,
     goal_keyframes,
+    lfd_time_grid,
     slot_keyframes,
     slot_pose,
 )
@@ -91,6 +93,8 @@ class PickAndPlaceOptions:
     carry_speed_limit: float | None = None
     python_ik: bool = False
     no_watchdog: bool = False
+    #: check each adaptation's clearance but do not repair it (for comparison)
+    no_repair: bool = False
     #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
     cache_dir: str | Path | None = None
     refit: bool = False
@@ -305,7 +309,8 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     meta = yaml.safe_load((demo_dir / f"{o.demo}.yaml").read_text())
     scenario, demo_scenario = _scenarios(o, meta)
     physical = not o.kinematic
-    goal_events = goal_events_from_text(scenario, o.goal if o.goal is not None else
+    # A scene that needs its own goals (an obstacle scenario) carries them.
+    goal_events = goal_events_from_text(scenario, o.goal if o.goal is not None else scenario.goals or
                                         (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS))
     carry_speed_limit = o.carry_speed_limit
     if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
@@ -361,6 +366,8 @@ class PickAndPlace:
     telemetry: Telemetry
     measured_log: object | None = None
     watchdog: object | None = None
+    #: the leader's :class:`~drake_lfd.systems.clearance.ClearanceRepair` (None: not checked)
+    clearance: object | None = None
     _root: object = field(default=None, repr=False)  # the simulator's root context, once initialized
 
     def initialize(self, task: PickAndPlaceTask, diagram):
@@ -395,9 +402,13 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     skill, physical = task.skill, task.physical
     control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
-    stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
-                            rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
-                            coupling_cls=task.coupling_cls, phased=task.governed)
+    starts = rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])
+    # Each adaptation of the leader is checked against the scene and repaired; a goal with no free
+    # path is refused here, before the run.
+    clearance, notes = prepare_clearance(task, *starts, lfd_time_grid(skill, task.duration))
+    task.messages.extend(notes)
+    stages = add_lfd_stages(builder, skill, task.goal_events, *starts, task.duration, T_obj=task.T_obj,
+                            coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
@@ -424,7 +435,7 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     measured_log = (LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / TICK_HZ)
                     if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
-    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog)
+    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog, clearance)
 
 
 def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:

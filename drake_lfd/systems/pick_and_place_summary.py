@@ -14,6 +14,7 @@ import numpy as np
 from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
 from drake_lfd.files import write_atomic
 from drake_lfd.se3 import pose7_to_matrix
+from drake_lfd.systems.clearance import clearance_summary
 from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
 from drake_lfd.targets import missed_targets
 
@@ -67,6 +68,9 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
             summary["messages"].append(f"safe stop at {stop['stop_time_s']:.2f} s (skill time "
                                        f"{stop['stop_phase_s']:.2f} s): {stop['stop_reason']}; the arms held "
                                        "where they were and the grasp as it was")
+    summary.update(clearance_summary(task, carry, context))
+    for why in summary.get("repair_failures", []):
+        summary["messages"].append(f"no free path for an adaptation, the command held where it was: {why}")
     summary["targets_missed"] = missed_targets(summary)
     for miss in summary["targets_missed"]:
         summary["messages"].append(f"target missed: {miss}")

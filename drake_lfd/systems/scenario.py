@@ -34,6 +34,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, Multibod
 from pydrake.multibody.tree import SpatialInertia
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.repair import RepairSettings
 from drake_lfd.systems.adam import (
     ADAM_NOMINAL_ARM_Q,
     ARM_SIDES,
@@ -212,6 +213,58 @@ class ArmPosture:
 
 
 @dataclasses.dataclass
+class ClearanceSpec:
+    """A scenario's ``clearance`` block: how plans are checked and repaired.
+
+    Attributes
+    ----------
+    enabled : bool
+        Check and repair each adaptation (the run's ``--no-repair`` turns the
+        repair off; the check and the summary keys stay).
+    margin : float
+        Clearance the repair keeps, m.
+    window : list of str
+        The skill's via-points between which the box and both palms are checked
+        (the carry: between the support the box leaves and the rack it enters;
+        at those the via-points put hands and box next to a support by design).
+    grid_spacing : float
+        Step of the scene's distance grid, m.
+    grid_padding : float
+        How far the grid reaches beyond the plans' positions, m.
+    max_rounds, per_round, min_separation, via_gap, overshoot
+        :class:`~drake_lfd.repair.RepairSettings`.
+    """
+
+    enabled: bool = True
+    margin: float = 0.005
+    window: list[str] = dataclasses.field(default_factory=lambda: ["lifted", "in_front"])
+    grid_spacing: float = 0.015
+    grid_padding: float = 0.1
+    max_rounds: int = 4
+    per_round: int = 3
+    min_separation: float = 0.3
+    via_gap: float = 0.25
+    overshoot: float = 0.005
+
+    def settings(self) -> RepairSettings:
+        return RepairSettings(self.margin, self.max_rounds, self.per_round, self.min_separation, self.via_gap,
+                              self.overshoot)
+
+    def validate(self, where: str) -> None:
+        try:
+            self.settings()
+        except DrakeLfdError as e:
+            raise ScenarioError(f"{where}: {e}") from None
+        if not (np.isfinite(self.grid_spacing) and 0.001 <= self.grid_spacing <= 0.1):
+            raise ScenarioError(f"{where}: clearance.grid_spacing must be between 0.001 and 0.1 m, got "
+                                f"{self.grid_spacing}")
+        if not (np.isfinite(self.grid_padding) and self.grid_padding > 0):
+            raise ScenarioError(f"{where}: clearance.grid_padding must be > 0 m, got {self.grid_padding}")
+        if len(self.window) != 2:
+            raise ScenarioError(f"{where}: clearance.window must name two via-points, got {self.window}")
+
+
+@dataclasses.dataclass
 class Scenario:
     """A whole scene: robot, fixed models, box, places, grasp, simulation.
 
@@ -235,6 +288,9 @@ class Scenario:
         default_factory=TransportSpec)
     simulation: MultibodyPlantConfig = dataclasses.field(
         default_factory=default_plant_config)
+    #: the goal schedule a run of this scene uses when given none (``SLOT[+mods]@TIME``, comma-separated)
+    goals: str = ""
+    clearance: ClearanceSpec = dataclasses.field(default_factory=ClearanceSpec)
     source: str = ""
 
     @property
@@ -492,6 +548,7 @@ def validate_scenario(scenario):
             raise ScenarioError(f"{src} transport.{name} must be >= 0, got "
                                 f"{getattr(scenario.transport, name)}")
     validate_simulation(scenario.simulation, f"{src} simulation")
+    scenario.clearance.validate(f"{src} clearance")
 
 
 def validate_directives(directives, where):

@@ -68,6 +68,12 @@ def slot_pose(scenario, spec: str) -> RigidTransform:
     return RigidTransform(R, p)
 
 
+def lfd_time_grid(skill: DualArmSkill, duration: float) -> np.ndarray:
+    """The tick grid the adapters' trajectories are sampled on: 30 Hz over the skill, plus its via times."""
+    t_grid = np.unique(np.r_[np.arange(0.0, max(duration, skill.t_end) + 1e-9, 1.0 / TICK_HZ), skill.via_times])
+    return t_grid[t_grid <= skill.t_end + 1e-9]
+
+
 @dataclass
 class LfdStages:
     """The LfD systems added by :func:`add_lfd_stages`."""
@@ -86,7 +92,7 @@ class LfdStages:
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
                    T_obj=None, coupling_cls=None, phased: bool = False,
-                   leader_prior: str = "additive") -> LfdStages:
+                   leader_prior: str = "additive", leader_repair=None) -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
@@ -95,17 +101,19 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     adapters and samplers a ``phase`` input, for :func:`add_speed_governor`.
     ``leader_prior="frames"`` adapts the leader with the frame-aware prior (a turned
     slot turns the final approach and insertion with it); the follower is tied to
-    the leader through the object and stays additive.
+    the leader through the object and stays additive.  ``leader_repair`` (a
+    :class:`~drake_lfd.systems.clearance.ClearanceRepair`) checks and repairs each of the
+    leader's adaptations against the scene; the follower follows through the coupling.
     """
-    t_grid = np.unique(np.r_[np.arange(0.0, max(duration, skill.t_end) + 1e-9, 1.0 / TICK_HZ), skill.via_times])
-    t_grid = t_grid[t_grid <= skill.t_end + 1e-9]
+    t_grid = lfd_time_grid(skill, duration)
     latency = LatencyLog()
     prim = builder.AddNamedSystem("gp_primitive", GpPrimitive(skill, t_grid))
     goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events))
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     task.prepare([g for _, g in goal_events])
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
-                                                                      "leader", latency, phased, prior=leader_prior))
+                                                                      "leader", latency, phased, prior=leader_prior,
+                                                                      repair=leader_repair))
     follower = builder.AddNamedSystem("follower_adapter", PathwiseAdapter(skill.follower, skill.via_times, t_grid,
                                                                           "follower", latency, phased))
     coupling = builder.AddNamedSystem("se3_coupling", (coupling_cls or Se3Coupling)(
