@@ -29,6 +29,7 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
+from drake_lfd.systems.clearance import prepare_clearance
 from drake_lfd.systems.cycles import CycleGoals, CycleRunner, repeat_cycles, soak_cycles, soak_goal_specs, split_cycles
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
@@ -62,6 +63,7 @@ from drake_lfd.systems.wiring import (
     add_speed_governor,
     add_station,
     goal_keyframes,
+    lfd_time_grid,
     slot_keyframes,
     slot_pose,
 )
@@ -93,6 +95,8 @@ class PickAndPlaceOptions:
     carry_speed_limit: float | None = None
     python_ik: bool = False
     no_watchdog: bool = False
+    #: check each adaptation's clearance but do not repair it (for comparison)
+    no_repair: bool = False
     #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
     cache_dir: str | Path | None = None
     refit: bool = False
@@ -316,7 +320,9 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     check_cycle_options(o)
     scenario, demo_scenario = _scenarios(o, meta)
     physical = not o.kinematic
-    goal_text = o.goal if o.goal is not None else (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS)
+    # A scene that needs its own goals (an obstacle scenario) carries them.
+    goal_text = o.goal if o.goal is not None else scenario.goals or (PHYSICAL_DEFAULT_GOALS if physical
+                                                                     else DEFAULT_GOALS)
     if o.soak is not None:
         # Every goal a soak may draw, checked for reach below like a schedule's.
         goal_text = ",".join(f"{spec}@0" for spec in soak_goal_specs(scenario, "physical" if physical else "kinematic"))
@@ -420,6 +426,8 @@ class PickAndPlace:
     telemetry: Telemetry
     measured_log: object | None = None
     watchdog: object | None = None
+    #: the leader's :class:`~drake_lfd.systems.clearance.ClearanceRepair` (None: not checked)
+    clearance: object | None = None
     _root: object = field(default=None, repr=False)  # the simulator's root context, once initialized
 
     def initialize(self, task: PickAndPlaceTask, diagram):
@@ -454,11 +462,18 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     skill, physical = task.skill, task.physical
     control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
+    starts = rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])
+    # A run of many cycles has no fixed length (None): its grid is the skill's span.
+    duration = task.duration or skill.t_end
+    # Each adaptation of the leader is checked against the scene and repaired; a goal with no free
+    # path is refused here, before the run.
+    clearance, notes = prepare_clearance(task, *starts, lfd_time_grid(skill, duration))
+    task.messages.extend(notes)
     # A run of many cycles: its goal source takes each cycle's goals as it starts (CycleRunner).
     source = CycleGoals(task.goal_events[:1]) if task.cycles is not None else None
-    stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
-                            rigid_transform_to_pose7(X0["right"]), task.duration or skill.t_end, T_obj=task.T_obj,
-                            coupling_cls=task.coupling_cls, phased=task.governed, goal_source=source)
+    stages = add_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
+                            coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,
+                            goal_source=source)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
@@ -485,7 +500,7 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     measured_log = (LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / TICK_HZ)
                     if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
-    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog)
+    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog, clearance)
 
 
 def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:
