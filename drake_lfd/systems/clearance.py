@@ -217,6 +217,26 @@ def make_clearance_repair(task, leader_start, follower_start, enabled: bool = Tr
 
 
 # ------------------------------------------------------------------ what the run did
+#: the last scene :func:`run_clearance` built, with its scenario: a run of many cycles replays each
+#: cycle through the same one (building a plant per call costs a few tenths of a second and memory)
+_REPLAY = {}
+
+
+def _replay_scene(scenario):
+    """``(plant, scene_graph, handles, context)`` of the whole scene of ``scenario``, built once per scenario."""
+    cached = _REPLAY.get("scene")
+    if cached is not None and cached[0] is scenario:
+        return cached[1]
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    handles = populate_scene(plant, scenario, scene_graph)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    # The diagram owns the plant and the scene graph: it is kept with them.
+    _REPLAY["scene"] = (scenario, (plant, scene_graph, handles, context), diagram)
+    return _REPLAY["scene"][1]
+
+
 def run_clearance(scenario, t, q, box_poses, window, max_distance: float = 0.3) -> dict:
     """The smallest signed distances over the ticks ``t`` inside ``window`` (skill-time mask (K,)), SceneGraph.
 
@@ -225,11 +245,7 @@ def run_clearance(scenario, t, q, box_poses, window, max_distance: float = 0.3) 
     against the fixed models, either arm against them, and the left arm
     against the right arm (None where nothing came within ``max_distance``).
     """
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-    handles = populate_scene(plant, scenario, scene_graph)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
+    plant, scene_graph, handles, context = _replay_scene(scenario)
     pc = plant.GetMyMutableContextFromRoot(context)
     sgc = scene_graph.GetMyContextFromRoot(context)
     inspector = scene_graph.model_inspector()

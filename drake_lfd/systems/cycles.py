@@ -293,6 +293,7 @@ class CycleTotals:
     limit_violations: int = 0
     returns: int = 0
     returns_failed: int = 0
+    holds_disturbed: int = 0
 
     def add(self, record: CycleRecord, summary: dict) -> None:
         self.outcomes[record.outcome] = self.outcomes.get(record.outcome, 0) + 1
@@ -334,6 +335,7 @@ class CycleTotals:
             "joint_limit_violations": self.limit_violations,
             "returns_to_start": self.returns,
             "returns_to_start_failed": self.returns_failed,
+            "holds_that_moved_the_placed_box": self.holds_disturbed,
         }
 
 
@@ -374,6 +376,7 @@ class CycleRunner:
         self.return_notes: list = []
         self.on_cycle = on_cycle
         self.not_started = 0  # cycles of a finite schedule the run ended before
+        self.held_s = 0.0  # clock seconds the arms held at the rest pose between (and after) cycles
 
     # -- contexts and state ---------------------------------------------------------------------------
     def _ctx(self, system):
@@ -518,11 +521,12 @@ class CycleRunner:
                 index += 1
                 cycle = next(it, None) if status == "done" else None
                 if cycle is None:
+                    if status == "done" and math.isfinite(end):
+                        self._hold(end)  # the schedule is done: the arms hold at the rest pose to the end
                     break
                 # Hold at the rest pose until the cycle's time comes (the ticks go on: the arms are held).
-                while self.root.get_time() + 1e-9 < min(cycle.not_before, end):
-                    self._advance(min(_tick_ceil(cycle.not_before), end))
-                if self.root.get_time() >= end - 1e-9:
+                self._hold(min(_tick_ceil(cycle.not_before), end))
+                if self.root.get_time() >= end - 1e-9 or self.stopped():
                     break
                 if self.return_to_start(events[-1][1], end) != "done":
                     break
@@ -538,6 +542,35 @@ class CycleRunner:
         self.rss_end = rss_mb()
         return self.summary()
 
+    def _box_pose(self) -> np.ndarray:
+        station = self.carry.station
+        return np.array(station.GetOutputPort("box_pose").Eval(station.diagram.GetMyContextFromRoot(self.root)), float)
+
+    def _hold(self, until: float, step: float = 0.5) -> None:
+        """Hold at the rest pose until the clock reaches ``until`` (the ticks go on; a safe stop ends it).
+
+        The hold's records are not kept (cleared every ``step``, so a long
+        wait holds no more than a step's); what is kept is how long it lasted
+        and whether the placed box stayed where it was.
+        """
+        t0 = self.root.get_time()
+        if t0 + 1e-9 >= until:
+            return
+        box0 = self._box_pose()
+        while self.root.get_time() + 1e-9 < until and not self.stopped():
+            self._clear_records()
+            self._advance(min(self.root.get_time() + step, until))
+        self._clear_records()
+        self.held_s += self.root.get_time() - t0
+        moved = float(np.linalg.norm(self._box_pose()[:3] - box0[:3]))
+        if moved > RETURN_BOX_MOVED:
+            self.totals.holds_disturbed += 1
+            note = (f"while the arms held from {t0:.1f} to {self.root.get_time():.1f} s the placed box moved "
+                    f"{moved * 1e3:.0f} mm")
+            if self.keep_summaries or len(self.return_notes) < 20:
+                self.return_notes.append(note)
+            print(note, file=self.log, flush=True)
+
     def return_to_start(self, last_goal: GoalCommand, end: float, step: float = 0.5) -> str:
         """From the rest pose back to the start poses (:func:`return_trajectory` for both arms, on the phase);
         ``"done"`` when the phase has passed its end by :data:`HOLD_AFTER_SPAN`, else how it ended.
@@ -546,7 +579,7 @@ class CycleRunner:
         every joint finite and within its position and velocity limits, and
         the placed box left where it was.
         """
-        carry, stages = self.carry, self.carry.stages
+        stages = self.carry.stages
         self._clear_records()
         phase = self.phase()
         revision = self._revision
@@ -564,8 +597,7 @@ class CycleRunner:
         stages.goals.set_events(self._ctx(stages.goals), [(now, dataclasses.replace(last_goal, revision=revision))])
         stages.leader.set_trajectory(self._ctx(stages.leader), traj_l)
         stages.follower.set_trajectory(self._ctx(stages.follower), traj_f)
-        box_before = carry.station.GetOutputPort("box_pose").Eval(carry.station.diagram.GetMyContextFromRoot(self.root))
-        box_before = np.array(box_before, float)
+        box_before = self._box_pose()
         done_at = traj_l.t[-1] + HOLD_AFTER_SPAN
         limit = now + (done_at - phase) + CYCLE_OVERRUN
         status = "ended"
@@ -593,8 +625,7 @@ class CycleRunner:
         dq = np.abs(np.diff(q, axis=0)) / np.maximum(np.diff(t), 1e-9)[:, None] if len(t) > 1 else np.zeros((0, 12))
         violations = int(np.sum(np.any((q < lo - 1e-9) | (q > hi + 1e-9), axis=1)) +
                          np.sum(np.any(dq > ik.joint_velocity_limits * (1 + 1e-6) + 1e-9, axis=1)))
-        box = np.array(carry.station.GetOutputPort("box_pose").Eval(
-            carry.station.diagram.GetMyContextFromRoot(self.root)), float)
+        box = self._box_pose()
         moved = float(np.linalg.norm(box[:3] - box_before[:3]))
         self.totals.returns += 1
         self.totals.limit_violations += violations
@@ -685,6 +716,7 @@ class CycleRunner:
              "missed a target"])
         out["stopped"] = self.stopped()
         out["cycles_not_started"] = self.not_started
+        out["held_at_rest_s"] = self.held_s
         if self.not_started:
             out["notes"] = [f"{self.not_started} cycle(s) of the schedule not started: the run ended at {now:.1f} s "
                             "(--duration)"]

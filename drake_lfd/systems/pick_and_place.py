@@ -30,7 +30,15 @@ from drake_lfd.skill import DualArmSkill
 from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.clearance import prepare_clearance
-from drake_lfd.systems.cycles import CycleGoals, CycleRunner, repeat_cycles, soak_cycles, soak_goal_specs, split_cycles
+from drake_lfd.systems.cycles import (
+    CYCLE_OVERRUN,
+    CycleGoals,
+    CycleRunner,
+    repeat_cycles,
+    soak_cycles,
+    soak_goal_specs,
+    split_cycles,
+)
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
@@ -407,7 +415,9 @@ def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
         specs = [spec for spec, _ in parse_goals(goal_text)]
         return soak_cycles(specs, np.random.default_rng(o.soak_seed), latest)
     cycles = split_cycles(parse_goals(goal_text), span)
-    if o.cycles is None and len(cycles) == 1:
+    # One cycle in a run not much longer than it: the run as it always was.  A longer run is a run of
+    # cycles (of one), so its records are summarized and dropped as it goes, not kept to the end.
+    if o.cycles is None and len(cycles) == 1 and (o.duration is None or o.duration <= span + CYCLE_OVERRUN):
         return None
     if o.no_governor:
         raise DrakeLfdError(f"--goal: a goal after the skill's span ({span:.2f} s) starts another cycle, and a run "

@@ -168,3 +168,15 @@ def test_a_cycle_repeated_starts_from_the_same_posture_and_does_the_same(reuse_f
 def test_bad_cycle_settings_are_refused_before_the_run(options, flag, reuse_fit):
     with pytest.raises(DrakeLfdError, match=flag):
         pp.prepare_task(pp.PickAndPlaceOptions(kinematic=True, **options), fit=reuse_fit)
+
+
+def test_a_run_longer_than_its_cycle_holds_at_rest_with_its_records_dropped(reuse_fit):
+    # One goal, a run twice the skill's span: the cycle is summarized when done and the arms hold at
+    # the rest pose to the end, the placed box left where it is (the hold keeps no per-tick records).
+    task = pp.prepare_task(pp.PickAndPlaceOptions(kinematic=True, goal="low_back@0", duration=25.0), fit=reuse_fit)
+    carry, simulator = _built(task)
+    summary = CycleRunner(task, carry, simulator).run(task.cycles, task.duration)
+    assert summary["cycles_completed"] == 1 and summary["cycles_met_every_target"] == 1
+    assert summary["duration_s"] == pytest.approx(25.0) and summary["held_at_rest_s"] > 8.0
+    assert summary["holds_that_moved_the_placed_box"] == 0
+    assert carry.telemetry.arm_positions(simulator.get_context())[0].size <= 0.5 * TICK_HZ + 1
