@@ -110,8 +110,20 @@ def build_parser():
     return ap
 
 
+def check_cycle_outputs(args, task=None) -> None:
+    """Outputs a run of many cycles does not write are refused, not silently skipped (before the run)."""
+    if args.soak is not None and args.html is not None:
+        raise DrakeLfdError("--html: a soak never records (its memory must stay flat); leave out --html")
+    many = args.soak is not None or args.cycles is not None or (task is not None and task.cycles is not None)
+    if many and args.trace is not None:
+        raise DrakeLfdError("--trace: the per-tick trace is written for a run of one cycle; a run of many cycles "
+                            "summarizes each cycle instead (leave out --trace)")
+
+
 def run(args) -> dict:
+    check_cycle_outputs(args)
     task = prepare_task(PickAndPlaceOptions.from_namespace(args))
+    check_cycle_outputs(args, task)
     print(task.fit_report, flush=True)
     builder = DiagramBuilder()
     carry = add_pick_and_place(builder, task)

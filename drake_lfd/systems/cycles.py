@@ -64,12 +64,18 @@ HOLD_AFTER_SPAN = 0.5
 CYCLE_OVERRUN = 10.0
 #: the return to the start posture: the tool-centre points' mean speed (m/s) and turn rate (rad/s) along it
 RETURN_SPEED, RETURN_TURN_RATE = 0.15, 0.5
+#: how far the return first backs away from the rack (and comes forward at the end), m
+RETURN_BACK = 0.10
 #: the placed box moved more than this (m) while the arms returned: the return disturbed it
 RETURN_BOX_MOVED = 0.005
 #: the figures ``diagrams/pick_and_place.py`` prints of a run of many cycles, in this order
 CYCLE_KEYS = ("mode", "cycles_completed", "cycles_met_every_target", "cycles_missed", "cycles_stopped",
               "cycles_overran", "cycles_unfinished", "success_rate", "joint_limit_violations",
               "cycles_with_nonfinite_joint_commands", "realtime_factor", "rss_mb_start", "rss_mb_end", "stopped")
+#: how long before the box is due in front of the rack (s) a soak's last goal change comes, per mode: the
+#: kinematic run takes any change the pre-run check allows (``pre_run.level_change_lead``); a physical
+#: carry asked to change board within a second or two of it can slip the box past the watchdog's bound
+SOAK_CHANGE_LEAD = {"kinematic": 0.0, "physical": 2.0}
 #: the soak's slot turns, degrees (each mode's: the physical carry turns the box away from the left arm)
 SOAK_YAWS = {"kinematic": (-10.0, -5.0, 0.0, 5.0), "physical": (-10.0, -5.0, 0.0)}
 
@@ -150,23 +156,38 @@ def return_duration(start, goal, speed: float = RETURN_SPEED, turn_rate: float =
     return max(1.0, dist / speed, turn / turn_rate)
 
 
-def return_trajectory(start, goal, t0: float, duration: float, revision: int, label: str = "return") -> PoseTrajectory:
-    """A straight move from pose7 ``start`` to ``goal`` on the phase ``[t0, t0 + duration]``, minimum-jerk in time.
+def return_waypoints(here, home, back: float = RETURN_BACK) -> np.ndarray:
+    """The return's corners (4, 7): back from ``here`` by ``back`` m along the world's -x (away from the rack),
+    across to as far behind ``home``, forward to ``home``; the orientation turns on the middle leg only."""
+    here, home = np.asarray(here, float), np.asarray(home, float)
+    dx = np.array([back, 0.0, 0.0])
+    return np.array([here, np.r_[here[:3] - dx, here[3:]], np.r_[home[:3] - dx, home[3:]], home])
 
-    Position along the segment, orientation along the short arc (slerp),
-    both at the same fraction ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` (at
-    rest at both ends), sampled at the tick.
+
+def return_trajectory(waypoints, t0: float, durations, revision: int, label: str = "return") -> PoseTrajectory:
+    """Straight moves through pose7 ``waypoints`` (W, 7) on the phase from ``t0``, each minimum-jerk in time.
+
+    Leg ``i`` takes ``durations[i]`` s: position along the segment,
+    orientation along the short arc (slerp), both at the same fraction
+    ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` (at rest at every corner),
+    sampled at the tick.
     """
-    start, goal = np.asarray(start, float), np.asarray(goal, float)
-    return_duration(start, goal)  # validates both poses
-    if not (math.isfinite(duration) and duration > 0):
-        raise DrakeLfdError(f"duration: expected a time > 0 s, got {duration}")
-    n = max(int(math.ceil(duration * TICK_HZ)), 1)
-    tau = np.arange(n + 1) / n
-    f = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
-    poses = np.hstack([start[:3] + f[:, None] * (goal[:3] - start[:3]),
-                       slerp(np.broadcast_to(start[3:], (n + 1, 4)), np.broadcast_to(goal[3:], (n + 1, 4)), f)])
-    return PoseTrajectory(t0 + tau * n / TICK_HZ, poses, revision, label=label)
+    w = np.asarray(waypoints, float)
+    durations = np.asarray(durations, float)
+    if w.ndim != 2 or w.shape[1] != 7 or len(w) < 2 or not np.all(np.isfinite(w)):
+        raise DrakeLfdError(f"waypoints: expected finite pose7 rows (W >= 2, 7), got shape {w.shape}")
+    if durations.shape != (len(w) - 1,) or not np.all(np.isfinite(durations) & (durations > 0)):
+        raise DrakeLfdError(f"durations: expected {len(w) - 1} times > 0 s, got {durations}")
+    times, poses, t = [np.array([t0])], [w[:1]], float(t0)
+    for (a, b), T in zip(zip(w[:-1], w[1:]), durations):
+        n = max(int(math.ceil(T * TICK_HZ)), 1)
+        tau = np.arange(1, n + 1) / n
+        f = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+        poses.append(np.hstack([a[:3] + f[:, None] * (b[:3] - a[:3]),
+                                slerp(np.broadcast_to(a[3:], (n, 4)), np.broadcast_to(b[3:], (n, 4)), f)]))
+        times.append(t + tau * n / TICK_HZ)
+        t += n / TICK_HZ
+    return PoseTrajectory(np.concatenate(times), np.vstack(poses), revision, label=label)
 
 
 # ------------------------------------------------------------------ the goal source
@@ -587,10 +608,13 @@ class CycleRunner:
         lead = stages.leader.GetOutputPort("trajectory").Eval(self._ctx(stages.leader))
         foll = stages.coupling.GetOutputPort("follower_command").Eval(self._ctx(stages.coupling))
         (home_l, home_f), here_l, here_f = self._home, lead.at(phase), foll.at(phase)
-        # Both arms on one clock: the slower move sets the time.
-        T = max(return_duration(here_l, home_l), return_duration(here_f, home_f))
-        traj_l = return_trajectory(here_l, home_l, phase, T, revision, label="leader return")
-        traj_f = return_trajectory(here_f, home_f, phase, T, revision, label="follower return")
+        # Back from the rack first, across, then forward to the start poses; both arms on one clock
+        # (each leg as long as the slower arm's).
+        way_l, way_f = return_waypoints(here_l, home_l), return_waypoints(here_f, home_f)
+        legs = [max(return_duration(way_l[i], way_l[i + 1]), return_duration(way_f[i], way_f[i + 1]))
+                for i in range(len(way_l) - 1)]
+        traj_l = return_trajectory(way_l, phase, legs, revision, label="leader return")
+        traj_f = return_trajectory(way_f, phase, legs, revision, label="follower return")
         # The goal again, with the return's revision: the adapters see nothing new to adapt to, and the
         # coupling (outside the hold) passes the follower's move through.
         now = self.root.get_time()
@@ -673,10 +697,11 @@ class CycleRunner:
             self._report(now)
 
     def _progress(self, record: CycleRecord) -> None:
-        if not self.keep_summaries:
-            return
+        if not self.keep_summaries and record.outcome == "met":
+            return  # a soak names only the cycles that did not meet every target
         miss = "; ".join(record.targets_missed)
-        print(f"cycle {record.index + 1}: {record.outcome} ({' -> '.join(g['slot'] for g in record.goals)}, "
+        goals = ",".join(f"{g['slot']}@{g['time']:g}" for g in record.goals)  # as --goal takes them
+        print(f"cycle {record.index + 1}: {record.outcome} ({goals}, "
               f"{record.start_s:.1f}-{record.end_s:.1f} s){': ' + miss if miss else ''}", file=self.log, flush=True)
 
     def _report(self, now) -> None:
@@ -730,5 +755,5 @@ def _tick_ceil(t: float) -> float:
     return math.ceil(t * TICK_HZ - 1e-6) / TICK_HZ
 
 
-__all__ = ["CYCLE_KEYS", "Cycle", "CycleGoals", "CycleRunner", "CycleTotals", "TickTimer", "repeat_cycles", "rss_mb",
+__all__ = ["CYCLE_KEYS", "Cycle", "CycleGoals", "CycleRunner", "CycleTotals", "TickTimer", "repeat_cycles", "return_trajectory", "return_waypoints", "rss_mb",
            "soak_cycles", "soak_goal_specs", "split_cycles"]

@@ -32,6 +32,7 @@ from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.clearance import prepare_clearance
 from drake_lfd.systems.cycles import (
     CYCLE_OVERRUN,
+    SOAK_CHANGE_LEAD,
     CycleGoals,
     CycleRunner,
     repeat_cycles,
@@ -410,8 +411,11 @@ def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
     if o.soak is not None:
         names = list(skill.via_names)
         t_front = float(skill.via_times[names.index("in_front")])
-        # Changes early enough for any change of board (late_change_report's rule), with a tick to spare.
-        latest = t_front - load_control_settings().pre_run.level_change_lead - 2.0 / TICK_HZ
+        # Changes early enough for any change of board (late_change_report's rule, and the mode's own
+        # lead), with a tick to spare.
+        lead = max(load_control_settings().pre_run.level_change_lead,
+                   SOAK_CHANGE_LEAD["physical" if not o.kinematic else "kinematic"])
+        latest = t_front - lead - 2.0 / TICK_HZ
         specs = [spec for spec, _ in parse_goals(goal_text)]
         return soak_cycles(specs, np.random.default_rng(o.soak_seed), latest)
     cycles = split_cycles(parse_goals(goal_text), span)

@@ -14,6 +14,7 @@ from drake_lfd.systems.cycles import (
     repeat_cycles,
     return_duration,
     return_trajectory,
+    return_waypoints,
     soak_cycles,
     split_cycles,
 )
@@ -78,19 +79,29 @@ def test_soak_cycles_are_seeded_and_change_goals_in_time():
         assert len({s for _, s in c.items}) == len(c.items)  # a change goes somewhere else
 
 
-def test_return_trajectory_starts_and_ends_at_rest_on_its_poses():
+def test_return_trajectory_backs_away_and_ends_at_rest_on_its_poses():
     a = np.array([0.37, 0.35, 1.08, 0.0, 0.0, 0.0, 1.0])
     b = np.array([0.32, 0.10, 0.81, 0.0, 0.0, np.sin(0.4), np.cos(0.4)])
-    T = return_duration(a, b)
-    traj = return_trajectory(a, b, 12.0, T, 7)
-    assert traj.revision == 7 and traj.t[0] == 12.0 and traj.t[-1] == pytest.approx(12.0 + T, abs=1 / TICK_HZ)
+    way = return_waypoints(a, b)
+    # Backed away from the rack at both ends of the middle leg, the orientation kept on the first and last.
+    np.testing.assert_allclose(way[1:3, 0], [a[0] - 0.1, b[0] - 0.1], atol=1e-12)
+    np.testing.assert_allclose(way[1, 3:], a[3:]) and np.testing.assert_allclose(way[2, 3:], b[3:])
+    legs = [return_duration(way[i], way[i + 1]) for i in range(3)]
+    traj = return_trajectory(way, 12.0, legs, 7)
+    assert traj.revision == 7 and traj.t[0] == 12.0 and traj.t[-1] == pytest.approx(12.0 + sum(legs), abs=3 / TICK_HZ)
+    assert np.all(np.diff(traj.t) > 0)
     np.testing.assert_allclose(traj.poses[0], a, atol=1e-12)
     np.testing.assert_allclose(traj.poses[-1], b, atol=1e-12)
+    for corner in way[1:3]:  # every corner is passed exactly, at rest
+        k = int(np.argmin(np.linalg.norm(traj.poses[:, :3] - corner[:3], axis=1)))
+        np.testing.assert_allclose(traj.poses[k], corner, atol=1e-12)
     step = np.linalg.norm(np.diff(traj.poses[:, :3], axis=0), axis=1)
     assert step[0] < 1e-4 and step[-1] < 1e-4  # minimum-jerk: at rest at both ends
     assert np.max(step) * TICK_HZ <= 1.875 * 0.15 + 1e-6  # its peak speed for a mean of RETURN_SPEED
     np.testing.assert_allclose(np.linalg.norm(traj.poses[:, 3:], axis=1), 1.0, atol=1e-12)
     assert rotation_angle_between(traj.poses[-1, 3:], b[3:]) < 1e-9
+    with pytest.raises(DrakeLfdError, match="durations"):
+        return_trajectory(way, 0.0, [1.0, 1.0], 0)
 
 
 # ------------------------------------------------------------------ runs
