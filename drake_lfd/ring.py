@@ -32,7 +32,9 @@ class TickRing:
             raise DrakeLfdError(f"capacity: expected a whole number of ticks > 0, got {capacity!r}")
         self.capacity = int(capacity)
         self._tick = np.full(self.capacity, np.iinfo(np.int64).min, dtype=np.int64)
-        self._sum = np.zeros(self.capacity)
+        # Written now (not lazily zeroed pages): the buffer's memory is resident from the start, so a
+        # long run's memory does not creep up while the ring first fills.
+        self._sum = np.full(self.capacity, 0.0)
         self._newest = np.iinfo(np.int64).min
         self.n_ticks = 0
 

@@ -267,7 +267,7 @@ class TickTimer:
     the tick it ends in.
     """
 
-    def __init__(self, window_s: float = 300.0):
+    def __init__(self, window_s: float = 120.0):
         self.ring = TickRing(max(int(round(window_s * TICK_HZ)), 1))
         self._last = None
 
@@ -515,7 +515,6 @@ class CycleRunner:
             raise DrakeLfdError(f"duration: expected a finite time > 0 s, got {duration}")
         step = max(round(step * TICK_HZ), 1) / TICK_HZ
         end = math.inf if duration is None else float(duration)
-        self.rss_start = rss_mb()
         self.simulator.set_monitor(self.timer)
         self._report_every = report_every
         self._next_report = report_every if report_every else math.inf
@@ -531,6 +530,7 @@ class CycleRunner:
         self.simulator.Initialize()
         gc.collect()
         gc.freeze()  # the set-up's objects: a collection in the loop walks only what the ticks allocate
+        self.rss_start = rss_mb()  # the run's memory from its first tick on
         try:
             while True:
                 w0, c0 = self._wall, self._cpu
@@ -651,12 +651,12 @@ class CycleRunner:
                          np.sum(np.any(dq > ik.joint_velocity_limits * (1 + 1e-6) + 1e-9, axis=1)))
         box = self._box_pose()
         moved = float(np.linalg.norm(box[:3] - box_before[:3]))
-        self.totals.returns += 1
+        self.totals.returns += int(status != "ended")  # one the run's end cut short is not counted
         self.totals.limit_violations += violations
         self.totals.nonfinite += int(not finite)
         problems = []
-        if status != "done":
-            problems.append(f"it ended {status}")
+        if status in ("stopped", "overran"):
+            problems.append("the watchdog stopped it" if status == "stopped" else "it overran its time")
         if violations:
             problems.append(f"{violations} joint-limit violations")
         if not finite:

@@ -145,7 +145,7 @@ class LatencyLog:
     cycles moves it to each cycle's start.
     """
 
-    def __init__(self, window_s: float = 300.0):
+    def __init__(self, window_s: float = 120.0):
         self._capacity = max(int(round(float(window_s) * TICK_HZ)), 1)
         self._per_tick = TickRing(self._capacity)
         self._stages = {}
