@@ -142,6 +142,24 @@ class RigidProbe:
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "radii", radii)
         object.__setattr__(self, "window", w)
+        object.__setattr__(self, "_clusters", _octants(pts, radii))
+
+    @property
+    def clusters(self) -> tuple:
+        """The points in up to eight groups (the octants about their centroid): ``(indices, centre, reach)`` each,
+        ``reach`` the farthest any of them (with its radius) lies from ``centre``."""
+        return self._clusters
+
+
+def _octants(points, radii) -> tuple:
+    def group(idx):
+        c = points[idx].mean(axis=0)
+        return idx, c, float(np.max(np.linalg.norm(points[idx] - c, axis=1) + radii[idx]))
+
+    if len(points) <= 8:
+        return (group(np.arange(len(points))),)
+    key = (points > points.mean(axis=0)) @ np.array([1, 2, 4])
+    return tuple(group(np.flatnonzero(key == k)) for k in np.unique(key))
 
 
 @dataclass(frozen=True)
@@ -163,8 +181,13 @@ class Sweep:
         return float(np.min(self.clearance)) if self.clearance.size else float("inf")
 
 
-def sweep(grid: SdfGrid, t, poses, probes) -> Sweep:
-    """Clearance of the probes carried by ``poses`` (Q, 7) at times ``t`` (Q,) against ``grid``."""
+def sweep(grid: SdfGrid, t, poses, probes, cutoff: float = np.inf) -> Sweep:
+    """Clearance of the probes carried by ``poses`` (Q, 7) at times ``t`` (Q,) against ``grid``.
+
+    Samples whose clearance is certainly at least ``cutoff`` (by the field's
+    Lipschitz bound) may read a lower bound of it instead: a repair needs the
+    exact value only below its margin.
+    """
     t = np.asarray(t, float)
     poses = np.asarray(poses, float)
     Q = t.size
@@ -180,15 +203,27 @@ def sweep(grid: SdfGrid, t, poses, probes) -> Sweep:
         idx = np.flatnonzero((t >= probe.window[0] - 1e-9) & (t <= probe.window[1] + 1e-9))
         if idx.size == 0:
             continue
-        world = np.einsum("qij,pj->qpi", R[idx], probe.points) + poses[idx, None, :3]     # (q, P, 3)
-        d = grid.distance(world.reshape(-1, 3)).reshape(idx.size, -1) - probe.radii[None, :]
-        k = np.argmin(d, axis=1)
-        dk = d[np.arange(idx.size), k]
-        better = dk < best[idx]
-        sel = idx[better]
-        best[sel] = dk[better]
-        point[sel] = world[np.flatnonzero(better), k[better]]
-        which[sel] = j
+        # The field is 1-Lipschitz: a group of points whose centre is farther from the scene than the
+        # group's reach (plus what is already the best there) cannot be nearer; only the rest is read point by
+        # point. Groups certainly beyond ``cutoff`` leave that bound as the sample's value.
+        for members, centre, reach in probe.clusters:
+            c_world = np.einsum("qij,j->qi", R[idx], centre) + poses[idx, :3]
+            bound = grid.distance(c_world) - reach
+            far = (bound >= cutoff) & (bound < best[idx])
+            best[idx[far]], point[idx[far]], which[idx[far]] = bound[far], c_world[far], j
+            near = idx[bound < np.minimum(best[idx], cutoff)]
+            if near.size == 0:
+                continue
+            pts = probe.points[members]
+            world = np.einsum("qij,pj->qpi", R[near], pts) + poses[near, None, :3]     # (q, P, 3)
+            d = grid.distance(world.reshape(-1, 3)).reshape(near.size, -1) - probe.radii[members][None, :]
+            k = np.argmin(d, axis=1)
+            dk = d[np.arange(near.size), k]
+            better = dk < best[near]
+            sel = near[better]
+            best[sel] = dk[better]
+            point[sel] = world[np.flatnonzero(better), k[better]]
+            which[sel] = j
     return Sweep(best, point, which)
 
 
@@ -215,17 +250,22 @@ class RepairSettings:
     overshoot : float
         Each push aims this far beyond the margin, m (the push is along the
         gradient at one point; the next round corrects what it misjudged).
+    max_detour : float
+        Farther than ``min_separation`` from every push, the path may move at
+        most this far, m: beyond it, rows holding the plan's own positions are
+        added (with a long length-scale one push would swing the whole carry).
     """
 
     margin: float = 0.02
-    max_rounds: int = 4
+    max_rounds: int = 8
     per_round: int = 3
-    min_separation: float = 0.3
+    min_separation: float = 0.5
     via_gap: float = 0.25
     overshoot: float = 0.005
+    max_detour: float = 0.03
 
     def __post_init__(self):
-        for name in ("margin", "min_separation", "via_gap", "overshoot"):
+        for name in ("margin", "min_separation", "via_gap", "overshoot", "max_detour"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise DrakeLfdError(f"clearance.{name}: expected a value >= 0, got {v!r}")
@@ -251,6 +291,8 @@ class RepairResult:
     via_positions : ndarray (e, 3)
         Their positions (of the trajectory's frame).
     rounds : int
+    keep_times, keep_positions : ndarray (k,), (k, 3)
+        The rows that hold the plan's own positions against a swing (``max_detour``).
     reason : str
         Why the plan could not be repaired (empty if ``ok``).
     """
@@ -263,11 +305,13 @@ class RepairResult:
     via_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     rounds: int = 0
     reason: str = ""
+    keep_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    keep_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def repairs(self) -> int:
-        """How many via-points the repair added."""
-        return int(self.via_times.size)
+        """How many via-points the repair added (pushed out, and held)."""
+        return int(self.via_times.size + self.keep_times.size)
 
 
 def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = RepairSettings(),
@@ -285,7 +329,15 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     """
     t = np.asarray(adapter.t_query, float)
     poses = np.asarray(poses, float)
-    s = sweep(grid, t, poses, probes)
+    cutoff = settings.margin + 0.02  # below it the sweep is exact; above, a lower bound is enough
+
+    def swept(p):
+        out = sweep(grid, t, p, probes, cutoff)
+        if anchor_time is not None:
+            out.clearance[t < float(anchor_time)] = np.inf  # the past is not replanned
+        return out
+
+    s = swept(poses)
     before = s.minimum
     if before >= settings.margin:
         return RepairResult(poses, True, before, before)
@@ -295,38 +347,54 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
         pinned = np.r_[pinned, float(anchor_time)]
     free = np.min(np.abs(t[:, None] - pinned[None, :]), axis=1) > settings.via_gap
     if anchor_time is not None:
-        free &= t > float(anchor_time)  # the past is not replanned
+        free &= t > float(anchor_time)
+    stuck = np.flatnonzero((s.clearance < settings.margin) & ~free)
+    if stuck.size:
+        # Next to a via-point (or the anchor) nothing may move the path: no repair can reach the margin there.
+        k = stuck[np.argmin(s.clearance[stuck])]
+        tp = pinned[np.argmin(np.abs(pinned - t[k]))]
+        what = "the anchor" if anchor_time is not None and tp == float(anchor_time) else "a via-point"
+        return RepairResult(poses, False, before, before,
+                            reason=f"clearance {s.clearance[k] * 1e3:.1f} mm at t = {t[k]:.2f} s "
+                                   f"({probes[s.probe[k]].name}), {abs(t[k] - tp):.2f} s from {what} "
+                                   f"(t = {tp:.2f} s): the path is pinned there")
     x0 = poses[:, :3]
     current = poses
-    rows: dict[int, np.ndarray] = {}   # grid index -> target position
+    rows: dict[int, np.ndarray] = {}   # grid index -> target position (pushed out)
+    keep: dict[int, np.ndarray] = {}   # grid index -> the plan's own position (held against a swing)
     rounds = 0
     reason = ""
     for rounds in range(1, settings.max_rounds + 1):
         low = s.clearance < settings.margin
         pick = _worst_minima(s.clearance, low & free, t, settings, rows)
         if not pick:
-            stuck = np.flatnonzero(low & ~free)
-            k = stuck[np.argmin(s.clearance[stuck])] if stuck.size else int(np.argmin(s.clearance))
+            k = int(np.argmin(s.clearance))
             reason = (f"clearance {s.clearance[k] * 1e3:.1f} mm at t = {t[k]:.2f} s "
                       f"({probes[s.probe[k]].name}) where the path is pinned by a via-point or the anchor")
             break
-        at = np.array([i for _, i in pick])
-        n = grid.gradient(s.point[at])
-        if np.any(np.linalg.norm(n, axis=1) == 0):
-            reason = "the scene's distance field has no direction to push along there"
+        target = settings.margin + settings.overshoot
+        moves = [_push(grid, t[i], current[i], probes, target - s.clearance[i], target) for _, i in pick]
+        if any(not np.any(m) for m in moves):
+            k = pick[[not np.any(m) for m in moves].index(True)][1]
+            reason = (f"no translation raises the clearance at t = {t[k]:.2f} s ({probes[s.probe[k]].name}, "
+                      f"{s.clearance[k] * 1e3:.1f} mm): enclosed")
             break
-        for (r, i), ni in zip(pick, n):
-            push = settings.margin + settings.overshoot - s.clearance[i]
-            rows[r] = rows.get(r, current[r, :3]) + push * ni
-        idx = np.array(sorted(rows))
-        Kqe, Kee = adapter.residual_covariance(t[idx], anchor_time, anchor_velocity)
-        y = np.array([rows[i] for i in idx])
-        new = poses.copy()
-        for m in range(3):
-            K = Kee[m] + 1e-12 * max(float(np.trace(Kee[m])), 1e-300) * np.eye(idx.size)
-            new[:, m] = x0[:, m] + Kqe[m] @ np.linalg.solve(K, y[:, m] - x0[idx, m])
-        current = new
-        s = sweep(grid, t, current, probes)
+        for (r, i), m in zip(pick, moves):
+            rows[r] = rows.get(r, current[r, :3]) + m
+        current = _condition_rows(adapter, poses, rows, keep, anchor_time, anchor_velocity)
+        # A long length-scale turns a local push into a swing of the whole carry: where the path moved
+        # more than max_detour away from every push, a keep row holds it where it was (a few per round).
+        for _ in range(settings.per_round):
+            far = free.copy()
+            for r in list(rows) + list(keep):
+                far &= np.abs(t - t[r]) >= settings.min_separation
+            moved = np.linalg.norm(current[:, :3] - x0, axis=1) * far
+            k = int(np.argmax(moved))
+            if moved[k] <= settings.max_detour:
+                break
+            keep[k] = x0[k].copy()
+            current = _condition_rows(adapter, poses, rows, keep, anchor_time, anchor_velocity)
+        s = swept(current)
         if s.minimum >= settings.margin:
             reason = ""
             break
@@ -335,9 +403,63 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
         reason = (f"still {s.clearance[k] * 1e3:.1f} mm at t = {t[k]:.2f} s ({probes[s.probe[k]].name}) after "
                   f"{settings.max_rounds} rounds: no free path found near the plan")
     idx = np.array(sorted(rows), int)
+    kdx = np.array(sorted(keep), int)
     ok = s.minimum >= settings.margin
     return RepairResult(current, ok, before, s.minimum, t[idx], np.array([rows[i] for i in idx]).reshape(-1, 3),
-                        rounds, "" if ok else (reason or "clearance below the margin"))
+                        rounds, "" if ok else (reason or "clearance below the margin"), t[kdx],
+                        np.array([keep[i] for i in kdx]).reshape(-1, 3))
+
+
+#: The directions a push is searched along: the 26 neighbours of a cube's centre, unit length.
+_DIRECTIONS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
+                       float)
+_DIRECTIONS /= np.linalg.norm(_DIRECTIONS, axis=1, keepdims=True)
+#: Push lengths tried along the chosen direction, in units of the sample's deficit.
+_STEPS = np.array([1.0, 1.5, 2.0, 3.0, 4.0, 6.0])
+
+
+def _push(grid, t, pose, probes, deficit, target) -> np.ndarray:
+    """The translation (3,) of the frame at ``pose`` that lifts its probes' clearance to ``target``.
+
+    A search, not a gradient: inside a board thinner than the body the field's
+    gradient points to the board's nearest face -- often sideways, through the
+    board -- while the body must back out the way it came.  The probes are
+    swept translated ``max(deficit, 20 mm)`` along each of 26 directions and the
+    best direction is taken; along it, the shortest of a few lengths (multiples
+    of the deficit) that reaches ``target``, else the longest.  Zero if no
+    direction raises the clearance.
+    """
+    pose = np.asarray(pose, float)
+    h = max(float(deficit), 0.02)
+    here = sweep(grid, [t], pose[None], probes).clearance[0]
+    trial = np.tile(pose, (len(_DIRECTIONS), 1))
+    trial[:, :3] += h * _DIRECTIONS
+    c = sweep(grid, np.full(len(_DIRECTIONS), float(t)), trial, probes).clearance
+    best = int(np.argmax(c))
+    if not c[best] > here:
+        return np.zeros(3)
+    d = _DIRECTIONS[best]
+    lengths = deficit * _STEPS
+    trial = np.tile(pose, (len(lengths), 1))
+    trial[:, :3] += lengths[:, None] * d
+    c = sweep(grid, np.full(len(lengths), float(t)), trial, probes).clearance
+    ok = np.flatnonzero(c >= target)
+    return (lengths[ok[0]] if ok.size else lengths[int(np.argmax(c))]) * d
+
+
+def _condition_rows(adapter, poses, rows, keep, anchor_time, anchor_velocity) -> np.ndarray:
+    """``poses`` re-conditioned on extra position rows (grid index -> target), the via rows and the anchor exact."""
+    t = np.asarray(adapter.t_query, float)
+    both = {**keep, **rows}
+    idx = np.array(sorted(both))
+    Kqe, Kee = adapter.residual_covariance(t[idx], anchor_time, anchor_velocity)
+    y = np.array([both[i] for i in idx])
+    out = np.array(poses, float)
+    x0 = np.asarray(poses, float)[:, :3]
+    for m in range(3):
+        K = Kee[m] + 1e-12 * max(float(np.trace(Kee[m])), 1e-300) * np.eye(idx.size)
+        out[:, m] = x0[:, m] + Kqe[m] @ np.linalg.solve(K, y[:, m] - x0[idx, m])
+    return out
 
 
 def _worst_minima(c, allowed, t, settings, rows) -> list:

@@ -53,7 +53,7 @@ def test_straight_path_through_a_sphere_is_pushed_out_to_the_margin(line):
     probes = _point_probe()
     before = sweep(grid, T, plan, probes).minimum
     assert before < -0.1                       # the line goes through the sphere's middle
-    settings = RepairSettings(margin=0.03, max_rounds=6)
+    settings = RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25)
     res = repair(grid, ad, plan, probes, settings)
     assert res.ok, res.reason
     assert res.repairs >= 1
@@ -63,7 +63,7 @@ def test_straight_path_through_a_sphere_is_pushed_out_to_the_margin(line):
     assert np.isclose(res.clearance_after, sweep(grid, T, res.poses, probes).minimum)
     # Orientations are the plan's; the repair via-points are met exactly.
     assert np.array_equal(res.poses[:, 3:], plan[:, 3:])
-    for tv, pv in zip(res.via_times, res.via_positions):
+    for tv, pv in zip(np.r_[res.via_times, res.keep_times], np.vstack([res.via_positions, res.keep_positions])):
         k = int(np.argmin(np.abs(T - tv)))
         assert np.allclose(res.poses[k, :3], pv, atol=1e-9)
 
@@ -77,7 +77,7 @@ def test_repair_keeps_the_via_points_and_the_anchor_exact(line):
     anchor = PoseAnchor(ta, plan0[k] + [0.0, 0.05, 0.0, 0, 0, 0, 0], np.r_[rate, 0, 0, 0])
     plan = ad.condition(via, anchor=anchor)
     grid = SdfGrid.from_function(_sphere(0.15), [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
-    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=6),
+    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25),
                  anchor_time=ta, anchor_velocity=True)
     assert res.ok and res.repairs >= 1
     for tv, pv in zip(via_t, via):
@@ -88,7 +88,7 @@ def test_repair_keeps_the_via_points_and_the_anchor_exact(line):
     # that keeps the anchor's value only, its slope there is a small fraction.
     d = res.poses[:, :3] - plan[:, :3]
     assert np.abs(d[k]).max() < 1e-9
-    value_only = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=6),
+    value_only = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25),
                         anchor_time=ta, anchor_velocity=False).poses[:, :3] - plan[:, :3]
     assert np.abs(value_only[k]).max() < 1e-9
     slope, slope_value_only = (np.abs(x[k + 1] - x[k - 1]).max() for x in (d, value_only))
@@ -115,7 +115,7 @@ def test_a_pinned_collision_is_reported_not_repaired(line):
                                  [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
     res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.02))
     assert not res.ok
-    assert "pinned" in res.reason and "t = 4.00 s" in res.reason
+    assert "pinned" in res.reason and "a via-point (t = 4.00 s)" in res.reason
     assert np.all(np.isfinite(res.poses))
 
 

@@ -35,8 +35,11 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.repair import RepairResult, RepairSettings, RigidProbe, SdfGrid, repair, sweep
 from drake_lfd.se3 import compose_pose7, relative_pose7
 from drake_lfd.systems.adam import ARM_SIDES, make_parser, set_arm_positions
+from drake_lfd.systems.dual_arm_ik import DualArmIK
+from drake_lfd.systems.goal_check import carry_clearance
 from drake_lfd.systems.lfd import pose7_to_rigid_transform
 from drake_lfd.systems.scenario import ClearanceSpec, add_directives, populate_scene  # noqa: F401  (re-exported)
+from drake_lfd.systems.settings import load_control_settings
 
 #: The identity pose7.
 _IDENTITY = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
@@ -93,13 +96,17 @@ def palm_points(spacing: float = 0.06):
     return np.vstack([plate, wrist]), np.r_[np.full(len(plate), 0.012), np.full(len(wrist), 0.045)]
 
 
-def box_surface_points(size, spacing: float = 0.04) -> np.ndarray:
-    """Points (P, 3) on the surface of a box of ``size`` (x, y, z) centred at its frame, no farther apart than ``spacing``."""
+def box_points(size, spacing: float = 0.02) -> np.ndarray:
+    """Points (P, 3) filling a box of ``size`` (x, y, z) centred at its frame, its faces included, at most ``spacing`` apart.
+
+    Inside points too: a board or bar thinner than the box can sit between its
+    faces' points, and only the points inside see it there; and no farther
+    apart than the thinnest obstacle (the rack's boards are 20 mm), or one
+    could pass between them.
+    """
     size = np.asarray(size, float)
     axes = [np.linspace(-s / 2, s / 2, max(2, int(np.ceil(s / spacing)) + 1)) for s in size]
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    on_face = np.any(np.isclose(np.abs(g), size / 2), axis=1)
-    return g[on_face]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
 def leader_probes(skill, scenario, T_obj=None, window=("lifted", "in_front")) -> list:
@@ -116,7 +123,7 @@ def leader_probes(skill, scenario, T_obj=None, window=("lifted", "in_front")) ->
     pts, radii = palm_points()
     T_obj = np.asarray(skill.T_obj if T_obj is None else T_obj, float)
     X_LO = relative_pose7(skill.X_O_leader, _IDENTITY)          # the box in the leader's tcp frame
-    box = _transform(X_LO, box_surface_points(scenario.box.size))
+    box = _transform(X_LO, box_points(scenario.box.size))
     probes = [RigidProbe("the leader's palm", pts, radii, (t0, t1))]
     if held[0] < held[1]:
         probes += [RigidProbe("the box", box, 0.0, held),
@@ -165,13 +172,16 @@ class ClearanceRepair:
             out = _hold(t, poses, anchor_time)
         final = self._sweep(t, out, anchor_time)
         meta = {"clearance_unrepaired_m": res.clearance_before, "clearance_m": final.minimum,
+                "clearance_margin_m": self.settings.margin,
                 "clearance": final.clearance, "repair_times": res.via_times, "repair_positions": res.via_positions,
+                "repair_keep_times": res.keep_times, "repair_keep_positions": res.keep_positions,
                 "repair_ok": res.ok, "repair_reason": res.reason, "repair_rounds": res.rounds,
                 "repair_held": bool(self.enabled and not res.ok), "repair_seconds": _time.perf_counter() - t0}
         return out, meta
 
     def _sweep(self, t, poses, anchor_time):
-        s = sweep(self.grid, t, poses, self.probes)
+        # Exact below the margin and a little above; farther, a lower bound (the field's Lipschitz bound).
+        s = sweep(self.grid, t, poses, self.probes, self.settings.margin + 0.02)
         if anchor_time is not None:
             s.clearance[t < float(anchor_time)] = np.inf
         return s
@@ -298,6 +308,14 @@ def prepare_clearance(task, leader_start, follower_start, t_grid) -> tuple[Clear
         seen.add(g.name)
         plan = adapter.condition(skill.plan(g.keyframes, leader_start, follower_start).leader)
         res = rep.check(adapter, plan)
+        if enabled and res.ok and res.repairs:
+            # The repaired path moved the palms and the box; the arms behind them must be clear as well.
+            arms = carry_clearance(DualArmIK(task.scenario), box_path(skill, t_grid, res.poses, task.scenario),
+                                   task.q0, samples_per_leg=1, margin=load_control_settings().pre_run.carry_clearance)
+            # Only collisions count here: the keyframes themselves were checked for reach before the fit.
+            if not arms.ok and arms.collisions:
+                refused.append(f"goal {g.name!r}: the repaired carry is not clear for the arms: {arms.describe()}")
+                continue
         if res.clearance_before < rep.settings.margin:
             what = (f"goal {g.name!r}: its plan comes {res.clearance_before * 1e3:.1f} mm from the scene "
                     f"(margin {rep.settings.margin * 1e3:.0f} mm)")
@@ -312,6 +330,18 @@ def prepare_clearance(task, leader_start, follower_start, t_grid) -> tuple[Clear
     return rep, msgs
 
 
+def box_path(skill, t_grid, leader_poses, scenario, every: float = 0.2) -> np.ndarray:
+    """Box poses (K, 7) along the leader's plan inside the clearance window, one every ``every`` s.
+
+    The window's ends are keyframes (the pre-run check solved them already).
+    """
+    t0, t1 = (float(skill.via_times[list(skill.via_names).index(w)]) for w in scenario.clearance.window)
+    ts = np.arange(t0 + every, t1 - 0.5 * every, every)
+    idx = np.unique([int(np.argmin(np.abs(t_grid - x))) for x in ts])
+    X_LO = relative_pose7(skill.X_O_leader, _IDENTITY)
+    return compose_pose7(np.asarray(leader_poses)[idx], np.tile(X_LO, (idx.size, 1)))
+
+
 def clearance_summary(task, carry, context) -> dict:
     """The summary's clearance keys (None where nothing was measured; never NaN).
 
@@ -321,7 +351,8 @@ def clearance_summary(task, carry, context) -> dict:
     ``clearance_min_m``: what the run did -- SceneGraph's signed distances of
     the box and both arms to the fixed models and of arm to arm over the
     carry, from the logged joints (measured ones in physical mode) and box;
-    ``repairs``: repair via-points added over the run.
+    ``repairs``: repair via-points added over the run (``repairs_pushed`` of them
+    pushed out of the scene, the rest holding the plan against a swing).
     """
     rep = getattr(carry, "clearance", None)
     if rep is None:
@@ -336,9 +367,10 @@ def clearance_summary(task, carry, context) -> dict:
     out = {"clearance_margin_m": rep.settings.margin, "clearance_repair": rep.enabled,
            "clearance_min_unrepaired_m": finite_min(m["clearance_unrepaired_m"] for m in metas),
            "clearance_min_planned_m": finite_min(m["clearance_m"] for m in metas),
-           "repairs": int(sum(len(m["repair_times"]) for m in metas)),
+           "repairs": int(sum(len(m["repair_times"]) + len(m["repair_keep_times"]) for m in metas)),
+           "repairs_pushed": int(sum(len(m["repair_times"]) for m in metas)),
            "repair_ms_max": max((1e3 * m["repair_seconds"] for m in metas), default=None),
-           "repair_failures": [m["repair_reason"] for m in metas if not m["repair_ok"]]}
+           "repair_failures": [m["repair_reason"] for m in metas if m["repair_held"]]}
     t, q = carry.telemetry.arm_positions(context)
     if task.physical and carry.measured_log is not None:
         log = carry.measured_log.FindLog(context)

@@ -59,7 +59,7 @@ class CarryClearance:
 
 
 def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first_leg: int = 0,
-                    margin: float | None = None) -> CarryClearance:
+                    margin: float | None = None, defer=()) -> CarryClearance:
     """Follow a goal's box keyframes with continuous IK and report the first collision or unreachable sample.
 
     Parameters
@@ -80,6 +80,11 @@ def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first
     margin : float, optional
         Collision margin of this check, m (default: the solver's own,
         ``ik.margin``); restored afterwards.
+    defer : iterable of str
+        Model names (the scenario's fixed models) whose collisions *between*
+        keyframes are left to the run's clearance repair
+        (:mod:`drake_lfd.systems.clearance`), which moves the path there; at a
+        keyframe -- a via-point, which nothing moves -- they still fail the check.
 
     Returns
     -------
@@ -98,12 +103,19 @@ def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first
     if margin is not None:
         ik.margin = float(margin)
     try:
-        return _follow(ik, keys, q_start, int(samples_per_leg), int(first_leg))
+        return _follow(ik, keys, q_start, int(samples_per_leg), int(first_leg), tuple(defer))
     finally:
         ik.margin = saved
 
 
-def _follow(ik, keys, q_start, samples_per_leg, first_leg) -> CarryClearance:
+def _deferred(res, defer) -> bool:
+    """Whether every collision of a sample that failed is with one of the ``defer`` models (and it was reached)."""
+    if not defer or not res.collisions or res.position_error > 1e-3:
+        return False
+    return all(any(name.split("::")[0] in defer for name in (a, b)) for a, b, _ in res.collisions)
+
+
+def _follow(ik, keys, q_start, samples_per_leg, first_leg, defer=()) -> CarryClearance:
     Xs = [pose7_to_rigid_transform(k) for k in keys]
     names = KEYFRAME_NAMES if len(Xs) == len(KEYFRAME_NAMES) else tuple(f"keyframe {i}" for i in range(len(Xs)))
     first = ik.solve_box(Xs[first_leg], q_seed=q_start)
@@ -117,6 +129,9 @@ def _follow(ik, keys, q_start, samples_per_leg, first_leg) -> CarryClearance:
             p = (1.0 - u) * A.translation() + u * B.translation()
             X = RigidTransform(B.rotation() if u >= 1.0 else A.rotation(), p)
             res = ik.solve_box(X, q_seed=q)
+            if not res.success and u < 1.0 and _deferred(res, defer):
+                q = res.q
+                continue
             if not res.success:
                 return CarryClearance(False, f"from the {names[leg]} to the {names[leg + 1]} ({u:.0%} of the way)",
                                       p, res.collisions, res.position_error, res.q)

@@ -154,14 +154,15 @@ def goal_events_from_text(scenario, text: str) -> list:
     return out
 
 
-def reachability_report(scenario, goals, check_pick: bool = False, q_start=None) -> list:
+def reachability_report(scenario, goals, check_pick: bool = False, q_start=None, defer=()) -> list:
     """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose).
 
     With ``q_start`` (the joints the run starts from), each goal's carry is
     also followed along its keyframes from there
     (:func:`~drake_lfd.systems.goal_check.carry_clearance`): a goal whose
     carry would bring the box into an arm, or an arm into the robot, is
-    reported too.
+    reported too; ``defer``: fixed models whose collisions between keyframes are
+    the clearance repair's to remove (:func:`~drake_lfd.systems.goal_check.carry_clearance`).
     """
     msgs = []
     ik = DualArmIK(scenario)
@@ -173,7 +174,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
     for g in goals:
         # The carry first (from the run's start posture): where it reaches the slot, its joints seed the
         # slot's own check, so that is made in the elbow family the run's IK will be in.
-        clear = (carry_clearance(ik, g.keyframes, q_start, margin=load_control_settings().pre_run.carry_clearance)
+        clear = (carry_clearance(ik, g.keyframes, q_start, margin=load_control_settings().pre_run.carry_clearance,
+                                 defer=defer)
                  if q_start is not None else None)
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
@@ -323,7 +325,11 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     # Each distinct goal once (a schedule may name one slot twice).
     goals = list({g.name: g for _, g in goal_events}.values())
     # Before the (slow) fit: none of this depends on it.
-    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0)
+    # With the clearance repair on, the fixed models between keyframes are its to clear (it checks the
+    # arms along the repaired path before the run, prepare_clearance).
+    repaired = scenario.clearance.enabled and not o.no_repair
+    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
+                                defer=scenario.fixed_model_names if repaired else ())
     if physical and reach:
         # A physical run with an unreachable hold would drop or crush the box: refuse it.
         raise PhysicalSetupError("physical run refused: " + "; ".join(reach))

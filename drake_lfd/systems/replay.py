@@ -28,7 +28,13 @@ COLORS = {
     "follower_tube": Rgba(0.10, 0.75, 0.95, 0.25),
     "leader_via": Rgba(0.95, 0.85, 0.05, 1.0),  # yellow
     "follower_via": Rgba(0.10, 0.85, 0.25, 1.0),  # green
+    "repair_via": Rgba(0.85, 0.10, 0.85, 1.0),  # magenta: via-points the clearance repair pushed out
+    "repair_keep": Rgba(0.55, 0.25, 0.85, 1.0),  # violet: via-points it added to hold the plan elsewhere
 }
+#: The colours of the clearance along a checked path: penetrating (< 0), below the margin, within 2 cm
+#: above it, clear.
+CLEARANCE_BINS = (("penetrating", Rgba(0.85, 0.0, 0.0, 0.9)), ("below_margin", Rgba(1.0, 0.55, 0.0, 0.9)),
+                  ("near", Rgba(0.95, 0.9, 0.1, 0.9)), ("clear", Rgba(0.1, 0.75, 0.2, 0.9)))
 
 
 def tube_mesh(points, radii, sides: int = 8):
@@ -102,6 +108,33 @@ class TrajectoryDrawer(LeafSystem):
             V, F = tube_mesh(pts, np.clip(2.0 * sd, 0.005, 0.06))
             self.meshcat.SetTriangleMesh(f"{path}/tube", V, F, tube_rgba)
 
+    def _draw_clearance(self, path, traj):
+        """The part of the path that was checked, coloured by its clearance (bins of
+        :data:`CLEARANCE_BINS`), and the repair's via-points (magenta: pushed out; violet: held)."""
+        c = traj.meta.get("clearance")
+        if c is None:
+            return
+        c = np.asarray(c, float)
+        margin = float(traj.meta.get("clearance_margin_m", 0.0))
+        pts = traj.positions()
+        edges = [0.0, margin, margin + 0.02, np.inf]
+        label = np.full(c.size, -1)
+        for b in range(4):
+            lo = -np.inf if b == 0 else edges[b - 1]
+            label[np.isfinite(c) & (c >= lo) & (c < edges[b])] = b
+        for b, (name, rgba) in enumerate(CLEARANCE_BINS):
+            k = 0
+            for i in range(1, c.size + 1):
+                if i == c.size or label[i] != label[i - 1]:
+                    if label[i - 1] == b and i - k >= 2:
+                        V, F = tube_mesh(pts[k:i], 0.006)
+                        self.meshcat.SetTriangleMesh(f"{path}/clearance/{name}_{k}", V, F, rgba)
+                    k = i
+        for kind, color in (("repair", "repair_via"), ("repair_keep", "repair_keep")):
+            for i, p in enumerate(np.asarray(traj.meta.get(f"{kind}_positions", np.zeros((0, 3))))):
+                self.meshcat.SetObject(f"{path}/{kind}_vias/via_{i}", Sphere(0.014), COLORS[color])
+                self.meshcat.SetTransform(f"{path}/{kind}_vias/via_{i}", RigidTransform(p))
+
     def _draw_vias(self, path, via: ViaPoses, rgba):
         for i, p in enumerate(via.poses):
             self.meshcat.SetObject(f"{path}/via_{i}", Sphere(0.016), rgba)
@@ -124,6 +157,7 @@ class TrajectoryDrawer(LeafSystem):
                 continue
             path = f"{self.prefix}/{role}/adapted_rev{traj.revision}"
             self._draw_traj(path, traj, COLORS[role], 0.003, COLORS[f"{role}_tube"])
+            self._draw_clearance(path, traj)
             via = self._ports[f"{role}_via_poses"].Eval(context)
             self._draw_vias(f"{path}/vias", via, COLORS[f"{role}_via"])
             if self.visualizer is not None:

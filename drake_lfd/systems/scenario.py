@@ -231,7 +231,7 @@ class ClearanceSpec:
         Step of the scene's distance grid, m.
     grid_padding : float
         How far the grid reaches beyond the plans' positions, m.
-    max_rounds, per_round, min_separation, via_gap, overshoot
+    max_rounds, per_round, min_separation, via_gap, overshoot, max_detour
         :class:`~drake_lfd.repair.RepairSettings`.
     """
 
@@ -240,15 +240,16 @@ class ClearanceSpec:
     window: list[str] = dataclasses.field(default_factory=lambda: ["lifted", "in_front"])
     grid_spacing: float = 0.015
     grid_padding: float = 0.1
-    max_rounds: int = 4
+    max_rounds: int = 8
     per_round: int = 3
-    min_separation: float = 0.3
+    min_separation: float = 0.5
     via_gap: float = 0.25
     overshoot: float = 0.005
+    max_detour: float = 0.03
 
     def settings(self) -> RepairSettings:
         return RepairSettings(self.margin, self.max_rounds, self.per_round, self.min_separation, self.via_gap,
-                              self.overshoot)
+                              self.overshoot, self.max_detour)
 
     def validate(self, where: str) -> None:
         try:

@@ -29,3 +29,25 @@ def test_tube_of_a_curved_path_has_no_nan():
     P = np.stack([np.cos(s), np.sin(s), 0.2 * s], axis=1)
     V, F = tube_mesh(P, 0.02)
     assert np.all(np.isfinite(V))
+
+
+def test_a_checked_path_is_drawn_by_its_clearance_with_the_repair_via_points():
+    from drake_lfd.systems.meshcat_replay import make_meshcat
+    from drake_lfd.systems.replay import TrajectoryDrawer
+    from drake_lfd.trajectory import PoseTrajectory
+
+    meshcat = make_meshcat()
+    drawer = TrajectoryDrawer(meshcat)
+    t = np.linspace(0.0, 1.0, 30)
+    poses = np.zeros((30, 7))
+    poses[:, 0], poses[:, 6] = t, 1.0
+    # Unchecked, penetrating, below the margin, near it, clear: one tube per run of samples.
+    c = np.r_[np.full(5, np.inf), np.full(5, -0.01), np.full(5, 0.004), np.full(5, 0.02), np.full(10, 0.1)]
+    traj = PoseTrajectory(t, poses, 3, meta={"clearance": c, "clearance_margin_m": 0.008,
+                                             "repair_positions": np.array([[0.3, 0.0, 0.1]]),
+                                             "repair_keep_positions": np.zeros((0, 3))})
+    drawer._draw_clearance("/lfd/test", traj)
+    for name, start in (("penetrating", 5), ("below_margin", 10), ("near", 15), ("clear", 20)):
+        assert meshcat.HasPath(f"/lfd/test/clearance/{name}_{start}")
+    assert not meshcat.HasPath("/lfd/test/clearance/clear_0")     # the unchecked samples are not coloured
+    assert meshcat.HasPath("/lfd/test/repair_vias/via_0")

@@ -1,0 +1,89 @@
+"""The clearance check and repair on the ADAM scene: SceneGraph's field, the obstacle scenarios, refusals."""
+
+import numpy as np
+import pytest
+
+from drake_lfd.systems import pick_and_place as pp
+from drake_lfd.systems.adam import models_dir
+from drake_lfd.systems.clearance import ClearanceError, static_scene_grid, static_scene_query
+from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
+from drake_lfd.systems.lfd import rigid_transform_to_pose7
+from drake_lfd.systems.scenario import load_scenario
+from drake_lfd.systems.wiring import lfd_time_grid
+
+OBSTACLE_SCENARIOS = sorted((models_dir() / "scenarios").glob("*obstacle*.yaml"))
+
+
+def _task(box_skill, **options):
+    return pp.prepare_task(pp.PickAndPlaceOptions(**options), fit=lambda *_: (box_skill[1], "fit reused"))
+
+
+def _starts(task):
+    X0 = DualArmDiffIK(task.q0).tcp_poses(task.q0)
+    return rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])
+
+
+def test_there_are_obstacle_scenarios_and_each_carries_its_goals():
+    assert OBSTACLE_SCENARIOS
+    for path in OBSTACLE_SCENARIOS:
+        sc = load_scenario(path)
+        assert sc.goals, path.name
+        events = pp.goal_events_from_text(sc, sc.goals)
+        assert len(events) >= 1
+        assert any("obstacle" in d.add_model.file for d in sc.directives if d.add_model is not None)
+
+
+def test_the_grid_reads_scenegraphs_signed_distances():
+    sc = load_scenario("box_shelf_beam_obstacle")
+    grid = static_scene_grid(sc, [0.15, -0.05, 1.30], [0.45, 0.25, 1.50], 0.01)
+    _, _, query = static_scene_query(sc)
+    qo = query()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([0.16, -0.04, 1.31], [0.44, 0.24, 1.49], (200, 3))
+    exact = np.array([min([r.distance for r in qo.ComputeSignedDistanceToPoint(p, 0.3)] + [0.3]) for p in pts])
+    # Trilinear interpolation is exact for a plane and off by a fraction of a step near an edge.
+    assert np.abs(grid.distance(pts) - exact).max() < 0.005
+    inside = np.array([[0.285, 0.095, 1.43]])
+    assert grid.distance(inside)[0] < -0.008  # the beam's middle, 15 mm from its faces (the grid's nodes: 10 mm)
+
+
+def test_plans_of_the_default_scene_are_not_touched(box_skill):
+    """Nothing is close in the default scene: the repair leaves every goal's plan as adapted (the same array)."""
+    task = _task(box_skill, goal=pp.PHYSICAL_DEFAULT_GOALS)
+    starts = _starts(task)
+    rep, notes = pp.prepare_clearance(task, *starts, lfd_time_grid(task.skill, task.duration))
+    assert notes == []
+    skill = task.skill
+    ad = skill.leader.adapter(lfd_time_grid(skill, task.duration), skill.via_times)
+    for _, g in task.goal_events:
+        plan = ad.condition(skill.plan(g.keyframes, *starts).leader)
+        res = rep.check(ad, plan)
+        assert res.ok and res.repairs == 0 and res.poses is plan
+        assert res.clearance_before >= rep.settings.margin
+
+
+def test_the_beam_scenario_is_repaired_before_the_run(box_skill):
+    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True)
+    assert [g.name for _, g in task.goal_events] == [s.split("@")[0] for s in task.scenario.goals.split(",")]
+    tg = lfd_time_grid(task.skill, task.duration)
+    rep, notes = pp.prepare_clearance(task, *_starts(task), tg)
+    assert notes and all("repaired with" in n for n in notes)
+    skill = task.skill
+    ad = skill.leader.adapter(tg, skill.via_times)
+    plan = ad.condition(skill.plan(task.goal_events[0][1].keyframes, *_starts(task)).leader)
+    res = rep.check(ad, plan)
+    assert res.clearance_before < 0 <= rep.settings.margin <= res.clearance_after
+    # The via-points of the goal are where they were.
+    k = [int(np.argmin(np.abs(tg - t))) for t in skill.via_times]
+    assert np.abs(res.poses[k] - plan[k]).max() < 1e-9
+
+
+def test_an_obstacle_over_a_via_point_is_refused_with_the_reason(box_skill, tmp_path):
+    """The beam lowered onto the box's carry height in front of the rack: a via-point is inside it."""
+    text = (models_dir() / "scenarios" / "box_shelf_beam_obstacle.yaml").read_text()
+    text = text.replace("[0.285, 0.095, 1.43]", "[0.285, 0.095, 1.37]")
+    path = tmp_path / "beam_low_obstacle.yaml"
+    path.write_text(text)
+    with pytest.raises(ClearanceError, match="no free path.*from a via-point.*pinned"):
+        task = _task(box_skill, scenario=str(path), kinematic=True)
+        pp.run_pick_and_place(task)
