@@ -90,18 +90,40 @@ def typed_cov(name, ell, t, t_order, s, s_order, amp_t, damp_t, amp_s, damp_s):
     ndarray, shape (..., n, m)
     """
     r = t[:, None] - s[None, :]
-    k0 = base_kernel(name, r, ell, 0)
     ot = np.asarray(t_order)[:, None]
     os_ = np.asarray(s_order)[None, :]
     at, dat = amp_t[..., :, None], damp_t[..., :, None]
     as_, das = amp_s[..., None, :], damp_s[..., None, :]
-    if not (np.any(ot) or np.any(os_)):
-        return (at * as_) * k0
-    k1 = base_kernel(name, r, ell, 1)
-    k2 = base_kernel(name, r, ell, 2)
-    # Product rule on a(t) a(s) kb(t - s) for each combination of orders.
+    t_val, s_val = not np.any(ot), not np.any(os_)
+    if t_val and s_val:
+        return (at * as_) * base_kernel(name, r, ell, 0)
+    # Only the blocks some pair of orders needs (value rows against value and velocity columns need
+    # no second derivative), each from the same elementwise products as the full set.
+    k0, k1, k2 = kernel_and_derivatives(name, r, ell, second=not (t_val or s_val))
     c00 = at * as_ * k0
+    if t_val:
+        return np.where(os_ == 0, c00, at * das * k0 - at * as_ * k1)
     c10 = dat * as_ * k0 + at * as_ * k1
+    if s_val:
+        return np.where(ot == 0, c00, c10)
+    # Product rule on a(t) a(s) kb(t - s) for each combination of orders.
     c01 = at * das * k0 - at * as_ * k1
     c11 = dat * das * k0 - dat * as_ * k1 + at * das * k1 - at * as_ * k2
     return np.where(ot == 0, np.where(os_ == 0, c00, c01), np.where(os_ == 0, c10, c11))
+
+
+def kernel_and_derivatives(name, r, ell, second: bool = True):
+    """``kb(r)``, ``kb'(r)`` and (if ``second``, else None) ``kb''(r)``: :func:`base_kernel`'s values, one exp."""
+    r = np.asarray(r, dtype=float)
+    ell = np.asarray(ell, dtype=float)
+    if name == "se":
+        e = np.exp(-0.5 * (r / ell) ** 2)
+        k1 = -(r / ell**2) * e
+        return e, k1, (r**2 / ell**4 - 1.0 / ell**2) * e if second else None
+    if name == "matern52":
+        u = _SQRT5 * np.abs(r) / ell
+        e = np.exp(-u)
+        k0 = (1.0 + u + u**2 / 3.0) * e
+        k1 = -(5.0 * r / (3.0 * ell**2)) * (1.0 + u) * e
+        return k0, k1, -(5.0 / (3.0 * ell**2)) * (1.0 + u - u**2) * e if second else None
+    raise DrakeLfdError(f"kernel: unknown kernel {name!r}; expected one of {KERNEL_NAMES}")

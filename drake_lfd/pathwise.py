@@ -18,6 +18,7 @@ and its variants); it does not import it.
 
 from __future__ import annotations
 
+import bisect
 import warnings
 from dataclasses import dataclass
 
@@ -26,6 +27,7 @@ import scipy.linalg
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend, check_transforms
+from drake_lfd.kernels import base_kernel, kernel_and_derivatives
 from drake_lfd.linalg import robust_cholesky
 
 #: via-points closer than this many length-scales are merged (the kernel cannot separate them)
@@ -225,6 +227,8 @@ class PathwiseAdapter:
         for m in range(M):
             self._rows_t_pad[m, :rows_t[m].size] = rows_t[m]
             self._rows_o_pad[m, :rows_t[m].size] = rows_o[m]
+        self._velocity_rows = any(np.any(ro) for ro in rows_o)
+        self._row_times = sorted(set(float(v) for rt in rows_t for v in rt))
         self._shared_rows = M > 0 and all(np.array_equal(rt, rows_t[0]) and np.array_equal(ro, rows_o[0])
                                           for rt, ro in self._rows)
         mp._amp(self.t_query)
@@ -233,6 +237,15 @@ class PathwiseAdapter:
         self._simple = all(len(gr) == 1 for gr in self._pos_groups + self._vel_groups) and \
             self.via_mask.all() and self.velocity_mask.all()
         self._pred_var = None
+        # The amplitudes a run-time anchor's blocks need on the fixed rows, evaluated once here.
+        self._zq = zq
+        self._amp_q = mp._amp(self.t_query)
+        self._amp_rows = mp._amp(rows_t[0]) if M and self._shared_rows else None
+        # With shared value rows the anchor's blocks come from one kernel evaluation (_anchor_blocks).
+        self._fused_rows = None
+        if self._amp_rows is not None and not np.any(rows_o[0]):
+            self._fused_rows = (np.concatenate([self.t_query, rows_t[0]]),
+                                np.concatenate([self._amp_q[0], self._amp_rows[0]]).T)
         if prior == "frames":
             self._init_frames(via_mask, velocity_mask, frame_phase)
 
@@ -416,6 +429,11 @@ class PathwiseAdapter:
         return self.predictive_variance
 
     @property
+    def simple(self) -> bool:
+        """Whether every via-point is its own row in every dimension (no merged times, no masks)."""
+        return self._simple
+
+    @property
     def prior_mean(self) -> np.ndarray:
         """The unadapted trajectory h(t) on the query grid (Q, M)."""
         return self._base_q.copy()
@@ -425,20 +443,17 @@ class PathwiseAdapter:
         vv = check_values(via_values, self.via_times.size, M, "via_values", allow_nan=True)
         wv = check_values(velocity_values, self.velocity_times.size, M, "velocity_values", allow_nan=True)
         for vals, mask, name in ((vv, self.via_mask, "via_values"), (wv, self.velocity_mask, "velocity_values")):
-            bad = mask & ~np.isfinite(vals)
+            finite = np.isfinite(vals)
+            if finite.all():
+                continue
+            bad = mask & ~finite
             if bad.any():
                 r, c = np.argwhere(bad)[0]
                 raise DrakeLfdError(f"{name}: NaN at row {r}, column {c}, which the mask constrains")
         if self._simple:
-            y = np.zeros_like(self._base_rows)
-            nv = self.via_times.size
-            # Rows are in time order (the groups'), not in the caller's order.
-            y[:, :nv] = vv[self._pos_order].T
-            y[:, nv:nv + self.velocity_times.size] = wv[self._vel_order].T
-            return y
-        y = np.zeros_like(self._base_rows)
+            return self._rows_simple(vv, wv)
         for m in range(M):
-            for j, (kind, members) in enumerate(self._gather[m]):
+            for kind, members in self._gather[m]:
                 vals = (vv if kind == 0 else wv)[members, m]
                 times = (self.via_times if kind == 0 else self.velocity_times)[members]
                 same = times == times[0]
@@ -446,7 +461,24 @@ class PathwiseAdapter:
                     which = "via_values" if kind == 0 else "velocity_values"
                     raise DrakeLfdError(f"{which}: two via-points at the same time {times[0]:.6g} have different values "
                                         f"{vals[same].min():.6g} and {vals[same].max():.6g} in dimension {m}")
-                y[m, j] = vals.mean()
+        return self._rows_general(vv, wv)
+
+    def _rows_simple(self, vv, wv):
+        """Target rows (M, r_max) when every via-point is its own row in every dimension."""
+        y = np.zeros_like(self._base_rows)
+        nv = self.via_times.size
+        # Rows are in time order (the groups'), not in the caller's order.
+        y[:, :nv] = vv[self._pos_order].T
+        if self.velocity_times.size:
+            y[:, nv:nv + self.velocity_times.size] = wv[self._vel_order].T
+        return y
+
+    def _rows_general(self, vv, wv):
+        """Target rows (M, r_max): per dimension, each row the mean of its group's masked members."""
+        y = np.zeros_like(self._base_rows)
+        for m in range(self.mp.n_dims):
+            for j, (kind, members) in enumerate(self._gather[m]):
+                y[m, j] = (vv if kind == 0 else wv)[members, m].mean()
         return y
 
     def condition(self, via_values, velocity_values=None, anchor: "Anchor | None" = None, frames=None) -> np.ndarray:
@@ -480,13 +512,49 @@ class PathwiseAdapter:
 
     def _condition_additive(self, via_values, velocity_values=None, anchor=None):
         y = self._targets(via_values, velocity_values)
+        if anchor is None:
+            return self._update(y)
+        ta = check_anchor_time(self.mp, anchor.time)
+        values = [_check_anchor_row(anchor.value, self.mp.n_dims, "anchor.value")]
+        if anchor.velocity is not None:
+            values.append(_check_anchor_row(anchor.velocity, self.mp.n_dims, "anchor.velocity"))
+        return self._update(y, ta, np.stack(values, axis=1))
+
+    def condition_trusted(self, via_values, velocity_values=None, anchor: "Anchor | None" = None) -> np.ndarray:
+        """:meth:`condition` (additive prior) without its checks, for callers that made the values themselves.
+
+        The control tick's path: the values come from this package's own
+        stages, already finite and of the right shape, so they are not checked
+        again on every tick. The arithmetic is :meth:`condition`'s, bitwise;
+        what :meth:`condition` would refuse is undefined here (garbage in,
+        garbage out), so the systems validate once where values enter.
+        """
+        if self.prior_mode == "frames":
+            return self.condition(via_values, velocity_values, anchor)
+        if self._simple:
+            y = self._rows_simple(np.asarray(via_values, float),
+                                  None if velocity_values is None else np.asarray(velocity_values, float))
+        else:
+            y = self._rows_general(np.asarray(via_values, float), _nan_rows(velocity_values, self.velocity_times.size,
+                                                                            self.mp.n_dims))
+        if anchor is None:
+            return self._update(y)
+        t0, t1 = self.mp.t_span
+        ta = min(max(float(anchor.time), t0), t1)
+        value = np.asarray(anchor.value, float).reshape(-1)
+        if anchor.velocity is None:
+            return self._update(y, ta, value[:, None])
+        return self._update(y, ta, np.stack([value, np.asarray(anchor.velocity, float).reshape(-1)], axis=1))
+
+    def _update(self, y, ta=None, anchor_rows=None):
+        """eq. 7 on the target rows y (M, r_max), bordered by anchor rows (M, k) at time ta if given."""
         resid = y - self._base_rows
         out = self._base_q + np.einsum("mqr,mr->qm", self._G, resid)
-        if anchor is not None:
-            out += self._anchor_correction(anchor, resid)
+        if ta is not None:
+            out += self._anchor_correction(ta, anchor_rows, resid)
         return out
 
-    def _anchor_correction(self, anchor, resid):
+    def _anchor_correction(self, ta, values, resid):
         """The bordered update for a run-time anchor, all dimensions at once.
 
         The anchor's rows A (a value, and a velocity if given) border the
@@ -497,37 +565,49 @@ class PathwiseAdapter:
         An anchor row the kernel cannot tell apart from an existing via row
         (closer than the merge tolerance, same order) adds nothing but
         ill-conditioning; it is left out in that dimension.
+
+        ``values`` (M, k): the anchor's value column, then its velocity
+        column if k = 2.  The anchor's amplitude is evaluated once for all
+        its blocks, and ``K(t, A)`` only for the query grid's value rows.
         """
         mp = self.mp
         M = mp.n_dims
-        ta = _check_anchor_time(mp, anchor.time)
-        values = [_check_anchor_row(anchor.value, M, "anchor.value")]
-        if anchor.velocity is not None:
-            values.append(_check_anchor_row(anchor.velocity, M, "anchor.velocity"))
-        k = len(values)
+        k = values.shape[1]
         at, ao = np.full(k, ta), np.arange(k)
-        zq = np.zeros(self.t_query.size, int)
-        KqA = mp._prior_cov_all(self.t_query, zq, at, ao)                       # (M, Q, k)
-        KAA = mp._prior_cov_all(at, ao, at, ao)                                 # (M, k, k)
-        rA = np.stack(values, axis=1) - mp._post_mean_all(at, ao).T             # (M, k)
+        # a'(ta) only where a typed (velocity) covariance needs it.
+        amp_a = mp._amp(at) if k > 1 or self._velocity_rows else (mp._amp_values(at), None)
+        rA = values - mp._post_mean_at(ta, k, amp_a).T                          # (M, k)
         r_max = self._G.shape[2]
+        if self._fused_rows is not None:
+            KqA, KTA, KAA = self._anchor_blocks(ta, k, amp_a)
+        else:
+            KqA = self._cross_to_anchor(at, ao, amp_a)                           # (M, Q, k)
+            KAA = mp._prior_cov_all(at, ao, at, ao, amp_a, amp_a)               # (M, k, k)
         if r_max:
-            if self._shared_rows:
-                KTA = mp._prior_cov_all(*self._rows[0], at, ao)                 # (M, r, k)
+            if self._fused_rows is not None:
+                pass
+            elif self._shared_rows:
+                KTA = mp._prior_cov_all(*self._rows[0], at, ao, self._amp_rows, amp_a)   # (M, r, k)
             else:
                 KTA = np.zeros((M, r_max, k))
                 for m, (rt, ro) in enumerate(self._rows):
                     if rt.size:
-                        KTA[m, :rt.size] = mp._prior_cov_all(rt, ro, at, ao)[m]
+                        KTA[m, :rt.size] = mp._prior_cov_all(rt, ro, at, ao, amp_s=amp_a)[m]
             B = self._Kinv @ KTA
             S = KAA - np.swapaxes(KTA, 1, 2) @ B
             Geff = KqA - self._G @ KTA
             rA = rA - np.einsum("mrk,mr->mk", B, resid)
         else:
             S, Geff = KAA, KqA
-        near = np.abs(self._rows_t_pad - ta) <= self._merge_tol                   # (M, r_max), padding never near
-        drop = np.any(near[:, :, None] & (self._rows_o_pad[:, :, None] == ao[None, None, :]), axis=1)   # (M, k)
-        if drop.any():
+        # Most anchors are nowhere near a via row: one scalar test before the per-row one.
+        i = bisect.bisect_left(self._row_times, ta)
+        close = any(abs(self._row_times[j] - ta) <= self._merge_tol
+                    for j in (i - 1, i) if 0 <= j < len(self._row_times))
+        drop = None
+        if close:
+            near = np.abs(self._rows_t_pad - ta) <= self._merge_tol               # (M, r_max), padding never near
+            drop = np.any(near[:, :, None] & (self._rows_o_pad[:, :, None] == ao[None, None, :]), axis=1)   # (M, k)
+        if drop is not None and drop.any():
             S = S.copy()
             for m, o in zip(*np.nonzero(drop)):
                 S[m, o, :] = S[m, :, o] = 0.0
@@ -536,6 +616,62 @@ class PathwiseAdapter:
                 Geff[m, :, o] = 0.0
         coef = np.linalg.solve(S, rA[..., None])[..., 0]                        # (M, k)
         return np.einsum("mqk,mk->qm", Geff, coef)
+
+    def _anchor_blocks(self, ta, k, amp_a):
+        """``K(t, A)`` (M, Q, k), ``K(T, A)`` (M, r, k), ``K(A, A)`` (M, k, k) from one kernel evaluation.
+
+        The query grid and the via rows (all value rows, shared by every
+        dimension) against the anchor's rows at ``ta``: one vector of time
+        differences, one exp, and the same elementwise products as the
+        primitive's ``_prior_cov_all`` -- so bitwise its numbers, at a
+        fraction of the calls.
+        """
+        mp = self.mp
+        hp = mp.hyperparameters
+        t_fixed, a_fixed = self._fused_rows                                     # (Q + r,), (M, Q + r)
+        Q, n = self.t_query.size, t_fixed.size
+        d = np.concatenate([t_fixed - ta, [ta - ta]])                           # t - s, the anchor itself last
+        aA = amp_a[0][0][:, None]                                                # (M, 1)
+        a_t = np.concatenate([a_fixed, aA], axis=1)                             # (M, Q + r + 1)
+        ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
+        if k == 1:
+            # _prior_cov_all's values-only branch, its association kept: (s a(t) a(s)) kb(t - s).
+            blk = (sv * (a_t * aA)) * base_kernel(mp.kernel, d, ell)             # (M, Q + r + 1)
+            return blk[:, :Q, None], blk[:, Q:n, None], blk[:, n:, None]
+        k0, k1, k2 = kernel_and_derivatives(mp.kernel, d, ell)
+        dA = amp_a[1][0][:, None]
+        # kernels.typed_cov with value rows against [value, velocity] columns: c00 and c01 ...
+        P = a_t * aA
+        V = sv[:, :, None] * np.stack([P * k0, a_t * dA * k0 - P * k1], axis=2)   # (M, Q + r + 1, 2)
+        # ... and the anchor's velocity row against itself: c10 and c11 at r = 0.
+        z0, z1, z2, a, da = k0[:, n], k1[:, n], k2[:, n], aA[:, 0], dA[:, 0]
+        c10 = da * a * z0 + a * a * z1
+        c11 = da * da * z0 - da * a * z1 + a * da * z1 - a * a * z2
+        KAA = np.stack([V[:, n], sv * np.stack([c10, c11], axis=1)], axis=1)    # (M, 2, 2)
+        return V[:, :Q], V[:, Q:n], KAA
+
+    def _cross_to_anchor(self, at, ao, amp_a):
+        """``K(t_query, A)`` (M, Q, k): the primitive's ``_prior_cov_all`` for value rows against the anchor.
+
+        The query rows are values, so of the typed covariances only the
+        value-value and value-velocity ones are needed, and the anchor's rows
+        share one time: the same elementwise products as the general
+        function, on a (M, Q, 1) grid instead of all four typed blocks on
+        (M, Q, k) -- bitwise the same numbers.
+        """
+        mp = self.mp
+        if at.size == 1:
+            return mp._prior_cov_all(self.t_query, self._zq, at, ao, self._amp_q, amp_a)
+        hp = mp.hyperparameters
+        r = self.t_query[:, None] - at[None, :1]
+        ell = hp.length_scale[:, None, None]
+        k0 = base_kernel(mp.kernel, r, ell, 0)
+        k1 = base_kernel(mp.kernel, r, ell, 1)
+        aq = self._amp_q[0].T[:, :, None]                                         # (M, Q, 1)
+        as_, das = amp_a[0].T[:, None, :1], amp_a[1].T[:, None, :1]              # (M, 1, 1)
+        c00 = aq * as_ * k0
+        c01 = aq * das * k0 - aq * as_ * k1
+        return hp.signal_variance[:, None, None] * np.concatenate([c00, c01], axis=2)
 
     def sample(self, via_values, velocity_values=None, n_samples: int = 1, seed: int = 0) -> np.ndarray:
         """Pathwise samples through the via-points (Matheron's rule), (n_samples, Q, M).
@@ -566,8 +702,9 @@ class PathwiseAdapter:
         return out
 
 
-def _check_anchor_time(mp, time) -> float:
-    """:func:`check_times_in_span` for one scalar time, in scalar arithmetic (it runs on every tick)."""
+def check_anchor_time(mp, time) -> float:
+    """:func:`check_times_in_span` for one scalar time, in scalar arithmetic (it runs on every tick);
+    the time clipped to the span."""
     try:
         ta = float(time)
     except (TypeError, ValueError):
@@ -586,6 +723,11 @@ def _check_anchor_row(values, M: int, name: str) -> np.ndarray:
     if not np.isfinite(v).all():
         raise DrakeLfdError(f"{name}: contains NaN or inf")
     return v
+
+
+def _nan_rows(values, n, M):
+    """``values`` as a float array, or (n, M) NaN (no targets) when None."""
+    return np.full((n, M), np.nan) if values is None else np.asarray(values, float)
 
 
 def _index_of(pts, t, o):

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend
 from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take, write_model
-from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, check_times_in_span
+from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, check_anchor_time, check_times_in_span
 from drake_lfd.primitive import GaussianMovementPrimitive
 from drake_lfd.se3 import (
     as_unit_quaternions,
@@ -98,19 +98,25 @@ class PosePrimitive:
         (:meth:`GaussianMovementPrimitive.with_base_kernel`)."""
         return PosePrimitive(self.gmp.with_base_kernel(), self.q_ref)
 
-    def to_pose7(self, six: np.ndarray) -> np.ndarray:
-        """(Q, 6) position + tangent rows -> (Q, 7) pose rows."""
-        return np.concatenate([six[:, :3], exp_map(six[:, 3:], self.q_ref)], axis=1)
+    def to_pose7(self, six: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(Q, 6) position + tangent rows -> (Q, 7) pose rows (into ``out`` (Q, 7) if given)."""
+        if out is None:
+            out = np.empty((six.shape[0], 7))
+        out[:, :3] = six[:, :3]
+        out[:, 3:] = exp_map(six[:, 3:], self.q_ref)
+        return out
 
     def to_tangent(self, poses: np.ndarray, name: str = "poses") -> np.ndarray:
         """(V, 7) pose rows -> (V, 6) position + tangent rows (validated)."""
         poses = np.asarray(poses, dtype=float)
         if poses.ndim != 2 or poses.shape[1] != 7:
             raise DrakeLfdError(f"{name}: expected shape (V, 7) rows x,y,z,qx,qy,qz,qw, got {poses.shape}")
-        if not np.all(np.isfinite(poses)):
+        if not np.isfinite(poses).all():
             raise DrakeLfdError(f"{name}: contains NaN or inf")
-        q = as_unit_quaternions(poses[:, 3:], f"{name} quaternions")
-        return np.concatenate([poses[:, :3], log_map(q, self.q_ref)], axis=1)
+        out = np.empty((poses.shape[0], 6))
+        out[:, :3] = poses[:, :3]
+        out[:, 3:] = log_map(as_unit_quaternions(poses[:, 3:], f"{name} quaternions"), self.q_ref)
+        return out
 
     def predict(self, t_query, include_noise: bool = True):
         """Mean pose (Q, 7) and variance (Q, 6) of position and tangent coordinates."""
@@ -311,7 +317,8 @@ class PoseAdapter:
         if anchor is not None:
             if anchor.rate is not None and (np.shape(anchor.rate) != (6,) or not np.all(np.isfinite(anchor.rate))):
                 raise DrakeLfdError(f"anchor.rate: expected 6 finite numbers, got {anchor.rate!r}")
-            a6 = Anchor(anchor.time, self.pp.to_tangent(np.asarray(anchor.pose, float).reshape(1, 7), "anchor.pose")[0],
+            ta = anchor.time if self.prior_mode == "frames" else check_anchor_time(self.pp.gmp, anchor.time)
+            a6 = Anchor(ta, self.pp.to_tangent(np.asarray(anchor.pose, float).reshape(1, 7), "anchor.pose")[0],
                         None if anchor.rate is None else np.asarray(anchor.rate, float))
         vel = None
         if velocity_values is not None or self._ad.velocity_times.size:
@@ -325,6 +332,10 @@ class PoseAdapter:
                 raise DrakeLfdError("velocity_values: contains NaN or inf")
         if self.prior_mode == "frames":
             return self._condition_frames(np.asarray(via_poses, float), None if vel is None else vel[:, :3], a6)
+        if vel is None and self._ad.simple:
+            # Everything the adapter would check is checked above (finite rows, the anchor's time);
+            # its trusted path is the same arithmetic.
+            return self.pp.to_pose7(self._ad.condition_trusted(six, None, a6))
         return self.pp.to_pose7(self._ad.condition(six, vel, a6))
 
     def condition_six(self, via_six, anchor: "Anchor | None" = None) -> np.ndarray:
@@ -342,6 +353,23 @@ class PoseAdapter:
                                     f"got {via.shape}")
             return self._condition_frames(self.pp.to_pose7(via), None, anchor)
         return self.pp.to_pose7(self._ad.condition(via_six, None, anchor))
+
+    def condition_six_trusted(self, via_six, anchor: "Anchor | None" = None, out: np.ndarray | None = None):
+        """:meth:`condition_six` without its checks, written into ``out`` (Q, 7) if given.
+
+        The control tick's path (:class:`~drake_lfd.systems.lfd.PathwiseAdapter`):
+        ``via_six`` (V, 6) and the anchor come from this package's own stages,
+        finite and of the right shapes, so they are not checked again on every
+        tick; the arithmetic is :meth:`condition_six`'s, bitwise
+        (:meth:`PathwiseAdapter.condition_trusted`).
+        """
+        if self.prior_mode == "frames":
+            six = self.condition_six(via_six, anchor)
+            if out is None:
+                return six
+            out[...] = six
+            return out
+        return self.pp.to_pose7(self._ad.condition_trusted(via_six, None, anchor), out)
 
     def condition_tangent(self, via_poses, velocity_values=None, anchor=None) -> np.ndarray:
         """Like :meth:`condition` but returns the (Q, 6) position + tangent rows."""

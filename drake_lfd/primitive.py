@@ -31,7 +31,7 @@ from threadpoolctl import threadpool_limits
 from drake_lfd.abc_smc import ABCSettings, ScoringData, abc_smc
 from drake_lfd.demos import validate_demo
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.kernels import KERNEL_NAMES, base_kernel, typed_cov
+from drake_lfd.kernels import KERNEL_NAMES, base_kernel, kernel_and_derivatives, typed_cov
 from drake_lfd.linalg import robust_cholesky
 from drake_lfd.model_file import ModelFileError, read_model, take, write_model
 from drake_lfd.pathwise import PathwiseAdapter, check_via
@@ -484,27 +484,34 @@ class GaussianMovementPrimitive:
         return hp.signal_variance[m] * typed_cov(self._kernel, hp.length_scale[m], t, ot, s, os_,
                                                  at[:, m], dat[:, m], as_[:, m], das[:, m])
 
-    def _prior_cov_all(self, t, ot, s, os_):
-        """Prior covariances of every dimension at once, (M, len(t), len(s))."""
+    def _prior_cov_all(self, t, ot, s, os_, amp_t=None, amp_s=None):
+        """Prior covariances of every dimension at once, (M, len(t), len(s)).
+
+        ``amp_t``, ``amp_s``: ``(a, a')`` (each (n, M); ``a'`` may be None with values only) of
+        ``t`` and ``s`` when the caller has them already -- the run-time anchor evaluates its
+        amplitude once for all its blocks rather than once per block.
+        """
         hp = self.hyperparameters
         if not (np.any(ot) or np.any(os_)):
             # Values only: a(t) a(s) kb(t - s), no derivative of the amplitude needed.
-            at, as_ = self._amp_values(t), self._amp_values(s)
+            at = self._amp_values(t) if amp_t is None else amp_t[0]
+            as_ = self._amp_values(s) if amp_s is None else amp_s[0]
             r = np.asarray(t, float)[:, None] - np.asarray(s, float)[None, :]
             return (hp.signal_variance[:, None, None] * (at.T[:, :, None] * as_.T[:, None, :])
                     * base_kernel(self._kernel, r, hp.length_scale[:, None, None]))
-        at, dat = self._amp(t)
-        as_, das = self._amp(s)
+        at, dat = self._amp(t) if amp_t is None else amp_t
+        as_, das = self._amp(s) if amp_s is None else amp_s
         return hp.signal_variance[:, None, None] * typed_cov(
             self._kernel, hp.length_scale[:, None, None], np.asarray(t, float), ot, np.asarray(s, float), os_,
             at.T, dat.T, as_.T, das.T)
 
-    def _post_mean_all(self, t, order):
+    def _post_mean_all(self, t, order, amp_t=None):
         """Posterior means of every dimension at once, (len(t), M).
 
         The plain primitive's mean is the spline plus one kernel sum over its
         training rows, evaluated for all dimensions together; a variant that
-        changes the mean is evaluated dimension by dimension.
+        changes the mean is evaluated dimension by dimension.  ``amp_t``: as
+        for :meth:`_prior_cov_all`.
         """
         t = np.asarray(t, float)
         order = np.asarray(order, int)
@@ -513,8 +520,35 @@ class GaussianMovementPrimitive:
         ob = self._obs[0]
         out = np.where(order[:, None] == 1, self._mean_spline(t, 1), self._mean_spline(t)) if order.any() \
             else self._mean_spline(t)
-        K = self._prior_cov_all(t, order, ob.t, ob.order)                            # (M, n, n_obs)
+        K = self._prior_cov_all(t, order, ob.t, ob.order, amp_t=amp_t)               # (M, n, n_obs)
         return out + np.einsum("mij,mj->im", K, self._alpha_all)
+
+    def _post_mean_at(self, ta: float, k: int, amp_a):
+        """:meth:`_post_mean_all` at one time ``ta``: the mean, and its derivative if k = 2, rows (k, M).
+
+        For the run-time anchor: the same elementwise products and the same
+        kernel sum as :meth:`_post_mean_all` on ``[ta] * k`` (bitwise its
+        numbers), from one kernel row. ``amp_a``: ``(a, a')`` at ``[ta] * k``.
+        """
+        t = np.full(k, float(ta))
+        if not self._mean_is_kernel_sum():
+            return self._post_mean_all(t, np.arange(k), amp_t=amp_a)
+        ob = self._obs[0]
+        hp = self.hyperparameters
+        r = t[:1, None] - ob.t[None, :]                                              # (1, n_obs)
+        ell, sv = hp.length_scale[:, None, None], hp.signal_variance[:, None, None]
+        aA = amp_a[0][:1].T[:, :, None]                                              # (M, 1, 1)
+        if k == 1:
+            a_x = self._amp_values(ob.t).T[:, None, :]
+            K = sv * (aA * a_x) * base_kernel(self._kernel, r, ell)                  # (M, 1, n_obs)
+            return self._mean_spline(t) + np.einsum("mij,mj->im", K, self._alpha_all)
+        a_x = self._amp(ob.t)[0].T[:, None, :]
+        k0, k1, _ = kernel_and_derivatives(self._kernel, r, ell, second=False)
+        P = aA * a_x
+        # typed_cov's value and derivative rows against the value columns: c00 and c10.
+        K = sv * np.concatenate([P * k0, amp_a[1][:1].T[:, :, None] * a_x * k0 + P * k1], axis=1)
+        mean = np.concatenate([self._mean_spline(t[:1]), self._mean_spline(t[:1], 1)], axis=0)
+        return mean + np.einsum("mij,mj->im", K, self._alpha_all)
 
     def _whitened(self, m, t, order):
         """L^-1 k(X, t) for dimension m (n, Q)."""
@@ -716,8 +750,8 @@ class BaseKernelView(GaussianMovementPrimitive):
     def _post_mean(self, m, t, order):
         return self.base._post_mean(m, t, order)
 
-    def _post_mean_all(self, t, order):
-        return self.base._post_mean_all(t, order)
+    def _post_mean_all(self, t, order, amp_t=None):
+        return self.base._post_mean_all(t, order)  # the base's own amplitude, not this view's
 
     def _post_var(self, m, t, order, Wt=None):
         return self.base._post_var(m, t, order)
@@ -767,7 +801,7 @@ class ZeroMeanStationaryGP(GaussianMovementPrimitive):
     def _post_mean(self, m, t, order):
         return np.zeros(np.asarray(t).size)
 
-    def _post_mean_all(self, t, order):
+    def _post_mean_all(self, t, order, amp_t=None):
         return np.zeros((np.asarray(t).size, self.n_dims))
 
     def _post_var(self, m, t, order, Wt=None):

@@ -35,9 +35,12 @@ def as_unit_quaternions(q, name: str = "quaternion") -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (4,):
         raise DrakeLfdError(f"{name}: expected quaternions of shape (..., 4) in x,y,z,w order, got shape {q.shape}")
+    n = np.sqrt(np.einsum("...i,...i->...", q, q))
+    # The common case in one comparison: all finite and unit to rounding (NaN and inf fail it too).
+    if q.size == 0 or float(np.max(np.abs(n - 1.0))) <= UNIT_TOL_SILENT:
+        return q / n[..., None]
     if not np.all(np.isfinite(q)):
         raise DrakeLfdError(f"{name}: contains NaN or inf")
-    n = np.linalg.norm(q, axis=-1)
     if np.any(n < 1e-8):
         idx = np.argwhere(np.atleast_1d(n < 1e-8))[0].tolist()
         raise DrakeLfdError(f"{name}: zero quaternion at index {idx}; a rotation needs a unit quaternion")
@@ -102,12 +105,16 @@ def _unit(q):
 def _rotvec_of(rel):
     """Rotation vectors (..., 3) of unit quaternions (..., 4), the short way (|v| <= pi)."""
     rel = np.where(rel[..., 3:] < 0, -rel, rel)
-    s = np.sqrt(np.sum(rel[..., :3] ** 2, axis=-1))
+    u = rel[..., :3]
+    s = np.sqrt(np.einsum("...i,...i->...", u, u))
     angle = 2.0 * np.arctan2(s, rel[..., 3])
     # angle / sin(angle / 2), with its limit 2 / cos(angle / 2) near zero (sin(angle/2) = s).
     small = s < 1e-8
-    factor = np.where(small, 2.0 / np.maximum(rel[..., 3], 1e-300), angle / np.where(small, 1.0, s))
-    return rel[..., :3] * factor[..., None]
+    if small.any():
+        factor = np.where(small, 2.0 / np.maximum(rel[..., 3], 1e-300), angle / np.where(small, 1.0, s))
+    else:
+        factor = angle / s
+    return u * factor[..., None]
 
 
 def log_map(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
@@ -116,18 +123,63 @@ def log_map(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     ``v = log(R_ref^T R)`` as a rotation vector (axis * angle, |v| <= pi), in
     the reference's (body) frame.  Plain numpy: this runs on the control tick.
     """
+    q_ref = np.asarray(q_ref, float)
+    if q_ref.ndim == 1:
+        # One reference: its conjugate's product is a 4x4 matrix, applied to all rows at once.
+        return _rotvec_of(_times_matrix(np.asarray(q, float), _left_product_matrix(q_ref, conjugate=True)))
     return _rotvec_of(quat_multiply(quat_conjugate(q_ref), q))
+
+
+def _times_matrix(q: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """``L @ q`` for every row of q (..., 4).
+
+    einsum rather than a matrix product: BLAS picks its kernel by the number
+    of rows, and with it the rounding, so a pose's tangent would depend on
+    the other poses it was mapped with; einsum's sum runs the same for each row.
+    """
+    return np.einsum("...j,kj->...k", q, L)
+
+
+_LEFT_PRODUCT_MATRICES: dict = {}
+
+
+def _left_product_matrix(a: np.ndarray, conjugate: bool = False) -> np.ndarray:
+    """The 4x4 matrix L with ``quat_multiply(a, b) == L @ b`` for one quaternion a (4,) (or its conjugate).
+
+    Kept for the few references a run uses (a primitive's chart), so the tick does not rebuild it.
+    """
+    key = (a.tobytes(), conjugate)
+    L = _LEFT_PRODUCT_MATRICES.get(key)
+    if L is None:
+        x, y, z, w = quat_conjugate(a) if conjugate else a
+        L = np.array([[w, -z, y, x],
+                      [z, w, -x, y],
+                      [-y, x, w, z],
+                      [-x, -y, -z, w]])
+        L.flags.writeable = False
+        if len(_LEFT_PRODUCT_MATRICES) > 256:
+            _LEFT_PRODUCT_MATRICES.clear()
+        _LEFT_PRODUCT_MATRICES[key] = L
+    return L
 
 
 def exp_map(v: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     """Unit quaternions (..., 4) of ``R_ref exp(v)`` for tangent vectors v (..., 3); inverse of :func:`log_map`."""
     v = np.asarray(v, float)
-    theta = np.sqrt(np.sum(v * v, axis=-1))
+    q_ref = np.asarray(q_ref, float)
+    theta = np.sqrt(np.einsum("...i,...i->...", v, v))
+    half = 0.5 * theta
     small = theta < 1e-6
     # sin(theta/2) / theta, with its series near zero.
-    k = np.where(small, 0.5 - theta**2 / 48.0, np.sin(0.5 * theta) / np.where(small, 1.0, theta))
-    rel = np.concatenate([v * k[..., None], np.cos(0.5 * theta)[..., None]], axis=-1)
-    return _unit(quat_multiply(q_ref, rel))
+    k = np.sin(half) / np.where(small, 1.0, theta)
+    if small.any():
+        k = np.where(small, 0.5 - theta**2 / 48.0, k)
+    rel = np.empty(v.shape[:-1] + (4,))
+    np.multiply(v, k[..., None], out=rel[..., :3])
+    np.cos(half, out=rel[..., 3])
+    # One reference (the primitive's chart): its product is one matrix product for all rows.
+    q = _times_matrix(rel, _left_product_matrix(q_ref)) if q_ref.ndim == 1 else quat_multiply(q_ref, rel)
+    return q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
 
 
 def world_rotation_vector(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:

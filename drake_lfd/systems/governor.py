@@ -154,6 +154,11 @@ class SpeedGovernor(LeafSystem):
                       for r in ("leader", "follower")}
         self._q = self.DeclareVectorInputPort("arm_positions", 12)
         self._n_profile = int(np.ceil(self.profile_window / self.period)) + 2
+        # The tick's fixed grids, made once: the horizon's phase offsets, the profile's, the slack.
+        self._ahead = self.period * np.arange(self.horizon)
+        self._profile_offsets = self.period * np.arange(self._n_profile)
+        self._slack_steps = self.max_scale_step * np.maximum(np.arange(self.horizon) - 1, 0)
+        self._damping = self.settings.damping * np.eye(6)
         x0 = np.zeros(_DEMAND + self._n_profile)
         x0[_SCALE], x0[_KEY:_P0], x0[_CLEAR] = 1.0, -2.0, -np.inf  # full speed, no profile yet
         self._state = self.DeclareDiscreteState(BasicVector(x0))
@@ -217,7 +222,7 @@ class SpeedGovernor(LeafSystem):
                                                            np.zeros(3), world, world)[:, self._v_idx[s]]
                 block = V[k0:k0 + self.jacobian_every]
                 # Damped least squares: near a singularity the demand is large but finite.
-                dq = J.T @ np.linalg.solve(J @ J.T + self.settings.damping * np.eye(6), block.T)  # (6, block)
+                dq = J.T @ np.linalg.solve(J @ J.T + self._damping, block.T)  # (6, block)
                 worst[k0:k0 + block.shape[0]] = np.maximum(worst[k0:k0 + block.shape[0]],
                                                            np.max(np.abs(dq) / vmax[:, None], axis=0))
                 qs[self._q_idx[s]] += dq.sum(axis=1) * self.period
@@ -256,8 +261,9 @@ class SpeedGovernor(LeafSystem):
         need = self.speed_fraction / np.maximum(demand, 1e-12)
         # One tick of slack: the scale chosen now is first applied one tick later (the commanded
         # joint speeds follow the demand of the tick before with the scale of this one).
-        slack = np.maximum(np.arange(demand.size) - 1, 0)
-        return float(min(1.0, need[0], np.min(need + self.max_scale_step * slack)))
+        slack = self._slack_steps if demand.size == self.horizon else \
+            self.max_scale_step * np.maximum(np.arange(demand.size) - 1, 0)
+        return float(min(1.0, need[0], np.min(need + slack)))
 
     def _update(self, context, discrete_state):
         old = context.get_discrete_state(self._state).get_value()
@@ -290,17 +296,23 @@ class SpeedGovernor(LeafSystem):
             x[_DEMAND:_DEMAND + n] = table[:n]
         p0, n, clear_until = x[_P0:_CLEAR + 1].tolist()
         n = int(n)
-        if (scale_now == 1.0 and phase < clear_until and last_lag < 0.5 * self.lag_ok
-                and int(tick) % self.settings.lag_check_every):
+        clear = scale_now == 1.0 and phase < clear_until
+        if clear and last_lag < 0.5 * self.lag_ok and int(tick) % self.settings.lag_check_every:
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
             # (checked every few ticks).
             self.log.append((context.get_time(), phase_now, 1.0, float("nan"), last_lag))
             x[_PHASE], x[_SCALE], x[_TICK], x[_CHEAP] = phase, 1.0, tick, cheap + 1
             self._write_outputs(discrete_state, phase, 1.0)
             return
-        phases = p0 + self.period * np.arange(n)
-        demand = np.interp(phase + self.period * np.arange(self.horizon), phases, x[_DEMAND:_DEMAND + n], right=0.0)
-        target = self.scale_target(demand)
+        phases = p0 + self._profile_offsets[:n]
+        if clear:
+            # Nothing ahead nears the fraction (every tick's need is above 1 / busy_fraction), so the
+            # demand's target is 1 exactly: only the lag is checked, the demand read at this tick alone.
+            demand = np.interp(phase + self._ahead[:1], phases, x[_DEMAND:_DEMAND + n], right=0.0)
+            target = 1.0
+        else:
+            demand = np.interp(phase + self._ahead, phases, x[_DEMAND:_DEMAND + n], right=0.0)
+            target = self.scale_target(demand)
         lag = self.tracking_lag(self._q.Eval(context), trajectories, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for

@@ -387,7 +387,9 @@ class PathwiseAdapter(LeafSystem):
             six = self.primitive.to_tangent(
                 np.vstack([via.poses, current.at(now)[None, :], current.poses[[k - 1, k + 1]]]), "via_poses")
             rate = (six[V + 2] - six[V + 1]) / (self.t_grid[k + 1] - self.t_grid[k - 1])
-            poses = self._adapter.condition_six(six[:V], Anchor(now, six[V], rate))
+            # Validated above (the via-poses and the trajectory in effect, made by this package): the
+            # adapter's trusted path, bitwise the validating one's arithmetic.
+            poses = self._adapter.condition_six_trusted(six[:V], Anchor(now, six[V], rate))
         else:
             poses = self._adapter.condition(via.poses)
         # The variance carried along (the replay's uncertainty tube) is the primitive's predictive

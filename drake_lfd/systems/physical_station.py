@@ -34,6 +34,7 @@ offsets and ``T_obj``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -194,18 +195,20 @@ class SqueezeMonitor(LeafSystem):
         # Forces on the box summed per palm first, projected once (this runs every tick).
         palm_force = [np.zeros(3), np.zeros(3)]
         support, touching = 0.0, set()
-        box = self._box
+        box, palm = self._box, self._palm
+        info_of = results.point_pair_contact_info  # bound once: this loop runs over every contact, every tick
         for i in range(results.num_point_pair_contacts()):
-            info = results.point_pair_contact_info(i)
+            info = info_of(i)
             a, b = info.bodyA_index(), info.bodyB_index()
             if box != a and box != b:
                 continue
             other = a if b == box else b
-            k = self._palm.get(other)
+            k = palm.get(other)
+            f = info.contact_force()
             if k is not None:
-                palm_force[k] += info.contact_force()
+                palm_force[k] += f
             else:
-                support += np.linalg.norm(info.contact_force())
+                support += math.sqrt(f @ f)
                 touching.add(other)
         n_hydro = results.num_hydroelastic_contacts()
         if n_hydro:

@@ -32,7 +32,6 @@ from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import LeafSystem
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.se3 import pose7_to_matrix
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import load_control_settings
@@ -103,6 +102,11 @@ class WatchState:
     q_prev: np.ndarray | None = None
     box_prev: np.ndarray | None = None
     t_prev: float = float("nan")
+
+    def __deepcopy__(self, memo):
+        # Immutable (frozen, its arrays never written after construction): Drake copies the
+        # state value on every tick, and a deep copy of the arrays would be the tick's largest cost.
+        return self
 
 
 class Watchdog(LeafSystem):
@@ -204,26 +208,29 @@ class Watchdog(LeafSystem):
         """The largest contact force (N) on the box in the plant's contact results (0 without a box index)."""
         if self._box_index is None:
             return 0.0
-        box, worst = self._box_index, 0.0
+        box, worst2 = self._box_index, 0.0
+        # Squared norms compared, one square root at the end: this loop runs over every contact, every tick.
+        info_of = results.point_pair_contact_info
         for i in range(results.num_point_pair_contacts()):
-            info = results.point_pair_contact_info(i)
-            if box in (info.bodyA_index(), info.bodyB_index()):
+            info = info_of(i)
+            if info.bodyA_index() == box or info.bodyB_index() == box:
                 f = info.contact_force()
-                worst = max(worst, float(math.sqrt(f @ f)))
+                worst2 = max(worst2, float(f @ f))
+        hydro_of = results.hydroelastic_contact_info
         for i in range(results.num_hydroelastic_contacts()):
-            f = results.hydroelastic_contact_info(i).F_Ac_W().translational()
-            worst = max(worst, float(math.sqrt(f @ f)))  # the box is the only compliant-hydroelastic body
-        return worst
+            f = hydro_of(i).F_Ac_W().translational()
+            worst2 = max(worst2, float(f @ f))  # the box is the only compliant-hydroelastic body
+        return math.sqrt(worst2)
 
     def check(self, t, phase, q_cmd, q, v, box, contact_force, prev: WatchState):
         """``(reason or "", X_1O_ref)`` for one tick's measurements; ``prev`` holds the last tick's."""
         L = self.limits
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(box))
+        if not (np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(box).all()
                 and math.isfinite(contact_force)):
             return "the simulation diverged (a measured joint angle, velocity or the box's pose is not finite)", None
-        out = np.flatnonzero((q < self.lo - L.joint_position_margin) | (q > self.hi + L.joint_position_margin))
-        if out.size:
-            j = int(out[0])
+        outside = (q < self.lo - L.joint_position_margin) | (q > self.hi + L.joint_position_margin)
+        if outside.any():
+            j = int(np.flatnonzero(outside)[0])
             return (f"joint {j} ({'left' if j < 6 else 'right'} arm) at {q[j]:.3f} rad, outside its limits "
                     f"[{self.lo[j]:.3f}, {self.hi[j]:.3f}]"), prev.X_1O_ref
         if prev.q_prev is not None and t > prev.t_prev:
@@ -232,7 +239,7 @@ class Watchdog(LeafSystem):
             if frac[j] > L.joint_velocity_fraction:
                 return (f"joint {j} ({'left' if j < 6 else 'right'} arm) moved at {frac[j]:.2f} of its velocity "
                         f"limit"), prev.X_1O_ref
-            box_speed = float(np.linalg.norm(box[:3] - prev.box_prev[:3])) / (t - prev.t_prev)
+            box_speed = _distance(box, prev.box_prev) / (t - prev.t_prev)
             if box_speed > L.box_speed:
                 return f"the box moved at {box_speed:.2f} m/s (thrown or falling)", prev.X_1O_ref
         if contact_force > L.contact_force:
@@ -240,25 +247,25 @@ class Watchdog(LeafSystem):
                     "crushed)"), prev.X_1O_ref
         tcp, X_W1 = self.tcp_positions_and_leader(q)
         tcp_cmd, _ = self.tcp_positions_and_leader(q_cmd)
-        lag = np.linalg.norm(tcp - tcp_cmd, axis=1)
-        k = int(np.argmax(lag))
+        lag = [_distance(tcp[0], tcp_cmd[0]), _distance(tcp[1], tcp_cmd[1])]
+        k = 0 if lag[0] >= lag[1] else 1
         if lag[k] > L.palm_tracking:
             return (f"the {ARM_SIDES[k]} palm is {lag[k] * 1e3:.0f} mm from its command (the arm cannot follow "
                     "the plan: blocked, or out of reach)"), prev.X_1O_ref
         t_a, t_b = self.held_interval
         ref = prev.X_1O_ref
         if t_a <= phase <= t_b - self.period:
-            X_1O = np.linalg.solve(X_W1, pose7_to_matrix(box))
+            X_1O = _relative_pose(X_W1, box)
             if ref is None:
                 ref = X_1O
-            slip = float(np.linalg.norm(X_1O[:3, 3] - ref[:3, 3]))
+            slip = _distance(X_1O[:3, 3], ref[:3, 3])
             if slip > L.box_slip:
                 return f"the box slipped {slip * 1e3:.1f} mm in the palms (slipping out)", ref
             qx, qy = box[3], box[4]
             tilt = math.degrees(math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
             if tilt > L.box_tilt_deg:
                 return f"the box tilted {tilt:.1f} deg in the palms", ref
-            gap = float(np.linalg.norm(box[:3] - 0.5 * (tcp[0] + tcp[1])))
+            gap = _distance(box, 0.5 * (tcp[0] + tcp[1]))
             if gap > L.box_palm_gap:
                 return f"the box is {gap * 1e3:.0f} mm from between the palms (it left them)", ref
         return "", ref
@@ -296,6 +303,25 @@ class Watchdog(LeafSystem):
     def _calc_phase(self, context, out):
         s = context.get_abstract_state(int(self._state)).get_value()
         out.SetAtIndex(0, s.phase_hold if s.stopped else float(self._phase.Eval(context)[0]))
+
+
+def _distance(a, b) -> float:
+    """|a[:3] - b[:3]| in scalar arithmetic (numpy's per-call overhead on three values is the larger cost)."""
+    dx, dy, dz = float(a[0]) - float(b[0]), float(a[1]) - float(b[1]), float(a[2]) - float(b[2])
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def _relative_pose(X_W1: np.ndarray, box) -> np.ndarray:
+    """``X_W1^-1 X_WO`` (4x4) for a rigid X_W1 (4x4) and the box's unit-quaternion pose7: R^T, not a solve."""
+    x, y, z, w = box[3], box[4], box[5], box[6]
+    R_WO = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    R_1W = X_W1[:3, :3].T
+    X = np.eye(4)
+    X[:3, :3] = R_1W @ R_WO
+    X[:3, 3] = R_1W @ (np.asarray(box[:3], float) - X_W1[:3, 3])
+    return X
 
 
 def add_watchdog(builder, station, command_output, phase_output, ik, held_interval, leader_side: str = "left",

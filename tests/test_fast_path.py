@@ -1,0 +1,177 @@
+"""The control tick's trusted fast path is the validating path's arithmetic, bitwise, and refuses nothing it accepts."""
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from drake_lfd.gp import Anchor
+from drake_lfd.kernels import KERNEL_NAMES, base_kernel, kernel_and_derivatives, typed_cov
+from drake_lfd.poses import PoseAnchor
+from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply
+
+FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                       HealthCheck.function_scoped_fixture])
+
+
+@st.composite
+def pose_case(draw):
+    """Via times (sorted, distinct), via-poses near the demo's, an anchor (time, pose, rate or None)."""
+    n = draw(st.integers(1, 4))
+    times = sorted(draw(st.lists(st.floats(0.0, 3.0), min_size=n, max_size=n, unique=True)))
+    if any(b - a < 0.05 for a, b in zip(times[:-1], times[1:])):
+        times = list(np.linspace(0.0, 3.0, n))
+    seed = draw(st.integers(0, 2**31 - 1))
+    ta = draw(st.floats(0.0, 3.0))
+    with_rate = draw(st.booleans())
+    return np.array(times), seed, ta, with_rate
+
+
+def _poses(rng, n, pp, times):
+    mean = pp.predict(times)[0]
+    pos = mean[:, :3] + rng.normal(0.0, 0.05, (n, 3))
+    rot = Rotation.from_quat(mean[:, 3:]) * Rotation.from_rotvec(rng.normal(0.0, 0.3, (n, 3)))
+    return np.concatenate([pos, rot.as_quat()], axis=1)
+
+
+@FAST
+@given(pose_case())
+def test_pose_adapter_fast_path_is_bitwise_the_validating_one(pose_primitive, case):
+    _, _, pp = pose_primitive
+    times, seed, ta, with_rate = case
+    rng = np.random.default_rng(seed)
+    pad = pp.adapter(np.linspace(0.0, 3.0, 97), times)
+    via = _poses(rng, times.size, pp, times)
+    six = pp.to_tangent(via)
+    # No anchor.
+    assert np.array_equal(pad.condition(via), pad.condition_six_trusted(six))
+    assert np.array_equal(pad.condition_six(six), pad.condition_six_trusted(six))
+    # An anchor at a run-time instant, with or without a rate.
+    pose = _poses(rng, 1, pp, np.array([ta]))[0]
+    rate = rng.normal(0.0, 0.2, 6) if with_rate else None
+    validating = pad.condition(via, anchor=PoseAnchor(ta, pose, rate))
+    a6 = Anchor(ta, pp.to_tangent(pose[None])[0], rate)
+    out = np.full((97, 7), np.nan)
+    fast = pad.condition_six_trusted(six, a6, out)
+    assert fast is out
+    assert np.array_equal(validating, fast)
+    assert np.array_equal(pad.condition_six(six, a6), fast)
+    np.testing.assert_allclose(np.linalg.norm(fast[:, 3:], axis=1), 1.0, atol=1e-12)
+
+
+@st.composite
+def masked_case(draw):
+    """A 6-D adapter with masks, merged via times and velocity rows: the general (not simple) gathering."""
+    seed = draw(st.integers(0, 2**31 - 1))
+    with_vel = draw(st.booleans())
+    merged = draw(st.booleans())
+    ta = draw(st.one_of(st.floats(0.0, 3.0), st.sampled_from([0.0, 1.0, 3.0, 3.0 + 1e-10])))
+    with_rate = draw(st.booleans())
+    return seed, with_vel, merged, ta, with_rate
+
+
+@FAST
+@given(masked_case())
+def test_general_adapter_fast_path_is_bitwise_the_validating_one(pose_primitive, case):
+    _, _, pp = pose_primitive
+    seed, with_vel, merged, ta, with_rate = case
+    rng = np.random.default_rng(seed)
+    gmp = pp.gmp
+    vt = np.array([0.0, 1.0, 1.0 + (1e-4 if merged else 0.5), 3.0])
+    wt = np.array([2.0]) if with_vel else np.array([])
+    mask = rng.random((4, 6)) < 0.7
+    mask[0] = True
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # the merge warning
+        ad = gmp.adapter(np.linspace(0.0, 3.0, 61), vt, velocity_times=wt, via_mask=mask)
+    values = gmp.predict(vt)[0] + rng.normal(0.0, 0.05, (4, 6))
+    if merged:
+        values[2] = values[1]              # two via-points at one time must agree
+    values = np.where(mask, values, np.nan)  # entries outside the mask are ignored, NaN allowed
+    vel = rng.normal(0.0, 0.1, (wt.size, 6)) if with_vel else None
+    anchor = Anchor(ta, gmp.predict([min(ta, 3.0)])[0][0] + rng.normal(0.0, 0.01, 6),
+                    rng.normal(0.0, 0.1, 6) if with_rate else None)
+    assert not ad.simple
+    for a in (None, anchor):
+        ref = ad.condition(values, vel, a)
+        assert np.array_equal(ref, ad.condition_trusted(values, vel, a))
+        # Lists and integers are accepted by both.
+        assert np.array_equal(ad.condition(values.tolist(), None if vel is None else vel.tolist(), a),
+                              ad.condition_trusted(values.tolist(), None if vel is None else vel.tolist(), a))
+
+
+def test_fast_path_accepts_what_the_validating_path_accepts(pose_primitive):
+    """Edge inputs the validating path takes: a time a rounding error past the span, lists, scalars of numpy."""
+    _, _, pp = pose_primitive
+    pad = pp.adapter(np.linspace(0.0, 3.0, 50), [0.0, 1.5, 3.0])
+    via = pp.predict([0.0, 1.5, 3.0])[0]
+    six = pp.to_tangent(via)
+    t1 = pp.t_span[1]
+    for ta, value, rate in ((t1 + 1e-10, six[2].tolist(), None), (np.float32(0.7), six[1], [0.0] * 6),
+                            (np.int64(1), tuple(six[1]), np.zeros(6)), (-1e-12, six[0], None)):
+        validating = pad.condition_six(six.tolist(), Anchor(ta, value, rate))
+        assert np.array_equal(validating, pad.condition_six_trusted(six.tolist(), Anchor(ta, value, rate)))
+
+
+def test_anchor_blocks_are_the_primitives_covariances_bitwise(pose_primitive):
+    """The fused anchor blocks and the one-time mean reproduce the general functions' numbers exactly."""
+    _, _, pp = pose_primitive
+    gmp = pp.gmp
+    pad = pp.adapter(np.linspace(0.0, 3.0, 120), [0.0, 0.8, 2.1, 3.0])
+    ad = pad._ad
+    rt, ro = ad._rows[0]
+    for ta in (0.0, 0.37, 1.9999, 3.0):
+        for k in (1, 2):
+            at, ao = np.full(k, ta), np.arange(k)
+            amp = gmp._amp(at) if k > 1 else (gmp._amp_values(at), None)
+            KqA, KTA, KAA = ad._anchor_blocks(ta, k, amp)
+            assert np.array_equal(KqA, gmp._prior_cov_all(ad.t_query, np.zeros(ad.t_query.size, int), at, ao))
+            assert np.array_equal(KTA, gmp._prior_cov_all(rt, ro, at, ao))
+            assert np.array_equal(KAA, gmp._prior_cov_all(at, ao, at, ao))
+            assert np.array_equal(ad._cross_to_anchor(at, ao, amp), KqA)
+            assert np.array_equal(gmp._post_mean_at(ta, k, amp), gmp._post_mean_all(at, ao))
+
+
+@pytest.mark.parametrize("kernel", KERNEL_NAMES)
+def test_typed_cov_blocks_are_the_full_products(kernel):
+    """typed_cov computes only the blocks its orders need; each is the full product rule's, bitwise."""
+    rng = np.random.default_rng(3)
+    t, s = np.sort(rng.random(7)) * 3, np.sort(rng.random(5)) * 3
+    ell = np.array([0.4, 1.3])[:, None, None]
+    amp = [rng.random((2, n)) + 0.5 for n in (7, 7, 5, 5)]
+
+    def full(ot, os_):
+        r = t[:, None] - s[None, :]
+        k0, k1, k2 = (base_kernel(kernel, r, ell, o) for o in (0, 1, 2))
+        at, dat, as_, das = amp[0][..., :, None], amp[1][..., :, None], amp[2][..., None, :], amp[3][..., None, :]
+        c00 = at * as_ * k0
+        c10 = dat * as_ * k0 + at * as_ * k1
+        c01 = at * das * k0 - at * as_ * k1
+        c11 = dat * das * k0 - dat * as_ * k1 + at * das * k1 - at * as_ * k2
+        o, p = ot[:, None], os_[None, :]
+        return np.where(o == 0, np.where(p == 0, c00, c01), np.where(p == 0, c10, c11))
+
+    for ot, os_ in ((np.zeros(7, int), np.array([0, 1, 0, 1, 1])), (np.array([1, 0, 0, 1, 0, 0, 1]), np.zeros(5, int)),
+                    (np.array([1, 0, 0, 1, 0, 0, 1]), np.array([0, 1, 0, 1, 1]))):
+        assert np.array_equal(typed_cov(kernel, ell, t, ot, s, os_, *amp), full(ot, os_))
+    k = kernel_and_derivatives(kernel, t[:, None] - s[None, :], ell)
+    for o in (0, 1, 2):
+        assert np.array_equal(k[o], base_kernel(kernel, t[:, None] - s[None, :], ell, o))
+
+
+def test_tangent_maps_do_not_depend_on_the_batch():
+    """A pose's tangent (and back) is the same whichever other poses it is mapped with."""
+    q = Rotation.random(50, random_state=1).as_quat()
+    ref = Rotation.random(random_state=2).as_quat()
+    v = log_map(q, ref)
+    assert np.array_equal(v, np.array([log_map(q[i:i + 1], ref)[0] for i in range(50)]))
+    e = exp_map(v, ref)
+    assert np.array_equal(e, np.array([exp_map(v[i:i + 1], ref)[0] for i in range(50)]))
+    # ... and they are the quaternion product they stand for, to rounding.
+    np.testing.assert_allclose(log_map(q, np.tile(ref, (50, 1))), v, atol=1e-14)
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", e, q)), 1.0, atol=1e-14)
+    np.testing.assert_allclose(quat_multiply(quat_conjugate(ref), e), quat_multiply(quat_conjugate(ref), q) *
+                               np.sign(np.einsum("ij,ij->i", e, q))[:, None], atol=1e-14)
