@@ -17,6 +17,7 @@ stages alone.
 from __future__ import annotations
 
 import functools
+import math
 import time as _time
 from dataclasses import dataclass
 
@@ -120,14 +121,15 @@ def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
 
 
 def pose7_to_rigid_transform(p) -> RigidTransform:
-    p = np.asarray(p, float)
-    q = p[3:]
-    n = float(np.sqrt(q @ q))
+    # Scalar arithmetic: this runs for every sampled pose on every tick, where numpy's per-call
+    # overhead on seven values costs more than the conversion.
+    x, y, z, qx, qy, qz, qw = p.tolist() if isinstance(p, np.ndarray) else (float(v) for v in p)
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if not (abs(n - 1.0) < 1e-9):  # the fast path for values this package made; validate the rest
-        q = as_unit_quaternions(q, "pose")
+        qx, qy, qz, qw = as_unit_quaternions(np.array([qx, qy, qz, qw]), "pose").tolist()
     else:
-        q = q / n
-    return RigidTransform(Quaternion(wxyz=[q[3], q[0], q[1], q[2]]), p[:3])
+        qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+    return RigidTransform(Quaternion(qw, qx, qy, qz), [x, y, z])
 
 
 def rigid_transform_to_pose7(X: RigidTransform) -> np.ndarray:
