@@ -48,7 +48,7 @@ def main(argv=None):
     first = rep.check(ad, ad.condition(skill.plan(goals[0].keyframes, *starts).leader)).poses
     target = skill.plan(goals[-1].keyframes, *starts).leader
     times = {"adapt": [], "repair": [], "scenegraph sweep": []}
-    repairs, failed = [], 0
+    repairs, failed = [], []
     _, _, query = static_scene_query(task.scenario)
     qo = query()
     for ta in np.linspace(3.2, 5.5, args.n):
@@ -63,7 +63,8 @@ def main(argv=None):
         times["adapt"].append(b - a)
         times["repair"].append(c - b)
         repairs.append(res.repairs)
-        failed += not res.ok
+        if not res.ok:
+            failed.append(f"anchor {tg[k]:.2f} s: {res.reason}")
     # One plan swept by SceneGraph point queries (the alternative to the grid), a few times.
     s = sweep(rep.grid, tg, first, rep.probes)
     for _ in range(3):
@@ -79,7 +80,9 @@ def main(argv=None):
           f"{build:.2f} s; probes {[(p.name, len(p.points)) for p in rep.probes]}; plan min clearance "
           f"{s.minimum * 1e3:.1f} mm")
     print(f"{args.n} anchored adaptations: repairs per adaptation {np.percentile(repairs, 50):.0f} (p50) "
-          f"{max(repairs)} (max); not repaired: {failed}")
+          f"{max(repairs)} (max); not repaired: {len(failed)}")
+    for f in failed:
+        print(f"  {f}")
     print(f"{'stage':<20}{'p50 ms':>10}{'p99 ms':>10}")
     for name, v in times.items():
         v = 1e3 * np.asarray(v)

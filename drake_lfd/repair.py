@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import map_coordinates
 from scipy.spatial.transform import Rotation
 
 from drake_lfd.errors import DrakeLfdError
@@ -84,20 +85,8 @@ class SdfGrid:
     def distance(self, points) -> np.ndarray:
         """Signed distance (N,) at ``points`` (N, 3), m (negative inside an obstacle)."""
         p = np.asarray(points, float).reshape(-1, 3)
-        n = np.array(self.values.shape)
-        u = np.clip((p - self.lower) / self.spacing, 0.0, n - 1.0)
-        i0 = np.minimum(np.floor(u).astype(int), n - 2)
-        f = u - i0
-        v = self.values
-        out = np.zeros(p.shape[0])
-        for dx in (0, 1):
-            wx = f[:, 0] if dx else 1.0 - f[:, 0]
-            for dy in (0, 1):
-                wy = f[:, 1] if dy else 1.0 - f[:, 1]
-                for dz in (0, 1):
-                    wz = f[:, 2] if dz else 1.0 - f[:, 2]
-                    out += wx * wy * wz * v[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
-        return out
+        u = np.clip((p - self.lower) / self.spacing, 0.0, np.array(self.values.shape) - 1.0)
+        return map_coordinates(self.values, u.T, order=1, mode="nearest")
 
     def gradient(self, points) -> np.ndarray:
         """Unit direction of increasing distance (N, 3) at ``points``: central differences one grid step wide.
@@ -146,20 +135,28 @@ class RigidProbe:
 
     @property
     def clusters(self) -> tuple:
-        """The points in up to eight groups (the octants about their centroid): ``(indices, centre, reach)`` each,
+        """The points in groups (the octants about their centroid): ``(indices, centre, reach)`` each,
         ``reach`` the farthest any of them (with its radius) lies from ``centre``."""
         return self._clusters
 
 
-def _octants(points, radii) -> tuple:
+def _octants(points, radii, levels: int = 1) -> tuple:
+    """The points split ``levels`` times into the octants about their centroid (groups of 8 or fewer kept whole)."""
     def group(idx):
         c = points[idx].mean(axis=0)
         return idx, c, float(np.max(np.linalg.norm(points[idx] - c, axis=1) + radii[idx]))
 
-    if len(points) <= 8:
-        return (group(np.arange(len(points))),)
-    key = (points > points.mean(axis=0)) @ np.array([1, 2, 4])
-    return tuple(group(np.flatnonzero(key == k)) for k in np.unique(key))
+    groups = [np.arange(len(points))]
+    for _ in range(levels):
+        split = []
+        for idx in groups:
+            if len(idx) <= 8:
+                split.append(idx)
+                continue
+            key = (points[idx] > points[idx].mean(axis=0)) @ np.array([1, 2, 4])
+            split += [idx[key == k] for k in np.unique(key)]
+        groups = split
+    return tuple(group(idx) for idx in groups)
 
 
 @dataclass(frozen=True)
@@ -348,9 +345,10 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     free = np.min(np.abs(t[:, None] - pinned[None, :]), axis=1) > settings.via_gap
     if anchor_time is not None:
         free &= t > float(anchor_time)
-    stuck = np.flatnonzero((s.clearance < settings.margin) & ~free)
+    at_pin = np.min(np.abs(t[:, None] - pinned[None, :]), axis=1) <= 1e-9 * max(1.0, float(np.ptp(t)))
+    stuck = np.flatnonzero((s.clearance < settings.margin) & at_pin)
     if stuck.size:
-        # Next to a via-point (or the anchor) nothing may move the path: no repair can reach the margin there.
+        # At a via-point (or the anchor) itself nothing may move the path: no repair can reach the margin there.
         k = stuck[np.argmin(s.clearance[stuck])]
         tp = pinned[np.argmin(np.abs(pinned - t[k]))]
         what = "the anchor" if anchor_time is not None and tp == float(anchor_time) else "a via-point"
@@ -366,7 +364,8 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     reason = ""
     for rounds in range(1, settings.max_rounds + 1):
         low = s.clearance < settings.margin
-        pick = _worst_minima(s.clearance, low & free, t, settings, rows)
+        pick = _worst_minima(s.clearance, low & (t > (-np.inf if anchor_time is None else float(anchor_time))),
+                             free, t, settings, rows)
         if not pick:
             k = int(np.argmin(s.clearance))
             reason = (f"clearance {s.clearance[k] * 1e3:.1f} mm at t = {t[k]:.2f} s "
@@ -462,28 +461,38 @@ def _condition_rows(adapter, poses, rows, keep, anchor_time, anchor_velocity) ->
     return out
 
 
-def _worst_minima(c, allowed, t, settings, rows) -> list:
-    """Up to ``per_round`` pairs (row index, sample index) at the worst local minima of ``c`` where ``allowed``.
+def _worst_minima(c, low, free, t, settings, rows) -> list:
+    """Up to ``per_round`` pairs (row index, sample index) at the worst samples of ``c`` where ``low``.
 
     A sample within ``min_separation`` of a row already placed pushes that row
     again (by the sample's deficit); otherwise it becomes a new row, at least
-    ``min_separation`` from every other row.
+    ``min_separation`` from every other row.  A sample next to a via-point (not
+    ``free``) is pushed through the nearest free sample, up to ``2 via_gap``
+    away: the path is pinned at the via-point, not beside it.
     """
-    order = np.flatnonzero(allowed)
+    order = np.flatnonzero(low)
     order = order[np.argsort(c[order], kind="stable")]
+    free_idx = np.flatnonzero(free)
     chosen: list = []
     used: set = set()
     for i in order:
         if len(chosen) >= settings.per_round:
             break
+        j = int(i)
+        if not free[j]:
+            if free_idx.size == 0:
+                continue
+            j = int(free_idx[np.argmin(np.abs(t[free_idx] - t[i]))])
+            if abs(t[j] - t[i]) > 2.0 * settings.via_gap:
+                continue
         taken = np.array(sorted(set(rows) | {r for r, _ in chosen}), int)
-        near = taken[np.abs(t[taken] - t[i]) < settings.min_separation] if taken.size else taken
+        near = taken[np.abs(t[taken] - t[j]) < settings.min_separation] if taken.size else taken
         if near.size:
-            r = int(near[np.argmin(np.abs(t[near] - t[i]))])
+            r = int(near[np.argmin(np.abs(t[near] - t[j]))])
             if r in rows and r not in used:
                 chosen.append((r, int(i)))
                 used.add(r)
             continue
-        chosen.append((int(i), int(i)))
-        used.add(int(i))
+        chosen.append((j, int(i)))
+        used.add(j)
     return chosen

@@ -142,8 +142,11 @@ class ClearanceRepair:
     """Checks and repairs the leader's adapted plans (the hook of :class:`~drake_lfd.systems.lfd.PathwiseAdapter`).
 
     Called with the adapter's :class:`~drake_lfd.poses.PoseAdapter`, the
-    adapted poses (Q, 7) and the anchor's time (None when unanchored) and
-    whether it carried a rate; returns the poses to use and what it found
+    adapted poses (Q, 7), the anchor's time (None when unanchored), whether it
+    carried a rate, and the poses of the plan in effect (None if none); returns
+    the poses to use -- the repaired plan, or when none is found the plan in
+    effect (the goal change is refused; with no plan in effect, the command
+    held where it is) -- and what it found
     (``meta`` of the trajectory: ``clearance_unrepaired_m``, ``clearance_m``,
     ``clearance`` per sample, ``repair_times``, ``repair_positions``,
     ``repair_ok``, ``repair_reason``, ``repair_seconds``).
@@ -158,7 +161,7 @@ class ClearanceRepair:
     def __init__(self, grid: SdfGrid, probes, settings: RepairSettings, enabled: bool = True):
         self.grid, self.probes, self.settings, self.enabled = grid, list(probes), settings, bool(enabled)
 
-    def __call__(self, adapter, poses, anchor_time=None, anchor_velocity=False):
+    def __call__(self, adapter, poses, anchor_time=None, anchor_velocity=False, in_effect=None):
         t0 = _time.perf_counter()
         t = np.asarray(adapter.t_query, float)
         if self.enabled:
@@ -169,7 +172,9 @@ class ClearanceRepair:
                                reason="" if before >= self.settings.margin else "repair disabled")
         out = res.poses
         if self.enabled and not res.ok:
-            out = _hold(t, poses, anchor_time)
+            # No free path to the new goal: keep the plan in effect (checked when it was adopted), or, with
+            # none, stay where the command is.
+            out = np.array(in_effect, float) if in_effect is not None else _hold(t, poses, anchor_time)
         final = self._sweep(t, out, anchor_time)
         meta = {"clearance_unrepaired_m": res.clearance_before, "clearance_m": final.minimum,
                 "clearance_margin_m": self.settings.margin,

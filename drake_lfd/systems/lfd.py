@@ -377,7 +377,7 @@ class PathwiseAdapter(LeafSystem):
             frame-aware prior: the mean is carried by the via-poses' rigid motions
             first, see :class:`~drake_lfd.gp.PoseAdapter`).
         repair: called after each adaptation as ``repair(pose_adapter, poses, anchor_time,
-            anchor_velocity) -> (poses, meta)`` (a
+            anchor_velocity, poses_in_effect) -> (poses, meta)`` (a
             :class:`~drake_lfd.systems.clearance.ClearanceRepair`): the poses it returns are
             the trajectory, ``meta`` goes into the trajectory's.
     """
@@ -464,7 +464,8 @@ class PathwiseAdapter(LeafSystem):
             anchored = None
         meta = {"anchor_time": float(now)}
         if self._repair is not None:
-            poses, found = self._repair(self._adapter, poses, anchored, anchored is not None)
+            in_effect = current.poses if anchored is not None and current.t.size == poses.shape[0] else None
+            poses, found = self._repair(self._adapter, poses, anchored, anchored is not None, in_effect)
             meta.update(found)
         # The variance carried along (the replay's uncertainty tube) is the primitive's predictive
         # variance given the via-points: zero there, the demonstrations' variability between them.

@@ -70,7 +70,7 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
                                        "where they were and the grasp as it was")
     summary.update(clearance_summary(task, carry, context))
     for why in summary.get("repair_failures", []):
-        summary["messages"].append(f"no free path for an adaptation, the command held where it was: {why}")
+        summary["messages"].append(f"a goal change refused, no free path to it (the plan in effect kept): {why}")
     summary["targets_missed"] = missed_targets(summary)
     for miss in summary["targets_missed"]:
         summary["messages"].append(f"target missed: {miss}")

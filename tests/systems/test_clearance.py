@@ -87,3 +87,26 @@ def test_an_obstacle_over_a_via_point_is_refused_with_the_reason(box_skill, tmp_
     with pytest.raises(ClearanceError, match="no free path.*from a via-point.*pinned"):
         task = _task(box_skill, scenario=str(path), kinematic=True)
         pp.run_pick_and_place(task)
+
+
+def test_a_goal_change_with_no_free_path_keeps_the_plan_in_effect(box_skill):
+    """During the run: the new goal's slot raised into the beam; its adaptation is refused, the old plan kept."""
+    from drake_lfd.poses import PoseAnchor
+    from drake_lfd.systems.wiring import slot_keyframes
+
+    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True)
+    skill, tg = task.skill, lfd_time_grid(task.skill, task.duration)
+    starts = _starts(task)
+    rep, _ = pp.prepare_clearance(task, *starts, tg)
+    ad = skill.leader.adapter(tg, skill.via_times)
+    in_effect = rep.check(ad, ad.condition(skill.plan(task.goal_events[0][1].keyframes, *starts).leader)).poses
+    k = int(np.argmin(np.abs(tg - 5.0)))
+    six = skill.leader.to_tangent(in_effect[k - 1:k + 2])
+    anchor = PoseAnchor(tg[k], in_effect[k], (six[2] - six[0]) / (tg[k + 1] - tg[k - 1]))
+    raised = slot_keyframes(task.scenario, "high_front+dz0.06")
+    plan = ad.condition(skill.plan(raised, *starts).leader, anchor=anchor)
+    out, meta = rep(ad, plan, tg[k], True, in_effect)
+    assert meta["repair_held"] and not meta["repair_ok"] and "pinned" in meta["repair_reason"]
+    assert np.array_equal(out, in_effect)
+    assert meta["clearance_unrepaired_m"] < 0 and meta["clearance_m"] >= rep.settings.margin
+    assert all(np.all(np.isfinite(np.asarray(v, float))) for v in (out, meta["clearance_m"], meta["repair_seconds"]))
