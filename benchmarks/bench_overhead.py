@@ -14,7 +14,9 @@ this runs, in one process and alternating:
   stage, no IK, no Python on the tick except what the station has itself.
 
 The real-time factor of each is simulated time over the wall time of
-``Simulator.AdvanceTo`` (set-up excluded); the ratio diagram / replay is the
+``Simulator.AdvanceTo`` (set-up excluded), and beside it over the process's
+CPU time in the same span (steadier on a shared machine, where the wall time
+adds the waits for a core); the ratio diagram / replay is the
 fraction of Drake's own speed the LfD stages leave (1 = free).  The replay's
 box must end where the diagram's did (the column "box diff"), so that it is
 the same motion.  Targets: physical >= 0.8, kinematic with recording >= 0.5.
@@ -73,7 +75,7 @@ def run_diagram(task, record):
     result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
     t, q = carry.telemetry.arm_positions(result.context)
     _, box = carry.telemetry.box_poses(result.context)
-    return result.duration / result.wall, t, q, carry.telemetry.phase_at(t), box[-1]
+    return (result.duration / result.wall, result.duration / result.cpu), t, q, carry.telemetry.phase_at(t), box[-1]
 
 
 def run_replay(task, record, t, q, phase, duration):
@@ -101,7 +103,7 @@ def run_replay(task, record, t, q, phase, duration):
     simulator = make_simulator(diagram, init)
     result = simulate(simulator, duration, replay=replay)
     box = station.box_pose_output.Eval(station.diagram.GetMyContextFromRoot(result.context))
-    return result.duration / result.wall, np.asarray(box)
+    return (result.duration / result.wall, result.duration / result.cpu), np.asarray(box)
 
 
 def run_ik_alone(task, duration):
@@ -138,22 +140,24 @@ def main(argv=None) -> int:
             rtf_d, t, q, phase, box_d = run_diagram(task, record)
             gc.collect()
             rtf_r, box_r = run_replay(task, record, t, q, phase, float(t[-1]) + 1e-9)
-            rows[(mode, record)].append((rtf_d, rtf_r, float(np.linalg.norm(box_d[:3] - box_r[:3]))))
+            rows[(mode, record)].append((*rtf_d, *rtf_r, float(np.linalg.norm(box_d[:3] - box_r[:3]))))
         gc.collect()
         ik_alone.append(run_ik_alone(tasks["kinematic"], tasks["kinematic"].duration))
         print(f"  round {i + 1}/{args.repeat}", file=sys.stderr, flush=True)
     print(f"\n{args.repeat} pairs per row, default goal schedule of each mode; medians over the pairs\n")
     print("| station | recording | RTF diagram | RTF replay (Drake alone) | ratio | ratios of the pairs | "
-          "box diff mm | target |")
-    print("|---|---|---|---|---|---|---|---|")
+          "same on CPU time: diagram, replay, ratio | box diff mm | target |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for mode, record in configs:
-        r = np.array(rows[(mode, record)])
-        ratios = r[:, 0] / r[:, 1]
+        r = np.array(rows[(mode, record)])  # wall diagram, CPU diagram, wall replay, CPU replay, box diff
+        ratios, cpu_ratios = r[:, 0] / r[:, 2], r[:, 1] / r[:, 3]
         target = TARGETS.get((mode, record))
         verdict = "" if target is None else f">= {target}: {'met' if np.median(ratios) >= target else 'NOT met'}"
-        print(f"| {mode} | {'on' if record else 'off'} | {np.median(r[:, 0]):.1f} | {np.median(r[:, 1]):.1f} | "
-              f"{np.median(ratios):.2f} | {', '.join(f'{x:.2f}' for x in ratios)} | {r[:, 2].max() * 1e3:.2f} | "
-              f"{verdict} |")
+        print(f"| {mode} | {'on' if record else 'off'} | {np.median(r[:, 0]):.1f} | {np.median(r[:, 2]):.1f} | "
+              f"{np.median(ratios):.2f} | {', '.join(f'{x:.2f}' for x in ratios)} | {np.median(r[:, 1]):.1f}, "
+              f"{np.median(r[:, 3]):.1f}, {np.median(cpu_ratios):.2f} | {r[:, 4].max() * 1e3:.2f} | {verdict} |")
+    print("\nCPU time (the process's, all threads) is what the runs did; on a shared machine the wall time adds "
+          "the waits for a core, so the CPU-time ratio is the steadier one.")
     print(f"\nFor scale, in the same run: the C++ dual-arm differential IK alone (two QPs a tick, fixed targets) "
           f"runs at RTF {np.median(ik_alone):.0f} (median of {len(ik_alone)}); the diagram runs it every tick.")
     return 0

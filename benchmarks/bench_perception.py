@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from drake_lfd.demos import load_demo
-from drake_lfd.perception.aruco import ArucoHandTracker, open_video
+from drake_lfd.perception.aruco import ArucoHandTracker, aruco_dictionary, open_video
 from drake_lfd.perception.camera import load_camera
 from drake_lfd.perception.keypoints import KeypointHandSource
 from drake_lfd.perception.safety import ViaPointSafetyFilter
@@ -104,6 +104,21 @@ def main(argv=None) -> int:
             t_filter.append((t2 - t1) * 1e3)
             t_total.append(t_decode[i] + (t2 - t0) * 1e3)
 
+    # The vision floor: OpenCV's own detection and PnP on the same frames, alone (no validation, no
+    # disambiguation, no world pose), alternating pass by pass with the tracker above.
+    floor_detector = cv2.aruco.ArucoDetector(aruco_dictionary(config.dictionary), _subpix_params())
+    h = 0.5 * config.marker_length
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
+    t_floor = []
+    for _ in range(args.repeat):
+        for img in frames:
+            t0 = time.perf_counter()
+            corners, ids, _ = floor_detector.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+            for c in corners:
+                cv2.solvePnP(obj, c.reshape(4, 1, 2).astype(np.float64), camera.K, camera.distortion,
+                             flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            t_floor.append((time.perf_counter() - t0) * 1e3)
+
     n = len(frames)
     lost = np.stack([out.events["occluded_left"], out.events["occluded_right"]], 1) | out.events["dropped"][:, None]
     print(f"perception benchmark: {n} frames of {camera.width}x{camera.height} at {fps:g} fps, "
@@ -119,6 +134,11 @@ def main(argv=None) -> int:
     print(_row("track, both markers visible", np.asarray(t_track)[both]))
     print(_row("filter (2 hands)", t_filter))
     print(_row("decode + track + filter", t_total))
+    print(_row("floor: OpenCV detect + PnP", t_floor))
+    vision_floor = np.asarray(t_decode * args.repeat) + np.asarray(t_floor)
+    print(_row("floor: decode + detect + PnP", vision_floor))
+    print(f"\ntrack / its floor: {np.median(t_track) / np.median(t_floor):.2f} (p50), "
+          f"{np.percentile(t_track, 99) / np.percentile(t_floor, 99):.2f} (p99)")
     print(_row("keypoint row -> 2 wrists", t_kp))
     print()
     print("| source   | hand  | valid / clean frames | pos mean mm | pos p95 mm | pos max mm | ang mean deg | ang max deg |")
@@ -133,11 +153,42 @@ def main(argv=None) -> int:
             print(f"| {name:<8} | {hand:<5} | {int(v.sum()):>9} / {int((~lost[:, k]).sum()):<9} | {e.mean():11.2f} | "
                   f"{np.percentile(e, 95):10.2f} | {e.max():10.2f} | {ang} |")
     if args.loop:
-        _loop(args)
+        _loop(args, float(np.percentile(vision_floor, 50)), float(np.percentile(vision_floor, 99)))
     return 0
 
 
-def _loop(args):
+def _subpix_params():
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX  # the tracker's own setting
+    return params
+
+
+def _ik_alone_ms(task, n_ticks: int) -> np.ndarray:
+    """Per-tick wall ms of the transport's C++ dual-arm differential IK alone, held on fixed targets."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.math import RigidTransform
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantValueSource
+
+    from drake_lfd.systems.adam import load_adam_plant
+    from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
+    from drake_lfd.systems.simulation import make_simulator, simulate
+
+    plant, _ = load_adam_plant()
+    X0 = DualArmDiffIK(task.q0, plant=plant).tcp_poses(task.q0)
+    builder = DiagramBuilder()
+    ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=plant))
+    for side in ("left", "right"):
+        target = RigidTransform(X0[side].rotation(), X0[side].translation() + [0.0, 0.0, 0.05])
+        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(target)))
+        builder.Connect(source.get_output_port(), ik.GetInputPort(f"{side}_pose_desired"))
+    diagram = builder.Build()
+    result = simulate(make_simulator(diagram, [lambda ctx: ik.initialize(ctx, diagram)]), n_ticks / 30.0,
+                      time_steps=True)
+    return np.asarray(result.step_wall_ms[1:])
+
+
+def _loop(args, floor_p50: float, floor_p99: float):
     """Per-stage wall and CPU time of the whole diagram, per source, against the 33.3 ms budget of a 30 Hz tick:
     the fused pipeline (both hands -> one box pose) and, in the same run, alternating with it, the previous
     per-hand one (the safety filter on each hand, the box from their mean)."""
@@ -149,7 +200,7 @@ def _loop(args):
              "fusion": "fusion (both hands -> box)", "filter": "safety filter",
              "leader_adapter": "leader adapter (eq. 10)",
              "follower_adapter": "follower adapter (eq. 10)", "ik_station_rest": "IK + station + framework",
-             "tick": "whole tick (wall)", "tick_cpu": "whole tick (CPU, all threads)"}
+             "tick": "whole tick (wall)", "tick_cpu": "whole tick (CPU, simulator thread)"}
     pipelines = ("fused", "per-hand")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SynthConfig(duration=9.0, hold_start=4.0, long_occlusion=0.8, seed=args.seed)
@@ -180,6 +231,15 @@ def _loop(args):
                 h = ("%12.2f | %12.2f" % cells[1]) if cells[1] else f"{'-':>12} | {'-':>12}"
                 share = f"{100 * cells[0][1] / budget:18.1f}%" if cells[0] else f"{'-':>19}"
                 print(f"| {label:<30} | {f} | {h} | {share} |")
+            if source == "video":
+                ik = _ik_alone_ms(prepare_transport(TransportOptions(source=source, input=inp)), 270)
+                tick = [r[0]["stage_ms"]["tick"] for r in runs["fused"]]
+                for q, fl, key in ((50, floor_p50, "p50"), (99, floor_p99, "p99")):
+                    bound = 1.5 * (fl + float(np.percentile(ik, q)))
+                    t = float(np.median([v[key] for v in tick]))
+                    print(f"  whole tick {key} {t:.2f} ms vs 1.5 x (vision floor {fl:.2f} + IK alone "
+                          f"{np.percentile(ik, q):.2f}) = {bound:.2f} ms: {t / bound:.2f} of the bound"
+                          + (f"; budget 33.3 ms: {'within' if t <= budget else 'over'}" if q == 99 else ""))
             for p in pipelines:
                 for s, cpu in runs[p]:
                     ticks = int(round(s["duration_s"] * 30))

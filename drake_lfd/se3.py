@@ -294,10 +294,16 @@ def rotation_angle_between(q_a, q_b) -> np.ndarray:
     """Geodesic angle (rad) between rotations given as quaternions (..., 4)."""
     # atan2 of the relative rotation's vector and scalar parts keeps full
     # precision near zero, where arccos of a dot product loses half the digits.
+    # The relative rotation's angle 2 atan2(|v|, |w|) does not change with the quaternions' norms, so
+    # they need no normalizing; only a zero quaternion (no rotation at all) is refused.
     qa = np.asarray(q_a, dtype=float)
     qb = np.asarray(q_b, dtype=float)
-    shape = np.broadcast_shapes(qa.shape, qb.shape)[:-1]
-    qa = np.broadcast_to(qa, shape + (4,)).reshape(-1, 4)
-    qb = np.broadcast_to(qb, shape + (4,)).reshape(-1, 4)
-    rel = (Rotation.from_quat(qa).inv() * Rotation.from_quat(qb)).magnitude()
-    return rel.reshape(shape)
+    if qa.shape[-1:] != (4,) or qb.shape[-1:] != (4,):
+        raise DrakeLfdError(f"quaternions: expected shape (..., 4), got {qa.shape} and {qb.shape}")
+    rel = quat_multiply(quat_conjugate(qa), qb)
+    v = rel[..., :3]
+    s2 = np.einsum("...i,...i->...", v, v)
+    w = rel[..., 3]
+    if not np.all(s2 + w * w > 0.0):
+        raise DrakeLfdError("quaternions: a zero (or NaN) quaternion is not a rotation")
+    return 2.0 * np.arctan2(np.sqrt(s2), np.abs(w))

@@ -12,7 +12,8 @@ from pydrake.systems.framework import EventStatus
 
 @dataclass
 class SimulationResult:
-    """What :func:`simulate` measured: simulated seconds, wall and CPU seconds of the loop, per-step times."""
+    """What :func:`simulate` measured: simulated seconds, wall and CPU seconds of the loop (the process's),
+    per-step wall and CPU times (the simulator thread's)."""
 
     simulator: Simulator
     duration: float
@@ -50,9 +51,12 @@ def simulate(simulator: Simulator, duration: float, *, replay=None, unfinished=N
     last = [time.perf_counter(), time.process_time()]
 
     def monitor(context):
-        now, cpu = time.perf_counter(), time.process_time()
+        # The simulator thread's CPU time, not the process's: reading the whole process's sums every
+        # thread's, which takes the other CPUs' locks -- on a loaded VM a wait of tens of ms in the
+        # very tick it measures.
+        now, cpu = time.perf_counter(), time.thread_time()
         steps_wall.append((now - last[0]) * 1e3)
-        steps_cpu.append((cpu - last[1]) * 1e3)  # all threads of the process
+        steps_cpu.append((cpu - last[1]) * 1e3)
         last[0], last[1] = now, cpu
         return EventStatus.Succeeded()
 
@@ -66,7 +70,7 @@ def simulate(simulator: Simulator, duration: float, *, replay=None, unfinished=N
     gc.collect()
     gc.freeze()
     w0, c0 = time.perf_counter(), time.process_time()
-    last[0], last[1] = w0, c0
+    last[0], last[1] = w0, time.thread_time()
     end = duration
     try:
         simulator.AdvanceTo(end)

@@ -15,9 +15,11 @@ finite.  The first check that fails latches a *safe stop*:
 * the stop's time, phase and reason stay in the Context
   (:meth:`Watchdog.stop_record`), for the summary.
 
-The state lives in the Context (an abstract state updated by a periodic
-unrestricted update at the tick), so a simulator can be reset, a context
-cloned, and a test can set or read it directly.
+The state lives in the Context, so a simulator can be reset, a context
+cloned, and a test can set or read it directly: the latched stop and the
+grasp's reference in an abstract state, written by a periodic unrestricted
+update only on the ticks that change them; the last tick's measurements in a
+discrete state, written by a periodic discrete update after the tick's checks.
 """
 
 from __future__ import annotations
@@ -29,12 +31,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import ContactResults
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import load_control_settings
+
+_DID_NOTHING = EventStatus.DidNothing()
+_SUCCEEDED = EventStatus.Succeeded()
 
 
 @dataclass(frozen=True)
@@ -89,7 +94,8 @@ class WatchState:
     (``reason`` empty while running); ``q_hold``: the joints held after it;
     ``phase_hold``: the phase the station is given after it; ``X_1O_ref``:
     the box in the leader palm's frame at the first held tick; ``q_prev``,
-    ``box_prev``, ``t_prev``: the last tick's measurements (for speeds).
+    ``box_prev``, ``t_prev``: the last tick's measurements (for speeds; kept in
+    the watchdog's discrete state, filled in by :meth:`Watchdog.state`).
     """
 
     stopped: bool = False
@@ -167,7 +173,13 @@ class Watchdog(LeafSystem):
         self._box = self.DeclareVectorInputPort("box_pose", 7)
         self._contacts = self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(WatchState()))
+        # The last tick's measurements (for the speeds), numeric: [valid, t, q (12), box (7)]. A discrete
+        # update stores them after the tick's checks, so the abstract state -- and with it the whole
+        # diagram's, which every unrestricted update that changes something copies back -- is written
+        # only when the watchdog latches a stop or takes the grasp's reference.
+        self._prev = self.DeclareDiscreteState(BasicVector(np.r_[0.0, np.nan, np.zeros(19)]))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._store)
         state_ticket = {self.abstract_state_ticket(self._state)}
         self.DeclareVectorOutputPort("adam_position_command", 12, self._calc_command,
                                      prerequisites_of_calc=state_ticket | {self.input_port_ticket(self._cmd.get_index())})
@@ -184,7 +196,14 @@ class Watchdog(LeafSystem):
             context = self.GetMyContextFromRoot(context)
         except RuntimeError:
             pass  # already this system's own context
-        return context.get_abstract_state(int(self._state)).get_value()
+        return self._with_prev(context, context.get_abstract_state(int(self._state)).get_value())
+
+    def _with_prev(self, context, s: WatchState) -> WatchState:
+        """``s`` with the last tick's measurements from the discrete state (None before the first tick)."""
+        x = context.get_discrete_state(self._prev).get_value()
+        if not x[0]:
+            return s
+        return replace(s, t_prev=float(x[1]), q_prev=x[2:14].copy(), box_prev=x[14:21].copy())
 
     def stop_record(self, context) -> dict:
         """``{"stopped", "stop_time_s", "stop_phase_s", "stop_reason"}`` for the summary (times None if running)."""
@@ -205,6 +224,7 @@ class Watchdog(LeafSystem):
         if not s.stopped:
             context.get_mutable_abstract_state(int(self._state)).set_value(
                 replace(s, X_1O_ref=None, q_prev=None, box_prev=None, t_prev=float("nan")))
+            context.get_mutable_discrete_state(self._prev).SetAtIndex(0, 0.0)
 
     # -- the checks (pure functions of the measurements; the update only gathers them) -------------------
 
@@ -284,29 +304,45 @@ class Watchdog(LeafSystem):
 
     # -- Drake callbacks ---------------------------------------------------------------------------------
 
+    def _box_measured(self, context) -> np.ndarray:
+        box = np.asarray(self._box.Eval(context), float).copy()
+        n = np.linalg.norm(box[3:])
+        if n > 0:
+            box[3:] /= n
+        return box
+
     def _update(self, context, state):
         s = context.get_abstract_state(int(self._state)).get_value()
         if s.stopped:
-            return
+            return _DID_NOTHING
         t = context.get_time()
         phase = float(self._phase.Eval(context)[0])
         q_cmd = np.asarray(self._cmd.Eval(context), float)
         x = np.asarray(self._meas.Eval(context), float)
         q, v = x[:12], x[12:]
-        box = np.asarray(self._box.Eval(context), float).copy()
-        n = np.linalg.norm(box[3:])
-        if n > 0:
-            box[3:] /= n
+        box = self._box_measured(context)
         # Contact forces where the plant's results are connected (a test may leave them out).
         force = self.max_box_contact_force(self._contacts.Eval(context)) if self._contacts.HasValue(context) else 0.0
-        reason, ref = self.check(t, phase, q_cmd, q, v, box, force, s)
+        prev = self._with_prev(context, s)
+        reason, ref = self.check(t, phase, q_cmd, q, v, box, force, prev)
         if reason:
-            hold = q if np.all(np.isfinite(q)) else (s.q_prev if s.q_prev is not None else q_cmd)
+            hold = q if np.all(np.isfinite(q)) else (prev.q_prev if prev.q_prev is not None else q_cmd)
             new = replace(s, stopped=True, stop_time=t, stop_phase=phase, reason=reason, q_hold=hold.copy(),
                           phase_hold=phase, X_1O_ref=ref)
+        elif ref is not s.X_1O_ref:
+            new = replace(s, X_1O_ref=ref)  # the grasp's reference, taken at the first held tick
         else:
-            new = replace(s, X_1O_ref=ref, q_prev=q.copy(), box_prev=box, t_prev=t)
+            # Nothing changed: saying so keeps Drake from copying the state back (which would
+            # invalidate every other system's state-dependent outputs too).
+            return _DID_NOTHING
         state.get_mutable_abstract_state(int(self._state)).set_value(new)
+        return _SUCCEEDED
+
+    def _store(self, context, discrete_state):
+        """The tick's measurements, for the next tick's speeds (after this tick's checks)."""
+        x = np.asarray(self._meas.Eval(context), float)
+        discrete_state.get_mutable_vector(self._prev).SetFromVector(
+            np.concatenate([[1.0, context.get_time()], x[:12], self._box_measured(context)]))
 
     def _calc_command(self, context, out):
         s = context.get_abstract_state(int(self._state)).get_value()
