@@ -30,7 +30,6 @@ The summary's keys (SI units) are listed in :mod:`drake_lfd.systems.transport_su
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -40,8 +39,10 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 
-from drake_lfd.errors import DrakeLfdError  # noqa: E402
+from drake_lfd.checks import Outputs, run_main  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
+from drake_lfd.summary_json import dumps_strict  # noqa: E402
+from drake_lfd.systems.cli_checks import add_host_arguments, check_transport_args  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
 from drake_lfd.systems.transport import (  # noqa: E402
@@ -79,7 +80,7 @@ def build_parser():
     ap.add_argument("--plot", type=Path, default=None,
                     help="write a figure of the run (follower error, speeds vs limits, filter mode) to this PNG")
     ap.add_argument("--no-meshcat", action="store_true", help="run without any visualization")
-    ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
+    add_host_arguments(ap)
     ap.add_argument("--per-hand", action="store_true",
                     help="the previous pipeline: the safety filter on each hand, the box from their mean, the "
                          "approach without the box's velocity (default: both hands fused into one box pose)")
@@ -91,7 +92,8 @@ def build_parser():
     return ap
 
 
-def run(args) -> dict:
+def run(args) -> tuple[dict, Outputs]:
+    check_transport_args(args)  # every argument and file, before the fit
     task = prepare_transport(TransportOptions.from_namespace(args))
     builder = DiagramBuilder()
     stages = add_transport_stages(builder, task)
@@ -107,32 +109,30 @@ def run(args) -> dict:
     result = simulate(simulator, task.duration, replay=replay, time_steps=True)
     summary = summarize(task, stages, result)
 
-    if args.html is not None and replay is not None:
-        replay.write_html(args.html)
-        print(f"wrote {args.html}", file=sys.stderr)
-    if args.plot is not None:
-        plot_run(args.plot, stages.safety, stages.command, stages.ik, stages.q_log.FindLog(result.context),
-                 task.limits, summary)
-        print(f"wrote {args.plot}", file=sys.stderr)
-    if args.summary is not None:
-        write_atomic(args.summary, json.dumps(summary, indent=2))
-        print(f"wrote {args.summary}", file=sys.stderr)
-    return summary
+    # Each output on its own: one that fails is reported, the others are still written.
+    outputs = Outputs()
+    if replay is not None:
+        outputs.write("--html", args.html, replay.write_html)
+    outputs.write("--plot", args.plot, lambda p: plot_run(p, stages.safety, stages.command, stages.ik,
+                                                          stages.q_log.FindLog(result.context), task.limits, summary))
+    if outputs.failed:
+        summary["outputs_failed"] = list(outputs.failed)
+    outputs.write("--summary", args.summary, lambda p: write_atomic(p, dumps_strict(summary)))
+    return summary, outputs
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        summary = run(args)
-    except DrakeLfdError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+def report(summary: dict, outputs: Outputs) -> int:
     for key in PRINTED_KEYS:
         if key in summary:
             print(f"  {key}: {summary[key]}")
     for msg in summary["messages"]:
         print(f"  note: {msg}")
-    return 0
+    return outputs.status(0)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_main(lambda: report(*run(args)), prog="human_robot_transport.py")
 
 
 if __name__ == "__main__":

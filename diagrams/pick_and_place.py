@@ -10,14 +10,14 @@ dual-arm differential IK -> ADAM station (physical by default, ``--kinematic``) 
 carries another box (T_obj from its size, no retraining); the fitted skill is cached
 (``--cache-dir``; ``--refit`` fits anew).  The parts are in :mod:`drake_lfd.systems.pick_and_place`,
 the summary in :mod:`drake_lfd.systems.pick_and_place_summary`.  Exit status: 0 every target
-met, 2 refused before the run, 3 a target missed, 4 the physical run's watchdog stopped it
-safely (the summary's ``targets_missed`` and messages say which and why).
+met, 2 refused before the run (a bad argument or file: the message names it), 3 a target missed,
+4 the physical run's watchdog stopped it safely (the summary's ``targets_missed`` and messages say
+which and why), 5 an output file could not be written (the others were).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -29,8 +29,10 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 
-from drake_lfd.errors import DrakeLfdError  # noqa: E402
+from drake_lfd.checks import Outputs, run_main  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
+from drake_lfd.summary_json import dumps_strict  # noqa: E402
+from drake_lfd.systems.cli_checks import add_host_arguments, check_pick_and_place_args  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
@@ -75,7 +77,7 @@ def build_parser():
     ap.add_argument("--trace", type=Path, default=None,
                     help="physical mode: write per-tick phase, closed-chain error, slip, tilt and box position (CSV)")
     ap.add_argument("--realtime", action="store_true", help="pace to the wall clock (live Meshcat)")
-    ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
+    add_host_arguments(ap)
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
     ap.add_argument("--cache-dir", type=Path, default=default_cache_dir(),
                     help="fitted skills by demonstration files and fit settings (default: %(default)s)")
@@ -99,7 +101,8 @@ def build_parser():
     return ap
 
 
-def run(args) -> dict:
+def run(args) -> tuple[dict, Outputs]:
+    check_pick_and_place_args(args)  # every argument and file, before the fit
     task = prepare_task(PickAndPlaceOptions.from_namespace(args))
     print(task.fit_report, flush=True)
     builder = DiagramBuilder()
@@ -118,32 +121,31 @@ def run(args) -> dict:
     result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
     summary, series = summarize(task, carry, result)
 
-    if args.trace is not None and series is not None:
-        write_trace(args.trace, series)
-        print(f"wrote {args.trace}", file=sys.stderr)
-    if args.html is not None and replay is not None:
-        replay.write_html(args.html)
-        print(f"wrote {args.html}", file=sys.stderr)
-    if args.summary is not None:
-        write_atomic(args.summary, json.dumps(summary, indent=2))
-        print(f"wrote {args.summary}", file=sys.stderr)
-    return summary
+    # Each output on its own: one that fails is reported, the others are still written.
+    outputs = Outputs()
+    if series is not None:
+        outputs.write("--trace", args.trace, lambda p: write_trace(p, series))
+    if replay is not None:
+        outputs.write("--html", args.html, replay.write_html)
+    if outputs.failed:
+        summary["outputs_failed"] = list(outputs.failed)
+    outputs.write("--summary", args.summary, lambda p: write_atomic(p, dumps_strict(summary)))
+    return summary, outputs
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        summary = run(args)
-    except DrakeLfdError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+def report(summary: dict, outputs: Outputs) -> int:
     for key in PRINTED_KEYS:
         if key in summary:
             print(f"  {key}: {summary[key]}")
     for msg in summary["messages"]:
         print(f"  note: {msg}")
-    # A run that missed a target says so in its exit status too (a safe stop is one of those).
-    return exit_status(summary)
+    # A run that missed a target says so in its exit status too (a safe stop is one of those), a lost output too.
+    return outputs.status(exit_status(summary))
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_main(lambda: report(*run(args)), prog="pick_and_place.py")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_lfd.checks import InputFile, OutputDir, Seed, check_args, run_main
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.files import write_atomic
@@ -55,7 +56,24 @@ def save_figure(fig, path: Path) -> Path:
     return write_atomic(path, buf.getvalue())
 
 
+#: every value flag of ``drake-lfd demo``
+RULES = {"out": OutputDir(), "seed": Seed()}
+
+
+def check_demo_args(args) -> None:
+    """All of ``drake-lfd demo``'s arguments and files, before the fit (DrakeLfdError naming the flag)."""
+    check_args(args, RULES)
+    for p in args.demo or ():
+        rule = InputFile(text=Path(p).suffix.lower() == ".csv", suffixes=(".csv", ".npz"), what="demonstration file")
+        rule("--demo", p)
+
+
 def run(args) -> int:
+    return run_main(lambda: _run(args), prog="drake-lfd demo")
+
+
+def _run(args) -> int:
+    check_demo_args(args)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -69,7 +87,6 @@ def run(args) -> int:
     else:
         ts, demos = synthetic_demos(seed=args.seed)
         source = "five synthetic 2-D strokes"
-    args.out.mkdir(parents=True, exist_ok=True)
     print(f"learning from {source} ...", file=sys.stderr)
     t0 = time.perf_counter()
     mp = GaussianMovementPrimitive.fit(ts if len(ts) > 1 else ts[0], demos if len(demos) > 1 else demos[0],

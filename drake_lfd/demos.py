@@ -66,6 +66,10 @@ class Demo:
         return float(self.t[idx[0]]), float(self.t[idx[-1]])
 
 
+#: the largest magnitude a demonstration's value or time may have: beyond it a fit squares numbers past float range
+MAX_ABS_VALUE = 1e6
+
+
 def validate_times(t, name: str = "t") -> np.ndarray:
     """Return ``t`` as a float array (N,), N >= 2, finite, strictly increasing."""
     t = np.asarray(t, dtype=float)
@@ -100,15 +104,25 @@ def validate_demo(t, values, name: str = "demo") -> tuple[np.ndarray, np.ndarray
     if bad.any():
         r, c = np.argwhere(bad)[0]
         raise DrakeLfdError(f"{name}: NaN or inf at sample {r}, column {c}")
+    big = np.abs(values) > MAX_ABS_VALUE
+    if big.any():
+        r, c = np.argwhere(big)[0]
+        raise DrakeLfdError(f"{name}: got {values[r, c]:.6g} at sample {r}, column {c}, expected a magnitude "
+                            f"<= {MAX_ABS_VALUE:g} (the kernel's squared distances would overflow)")
+    if np.abs(t).max() > MAX_ABS_VALUE:
+        raise DrakeLfdError(f"{name} times: got {np.abs(t).max():.6g} s, expected times within "
+                            f"+-{MAX_ABS_VALUE:g} s")
     return t, values
 
 
 def _read_csv(path: Path):
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))
     except OSError as e:
         raise DrakeLfdError(f"path: cannot read demonstration {str(path)!r}: {e.strerror}") from e
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise DrakeLfdError(f"path: {str(path)!r} is not a CSV text file (a binary file?): {e}") from None
     if len(rows) < 2:
         raise DrakeLfdError(f"path: {str(path)!r} has no data rows (expected a header and samples)")
     header = [h.strip() for h in rows[0]]
@@ -119,11 +133,24 @@ def _read_csv(path: Path):
     cols = {}
     for j, h in enumerate(header):
         raw = [r[j].strip() for r in body]
-        try:
-            cols[h] = np.array([float(v) for v in raw])
-        except ValueError:
-            cols[h] = np.array(raw)
+        numeric = [_number(v) for v in raw]
+        bad = [i for i, v in enumerate(numeric) if v is None]
+        if not bad:
+            cols[h] = np.array(numeric)
+        elif len(bad) == len(raw) or h.endswith("phase"):
+            cols[h] = np.array(raw)  # a text column (phase labels)
+        else:
+            # A numeric column with a cell that is not a number: a typo or a corrupted file.
+            raise DrakeLfdError(f"path: {str(path)!r} line {bad[0] + 2}, column {h!r}: got {raw[bad[0]]!r}, "
+                                "expected a number")
     return cols
+
+
+def _number(text: str):
+    try:
+        return float(text)
+    except ValueError:
+        return None
 
 
 def _read_npz(path: Path):
@@ -165,7 +192,10 @@ def _demo_from_columns(cols: dict, prefix: str, source: str) -> Demo:
             phases = np.asarray(cols[pk]).astype(str)
             break
     t = np.asarray(cols[tkey], dtype=float)
-    demo = Demo(t, values, columns, phases)
+    try:
+        demo = Demo(t, values, columns, phases)
+    except DrakeLfdError as e:
+        raise DrakeLfdError(f"path: {source}: {e}") from None
     if demo.is_pose:
         q = as_unit_quaternions(demo.values[:, 3:], f"{source} quaternions")
         demo.values[:, 3:] = hemisphere_continuous(q)

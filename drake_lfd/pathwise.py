@@ -28,8 +28,45 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend, check_transforms
 from drake_lfd.linalg import robust_cholesky
 
-#: via-points closer than this many length-scales are merged (the kernel cannot separate them)
+#: via-points at different times closer than this many (smallest) length-scales are refused, or merged on request
 MERGE_LENGTHSCALES = 1e-2
+#: every accepted via-point is met to this relative tolerance (see :class:`PathwiseAdapter`, Notes)
+VIA_TOLERANCE = 1e-9
+
+
+class UnmetViaPoints(DrakeLfdError):
+    """Via-points the kernel cannot meet each to ``VIA_TOLERANCE``; ``next_tol``: the merge tolerance that would
+    merge the closest of them (None: merging cannot help)."""
+
+    def __init__(self, message: str, next_tol: float | None = None):
+        super().__init__(message)
+        self.next_tol = next_tol
+
+
+def check_met(Krr, Kinv, times, orders, m, tol, all_times) -> None:
+    """Raise :class:`UnmetViaPoints` unless the rows ``times``/``orders`` of dimension ``m`` are each met.
+
+    ``E = Krr Kinv - I`` maps the targets' residual to the miss at the rows;
+    its largest absolute row sum (the largest miss per unit of residual) must not exceed ``VIA_TOLERANCE``.
+    """
+    E = Krr @ Kinv
+    E[np.diag_indices_from(E)] -= 1.0
+    worst = float(np.abs(E).sum(axis=1).max()) if E.size else 0.0
+    if worst <= VIA_TOLERANCE:
+        return
+    t = np.unique(np.asarray(all_times, float))
+    gaps = np.diff(t)
+    larger = gaps[gaps > tol]
+    st = np.unique(times)
+    pair = ""
+    if st.size > 1:
+        i = int(np.argmin(np.diff(st)))
+        pair = f" (closest: {st[i]:.9g} and {st[i + 1]:.9g} s)"
+    raise UnmetViaPoints(
+        f"via_times: the via-points of dimension {m} at times {np.array2string(np.sort(times), precision=6)}"
+        f"{pair} cannot each be met to {VIA_TOLERANCE:g} (relative): the kernel cannot separate them (miss bound "
+        f"{worst:.1e}); space them further apart, or pass merge=True to merge the closest",
+        float(larger.min()) if larger.size else None)
 
 #: What the pathwise update starts from (see :class:`PathwiseAdapter`, parameter ``prior``).
 PRIOR_MODES = ("additive", "frames")
@@ -134,17 +171,30 @@ class PathwiseAdapter:
         With ``prior="frames"``: the blend's phase runs along the arc length of
         ``h`` (default; the motion is not deformed while it rests) or in time.
 
+    merge : bool, keyword only
+        What to do with via-points the kernel cannot separate.  ``False``
+        (default): refuse them (:class:`UnmetViaPoints`, a DrakeLfdError) --
+        two different times closer than ``MERGE_LENGTHSCALES`` times the
+        smallest length-scale, or any set whose rows would not each be met to
+        ``VIA_TOLERANCE``.  ``True``: merge the closest of them into one at
+        their mean time (values averaged, with a warning; :attr:`merged`
+        lists them) until the rest are met.
+
     Notes
     -----
-    Via-points closer in time than ``MERGE_LENGTHSCALES`` length-scales are
-    merged into one at their mean time (their values are averaged), with a
-    warning: the kernel cannot tell them apart and their covariance would be
-    singular.  Two via-points at exactly the same time must then be given the
-    same value.
+    Every via-point an adapter accepts is met to ``VIA_TOLERANCE`` (1e-9)
+    relative: ``|x(t_i) - y_i| <= 1e-9 * max(1, |y|, |y - h(T)|)`` per
+    dimension (the same for velocity rows).  It is checked when the adapter
+    is built, from the factorization itself: with ``E = K(T, T) K'(T, T)^-1 - I``
+    the miss at the via rows is ``E (y - h(T))``, so ``max_i sum_j |E_ij| <=
+    VIA_TOLERANCE`` bounds it for every value the via-points may take (the
+    rounding of the update itself adds ~1e-16 of the values;
+    ``benchmarks/bench_via_points.py`` measures the real misses).  Two via-points at
+    exactly the same time are one row and must be given the same value.
     """
 
     def __init__(self, mp, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None,
-                 prior: str = "additive", frame_phase: str = "path"):
+                 prior: str = "additive", frame_phase: str = "path", *, merge: bool = False):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
         self.prior_mode = prior
@@ -156,9 +206,27 @@ class PathwiseAdapter:
         self.via_times, self.velocity_times = vt, wt
         self.via_mask = self._mask(via_mask, vt.size, M, "via_mask")
         self.velocity_mask = self._mask(velocity_mask, wt.size, M, "velocity_mask")
+        self.merge = bool(merge)
+        #: groups of via-points merged into one (times), with ``merge=True``; each group's mean is met, not its members
+        self.merged: list = []
         tol = MERGE_LENGTHSCALES * float(np.min(mp.hyperparameters.length_scale))
-        self._pos_groups = _group_times(vt, tol, "via_times")
-        self._vel_groups = _group_times(wt, tol, "velocity_times")
+        while True:
+            try:
+                self._build(tol, prior, frame_phase, via_mask, velocity_mask)
+                return
+            except UnmetViaPoints as e:
+                if not self.merge or e.next_tol is None:
+                    raise
+                tol = e.next_tol  # merge the closest pair the kernel cannot separate, and try again
+
+    def _build(self, tol, prior, frame_phase, via_mask, velocity_mask):
+        """Group the via times at ``tol``, factor, and check that every row is met (:func:`check_met`)."""
+        mp, M = self.mp, self.mp.n_dims
+        vt, wt = self.via_times, self.velocity_times
+        self._pos_groups = _group_times(vt, tol, "via_times", self.merge)
+        self._vel_groups = _group_times(wt, tol, "velocity_times", self.merge)
+        self.merged = [vt[g] for g in self._pos_groups if np.ptp(vt[g]) > 0] + \
+            [wt[g] for g in self._vel_groups if np.ptp(wt[g]) > 0]
         Q = self.t_query.size
         zq = np.zeros(Q, int)
         rows_t, rows_o, rows_src = [], [], []  # per dim: times, orders, (kind, group)
@@ -182,6 +250,7 @@ class PathwiseAdapter:
         self.regularized = []
         self._L = [None] * M
         self._merge_tol = tol
+        Krr_all = [None] * M
         for m in range(M):
             self._base_q[:, m] = mp._post_mean(m, self.t_query, zq)
             var_q = mp._prior_var(m, self.t_query, zq)
@@ -195,10 +264,9 @@ class PathwiseAdapter:
             Krr = mp._prior_cov(m, rows_t[m], rows_o[m], rows_t[m], rows_o[m])
             Kqr = mp._prior_cov(m, self.t_query, zq, rows_t[m], rows_o[m])
             L, eps = robust_cholesky(0.5 * (Krr + Krr.T), f"via-point covariance of dimension {m}")
+            Krr_all[m] = Krr
             if eps > 0:
                 self.regularized.append(m)
-                warnings.warn(f"via_times: the via-point covariance of dimension {m} needed jitter {eps:.2e} to "
-                              "factorize; via-points are met to that tolerance only", stacklevel=3)
             G = scipy.linalg.cho_solve((L, True), Kqr.T, check_finite=False).T
             self._L[m] = L
             self._G[m, :, :r] = G
@@ -220,6 +288,8 @@ class PathwiseAdapter:
             r = rows_t[m].size
             if r:
                 self._Kinv[m, :r, :r] = scipy.linalg.cho_solve((self._L[m], True), np.eye(r), check_finite=False)
+                check_met(Krr_all[m], self._Kinv[m, :r, :r], rows_t[m], rows_o[m], m, tol,
+                          np.concatenate([vt, wt]))
         self._rows_t_pad = np.full((M, r_max), np.inf)
         self._rows_o_pad = np.full((M, r_max), -1)
         for m in range(M):
@@ -598,8 +668,12 @@ def _index_of(pts, t, o):
     return idx
 
 
-def _group_times(times, tol, name):
-    """Group indices of times closer than tol (chained), in time order."""
+def _group_times(times, tol, name, merge=False):
+    """Group indices of times closer than tol (chained), in time order.
+
+    Different times in one group are refused (:class:`UnmetViaPoints`)
+    unless ``merge``: then they are merged, with a warning.
+    """
     if times.size == 0:
         return []
     order = np.argsort(times, kind="stable")
@@ -612,8 +686,13 @@ def _group_times(times, tol, name):
     for g in groups:
         ts = times[g]
         if len(g) > 1 and np.ptp(ts) > 0:
+            if not merge:
+                raise UnmetViaPoints(
+                    f"{name}: via-points at times {np.array2string(ts, precision=9)} are {np.ptp(ts):.3g} s apart, "
+                    f"closer than the kernel can separate ({MERGE_LENGTHSCALES:g} length-scales = {tol:.3g} s): "
+                    "neither could be met; space them further apart, or pass merge=True to merge them into one at "
+                    "their mean time (values averaged)")
             warnings.warn(f"{name}: via-points at times {np.array2string(ts, precision=6)} are closer than the kernel can "
-                          f"separate ({MERGE_LENGTHSCALES:g} length-scales); merged into one at their mean time, values "
-                          "averaged", stacklevel=4)
+                          f"separate ({tol:.3g} s); merged into one at their mean time, values "
+                          "averaged (merge=True)", stacklevel=5)
     return [np.array(g) for g in groups]
-

@@ -118,7 +118,7 @@ class PosePrimitive:
         return self.to_pose7(mean6), var6
 
     def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, *, prior: str = "additive",
-                frame_phase: str = "time"):
+                frame_phase: str = "time", merge: bool = False):
         """A :class:`PoseAdapter` for via-poses at ``via_times``.
 
         via_mask : ndarray of bool (V, 2), optional
@@ -126,7 +126,8 @@ class PosePrimitive:
         prior : {"additive", "frames"}
             See :class:`PoseAdapter` (``"frames"``: the frame-aware prior, step 5b).
         """
-        return PoseAdapter(self, t_query, via_times, velocity_times, via_mask, prior=prior, frame_phase=frame_phase)
+        return PoseAdapter(self, t_query, via_times, velocity_times, via_mask, prior=prior, frame_phase=frame_phase,
+                           merge=merge)
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,7 @@ class PoseAdapter:
     """
 
     def __init__(self, pp: PosePrimitive, t_query, via_times, velocity_times=(), via_mask=None,
-                 prior: str = "additive", frame_phase: str = "time"):
+                 prior: str = "additive", frame_phase: str = "time", merge: bool = False):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
         self.prior_mode = prior
@@ -181,7 +182,7 @@ class PoseAdapter:
             mask6 = np.repeat(via_mask, 3, axis=1)
         vel6 = np.zeros((wt.size, 6), bool)
         vel6[:, :3] = True
-        self._ad = PathwiseAdapter(pp.gmp, t_query, vt, wt, mask6, vel6)
+        self._ad = PathwiseAdapter(pp.gmp, t_query, vt, wt, mask6, vel6, merge=merge)
         if prior == "frames":
             self._init_frames(mask6, frame_phase)
 

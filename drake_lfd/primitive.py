@@ -609,13 +609,16 @@ class GaussianMovementPrimitive:
         return BaseKernelView(self)
 
     def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None, *,
-                prior: str = "additive", frame_phase: str = "path"):
+                prior: str = "additive", frame_phase: str = "path", merge: bool = False):
         """Precompute the pathwise update for via-points at fixed times (eq. 7-8).
 
-        See :class:`PathwiseAdapter` (``prior="frames"``: the frame-aware prior, step 5b).
+        See :class:`PathwiseAdapter` (``prior="frames"``: the frame-aware prior, step 5b).  Every via-point
+        is met to ``VIA_TOLERANCE`` (1e-9) relative; via-points the kernel cannot separate (different times
+        closer than ``MERGE_LENGTHSCALES`` = 0.01 of the smallest length-scale, or too close to be met
+        each) raise :class:`~drake_lfd.pathwise.UnmetViaPoints` unless ``merge=True`` merges them.
         """
         return PathwiseAdapter(self, t_query, via_times, velocity_times, via_mask, velocity_mask,
-                               prior=prior, frame_phase=frame_phase)
+                               prior=prior, frame_phase=frame_phase, merge=merge)
 
     def condition(self, via_times, via_values, velocity_times=(), velocity_values=None):
         """A new primitive with the via-points added as zero-noise rows (eq. 5-6).

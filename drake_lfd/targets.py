@@ -3,8 +3,9 @@
 One table for the diagram (its exit status and messages) and the benchmarks
 (their tables), so a target is stated once:
 
-* the box ends within 2 cm of the final goal, is not dropped, and nothing but
-  the palms touches it while held;
+* the box ends within 2 cm of the final goal, is not dropped (it never left
+  the palms while held), is placed (released at the final slot), and nothing
+  but the palms touches it while held;
 * physical: slip in the palms <= 10 mm and tilt <= 3 deg while held, the
   executed closed chain (forward kinematics of the measured joints, during
   transport) <= 5 mm / 2 deg;
@@ -57,8 +58,9 @@ def missed_targets(summary: dict, mode: str | None = None) -> list[str]:
     """One line per target the run missed (empty: every target met): which metric, by how much, when.
 
     ``mode``: ``"physical"`` or ``"kinematic"`` (default: ``summary["mode"]``).
-    A metric that is absent from the summary is not judged; one that is not
-    finite is a miss.
+    A metric that is absent from the summary, or ``None`` (undefined for the
+    run: the summary's ``undefined`` says why), is not judged; one that is not
+    finite is a miss.  ``box_placed`` False (and not dropped) is a miss.
     """
     mode = summary.get("mode") if mode is None else mode
     if mode not in TARGETS:
@@ -83,6 +85,8 @@ def missed_targets(summary: dict, mode: str | None = None) -> list[str]:
         out.append(f"{n} joint-limit violations{fastest}")
     if summary.get("box_dropped"):
         out.append("box dropped")
+    elif summary.get("box_placed") is False:
+        out.append("box not placed")
     touched = summary.get("box_touched_while_held") or []
     if touched:
         out.append(f"box touched {', '.join(touched)} while held")

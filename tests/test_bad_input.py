@@ -8,6 +8,7 @@ import pytest
 from drake_lfd.demos import load_demo, resample
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import GaussianMovementPrimitive, PosePrimitive
+from drake_lfd.pathwise import UnmetViaPoints
 from drake_lfd.se3 import as_unit_quaternions
 
 T = np.linspace(0, 1, 30)
@@ -117,9 +118,19 @@ def test_loader_errors_name_the_file(tmp_path):
         resample(T, Y, np.linspace(0, 2, 5))
 
 
-def test_close_via_points_do_not_crash(mp):
+def test_close_via_points_are_refused_unless_merged(mp):
     ell = mp.hyperparameters.length_scale.min()
+    times = [0.5, 0.5 + 1e-9 * ell, 0.5 + 2e-9 * ell]
+    with pytest.raises(UnmetViaPoints, match=r"closer than the kernel can separate.*merge=True"):
+        mp.adapter(T, times)
     with pytest.warns(UserWarning, match="merged"):
-        ad = mp.adapter(T, [0.5, 0.5 + 1e-9 * ell, 0.5 + 2e-9 * ell])
+        ad = mp.adapter(T, times, merge=True)
+    assert len(ad.merged) == 1 and ad.merged[0].size == 3
     out = ad.condition(np.array([[0.1, 0.2], [0.1, 0.2], [0.1, 0.2]]))
     assert np.all(np.isfinite(out))
+
+
+def test_two_via_points_1e4_s_apart_with_different_values_are_an_error(mp):
+    # The case: averaged with a warning before, neither met.
+    with pytest.raises(DrakeLfdError, match=r"cannot|closer than"):
+        mp.adapter(T, [0.5, 0.5 + 1e-4]).condition(np.array([[0.0, 0.0], [1.0, 0.0]]))

@@ -5,8 +5,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import MERGE_LENGTHSCALES, GaussianMovementPrimitive, Hyperparameters
 from drake_lfd.kernels import base_kernel
+from drake_lfd.pathwise import UnmetViaPoints
 
 
 def _closed_form(mp, t_query, via_times, via_values, velocity_times=(), velocity_values=None):
@@ -134,7 +136,6 @@ def test_refit_route_eq5_passes_through_via_points(s_primitive):
     assert mp.predict(vt)[0][0, 0] != pytest.approx(vals[0, 0])  # the original is untouched
 
 
-VIA_SEPARATION = 0.05  # length-scales; merging happens below MERGE_LENGTHSCALES
 
 
 @st.composite
@@ -155,13 +156,20 @@ def via_sets(draw):
 def test_via_points_are_met_to_1e9(s_primitive, case):
     t, y, mp = s_primitive
     times, vals = case
-    ell = mp.hyperparameters.length_scale.min()
-    srt = np.sort(times)
-    if srt.size > 1 and np.diff(srt).min() < VIA_SEPARATION * ell:
-        return  # closer than the kernel separates well: merged, tested separately
     tq = np.concatenate([np.linspace(0, 2, 50), times])
-    traj = mp.adapter(tq, times).condition(vals)
-    assert np.max(np.abs(traj[50:] - vals)) <= 1e-9
+    try:
+        ad = mp.adapter(tq, times)
+    except UnmetViaPoints:
+        return  # refused: the kernel cannot meet them (tested separately); never a silent miss
+    try:
+        traj = ad.condition(vals)
+    except DrakeLfdError as e:
+        assert "same time" in str(e)  # two values at one time: refused
+        return
+    # Met to 1e-9 relative (PathwiseAdapter, Notes): of max(1, |y|, |y - h(T)|) per dimension.
+    h = mp.predict(times)[0]
+    scale = np.maximum(1.0, np.maximum(np.abs(vals).max(axis=0), np.abs(vals - h).max(axis=0)))
+    assert np.all(np.abs(traj[50:] - vals).max(axis=0) <= 1e-9 * scale)
 
 
 def test_velocity_via_points_impose_a_heading_exactly(s_primitive):
@@ -224,12 +232,14 @@ def test_correction_decays_away_from_the_via_point(kernel, decay_ls):
     assert np.abs(corr[np.argmin(d)]) == pytest.approx(np.abs(delta[0]), rel=1e-9)
 
 
-def test_close_via_points_are_merged_with_a_warning(s_primitive):
+def test_close_via_points_are_merged_with_a_warning_when_asked(s_primitive):
     t, y, mp = s_primitive
     ell = mp.hyperparameters.length_scale.min()
     vt = np.array([1.0, 1.0 + 0.1 * MERGE_LENGTHSCALES * ell])
+    with pytest.raises(DrakeLfdError, match="merge=True"):
+        mp.adapter(np.array([1.0]), vt)
     with pytest.warns(UserWarning, match="merged"):
-        ad = mp.adapter(np.array([1.0]), vt)
+        ad = mp.adapter(np.array([1.0]), vt, merge=True)
     out = ad.condition(np.array([[0.2, 0.4], [0.4, 0.6]]))
     assert np.all(np.isfinite(out))
     np.testing.assert_allclose(out[0], [0.3, 0.5], atol=1e-3)

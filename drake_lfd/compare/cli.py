@@ -7,7 +7,8 @@ Writes ``results.csv``, ``table.md``, ``fig_<case>.png`` and ``fig_cos_vs_k.png`
     drake-lfd compare-2d --envs 100 --out runs/iso --methods ours tp-promp \
         --set tp-promp.weight_prior=isotropic --set ours.prior=additive
 
-Exit status 0 on success, 2 on bad input (reported before any work starts).
+Exit status 0 on success, 2 on bad input (reported before any work starts), 5 when an output file could
+not be written (the others were).
 """
 
 from __future__ import annotations
@@ -16,10 +17,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from drake_lfd.checks import Number, OutputDir, Outputs, Seed, check_args
 from drake_lfd.compare.demos import SHAPES
 from drake_lfd.compare.environments import CASE_NAMES
 from drake_lfd.compare.methods import ALL_NAMES
 from drake_lfd.errors import DrakeLfdError
+
+#: every numeric and path flag of ``compare-2d`` (names are checked by the config)
+RULES = {"envs": Number(lo=1, hi=100000, integer=True), "seed": Seed(), "out": OutputDir(),
+         "jobs": Number(lo=1, hi=256, integer=True), "syn_adapt_envs": Number(lo=0, hi=100000, integer=True)}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,6 +79,7 @@ def run(args) -> int:
     from drake_lfd.compare.runner import BenchmarkConfig, run_benchmark
 
     try:
+        check_args(args, RULES)
         overrides = parse_overrides(args.set)
         config = BenchmarkConfig(envs=args.envs, seed=args.seed, cases=tuple(args.cases),
                                  methods=tuple(args.methods), shapes=tuple(args.shapes), jobs=args.jobs,
@@ -83,11 +90,14 @@ def run(args) -> int:
         print(f"drake-lfd compare-2d: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv(result, out / "results.csv")
-    table = write_table(result, out / "table.md")
+    # Each output on its own: one that fails is reported, the others are still written.
+    outputs = Outputs()
+    outputs.write("--out", out / "results.csv", lambda p: write_csv(result, p))
+    tables = []
+    outputs.write("--out", out / "table.md", lambda p: tables.append(write_table(result, p)))
     if not args.no_figures:
-        write_figures(result, out)
-        write_cos_figure(result, out)
-    print(table.read_text())
-    return 0
+        outputs.write("--out", out / "fig_<case>.png", lambda p: write_figures(result, out))
+        outputs.write("--out", out / "fig_cos_vs_k.png", lambda p: write_cos_figure(result, out))
+    if tables:
+        print(tables[0].read_text())
+    return outputs.status(0)

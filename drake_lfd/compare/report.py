@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from drake_lfd.compare.frames import demo_frames
 from drake_lfd.compare.methods import METHOD_NAMES
 from drake_lfd.compare.metrics import CHORD_LAGS
 from drake_lfd.compare.runner import COLUMNS, METRIC_COLUMNS, SLOW_ADAPT, BenchmarkResult
+from drake_lfd.files import write_atomic
 
 #: The paper's Table 1, case "both near": cos_s, cos_g, D, adaptation time [s].
 PAPER_BOTH_NEAR = {
@@ -33,13 +35,12 @@ COLORS = {"ours": "tab:red", "tp-gpr": "tab:green", "tp-gmm": "tab:blue",
 
 def write_csv(result: BenchmarkResult, path) -> Path:
     """One row per method x case x environment x shape, columns :data:`COLUMNS`."""
-    path = Path(path)
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=COLUMNS)
-        writer.writeheader()
-        for row in result.rows:
-            writer.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in row.items()})
-    return path
+    fh = io.StringIO(newline="")
+    writer = csv.DictWriter(fh, fieldnames=COLUMNS)
+    writer.writeheader()
+    for row in result.rows:
+        writer.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in row.items()})
+    return write_atomic(path, fh.getvalue())
 
 
 def summarize(rows, method: str, case: str, shape: str | None = None) -> dict:
@@ -175,9 +176,7 @@ def write_table(result: BenchmarkResult, path) -> Path:
             lines.append("  - synthetic demonstrations kept per shape: "
                          + ", ".join(f"{s} {a}" for s, a in zip(cfg.shapes, acc)))
     lines += ["", f"Wall time of the run: {result.wall_time_s:.1f} s with {cfg.jobs} process(es).", ""]
-    path = Path(path)
-    path.write_text("\n".join(lines))
-    return path
+    return write_atomic(path, "\n".join(lines))
 
 
 def _time_lines(result, ours_time, ours_median) -> list:
@@ -313,9 +312,7 @@ def write_figures(result: BenchmarkResult, out_dir) -> list:
         fig.suptitle(f"{case}: demonstration (grey) adapted to new start (black) and goal (red) "
                      f"frames, environment {cfg.figure_env}; ellipses 2 sigma", fontsize=10)
         fig.tight_layout(rect=(0, 0, 1, 0.98))
-        path = Path(out_dir) / f"fig_{case}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        path = _save_png(fig, Path(out_dir) / f"fig_{case}.png")
         paths.append(path)
     return paths
 
@@ -359,7 +356,14 @@ def write_cos_figure(result: BenchmarkResult, out_dir) -> Path:
     fig.suptitle("Departure (top) and approach (bottom) against the turned demonstration's chord over k samples",
                  fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
-    path = Path(out_dir) / "fig_cos_vs_k.png"
-    fig.savefig(path, dpi=110)
+    return _save_png(fig, Path(out_dir) / "fig_cos_vs_k.png")
+
+
+def _save_png(fig, path: Path) -> Path:
+    """A figure as PNG, written atomically (never a half-written file under the name); the figure is closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    return path
+    return write_atomic(path, buf.getvalue())

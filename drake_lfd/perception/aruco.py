@@ -161,9 +161,21 @@ class VideoHandSource:
     def __init__(self, path, tracker: ArucoHandTracker, fps: float | None = None):
         self.path = Path(path)
         self.tracker = tracker
-        cap, file_fps, self.frame_count = open_video(self.path)
+        cap, file_fps, header_count = open_video(self.path)
         size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        # The header's count is what the file announces; a truncated file holds fewer. Count them now (grab
+        # skips the decoding), so the run's length is the real one and the shortfall is said, not silent.
+        readable = 0
+        while cap.grab():
+            readable += 1
         cap.release()
+        self.frame_count = readable
+        #: a note when the file holds fewer frames than its header announces (None otherwise)
+        self.truncation_note = None
+        if header_count > 0 and readable < header_count:
+            self.truncation_note = (f"input: {str(self.path)!r} holds {readable} readable frames of the "
+                                    f"{header_count} its header announces (truncated or damaged): the run uses "
+                                    f"those {readable}")
         cam = tracker.camera
         if size != (0, 0) and size != (cam.width, cam.height):
             # Refused here, before a run starts, not at the first frame inside it.

@@ -10,8 +10,19 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
+from drake_lfd.checks import Number, OutputDir, Seed, check_args
 from drake_lfd.errors import DrakeLfdError
+
+_FRACTION = Number(lo=0.0, hi=1.0, hi_open=True)
+#: every value flag of ``synth-hands`` (the generator's config checks how they combine)
+RULES = {"out": OutputDir(), "duration": Number(lo=0.0, lo_open=True, hi=3600.0, unit="s"),
+         "fps": Number(lo=0.0, lo_open=True, hi=1000.0, unit="frames/s"), "hold_start": Number(lo=0.0, unit="s"),
+         "seed": Seed(), "drop_fraction": _FRACTION, "occlusion_fraction": _FRACTION,
+         "long_occlusion": Number(lo=0.0, unit="s"), "long_occlusion_at": Number(unit="s"),
+         "blur": Number(lo=0.0, hi=100.0, unit="px"), "noise": Number(lo=0.0, hi=255.0, unit="grey levels"),
+         "marker_length": Number(lo=0.0, lo_open=True, hi=1.0, unit="m")}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +62,13 @@ def run(args) -> int:
     from drake_lfd.perception.synth import SynthConfig, write_synthetic
 
     try:
+        check_args(args, RULES)
+        if Path(args.video_name).suffix.lower() not in (".avi", ".mp4"):
+            raise DrakeLfdError(f"--video-name: got {args.video_name!r}, expected a file name ending in .avi (MJPG) "
+                                "or .mp4 (mp4v)")
+        if Path(args.video_name).name != args.video_name:
+            raise DrakeLfdError(f"--video-name: got {args.video_name!r}, expected a file name (no directory): the "
+                                "video is written into --out")
         config = SynthConfig(duration=args.duration, fps=args.fps, seed=args.seed, hold_start=args.hold_start, drop_fraction=args.drop_fraction,
                              occlusion_fraction=args.occlusion_fraction, long_occlusion=args.long_occlusion,
                              long_occlusion_at=args.long_occlusion_at,

@@ -23,6 +23,7 @@ import yaml
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_lfd.checks import goal_schedule_times
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
@@ -122,20 +123,24 @@ class PickAndPlaceTask:
 
 
 def parse_goals(text: str) -> list:
-    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0)."""
+    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0).
+
+    Times must be finite, >= 0 and in order (not decreasing): the schedule is
+    run, and scored, as written (:func:`drake_lfd.checks.goal_schedule_times`).
+    """
     events = []
     for item in text.split(","):
         item = item.strip()
         if not item:
             continue
         spec, _, t = item.partition("@")
-        try:
-            events.append((spec, float(t) if t else 0.0))
-        except ValueError:
-            raise DrakeLfdError(f"--goal: {item!r}: expected SLOT[+yawDEG]@TIME with TIME in seconds") from None
+        if not spec.strip():
+            raise DrakeLfdError(f"--goal: got {item!r}, expected SLOT[+yawDEG]@TIME (the slot is missing)")
+        events.append((spec.strip(), t))
     if not events:
-        raise DrakeLfdError("--goal: give at least one SLOT[@TIME]")
-    return events
+        raise DrakeLfdError(f"--goal: got {text!r}, expected at least one SLOT[@TIME]")
+    times = goal_schedule_times("--goal", [f"{spec}@{t}" for spec, t in events], [t for _, t in events])
+    return [(spec, t) for (spec, _), t in zip(events, times)]
 
 
 def goal_events_from_text(scenario, text: str) -> list:

@@ -14,6 +14,7 @@ import numpy as np
 from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
 from drake_lfd.files import write_atomic
 from drake_lfd.se3 import pose7_to_matrix
+from drake_lfd.summary_json import mark_undefined
 from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
 from drake_lfd.targets import missed_targets
 
@@ -67,11 +68,20 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
             summary["messages"].append(f"safe stop at {stop['stop_time_s']:.2f} s (skill time "
                                        f"{stop['stop_phase_s']:.2f} s): {stop['stop_reason']}; the arms held "
                                        "where they were and the grasp as it was")
+    if summary["box_dropped"]:
+        summary["messages"].append(f"the box was dropped: while held it left the palms (up to "
+                                   f"{summary['box_palm_midpoint_offset_max_m'] * 100:.1f} cm from their midpoint)")
+    elif summary["box_held"] and not summary["box_placed"]:
+        summary["messages"].append("the box was not placed: the run ended before the release, or the box did not "
+                                   "end at the final slot")
     summary["targets_missed"] = missed_targets(summary)
     for miss in summary["targets_missed"]:
         summary["messages"].append(f"target missed: {miss}")
     # CPU time as well: on a shared machine wall time also measures the neighbours.
-    summary["realtime_factor_cpu"] = float(duration / result.cpu) if result.cpu > 0 else float("inf")
+    summary["realtime_factor_cpu"] = float(duration / result.cpu) if result.cpu > 0 else None
+    for key in ("realtime_factor", "realtime_factor_cpu"):
+        if summary.get(key) is None or not np.isfinite(summary[key]):
+            mark_undefined(summary, key, "the run took no measurable time")
     summary["recording"] = result.recorded
     return summary, series
 
@@ -136,6 +146,8 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
     box_final = rows[-1]["box"]
     goal_final = goal_events[-1][1].goal_pose
     box_err = float(np.linalg.norm(box_final[:3] - goal_final[:3]))
+    box = np.array([r["box"] for r in rows])
+    outcome = box_outcome(box, el, er, ph, skill.hold_interval, goal_final)
     # Tracking: executed tcp vs the command at the same tick (leader = left arm).
     trk_l = np.linalg.norm(el[:, :3] - lc[:, :3], axis=1)
     trk_r = np.linalg.norm(er[:, :3] - fc[:, :3], axis=1)
@@ -161,11 +173,11 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
         "closed_chain_rotation_error_max_rad": float(erot.max()) if erot.size else 0.0,
         "via_point_error_max_m": via_err,
         "box_final_position_error_m": box_err,
-        "box_dropped": bool(box_err > 0.05),
+        **outcome,
         "joint_limit_violations": violations,
         "ik_tracking_error_max_m": float(max(track_l, track_r)),
         "nonfinite_joint_commands": nonfinite,
-        "realtime_factor": float(duration / wall) if wall > 0 else float("inf"),
+        "realtime_factor": float(duration / wall) if wall > 0 else None,
         "tick_latency_ms_p50": lat[50],
         "tick_latency_ms_p99": lat[99],
         "ticks": len(rows),
@@ -186,9 +198,9 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     sat at the grasp; ``box_tilt_max_rad``: largest angle of the box's z axis
     from the vertical while held and at the end; ``squeeze_force_n_*``: per
     tick the mean of the two palms' contact forces along the box's y axis,
-    over the held ticks; ``box_dropped``: the box left the palms while held
-    (> 3 cm from their midpoint) or did not end within 5 cm of the slot at its
-    height.
+    over the held ticks; ``box_dropped`` / ``box_placed``: :func:`box_outcome`
+    (the same as in kinematic mode).  A metric of the hold is ``None`` (with the
+    reason under ``undefined``) when the run ended before the grasp.
     """
     t_meas, q_meas = measured.sample_times(), measured.data().T
     n = min(len(rows), len(t_meas))
@@ -224,22 +236,20 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     per_tick, touched = _squeeze(station.systems["squeeze_monitor"].log, scenario, t, ph, t_a, t_b)
     goal_final = goal_events[-1][1].goal_pose
     box_err = float(np.linalg.norm(box[-1, :3] - goal_final[:3]))
-    slip_t, turn, mid_gap = grip["slip"], grip["turn"], grip["mid_gap"]
-    left_palms = bool(mid_gap.size and mid_gap.max() > 0.03)
-    dropped = bool(box[-1, 2] < goal_final[2] - 0.02 or box_err > 0.05 or left_palms)
+    slip_t, turn = grip["slip"], grip["turn"]
+    outcome = box_outcome(box, el, er, ph, (t_a, t_b), goal_final)
     tt = t[transport]
     summary.update({
         "box_final_position_error_m": box_err,
-        "box_slip_max_m": float(slip_t.max()) if slip_t.size else float("nan"),
-        "box_slip_max_at_s": float(t[held][np.argmax(slip_t)]) if slip_t.size else float("nan"),
+        "box_slip_max_m": float(slip_t.max()) if slip_t.size else None,
+        "box_slip_max_at_s": float(t[held][np.argmax(slip_t)]) if slip_t.size else None,
         "box_tilt_max_rad": float(max(tilts)),
-        "box_turn_in_palms_max_rad": float(turn.max()) if turn.size else float("nan"),
-        "box_palm_midpoint_offset_max_m": float(mid_gap.max()) if mid_gap.size else float("nan"),
+        "box_turn_in_palms_max_rad": float(turn.max()) if turn.size else None,
         "box_touched_while_held": touched,
-        "squeeze_force_n_mean": float(per_tick.mean()),
-        "squeeze_force_n_max": float(per_tick.max()),
-        "squeeze_force_n_min": float(per_tick.min()),
-        "box_dropped": dropped,
+        "squeeze_force_n_mean": float(per_tick.mean()) if held.any() else None,
+        "squeeze_force_n_max": float(per_tick.max()) if held.any() else None,
+        "squeeze_force_n_min": float(per_tick.min()) if held.any() else None,
+        **outcome,
         "closed_chain_position_error_max_m": float(ep.max()) if ep.size else 0.0,
         "closed_chain_rotation_error_max_rad": float(erot.max()) if erot.size else 0.0,
         "closed_chain_error_max_at_s": float(tt[np.argmax(ep)]) if ep.size else 0.0,
@@ -253,9 +263,45 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     if touched:
         messages.append(f"while held the box touched {', '.join(touched)}: the arms' path to the goal runs "
                         "into the box")
-    if dropped:
-        messages.append("the box was dropped: it left the palms or did not end at the slot")
+    if not held.any():
+        why = (f"the box was never held: the run ended at skill time {ph[-1]:.2f} s, before the grasp at "
+               f"{t_a:.2f} s")
+        for key in ("box_slip_max_m", "box_slip_max_at_s", "box_turn_in_palms_max_rad", "squeeze_force_n_mean",
+                    "squeeze_force_n_max", "squeeze_force_n_min"):
+            mark_undefined(summary, key, why)
     return summary
+
+
+#: the box is dropped when it is this far (m) from the palms' midpoint while held
+DROP_GAP_M = 0.03
+#: the box is placed when, after the release, it ends this close (m) to the final slot and not this far below it
+PLACE_RADIUS_M, PLACE_BELOW_M = 0.05, 0.02
+
+
+def box_outcome(box, el, er, ph, hold_interval, goal_final) -> dict:
+    """``box_dropped``, ``box_placed`` and the grip's worst gap -- one meaning in both modes.
+
+    ``box`` (T, 7): the box per tick; ``el``, ``er`` (T, 7): the palms executed
+    (forward kinematics of the joints the station has: the IK's in kinematic
+    mode, the measured in physical); ``ph`` (T,): the skill's time;
+    ``hold_interval``: the skill's ``(grasp, release)`` times.
+
+    * ``box_dropped``: while held (skill time in the hold interval) the box's
+      centre left the palms: more than :data:`DROP_GAP_M` from their midpoint.
+    * ``box_placed``: the run reached the release, the box was not dropped, and
+      it ended within :data:`PLACE_RADIUS_M` of the final goal slot and no
+      more than :data:`PLACE_BELOW_M` below it.
+    * ``box_held``: the run reached the grasp at all.
+    """
+    t_a, t_b = hold_interval
+    held = (ph >= t_a) & (ph <= t_b - 1.0 / TICK_HZ)
+    gap = np.linalg.norm(box[held, :3] - 0.5 * (el[held, :3] + er[held, :3]), axis=1)
+    dropped = bool(gap.size and gap.max() > DROP_GAP_M)
+    released = bool(ph[-1] >= t_b - 1.0 / TICK_HZ)
+    err = float(np.linalg.norm(box[-1, :3] - goal_final[:3]))
+    placed = bool(released and not dropped and err <= PLACE_RADIUS_M and box[-1, 2] >= goal_final[2] - PLACE_BELOW_M)
+    return {"box_held": bool(held.any()), "box_dropped": dropped, "box_placed": placed,
+            "box_palm_midpoint_offset_max_m": float(gap.max()) if gap.size else None}
 
 
 def _tilt(p) -> float:

@@ -328,16 +328,28 @@ def load_scenario(path=None):
     """
     path = resolve_scenario_path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ScenarioError(f"scenario file {str(path)!r}: cannot be read "
                             f"({err.strerror})") from err
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"scenario file {str(path)!r}: expected YAML text, but byte {err.start} is not "
+                            "UTF-8 (a binary file?)") from None
+    if "\0" in text:
+        raise ScenarioError(f"scenario file {str(path)!r}: expected YAML text, but it contains NUL bytes "
+                            "(a binary file?)")
+    if not text.strip():
+        raise ScenarioError(f"scenario file {str(path)!r}: expected a YAML mapping of the scenario's fields, "
+                            "but the file is empty")
     try:
         raw = load_raw_yaml(text)
     except yaml.YAMLError as err:
         raise ScenarioError(f"scenario file {str(path)!r} is not valid "
                             f"YAML: {err}") from err
-    problem = schema_mismatch(Scenario, {} if raw is None else raw)
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"scenario file {str(path)!r}: expected a YAML mapping of the scenario's fields, "
+                            f"got {type(raw).__name__}")
+    problem = schema_mismatch(Scenario, raw)
     if problem:
         raise ScenarioError(f"scenario file {str(path)!r}: {problem}")
     try:
@@ -537,11 +549,15 @@ def validate_box(box, where):
         raise ScenarioError(f"{where}.color must be RGBA, got {box.color}")
 
 
+#: the plant must step at least once per controller tick (30 Hz), or the controller's commands are lost between steps
+MAX_TIME_STEP = 1.0 / 30.0
+
+
 def validate_simulation(sim, where):
     """Raise ScenarioError unless the plant settings are usable."""
-    if sim.time_step < 0.0:
-        raise ScenarioError(f"{where}.time_step must be >= 0, got "
-                            f"{sim.time_step}")
+    if not 0.0 <= sim.time_step <= MAX_TIME_STEP:
+        raise ScenarioError(f"{where}.time_step must be >= 0 (0: continuous) and <= {MAX_TIME_STEP:.4g} s (one "
+                            f"step of the plant at least every 30 Hz controller tick), got {sim.time_step}")
     if not (np.isfinite(sim.sap_near_rigid_threshold) and sim.sap_near_rigid_threshold >= 0.0):
         raise ScenarioError(f"{where}.sap_near_rigid_threshold must be >= 0, got {sim.sap_near_rigid_threshold}")
     if sim.contact_model not in CONTACT_MODELS:

@@ -186,6 +186,8 @@ def prepare_transport(options: TransportOptions) -> TransportTask:
     cfg, X_B_hands, note = input_meta(o.input)
     messages.append(note)
     source, length = _hand_source(o, camera, cfg, X_B_hands)
+    if getattr(source, "truncation_note", None):
+        messages.append(source.truncation_note)
     # The scene: ADAM and the box, nothing else (the person stands where the furniture was).
     scenario = load_scenario(None)
     scenario.directives = []

@@ -112,4 +112,4 @@ def test_cli(tmp_path, capsys):
     for name in ("hands.avi", "keypoints.csv", "truth_left.csv", "truth_right.csv", "frames.csv", "synth.json"):
         assert (tmp_path / "s" / name).stat().st_size > 0
     assert main(["synth-hands", "--out", str(tmp_path / "s"), "--drop-fraction", "2", "--quiet"]) == 2
-    assert "drop_fraction" in capsys.readouterr().err
+    assert "--drop-fraction" in capsys.readouterr().err
