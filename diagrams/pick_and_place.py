@@ -33,6 +33,7 @@ from drake_lfd.checks import Outputs, run_main  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
 from drake_lfd.summary_json import dumps_strict  # noqa: E402
 from drake_lfd.systems.cli_checks import add_host_arguments, check_pick_and_place_args  # noqa: E402
+from drake_lfd.systems.cycles import CYCLE_KEYS  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
@@ -43,6 +44,7 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     add_trajectory_drawer,
     default_cache_dir,
     prepare_task,
+    run_cycles,
 )
 from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, exit_status, summarize, write_trace  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
@@ -95,9 +97,18 @@ def build_parser():
                          "(physical default: the scenario's grasp.carry_speed_limit)")
     ap.add_argument("--python-ik", action="store_true",
                     help="use the Python dual-arm IK (several passes per tick) instead of Drake's C++ integrators")
+    ap.add_argument("--cycles", type=int, default=None,
+                    help="run the goal schedule this many times over, a new box on the table each cycle (a goal "
+                         "after the skill's span also starts a new cycle); the summary reports every cycle")
+    ap.add_argument("--soak", type=float, default=None, metavar="MINUTES",
+                    help="simulate this many minutes of cycles with random goals (seeded by --soak-seed), without "
+                         "recording; print memory, tick latency and task outcomes every simulated minute")
+    ap.add_argument("--soak-seed", type=int, default=0, help="seed of the soak's goal generator (default: 0)")
     ap.add_argument("--no-watchdog", action="store_true",
                     help="physical mode, for comparison: no watchdog (by default the box slipping out, an arm that "
                          "cannot follow, a joint past its limit or a diverging simulation stops the run safely)")
+    ap.add_argument("--no-repair", action="store_true",
+                    help="for comparison: check each adapted plan's clearance against the scene but do not repair it")
     return ap
 
 
@@ -108,7 +119,7 @@ def run(args) -> tuple[dict, Outputs]:
     builder = DiagramBuilder()
     carry = add_pick_and_place(builder, task)
     replay = None
-    if not args.no_meshcat:
+    if not args.no_meshcat and args.soak is None:  # a soak never records (its memory must stay flat)
         replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host,
                                     record=not args.realtime, camera=CAMERA)
         add_trajectory_drawer(builder, carry.stages, replay)
@@ -117,9 +128,14 @@ def run(args) -> tuple[dict, Outputs]:
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)], realtime=args.realtime)
-    print(f"simulating {task.duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
-    result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
-    summary, series = summarize(task, carry, result)
+    if task.cycles is not None:
+        print(f"simulating cycle after cycle{f' for {task.duration:.1f} s' if task.duration else ''} at 30 Hz ...",
+              file=sys.stderr, flush=True)
+        summary, series = run_cycles(task, carry, simulator, replay), None
+    else:
+        print(f"simulating {task.duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
+        result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
+        summary, series = summarize(task, carry, result)
 
     # Each output on its own: one that fails is reported, the others are still written.
     outputs = Outputs()
@@ -134,7 +150,7 @@ def run(args) -> tuple[dict, Outputs]:
 
 
 def report(summary: dict, outputs: Outputs) -> int:
-    for key in PRINTED_KEYS:
+    for key in (CYCLE_KEYS if summary.get("cycles") else PRINTED_KEYS):
         if key in summary:
             print(f"  {key}: {summary[key]}")
     for msg in summary["messages"]:

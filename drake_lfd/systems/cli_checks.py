@@ -83,6 +83,10 @@ PICK_AND_PLACE_RULES = {
     "seed": Seed(),
     "cache_dir": OutputDir(optional=True),
     "carry_speed_limit": Number(lo=0.0, lo_open=True, hi=10.0, optional=True, unit="m/s"),
+    # branch cycles' flags (their combinations are checked in prepare_task)
+    "cycles": Number(lo=1, hi=100000, integer=True, optional=True),
+    "soak": Number(lo=0.0, lo_open=True, hi=MAX_DURATION_S / 60.0, optional=True, unit="simulated minutes"),
+    "soak_seed": Seed(),
 }
 
 #: every value flag of ``diagrams/human_robot_transport.py``
@@ -131,6 +135,9 @@ def check_pick_and_place_args(args, extra: dict | None = None) -> None:
     if getattr(args, "trace", None) is not None and getattr(args, "kinematic", False):
         raise DrakeLfdError(f"--trace: got {str(args.trace)!r} with --kinematic, expected a physical run: the "
                             "per-tick trace (slip, tilt, contact) is of the physical plant; drop one of the two")
+    if getattr(args, "soak", None) is not None and getattr(args, "html", None) is not None:
+        raise DrakeLfdError(f"--html: got {str(args.html)!r} with --soak, expected a run that records: a soak never "
+                            "records (its memory must stay flat); drop one of the two")
     _check_outputs(args)
     _check_viewer(args)
 

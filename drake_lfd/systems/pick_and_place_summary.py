@@ -15,6 +15,7 @@ from drake_lfd.coupling import closed_chain_error, grasp_transform_from_size
 from drake_lfd.files import write_atomic
 from drake_lfd.se3 import pose7_to_matrix
 from drake_lfd.summary_json import mark_undefined
+from drake_lfd.systems.clearance import clearance_summary
 from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
 from drake_lfd.targets import missed_targets
 
@@ -74,6 +75,9 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     elif summary["box_held"] and not summary["box_placed"]:
         summary["messages"].append("the box was not placed: the run ended before the release, or the box did not "
                                    "end at the final slot")
+    summary.update(clearance_summary(task, carry, context))
+    for why in summary.get("repair_failures", []):
+        summary["messages"].append(f"no free path for an adaptation, the command held where it was: {why}")
     summary["targets_missed"] = missed_targets(summary)
     for miss in summary["targets_missed"]:
         summary["messages"].append(f"target missed: {miss}")
