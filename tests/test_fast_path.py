@@ -84,9 +84,10 @@ def test_general_adapter_fast_path_is_bitwise_the_validating_one(pose_primitive,
     wt = np.array([2.0]) if with_vel else np.array([])
     mask = rng.random((4, 6)) < 0.7
     mask[0] = True
+    mask[-1, -1] = False  # at least one entry outside the mask, or a seed can draw the simple case
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the merge warning
-        ad = gmp.adapter(np.linspace(0.0, 3.0, 61), vt, velocity_times=wt, via_mask=mask)
+        ad = gmp.adapter(np.linspace(0.0, 3.0, 61), vt, velocity_times=wt, via_mask=mask, merge=True)
     values = gmp.predict(vt)[0] + rng.normal(0.0, 0.05, (4, 6))
     if merged:
         values[2] = values[1]              # two via-points at one time must agree
