@@ -18,6 +18,7 @@ and its variants); it does not import it.
 
 from __future__ import annotations
 
+import bisect
 import warnings
 from dataclasses import dataclass
 
@@ -26,10 +27,48 @@ import scipy.linalg
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend, check_transforms
+from drake_lfd.kernels import base_kernel, kernel_and_derivatives
 from drake_lfd.linalg import robust_cholesky
 
-#: via-points closer than this many length-scales are merged (the kernel cannot separate them)
+#: via-points at different times closer than this many (smallest) length-scales are refused, or merged on request
 MERGE_LENGTHSCALES = 1e-2
+#: every accepted via-point is met to this relative tolerance (see :class:`PathwiseAdapter`, Notes)
+VIA_TOLERANCE = 1e-9
+
+
+class UnmetViaPoints(DrakeLfdError):
+    """Via-points the kernel cannot meet each to ``VIA_TOLERANCE``; ``next_tol``: the merge tolerance that would
+    merge the closest of them (None: merging cannot help)."""
+
+    def __init__(self, message: str, next_tol: float | None = None):
+        super().__init__(message)
+        self.next_tol = next_tol
+
+
+def check_met(Krr, Kinv, times, orders, m, tol, all_times) -> None:
+    """Raise :class:`UnmetViaPoints` unless the rows ``times``/``orders`` of dimension ``m`` are each met.
+
+    ``E = Krr Kinv - I`` maps the targets' residual to the miss at the rows;
+    its largest absolute row sum (the largest miss per unit of residual) must not exceed ``VIA_TOLERANCE``.
+    """
+    E = Krr @ Kinv
+    E[np.diag_indices_from(E)] -= 1.0
+    worst = float(np.abs(E).sum(axis=1).max()) if E.size else 0.0
+    if worst <= VIA_TOLERANCE:
+        return
+    t = np.unique(np.asarray(all_times, float))
+    gaps = np.diff(t)
+    larger = gaps[gaps > tol]
+    st = np.unique(times)
+    pair = ""
+    if st.size > 1:
+        i = int(np.argmin(np.diff(st)))
+        pair = f" (closest: {st[i]:.9g} and {st[i + 1]:.9g} s)"
+    raise UnmetViaPoints(
+        f"via_times: the via-points of dimension {m} at times {np.array2string(np.sort(times), precision=6)}"
+        f"{pair} cannot each be met to {VIA_TOLERANCE:g} (relative): the kernel cannot separate them (miss bound "
+        f"{worst:.1e}); space them further apart, or pass merge=True to merge the closest",
+        float(larger.min()) if larger.size else None)
 
 #: What the pathwise update starts from (see :class:`PathwiseAdapter`, parameter ``prior``).
 PRIOR_MODES = ("additive", "frames")
@@ -134,17 +173,30 @@ class PathwiseAdapter:
         With ``prior="frames"``: the blend's phase runs along the arc length of
         ``h`` (default; the motion is not deformed while it rests) or in time.
 
+    merge : bool, keyword only
+        What to do with via-points the kernel cannot separate.  ``False``
+        (default): refuse them (:class:`UnmetViaPoints`, a DrakeLfdError) --
+        two different times closer than ``MERGE_LENGTHSCALES`` times the
+        smallest length-scale, or any set whose rows would not each be met to
+        ``VIA_TOLERANCE``.  ``True``: merge the closest of them into one at
+        their mean time (values averaged, with a warning; :attr:`merged`
+        lists them) until the rest are met.
+
     Notes
     -----
-    Via-points closer in time than ``MERGE_LENGTHSCALES`` length-scales are
-    merged into one at their mean time (their values are averaged), with a
-    warning: the kernel cannot tell them apart and their covariance would be
-    singular.  Two via-points at exactly the same time must then be given the
-    same value.
+    Every via-point an adapter accepts is met to ``VIA_TOLERANCE`` (1e-9)
+    relative: ``|x(t_i) - y_i| <= 1e-9 * max(1, |y|, |y - h(T)|)`` per
+    dimension (the same for velocity rows).  It is checked when the adapter
+    is built, from the factorization itself: with ``E = K(T, T) K'(T, T)^-1 - I``
+    the miss at the via rows is ``E (y - h(T))``, so ``max_i sum_j |E_ij| <=
+    VIA_TOLERANCE`` bounds it for every value the via-points may take (the
+    rounding of the update itself adds ~1e-16 of the values;
+    ``benchmarks/bench_via_points.py`` measures the real misses).  Two via-points at
+    exactly the same time are one row and must be given the same value.
     """
 
     def __init__(self, mp, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None,
-                 prior: str = "additive", frame_phase: str = "path"):
+                 prior: str = "additive", frame_phase: str = "path", *, merge: bool = False):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
         self.prior_mode = prior
@@ -156,9 +208,27 @@ class PathwiseAdapter:
         self.via_times, self.velocity_times = vt, wt
         self.via_mask = self._mask(via_mask, vt.size, M, "via_mask")
         self.velocity_mask = self._mask(velocity_mask, wt.size, M, "velocity_mask")
+        self.merge = bool(merge)
+        #: groups of via-points merged into one (times), with ``merge=True``; each group's mean is met, not its members
+        self.merged: list = []
         tol = MERGE_LENGTHSCALES * float(np.min(mp.hyperparameters.length_scale))
-        self._pos_groups = _group_times(vt, tol, "via_times")
-        self._vel_groups = _group_times(wt, tol, "velocity_times")
+        while True:
+            try:
+                self._build(tol, prior, frame_phase, via_mask, velocity_mask)
+                return
+            except UnmetViaPoints as e:
+                if not self.merge or e.next_tol is None:
+                    raise
+                tol = e.next_tol  # merge the closest pair the kernel cannot separate, and try again
+
+    def _build(self, tol, prior, frame_phase, via_mask, velocity_mask):
+        """Group the via times at ``tol``, factor, and check that every row is met (:func:`check_met`)."""
+        mp, M = self.mp, self.mp.n_dims
+        vt, wt = self.via_times, self.velocity_times
+        self._pos_groups = _group_times(vt, tol, "via_times", self.merge)
+        self._vel_groups = _group_times(wt, tol, "velocity_times", self.merge)
+        self.merged = [vt[g] for g in self._pos_groups if np.ptp(vt[g]) > 0] + \
+            [wt[g] for g in self._vel_groups if np.ptp(wt[g]) > 0]
         Q = self.t_query.size
         zq = np.zeros(Q, int)
         rows_t, rows_o, rows_src = [], [], []  # per dim: times, orders, (kind, group)
@@ -182,6 +252,7 @@ class PathwiseAdapter:
         self.regularized = []
         self._L = [None] * M
         self._merge_tol = tol
+        Krr_all = [None] * M
         for m in range(M):
             self._base_q[:, m] = mp._post_mean(m, self.t_query, zq)
             var_q = mp._prior_var(m, self.t_query, zq)
@@ -195,10 +266,9 @@ class PathwiseAdapter:
             Krr = mp._prior_cov(m, rows_t[m], rows_o[m], rows_t[m], rows_o[m])
             Kqr = mp._prior_cov(m, self.t_query, zq, rows_t[m], rows_o[m])
             L, eps = robust_cholesky(0.5 * (Krr + Krr.T), f"via-point covariance of dimension {m}")
+            Krr_all[m] = Krr
             if eps > 0:
                 self.regularized.append(m)
-                warnings.warn(f"via_times: the via-point covariance of dimension {m} needed jitter {eps:.2e} to "
-                              "factorize; via-points are met to that tolerance only", stacklevel=3)
             G = scipy.linalg.cho_solve((L, True), Kqr.T, check_finite=False).T
             self._L[m] = L
             self._G[m, :, :r] = G
@@ -220,11 +290,15 @@ class PathwiseAdapter:
             r = rows_t[m].size
             if r:
                 self._Kinv[m, :r, :r] = scipy.linalg.cho_solve((self._L[m], True), np.eye(r), check_finite=False)
+                check_met(Krr_all[m], self._Kinv[m, :r, :r], rows_t[m], rows_o[m], m, tol,
+                          np.concatenate([vt, wt]))
         self._rows_t_pad = np.full((M, r_max), np.inf)
         self._rows_o_pad = np.full((M, r_max), -1)
         for m in range(M):
             self._rows_t_pad[m, :rows_t[m].size] = rows_t[m]
             self._rows_o_pad[m, :rows_t[m].size] = rows_o[m]
+        self._velocity_rows = any(np.any(ro) for ro in rows_o)
+        self._row_times = sorted(set(float(v) for rt in rows_t for v in rt))
         self._shared_rows = M > 0 and all(np.array_equal(rt, rows_t[0]) and np.array_equal(ro, rows_o[0])
                                           for rt, ro in self._rows)
         mp._amp(self.t_query)
@@ -233,6 +307,15 @@ class PathwiseAdapter:
         self._simple = all(len(gr) == 1 for gr in self._pos_groups + self._vel_groups) and \
             self.via_mask.all() and self.velocity_mask.all()
         self._pred_var = None
+        # The amplitudes a run-time anchor's blocks need on the fixed rows, evaluated once here.
+        self._zq = zq
+        self._amp_q = mp._amp(self.t_query)
+        self._amp_rows = mp._amp(rows_t[0]) if M and self._shared_rows else None
+        # With shared value rows the anchor's blocks come from one kernel evaluation (_anchor_blocks).
+        self._fused_rows = None
+        if self._amp_rows is not None and not np.any(rows_o[0]):
+            self._fused_rows = (np.concatenate([self.t_query, rows_t[0]]),
+                                np.concatenate([self._amp_q[0], self._amp_rows[0]]).T)
         if prior == "frames":
             self._init_frames(via_mask, velocity_mask, frame_phase)
 
@@ -416,6 +499,11 @@ class PathwiseAdapter:
         return self.predictive_variance
 
     @property
+    def simple(self) -> bool:
+        """Whether every via-point is its own row in every dimension (no merged times, no masks)."""
+        return self._simple
+
+    @property
     def prior_mean(self) -> np.ndarray:
         """The unadapted trajectory h(t) on the query grid (Q, M)."""
         return self._base_q.copy()
@@ -425,20 +513,17 @@ class PathwiseAdapter:
         vv = check_values(via_values, self.via_times.size, M, "via_values", allow_nan=True)
         wv = check_values(velocity_values, self.velocity_times.size, M, "velocity_values", allow_nan=True)
         for vals, mask, name in ((vv, self.via_mask, "via_values"), (wv, self.velocity_mask, "velocity_values")):
-            bad = mask & ~np.isfinite(vals)
+            finite = np.isfinite(vals)
+            if finite.all():
+                continue
+            bad = mask & ~finite
             if bad.any():
                 r, c = np.argwhere(bad)[0]
                 raise DrakeLfdError(f"{name}: NaN at row {r}, column {c}, which the mask constrains")
         if self._simple:
-            y = np.zeros_like(self._base_rows)
-            nv = self.via_times.size
-            # Rows are in time order (the groups'), not in the caller's order.
-            y[:, :nv] = vv[self._pos_order].T
-            y[:, nv:nv + self.velocity_times.size] = wv[self._vel_order].T
-            return y
-        y = np.zeros_like(self._base_rows)
+            return self._rows_simple(vv, wv)
         for m in range(M):
-            for j, (kind, members) in enumerate(self._gather[m]):
+            for kind, members in self._gather[m]:
                 vals = (vv if kind == 0 else wv)[members, m]
                 times = (self.via_times if kind == 0 else self.velocity_times)[members]
                 same = times == times[0]
@@ -446,7 +531,24 @@ class PathwiseAdapter:
                     which = "via_values" if kind == 0 else "velocity_values"
                     raise DrakeLfdError(f"{which}: two via-points at the same time {times[0]:.6g} have different values "
                                         f"{vals[same].min():.6g} and {vals[same].max():.6g} in dimension {m}")
-                y[m, j] = vals.mean()
+        return self._rows_general(vv, wv)
+
+    def _rows_simple(self, vv, wv):
+        """Target rows (M, r_max) when every via-point is its own row in every dimension."""
+        y = np.zeros_like(self._base_rows)
+        nv = self.via_times.size
+        # Rows are in time order (the groups'), not in the caller's order.
+        y[:, :nv] = vv[self._pos_order].T
+        if self.velocity_times.size:
+            y[:, nv:nv + self.velocity_times.size] = wv[self._vel_order].T
+        return y
+
+    def _rows_general(self, vv, wv):
+        """Target rows (M, r_max): per dimension, each row the mean of its group's masked members."""
+        y = np.zeros_like(self._base_rows)
+        for m in range(self.mp.n_dims):
+            for j, (kind, members) in enumerate(self._gather[m]):
+                y[m, j] = (vv if kind == 0 else wv)[members, m].mean()
         return y
 
     def condition(self, via_values, velocity_values=None, anchor: "Anchor | None" = None, frames=None) -> np.ndarray:
@@ -480,13 +582,49 @@ class PathwiseAdapter:
 
     def _condition_additive(self, via_values, velocity_values=None, anchor=None):
         y = self._targets(via_values, velocity_values)
+        if anchor is None:
+            return self._update(y)
+        ta = check_anchor_time(self.mp, anchor.time)
+        values = [_check_anchor_row(anchor.value, self.mp.n_dims, "anchor.value")]
+        if anchor.velocity is not None:
+            values.append(_check_anchor_row(anchor.velocity, self.mp.n_dims, "anchor.velocity"))
+        return self._update(y, ta, np.stack(values, axis=1))
+
+    def condition_trusted(self, via_values, velocity_values=None, anchor: "Anchor | None" = None) -> np.ndarray:
+        """:meth:`condition` (additive prior) without its checks, for callers that made the values themselves.
+
+        The control tick's path: the values come from this package's own
+        stages, already finite and of the right shape, so they are not checked
+        again on every tick. The arithmetic is :meth:`condition`'s, bitwise;
+        what :meth:`condition` would refuse is undefined here (garbage in,
+        garbage out), so the systems validate once where values enter.
+        """
+        if self.prior_mode == "frames":
+            return self.condition(via_values, velocity_values, anchor)
+        if self._simple:
+            y = self._rows_simple(np.asarray(via_values, float),
+                                  None if velocity_values is None else np.asarray(velocity_values, float))
+        else:
+            y = self._rows_general(np.asarray(via_values, float), _nan_rows(velocity_values, self.velocity_times.size,
+                                                                            self.mp.n_dims))
+        if anchor is None:
+            return self._update(y)
+        t0, t1 = self.mp.t_span
+        ta = min(max(float(anchor.time), t0), t1)
+        value = np.asarray(anchor.value, float).reshape(-1)
+        if anchor.velocity is None:
+            return self._update(y, ta, value[:, None])
+        return self._update(y, ta, np.stack([value, np.asarray(anchor.velocity, float).reshape(-1)], axis=1))
+
+    def _update(self, y, ta=None, anchor_rows=None):
+        """eq. 7 on the target rows y (M, r_max), bordered by anchor rows (M, k) at time ta if given."""
         resid = y - self._base_rows
         out = self._base_q + np.einsum("mqr,mr->qm", self._G, resid)
-        if anchor is not None:
-            out += self._anchor_correction(anchor, resid)
+        if ta is not None:
+            out += self._anchor_correction(ta, anchor_rows, resid)
         return out
 
-    def _anchor_correction(self, anchor, resid):
+    def _anchor_correction(self, ta, values, resid):
         """The bordered update for a run-time anchor, all dimensions at once.
 
         The anchor's rows A (a value, and a velocity if given) border the
@@ -497,37 +635,49 @@ class PathwiseAdapter:
         An anchor row the kernel cannot tell apart from an existing via row
         (closer than the merge tolerance, same order) adds nothing but
         ill-conditioning; it is left out in that dimension.
+
+        ``values`` (M, k): the anchor's value column, then its velocity
+        column if k = 2.  The anchor's amplitude is evaluated once for all
+        its blocks, and ``K(t, A)`` only for the query grid's value rows.
         """
         mp = self.mp
         M = mp.n_dims
-        ta = _check_anchor_time(mp, anchor.time)
-        values = [_check_anchor_row(anchor.value, M, "anchor.value")]
-        if anchor.velocity is not None:
-            values.append(_check_anchor_row(anchor.velocity, M, "anchor.velocity"))
-        k = len(values)
+        k = values.shape[1]
         at, ao = np.full(k, ta), np.arange(k)
-        zq = np.zeros(self.t_query.size, int)
-        KqA = mp._prior_cov_all(self.t_query, zq, at, ao)                       # (M, Q, k)
-        KAA = mp._prior_cov_all(at, ao, at, ao)                                 # (M, k, k)
-        rA = np.stack(values, axis=1) - mp._post_mean_all(at, ao).T             # (M, k)
+        # a'(ta) only where a typed (velocity) covariance needs it.
+        amp_a = mp._amp(at) if k > 1 or self._velocity_rows else (mp._amp_values(at), None)
+        rA = values - mp._post_mean_at(ta, k, amp_a).T                          # (M, k)
         r_max = self._G.shape[2]
+        if self._fused_rows is not None:
+            KqA, KTA, KAA = self._anchor_blocks(ta, k, amp_a)
+        else:
+            KqA = self._cross_to_anchor(at, ao, amp_a)                           # (M, Q, k)
+            KAA = mp._prior_cov_all(at, ao, at, ao, amp_a, amp_a)               # (M, k, k)
         if r_max:
-            if self._shared_rows:
-                KTA = mp._prior_cov_all(*self._rows[0], at, ao)                 # (M, r, k)
+            if self._fused_rows is not None:
+                pass
+            elif self._shared_rows:
+                KTA = mp._prior_cov_all(*self._rows[0], at, ao, self._amp_rows, amp_a)   # (M, r, k)
             else:
                 KTA = np.zeros((M, r_max, k))
                 for m, (rt, ro) in enumerate(self._rows):
                     if rt.size:
-                        KTA[m, :rt.size] = mp._prior_cov_all(rt, ro, at, ao)[m]
+                        KTA[m, :rt.size] = mp._prior_cov_all(rt, ro, at, ao, amp_s=amp_a)[m]
             B = self._Kinv @ KTA
             S = KAA - np.swapaxes(KTA, 1, 2) @ B
             Geff = KqA - self._G @ KTA
             rA = rA - np.einsum("mrk,mr->mk", B, resid)
         else:
             S, Geff = KAA, KqA
-        near = np.abs(self._rows_t_pad - ta) <= self._merge_tol                   # (M, r_max), padding never near
-        drop = np.any(near[:, :, None] & (self._rows_o_pad[:, :, None] == ao[None, None, :]), axis=1)   # (M, k)
-        if drop.any():
+        # Most anchors are nowhere near a via row: one scalar test before the per-row one.
+        i = bisect.bisect_left(self._row_times, ta)
+        close = any(abs(self._row_times[j] - ta) <= self._merge_tol
+                    for j in (i - 1, i) if 0 <= j < len(self._row_times))
+        drop = None
+        if close:
+            near = np.abs(self._rows_t_pad - ta) <= self._merge_tol               # (M, r_max), padding never near
+            drop = np.any(near[:, :, None] & (self._rows_o_pad[:, :, None] == ao[None, None, :]), axis=1)   # (M, k)
+        if drop is not None and drop.any():
             S = S.copy()
             for m, o in zip(*np.nonzero(drop)):
                 S[m, o, :] = S[m, :, o] = 0.0
@@ -536,6 +686,62 @@ class PathwiseAdapter:
                 Geff[m, :, o] = 0.0
         coef = np.linalg.solve(S, rA[..., None])[..., 0]                        # (M, k)
         return np.einsum("mqk,mk->qm", Geff, coef)
+
+    def _anchor_blocks(self, ta, k, amp_a):
+        """``K(t, A)`` (M, Q, k), ``K(T, A)`` (M, r, k), ``K(A, A)`` (M, k, k) from one kernel evaluation.
+
+        The query grid and the via rows (all value rows, shared by every
+        dimension) against the anchor's rows at ``ta``: one vector of time
+        differences, one exp, and the same elementwise products as the
+        primitive's ``_prior_cov_all`` -- so bitwise its numbers, at a
+        fraction of the calls.
+        """
+        mp = self.mp
+        hp = mp.hyperparameters
+        t_fixed, a_fixed = self._fused_rows                                     # (Q + r,), (M, Q + r)
+        Q, n = self.t_query.size, t_fixed.size
+        d = np.concatenate([t_fixed - ta, [ta - ta]])                           # t - s, the anchor itself last
+        aA = amp_a[0][0][:, None]                                                # (M, 1)
+        a_t = np.concatenate([a_fixed, aA], axis=1)                             # (M, Q + r + 1)
+        ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
+        if k == 1:
+            # _prior_cov_all's values-only branch, its association kept: (s a(t) a(s)) kb(t - s).
+            blk = (sv * (a_t * aA)) * base_kernel(mp.kernel, d, ell)             # (M, Q + r + 1)
+            return blk[:, :Q, None], blk[:, Q:n, None], blk[:, n:, None]
+        k0, k1, k2 = kernel_and_derivatives(mp.kernel, d, ell)
+        dA = amp_a[1][0][:, None]
+        # kernels.typed_cov with value rows against [value, velocity] columns: c00 and c01 ...
+        P = a_t * aA
+        V = sv[:, :, None] * np.stack([P * k0, a_t * dA * k0 - P * k1], axis=2)   # (M, Q + r + 1, 2)
+        # ... and the anchor's velocity row against itself: c10 and c11 at r = 0.
+        z0, z1, z2, a, da = k0[:, n], k1[:, n], k2[:, n], aA[:, 0], dA[:, 0]
+        c10 = da * a * z0 + a * a * z1
+        c11 = da * da * z0 - da * a * z1 + a * da * z1 - a * a * z2
+        KAA = np.stack([V[:, n], sv * np.stack([c10, c11], axis=1)], axis=1)    # (M, 2, 2)
+        return V[:, :Q], V[:, Q:n], KAA
+
+    def _cross_to_anchor(self, at, ao, amp_a):
+        """``K(t_query, A)`` (M, Q, k): the primitive's ``_prior_cov_all`` for value rows against the anchor.
+
+        The query rows are values, so of the typed covariances only the
+        value-value and value-velocity ones are needed, and the anchor's rows
+        share one time: the same elementwise products as the general
+        function, on a (M, Q, 1) grid instead of all four typed blocks on
+        (M, Q, k) -- bitwise the same numbers.
+        """
+        mp = self.mp
+        if at.size == 1:
+            return mp._prior_cov_all(self.t_query, self._zq, at, ao, self._amp_q, amp_a)
+        hp = mp.hyperparameters
+        r = self.t_query[:, None] - at[None, :1]
+        ell = hp.length_scale[:, None, None]
+        k0 = base_kernel(mp.kernel, r, ell, 0)
+        k1 = base_kernel(mp.kernel, r, ell, 1)
+        aq = self._amp_q[0].T[:, :, None]                                         # (M, Q, 1)
+        as_, das = amp_a[0].T[:, None, :1], amp_a[1].T[:, None, :1]              # (M, 1, 1)
+        c00 = aq * as_ * k0
+        c01 = aq * das * k0 - aq * as_ * k1
+        return hp.signal_variance[:, None, None] * np.concatenate([c00, c01], axis=2)
 
     def residual_covariance(self, extra_times, anchor_time: float | None = None, anchor_velocity: bool = False):
         """The learned kernel given the via rows (and an anchor), at extra position rows.
@@ -570,7 +776,7 @@ class PathwiseAdapter:
             Kqe = Kqe - self._G @ KTe
             Kee = Kee - np.swapaxes(KTe, 1, 2) @ (self._Kinv @ KTe)
         if anchor_time is not None:
-            ta = _check_anchor_time(mp, anchor_time)
+            ta = check_anchor_time(mp, anchor_time)
             k = 2 if anchor_velocity else 1
             at, ao = np.full(k, ta), np.arange(k)
             KqA = mp._prior_cov_all(self.t_query, zq, at, ao)                   # (M, Q, k)
@@ -628,8 +834,9 @@ class PathwiseAdapter:
         return out
 
 
-def _check_anchor_time(mp, time) -> float:
-    """:func:`check_times_in_span` for one scalar time, in scalar arithmetic (it runs on every tick)."""
+def check_anchor_time(mp, time) -> float:
+    """:func:`check_times_in_span` for one scalar time, in scalar arithmetic (it runs on every tick);
+    the time clipped to the span."""
     try:
         ta = float(time)
     except (TypeError, ValueError):
@@ -650,6 +857,11 @@ def _check_anchor_row(values, M: int, name: str) -> np.ndarray:
     return v
 
 
+def _nan_rows(values, n, M):
+    """``values`` as a float array, or (n, M) NaN (no targets) when None."""
+    return np.full((n, M), np.nan) if values is None else np.asarray(values, float)
+
+
 def _index_of(pts, t, o):
     """Row of each (t, o) in the sorted unique array pts."""
     keys = pts[:, 0] * 0.0 + pts[:, 0]
@@ -660,8 +872,12 @@ def _index_of(pts, t, o):
     return idx
 
 
-def _group_times(times, tol, name):
-    """Group indices of times closer than tol (chained), in time order."""
+def _group_times(times, tol, name, merge=False):
+    """Group indices of times closer than tol (chained), in time order.
+
+    Different times in one group are refused (:class:`UnmetViaPoints`)
+    unless ``merge``: then they are merged, with a warning.
+    """
     if times.size == 0:
         return []
     order = np.argsort(times, kind="stable")
@@ -674,8 +890,13 @@ def _group_times(times, tol, name):
     for g in groups:
         ts = times[g]
         if len(g) > 1 and np.ptp(ts) > 0:
+            if not merge:
+                raise UnmetViaPoints(
+                    f"{name}: via-points at times {np.array2string(ts, precision=9)} are {np.ptp(ts):.3g} s apart, "
+                    f"closer than the kernel can separate ({MERGE_LENGTHSCALES:g} length-scales = {tol:.3g} s): "
+                    "neither could be met; space them further apart, or pass merge=True to merge them into one at "
+                    "their mean time (values averaged)")
             warnings.warn(f"{name}: via-points at times {np.array2string(ts, precision=6)} are closer than the kernel can "
-                          f"separate ({MERGE_LENGTHSCALES:g} length-scales); merged into one at their mean time, values "
-                          "averaged", stacklevel=4)
+                          f"separate ({tol:.3g} s); merged into one at their mean time, values "
+                          "averaged (merge=True)", stacklevel=5)
     return [np.array(g) for g in groups]
-
