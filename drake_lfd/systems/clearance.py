@@ -284,7 +284,10 @@ def run_clearance(scenario, t, q, box_poses, window, max_distance: float = 0.3) 
     for k in np.flatnonzero(np.asarray(window, bool)):
         for i, side in enumerate(ARM_SIDES):
             set_arm_positions(plant, pc, handles.adam, side, q[k, 6 * i:6 * i + 6])
-        plant.SetFreeBodyPose(pc, handles.box_body, pose7_to_rigid_transform(box_poses[k]))
+        # The simulated box's quaternion (its free-body state, as logged) is unit only approximately.
+        box = np.array(box_poses[k], float)
+        box[3:] /= np.linalg.norm(box[3:])
+        plant.SetFreeBodyPose(pc, handles.box_body, pose7_to_rigid_transform(box))
         qo = scene_graph.get_query_output_port().Eval(sgc)
         for pair in qo.ComputeSignedDistancePairwiseClosestPoints(max_distance):
             a, b = (kinds.setdefault(g, kind(g)) for g in (pair.id_A, pair.id_B))

@@ -110,3 +110,19 @@ def test_a_goal_change_with_no_free_path_keeps_the_plan_in_effect(box_skill):
     assert np.array_equal(out, in_effect)
     assert meta["clearance_unrepaired_m"] < 0 and meta["clearance_m"] >= rep.settings.margin
     assert all(np.all(np.isfinite(np.asarray(v, float))) for v in (out, meta["clearance_m"], meta["repair_seconds"]))
+
+
+def test_the_beam_scene_physically_with_and_without_the_repair(run_pick_and_place):
+    """Without the repair the held box strikes the beam; with it the box is placed and nothing touches."""
+    repaired = run_pick_and_place(scenario="box_shelf_beam_obstacle")
+    assert repaired["repairs"] >= 1 and repaired["clearance_min_unrepaired_m"] < 0
+    assert repaired["clearance_min_planned_m"] >= repaired["clearance_margin_m"]
+    assert repaired["clearance_min_m"] > 0 and repaired["box_touched_while_held"] == []
+    assert not repaired["box_dropped"] and repaired["box_final_position_error_m"] < 0.02
+    assert repaired["box_slip_max_m"] <= 0.010 and repaired["joint_limit_violations"] == 0
+    assert repaired["closed_chain_position_error_max_m"] <= 0.005
+    assert repaired["targets_missed"] == []
+    unrepaired = run_pick_and_place(scenario="box_shelf_beam_obstacle", no_repair=True)
+    assert unrepaired["repairs"] == 0 and unrepaired["clearance_min_planned_m"] < 0
+    assert "obstacle_beam" in unrepaired["box_touched_while_held"]
+    assert unrepaired["targets_missed"]
