@@ -52,7 +52,7 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from drake_lfd.gp import Anchor, PosePrimitive  # noqa: E402
 from drake_lfd.poses import PoseAnchor  # noqa: E402
 from drake_lfd.se3 import compose_pose7  # noqa: E402
-from drake_lfd.systems.lfd import TICK_HZ  # noqa: E402
+from drake_lfd.systems.lfd import TICK_HZ, ViaPoses  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     PickAndPlaceOptions,
     add_pick_and_place,
@@ -91,19 +91,25 @@ def setup():
     return t, poses, pp, pp.adapter(tq, via_t), via, tq
 
 
-def floors(pp, pad, via, tq):
-    """The floor functions (see the module docstring), on the adapter's own shapes."""
+def floors(pp, pad, n_train: int):
+    """The floor functions (see the module docstring), on the adapter's own shapes.
+
+    They read the adapter's gain ``G``, ``K(T, T)^-1`` and row times (private: the floor must use the
+    same arrays, not reproduce them) and time nothing but arithmetic on them.
+    """
     ad = pad._ad
-    M, Q, r = 6, tq.size, via.shape[0]
+    M, (Q, r) = pp.gmp.n_dims, ad._G.shape[1:]
+    tq = ad.t_query
     G = np.ascontiguousarray(ad._G)
     resid = np.random.default_rng(0).normal(size=(M, r))
     base = ad.prior_mean
-    X = np.linspace(0.0, 3.0, 300)           # the training rows' times (300 samples)
+    t0, t1 = pp.t_span
+    X = np.linspace(t0, t1, n_train)           # the training rows' times
     alpha = np.random.default_rng(1).normal(size=(M, X.size))
     hp = pp.gmp.hyperparameters
     ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
     Kinv = ad._Kinv
-    T = via.shape[0] and np.array([0.0, 1.0, 2.0, 3.0])
+    T = ad._rows[0][0]
     fixed = np.concatenate([tq, T, X])
     yA = np.zeros((M, 2))
 
@@ -158,7 +164,7 @@ def math_table(repeat: int):
     # The two paths are one computation: check it on the timed inputs before timing them.
     assert np.array_equal(pad.condition(via), pad.condition_six_trusted(six))
     assert np.array_equal(pad.condition(via, anchor=a_pose), pad.condition_six_trusted(six, a_six))
-    condition_floor, anchored_floor = floors(pp, pad, via, tq)
+    condition_floor, anchored_floor = floors(pp, pad, t.size)
     fns = {
         "condition": lambda: pad.condition(via),
         "trusted": lambda: pad.condition_six_trusted(six, None, out),
@@ -195,7 +201,7 @@ def math_table(repeat: int):
 def tick_table(runs: int, anchored_floor_s: float):
     """The pick-and-place's LfD stages per tick against the floor of each tick (module docstring)."""
     task = prepare_task(PickAndPlaceOptions(kinematic=True, cache_dir=default_cache_dir()))
-    measured, floors_ms, rtfs = [], [], []
+    measured, floors_ms, rtfs, goal_ticks = [], [], [], []
     for _ in range(runs):
         builder = DiagramBuilder()
         carry = add_pick_and_place(builder, task)
@@ -238,6 +244,8 @@ def tick_table(runs: int, anchored_floor_s: float):
         ticks = sorted(per_tick)
         measured.append(np.array([per_tick[t] for t in ticks]) * 1e3)
         floors_ms.append(np.array([floor_tick[t] for t in ticks]) * 1e3)
+        if len(leader) > 1:
+            goal_ticks.append(replay_goal_ticks(stages, leader, task.skill.leader.gmp.n_training))
     m, f = np.concatenate(measured), np.concatenate(floors_ms)
     print(f"\npick-and-place LfD stages per tick (kinematic, default schedule, no Meshcat), {runs} runs, "
           f"{m.size} ticks; RTF median {np.median(rtfs):.1f}\n")
@@ -248,6 +256,39 @@ def tick_table(runs: int, anchored_floor_s: float):
         target = f"<= 2x: {'met' if mq <= 2 * fq else 'NOT met'}" if q == 99 else ""
         print(f"| p{q} | {mq:.3f} | {fq:.3f} | {mq / fq:.2f} | {target} |")
     print(f"| max | {m.max():.3f} | {f.max():.3f} | {m.max() / f.max():.2f} | |")
+    if goal_ticks:
+        g = np.array(goal_ticks[-1])  # per goal change: adapt, its clearance repair, the rest, the anchored floor
+        print("\nthe leader's adaptation on each goal change, replayed outside the simulation on the run's own "
+              "inputs (best of 20; a wall time immune to the machine's load):\n")
+        print("| goal change | adapt (ms) | its clearance repair (ms) | adapt without the repair (ms) | "
+              "anchored floor (ms) | without the repair / floor |")
+        print("|---|---|---|---|---|---|")
+        for i, (tot, rep, rest, fl) in enumerate(g):
+            print(f"| {i + 1} | {tot * 1e3:.3f} | {rep * 1e3:.3f} | {rest * 1e3:.3f} | {fl * 1e3:.3f} | "
+                  f"{rest / fl:.2f} |")
+
+
+def replay_goal_ticks(stages, leader_history, n_train: int, repeat: int = 20) -> list:
+    """``(adapt s, clearance repair s, the rest s, floor s)`` (each the best of ``repeat``) per goal change: the leader adapter's ``adapt`` on the goal's
+    via-poses, anchored where the run anchored it, to the trajectory then in effect; the floor on the
+    skill adapter's own shapes."""
+    _, anchored_floor = floors(stages.leader.primitive, stages.leader.adapter, n_train)
+    anchored_floor_s = alternate({"floor": anchored_floor}, repeat)["floor"]
+    out = []
+    for (_, before), (_, after) in zip(leader_history[:-1], leader_history[1:]):
+        goal = next(g for _, g in stages.goals.events if g.revision == after.revision)
+        plan = stages.task.plan(goal)
+        via = ViaPoses(after.revision, plan.times, plan.leader)
+        now = float(after.meta["anchor_time"])
+        best, best_rest, best_rep = np.inf, np.inf, np.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            traj = stages.leader.adapt(via, now, before)
+            dt = time.perf_counter() - t0
+            rep = float(traj.meta.get("repair_seconds", 0.0))
+            best, best_rest, best_rep = min(best, dt), min(best_rest, dt - rep), min(best_rep, rep)
+        out.append((best, best_rep, best_rest, anchored_floor_s))
+    return out
 
 
 def main(argv=None) -> int:

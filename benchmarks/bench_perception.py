@@ -88,7 +88,12 @@ def main(argv=None) -> int:
             t_kp.append((time.perf_counter() - t0) * 1e3)
 
     tracker = ArucoHandTracker(camera, config.marker_length, config.marker_ids, config.dictionary)
-    t_track, t_filter, t_total = [], [], []
+    # The vision floor: OpenCV's own detection and PnP on the same frames, alone (no validation, no
+    # disambiguation, no world pose), frame by frame alternating with the tracker (the same load on both).
+    floor_detector = cv2.aruco.ArucoDetector(aruco_dictionary(config.dictionary), _subpix_params())
+    h = 0.5 * config.marker_length
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
+    t_track, t_filter, t_total, t_floor = [], [], [], []
     for _ in range(args.repeat):
         tracker.reset()
         filt = ViaPointSafetyFilter(truth[0])
@@ -103,15 +108,6 @@ def main(argv=None) -> int:
             t_track.append((t1 - t0) * 1e3)
             t_filter.append((t2 - t1) * 1e3)
             t_total.append(t_decode[i] + (t2 - t0) * 1e3)
-
-    # The vision floor: OpenCV's own detection and PnP on the same frames, alone (no validation, no
-    # disambiguation, no world pose), alternating pass by pass with the tracker above.
-    floor_detector = cv2.aruco.ArucoDetector(aruco_dictionary(config.dictionary), _subpix_params())
-    h = 0.5 * config.marker_length
-    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
-    t_floor = []
-    for _ in range(args.repeat):
-        for img in frames:
             t0 = time.perf_counter()
             corners, ids, _ = floor_detector.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
             for c in corners:

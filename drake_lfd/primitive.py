@@ -421,6 +421,11 @@ class GaussianMovementPrimitive:
         return self._mu_ref.shape[1]
 
     @property
+    def n_training(self) -> int:
+        """How many training rows (time samples) the primitive was fitted on."""
+        return int(self._obs[0].t.size) if self._obs else 0
+
+    @property
     def kernel(self) -> str:
         return self._kernel
 

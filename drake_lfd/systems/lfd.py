@@ -408,6 +408,11 @@ class PathwiseAdapter(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # lets tests and tools step it by hand
 
+    @property
+    def adapter(self):
+        """The :class:`~drake_lfd.gp.PoseAdapter` this system conditions (built once, for the fixed via times)."""
+        return self._adapter
+
     def get_history(self, context) -> list:
         """(clock time, PoseTrajectory) of every adaptation in ``context``, oldest first.
 
@@ -444,7 +449,10 @@ class PathwiseAdapter(LeafSystem):
 
     def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None):
         """The adapted trajectory for ``via``, anchored to ``current`` at ``now``."""
-        if via.poses.shape != (self.via_times.size, 7) or not np.allclose(via.times, self.via_times):
+        # np.allclose's test written out: allclose itself costs more than the rest of the check.
+        times = np.asarray(via.times, float)
+        if via.poses.shape != (self.via_times.size, 7) or times.shape != self.via_times.shape or \
+                not np.all(np.abs(times - self.via_times) <= 1e-8 + 1e-5 * np.abs(self.via_times)):
             raise DrakeLfdError(f"via_poses: {self.label} expects {self.via_times.size} via-poses at times "
                                 f"{np.round(self.via_times, 3)}, got shape {via.poses.shape}")
         V = self.via_times.size
