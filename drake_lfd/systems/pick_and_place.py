@@ -24,6 +24,7 @@ import yaml
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_lfd.checks import goal_schedule_times
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
@@ -32,6 +33,7 @@ from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.clearance import prepare_clearance
 from drake_lfd.systems.cycles import (
     CYCLE_OVERRUN,
+    SOAK_CHANGE_LEAD,
     CycleGoals,
     CycleRunner,
     repeat_cycles,
@@ -144,20 +146,24 @@ class PickAndPlaceTask:
 
 
 def parse_goals(text: str) -> list:
-    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0)."""
+    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0).
+
+    Times must be finite, >= 0 and in order (not decreasing): the schedule is
+    run, and scored, as written (:func:`drake_lfd.checks.goal_schedule_times`).
+    """
     events = []
     for item in text.split(","):
         item = item.strip()
         if not item:
             continue
         spec, _, t = item.partition("@")
-        try:
-            events.append((spec, float(t) if t else 0.0))
-        except ValueError:
-            raise DrakeLfdError(f"--goal: {item!r}: expected SLOT[+yawDEG]@TIME with TIME in seconds") from None
+        if not spec.strip():
+            raise DrakeLfdError(f"--goal: got {item!r}, expected SLOT[+yawDEG]@TIME (the slot is missing)")
+        events.append((spec.strip(), t))
     if not events:
-        raise DrakeLfdError("--goal: give at least one SLOT[@TIME]")
-    return events
+        raise DrakeLfdError(f"--goal: got {text!r}, expected at least one SLOT[@TIME]")
+    times = goal_schedule_times("--goal", [f"{spec}@{t}" for spec, t in events], [t for _, t in events])
+    return [(spec, t) for (spec, _), t in zip(events, times)]
 
 
 def goal_events_from_text(scenario, text: str) -> list:
@@ -416,8 +422,11 @@ def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
     if o.soak is not None:
         names = list(skill.via_names)
         t_front = float(skill.via_times[names.index("in_front")])
-        # Changes early enough for any change of board (late_change_report's rule), with a tick to spare.
-        latest = t_front - load_control_settings().pre_run.level_change_lead - 2.0 / TICK_HZ
+        # Changes early enough for any change of board (late_change_report's rule, and the mode's own
+        # lead), with a tick to spare.
+        lead = max(load_control_settings().pre_run.level_change_lead,
+                   SOAK_CHANGE_LEAD["physical" if not o.kinematic else "kinematic"])
+        latest = t_front - lead - 2.0 / TICK_HZ
         specs = [spec for spec, _ in parse_goals(goal_text)]
         return soak_cycles(specs, np.random.default_rng(o.soak_seed), latest)
     cycles = split_cycles(parse_goals(goal_text), span)
