@@ -98,7 +98,10 @@ def main(argv=None) -> int:
         tracker.reset()
         filt = ViaPointSafetyFilter(truth[0])
         obs = []
-        for i, img in enumerate(frames):
+        for i, frame in enumerate(frames):
+            # A fresh copy for each side (untimed): a frame held since decoding may have been paged out
+            # by the VM, and whichever side touched it first would pay for bringing it back.
+            img = frame.copy()
             t0 = time.perf_counter()
             o = tracker.track(img, i / fps, i)
             t1 = time.perf_counter()
@@ -108,6 +111,7 @@ def main(argv=None) -> int:
             t_track.append((t1 - t0) * 1e3)
             t_filter.append((t2 - t1) * 1e3)
             t_total.append(t_decode[i] + (t2 - t0) * 1e3)
+            img = frame.copy()
             t0 = time.perf_counter()
             corners, ids, _ = floor_detector.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
             for c in corners:
