@@ -51,6 +51,9 @@ def build_parser():
     ap.add_argument("--goal", default=None,
                     help=f"goal schedule, comma-separated SLOT[+yawDEG]@TIME (default: {DEFAULT_GOALS}; "
                          f"physical: {PHYSICAL_DEFAULT_GOALS})")
+    ap.add_argument("--goal-stream", type=Path, default=None,
+                    help="the box's goal as a stream instead of --goal: a CSV time,x,y,z,qx,qy,qz,qw (or time,slot), "
+                         "any rate; every tick whose goal changed re-adapts the leader (models/goal_streams/)")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--kinematic", action="store_true",
                       help="kinematic execution: the IK's joint angles are the robot's, the box rides with the palm")

@@ -333,6 +333,7 @@ class PathwiseAdapter(LeafSystem):
         self.t_grid = np.asarray(t_grid, float)
         self.via_times = np.asarray(via_times, float)
         self._adapter = primitive.adapter(self.t_grid, self.via_times, prior=prior)
+        self._rate_step = 1.0 / TICK_HZ  # half the chord the anchor's rate is measured over
         self._warm_up()
         self._latency = latency
         nominal = PoseTrajectory(self.t_grid, self._adapter.prior, -1, label=label)
@@ -383,10 +384,15 @@ class PathwiseAdapter(LeafSystem):
         if current is not None and current.revision >= 0 and now > self.t_grid[0]:
             # One trip to the tangent space for the via-poses, the anchor pose and the two
             # poses either side of it (its rate): the tick's cost is mostly per-call overhead.
-            k = int(np.clip(np.searchsorted(self.t_grid, now), 1, self.t_grid.size - 2))
+            # The rate is the chord over one tick either side of the anchor itself, not of the grid
+            # sample nearest it: a governed phase sits between samples, and a chord centred ahead
+            # of it, taken again at every re-adaptation, would feed the trajectory's own
+            # acceleration back into its rate and grow it tick after tick.
+            lo, hi = max(now - self._rate_step, self.t_grid[0]), min(now + self._rate_step, self.t_grid[-1])
             six = self.primitive.to_tangent(
-                np.vstack([via.poses, current.at(now)[None, :], current.poses[[k - 1, k + 1]]]), "via_poses")
-            rate = (six[V + 2] - six[V + 1]) / (self.t_grid[k + 1] - self.t_grid[k - 1])
+                np.vstack([via.poses, current.at(now)[None, :], current.at(lo)[None, :], current.at(hi)[None, :]]),
+                "via_poses")
+            rate = (six[V + 2] - six[V + 1]) / (hi - lo)
             poses = self._adapter.condition_six(six[:V], Anchor(now, six[V], rate))
         else:
             poses = self._adapter.condition(via.poses)

@@ -31,6 +31,7 @@ from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
+from drake_lfd.systems.goal_stream import GoalStreamSource, StreamGoals, prepare_stream_goals
 from drake_lfd.systems.lfd import (
     TICK_HZ,
     GoalCommand,
@@ -94,6 +95,8 @@ class PickAndPlaceOptions:
     #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
     cache_dir: str | Path | None = None
     refit: bool = False
+    #: a goal stream CSV (drake_lfd.goal_stream), instead of ``goal``
+    goal_stream: str | Path | None = None
 
     @classmethod
     def from_namespace(cls, ns) -> "PickAndPlaceOptions":
@@ -119,6 +122,8 @@ class PickAndPlaceTask:
     messages: list = field(default_factory=list)
     #: one line for the user: the skill was fitted (in how long, cached where) or loaded from the cache
     fit_report: str = ""
+    #: the goal stream the goals came from (None: the ``--goal`` schedule)
+    goal_stream: StreamGoals | None = None
 
 
 def parse_goals(text: str) -> list:
@@ -305,8 +310,8 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     meta = yaml.safe_load((demo_dir / f"{o.demo}.yaml").read_text())
     scenario, demo_scenario = _scenarios(o, meta)
     physical = not o.kinematic
-    goal_events = goal_events_from_text(scenario, o.goal if o.goal is not None else
-                                        (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS))
+    if o.goal_stream is not None and o.goal is not None:
+        raise DrakeLfdError("--goal-stream: give either --goal or --goal-stream, not both")
     carry_speed_limit = o.carry_speed_limit
     if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
         carry_speed_limit = scenario.grasp.carry_speed_limit
@@ -315,8 +320,17 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
 
     demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
     q0 = _start_posture(scenario, demo_scenario, o.demo, demo_width)
-    # Each distinct goal once (a schedule may name one slot twice).
-    goals = list({g.name: g for _, g in goal_events}.values())
+    stream = prepare_stream_goals(o.goal_stream, scenario, q0) if o.goal_stream is not None else None
+    if stream is None:
+        goal_events = goal_events_from_text(scenario, o.goal if o.goal is not None else
+                                            (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS))
+        # Each distinct goal once (a schedule may name one slot twice).
+        goals = list({g.name: g for _, g in goal_events}.values())
+    else:
+        # Every streamed goal was checked for reach as it was made; the carries to the first and the last are
+        # checked here as a schedule's are.
+        goal_events = stream.events
+        goals = [goal_events[0][1], goal_events[-1][1]][:len(goal_events)]
     # Before the (slow) fit: none of this depends on it.
     reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0)
     if physical and reach:
@@ -335,8 +349,10 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
     late = late_change_report(goal_events, skill.via_names, skill.via_times)
     if late:
-        raise DrakeLfdError("--goal: " + "; ".join(late))
+        raise DrakeLfdError(("--goal: " if stream is None else "--goal-stream: ") + "; ".join(late))
     messages += reach
+    if stream is not None:
+        messages += stream.messages()
     coupling_cls = None
     if o.uncoupled:
         coupling_cls = make_uncoupled_follower(o.follower_goal_yaw)
@@ -347,7 +363,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
                             o.duration if o.duration is not None else skill.t_end + 0.5,
                             q0, physical, governed,
-                            carry_speed_limit, coupling_cls, messages, fit_report)
+                            carry_speed_limit, coupling_cls, messages, fit_report, stream)
 
 
 @dataclass
@@ -397,7 +413,8 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
     stages = add_lfd_stages(builder, skill, task.goal_events, rigid_transform_to_pose7(X0["left"]),
                             rigid_transform_to_pose7(X0["right"]), task.duration, T_obj=task.T_obj,
-                            coupling_cls=task.coupling_cls, phased=task.governed)
+                            coupling_cls=task.coupling_cls, phased=task.governed,
+                            goal_source_cls=GoalStreamSource if task.goal_stream is not None else None)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,

@@ -48,11 +48,13 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     rows = carry.telemetry.rows(context)
     leader_history = carry.telemetry.history(context, "leader")
     args = (task.skill, carry.stages, carry.ik)
+    # The goals that took effect: a stream may go on past the run's end.
+    goal_events = [e for e in task.goal_events if e[0] <= duration + 1e-9]
     if task.physical:
         summary = physical_summary(*args, rows, carry.measured_log.FindLog(context), carry.station,
-                                   task.goal_events, task.scenario, duration, result.wall, messages, leader_history)
+                                   goal_events, task.scenario, duration, result.wall, messages, leader_history)
     else:
-        summary = kinematic_summary(*args, rows, task.goal_events, task.scenario, duration, result.wall, messages,
+        summary = kinematic_summary(*args, rows, goal_events, task.scenario, duration, result.wall, messages,
                                     leader_history)
     series = summary.pop("_series", None)
     summary["box_width_m"] = task.scenario.box.width
@@ -60,6 +62,10 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     if carry.governor is not None:
         summary.update(governor_summary(carry.governor, duration, planned, messages))
     summary["coupled"] = not task.options.uncoupled
+    # The initial adaptation is not a re-adaptation: one per tick whose goal changed.
+    summary["leader_readaptations"] = len(leader_history) - 1
+    if getattr(task, "goal_stream", None) is not None:
+        summary["goal_stream"] = task.goal_stream.summary()
     if getattr(carry, "watchdog", None) is not None:
         stop = carry.watchdog.stop_record(context)
         summary.update(stop)

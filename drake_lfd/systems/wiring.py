@@ -86,7 +86,7 @@ class LfdStages:
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
                    T_obj=None, coupling_cls=None, phased: bool = False,
-                   leader_prior: str = "additive") -> LfdStages:
+                   leader_prior: str = "additive", goal_source_cls=None) -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
@@ -95,15 +95,17 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     adapters and samplers a ``phase`` input, for :func:`add_speed_governor`.
     ``leader_prior="frames"`` adapts the leader with the frame-aware prior (a turned
     slot turns the final approach and insertion with it); the follower is tied to
-    the leader through the object and stays additive.
+    the leader through the object and stays additive.  ``goal_source_cls`` replaces
+    :class:`GoalSchedule` (same constructor and port), e.g. with a goal stream's source.
     """
     t_grid = np.unique(np.r_[np.arange(0.0, max(duration, skill.t_end) + 1e-9, 1.0 / TICK_HZ), skill.via_times])
     t_grid = t_grid[t_grid <= skill.t_end + 1e-9]
     latency = LatencyLog()
     prim = builder.AddNamedSystem("gp_primitive", GpPrimitive(skill, t_grid))
-    goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events))
+    goals = builder.AddNamedSystem("goal_source", (goal_source_cls or GoalSchedule)(goal_events))
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
-    task.prepare([g for _, g in goal_events])
+    # A schedule's few goals are planned now; a stream's are planned on their tick, as a live one's would be.
+    task.prepare([g for _, g in (goal_events if goal_source_cls is None else goal_events[:1])])
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
                                                                       "leader", latency, phased, prior=leader_prior))
     follower = builder.AddNamedSystem("follower_adapter", PathwiseAdapter(skill.follower, skill.via_times, t_grid,
