@@ -54,6 +54,12 @@ def build_parser():
     ap.add_argument("--goal-stream", type=Path, default=None,
                     help="the box's goal as a stream instead of --goal: a CSV time,x,y,z,qx,qy,qz,qw (or time,slot), "
                          "any rate; every tick whose goal changed re-adapts the leader (models/goal_streams/)")
+    ap.add_argument("--leader", default="left", metavar="{left,right}",
+                    help="the arm that leads (takes the task's via-points); the other follows through the box "
+                         "(default: left)")
+    ap.add_argument("--swap", default=None,
+                    help="hand the lead to the other arm while the box is held: SIDE[+dxM][+dyM][+dzM]@TIME items "
+                         "(the offset constrains that palm: the rest of its carry shifted), e.g. right+dz0.02@5.5")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--kinematic", action="store_true",
                       help="kinematic execution: the IK's joint angles are the robot's, the box rides with the palm")

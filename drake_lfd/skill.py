@@ -251,6 +251,29 @@ class DualArmSkill:
         state["T_obj"] = grasp_transform_from_size(width, self.leader_side, press_depth)
         return DualArmSkill(**state)
 
+    def with_leader(self, side: str) -> DualArmSkill:
+        """The same skill with arm ``side`` ("left" or "right") leading: roles swapped, nothing refitted.
+
+        The leader is the arm whose primitive takes the task's via-points;
+        the other follows through the object (eq. 9 read the other way,
+        ``X_W1 = X_W2 * T_obj^-1``).  The new skill's ``T_obj`` is this one's
+        inverse, its leader's grasp in the object frame is this follower's
+        (``X_O_leader * T_obj``), and the pre-grasp and release offsets trade
+        places; both primitives are shared.  This skill is not modified.
+        """
+        if side not in ("left", "right"):
+            raise DrakeLfdError(f"side: expected 'left' or 'right', got {side!r}")
+        if side == self.leader_side:
+            return self
+        state = self._state()
+        state.update(leader=self.follower, follower=self.leader, leader_demo=self.follower_demo,
+                     follower_demo=self.leader_demo, leader_side=side,
+                     T_obj=relative_pose7(self.T_obj, np.array([0, 0, 0, 0, 0, 0, 1.0])),
+                     X_O_leader=compose_pose7(self.X_O_leader, self.T_obj),
+                     X_O_leader_pre=self.X_O_follower_pre, X_O_leader_rel=self.X_O_follower_rel,
+                     X_O_follower_pre=self.X_O_leader_pre, X_O_follower_rel=self.X_O_leader_rel)
+        return DualArmSkill(**state)
+
     @property
     def held_via_mask(self) -> np.ndarray:
         """Which via-points (V,) are taken while both hands hold the object (grasp and carry keyframes)."""

@@ -30,7 +30,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
-from drake_lfd.se3 import as_unit_quaternions
+from drake_lfd.se3 import as_unit_quaternions, quat_conjugate, quat_multiply, slerp
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
@@ -373,6 +373,13 @@ class PathwiseAdapter(LeafSystem):
     def _calc(self, context, out):
         out.set_value(context.get_abstract_state(self._state).get_value())
 
+    def anchor_trajectory(self, context, current: PoseTrajectory) -> PoseTrajectory:
+        """What a re-adaptation leaves from (its pose and rate at the anchor): the trajectory in effect.
+
+        A subclass whose arm executes something else (a follower's command on the chain) says so here.
+        """
+        return current
+
     def _warm_up(self):
         """Run one anchored adaptation on the nominal via-poses and discard it, so the
         first real goal change does not also pay for first-call set-up in numpy/scipy."""
@@ -424,7 +431,7 @@ class PathwiseAdapter(LeafSystem):
         # invalidate the trajectory output and make every consumer recompute from it.
         status = _DID_NOTHING
         if via.revision != current.revision:
-            traj = self.adapt(via, now, current)
+            traj = self.adapt(via, now, self.anchor_trajectory(context, current))
             history = context.get_abstract_state(self._history).get_value()
             state.get_mutable_abstract_state(self._history).set_value(history.appended(context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
@@ -498,12 +505,35 @@ class Se3Coupling(LeafSystem):
         return ViaPoses(leader.revision, plan.times, poses)
 
     def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
+        return self.chain_command(leader, follower, self.T_obj)
+
+    def chain_command(self, leader: PoseTrajectory, follower: PoseTrajectory, T_obj) -> PoseTrajectory:
+        """``follower``'s command: ``leader * T_obj`` while held, its own trajectory after (the step spread out)."""
+        T_obj = np.asarray(T_obj, float)
         t_a, t_b = self.skill.hold_interval
         held = (leader.t >= t_a - 1e-9) & (leader.t <= t_b + 1e-9)
         poses = follower.poses.copy()
-        poses[held] = couple(leader.poses[held], self.T_obj)
+        poses[held] = couple(leader.poses[held], T_obj)
+        # After the release the command is the follower's own trajectory, and the step where the chain
+        # ends (between the last held via-point and the released one the two differ by millimetres,
+        # which in one tick asks a joint for most of its speed) is spread out: the offset at the
+        # release decays smoothly to zero by the released via-pose.  (Not a blend towards the chain:
+        # that would make the free palm follow the leader's retreat, back into the box.)
+        t_r = float(self.skill.t_released)
+        after = (leader.t > t_b + 1e-9) & (leader.t < t_r - 1e-9)
+        if after.any() and t_r > t_b:
+            at_b = couple(leader.at(t_b)[None, :], T_obj)[0]
+            own_b = follower.at(t_b)
+            u = (leader.t[after] - t_b) / (t_r - t_b)
+            keep = 1.0 - u * u * (3.0 - 2.0 * u)
+            poses[after, :3] += keep[:, None] * (at_b[:3] - own_b[:3])
+            # The rotation offset in the world frame, a decaying fraction of it applied on the left.
+            q_off = quat_multiply(at_b[3:], quat_conjugate(own_b[3:]))
+            q_id = np.array([0.0, 0.0, 0.0, 1.0])
+            part = slerp(np.broadcast_to(q_id, (keep.size, 4)), np.broadcast_to(q_off, (keep.size, 4)), keep)
+            poses[after, 3:] = quat_multiply(part, poses[after, 3:])
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
-                                     meta={"leader_revision": leader.revision}, leader=leader, T_obj=self.T_obj,
+                                     meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
                                      hold=(float(t_a), float(t_b)))
 
     # Both outputs are recomputed only when an input's revision changed, not on every tick.

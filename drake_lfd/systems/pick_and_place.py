@@ -49,6 +49,7 @@ from drake_lfd.systems.physical_station import (
 )
 from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
+from drake_lfd.systems.roles import add_role_lfd_stages, parse_swaps, swap_events
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
 from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.simulation import make_simulator, simulate
@@ -101,6 +102,10 @@ class PickAndPlaceOptions:
     refit: bool = False
     #: a goal stream CSV (drake_lfd.goal_stream), instead of ``goal``
     goal_stream: str | Path | None = None
+    #: the arm whose adapter takes the task's via-points; the other follows through T_obj
+    leader: str = "left"
+    #: role swaps while the box is held, ``SIDE[+dxM][+dyM][+dzM]@TIME`` items (drake_lfd.systems.roles)
+    swap: str | None = None
 
     @classmethod
     def from_namespace(cls, ns) -> "PickAndPlaceOptions":
@@ -316,6 +321,11 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     physical = not o.kinematic
     if o.goal_stream is not None and o.goal is not None:
         raise DrakeLfdError("--goal-stream: give either --goal or --goal-stream, not both")
+    if o.leader not in ("left", "right"):
+        raise DrakeLfdError(f"--leader: expected 'left' or 'right', got {o.leader!r}")
+    swaps = parse_swaps(o.swap) if o.swap is not None else None
+    if swaps is not None and o.uncoupled:
+        raise DrakeLfdError("--swap: the roles swap through the coupling; not with --uncoupled")
     carry_speed_limit = o.carry_speed_limit
     if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
         carry_speed_limit = scenario.grasp.carry_speed_limit
@@ -352,6 +362,21 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
                                               left, right, keys_demo)
     messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
+    if o.leader != skill.leader_side:
+        # The other arm leads: the same primitives, the roles and T_obj swapped (no refit).
+        skill = skill.with_leader(o.leader)
+        T_obj = None if T_obj is None else skill.T_obj
+        messages.append(f"the {o.leader} arm leads; the other follows through T_obj^-1 of the demonstration's")
+    if swaps is not None:
+        # Each swap is a goal event naming the new leader (its palm offset shifts the carry still to come);
+        # the shifted goals are checked for reach as the others were.
+        goal_events = swap_events(goal_events, swaps, skill, skill.leader_side)
+        shifted = [g for _, g in goal_events if not any(np.array_equal(g.keyframes, h.keyframes) for h in goals)]
+        moved = reachability_report(scenario, shifted, q_start=q0) if shifted else []
+        if physical and moved:
+            raise PhysicalSetupError("physical run refused: " + "; ".join(moved))
+        reach = reach + moved
+        messages.append("roles swap: " + ", ".join(f"{side} leads from {t:g} s" for t, side, _ in swaps))
     late = late_change_report(goal_events, skill.via_names, skill.via_times)
     if late:
         raise DrakeLfdError(("--goal: " if stream is None else "--goal-stream: ") + "; ".join(late))
@@ -418,25 +443,32 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     skill, physical = task.skill, task.physical
     control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
-    starts = rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])
+    lead = skill.leader_side  # the arm whose adapter takes the task's via-points (--leader)
+    starts = rigid_transform_to_pose7(X0[lead]), rigid_transform_to_pose7(X0[skill.follower_side])
     # Each adaptation of the leader is checked against the scene and repaired; a goal with no free
     # path is refused here, before the run.
     clearance, notes = prepare_clearance(task, *starts, lfd_time_grid(skill, task.duration))
     task.messages.extend(notes)
-    stages = add_lfd_stages(builder, skill, task.goal_events, *starts, task.duration, T_obj=task.T_obj,
-                            coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,
-                            goal_source_cls=GoalStreamSource if task.goal_stream is not None else None)
+    source_cls = GoalStreamSource if task.goal_stream is not None else None
+    if task.options.swap is not None:
+        # The roles follow the goals (a swap hands the lead to the other arm); no clearance repair there.
+        stages = add_role_lfd_stages(builder, skill, task.goal_events, *starts, task.duration, T_obj=task.T_obj,
+                                     phased=task.governed, goal_source_cls=source_cls)
+    else:
+        stages = add_lfd_stages(builder, skill, task.goal_events, *starts, task.duration, T_obj=task.T_obj,
+                                coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,
+                                goal_source_cls=source_cls)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
-    ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
+    ik = add_dual_arm_diff_ik(builder, stages, task.q0, lead, cpp=not task.options.python_ik,
                               velocity_scale=mode.ik_velocity_scale, plant=control_plant)
-    governor = (add_speed_governor(builder, stages, ik, "left", mode.speed_fraction,
+    governor = (add_speed_governor(builder, stages, ik, lead, mode.speed_fraction,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
     names = list(skill.via_names)
     grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
     watched = physical and not task.options.no_watchdog
-    station = add_station(builder, task.scenario, "physical" if physical else "kinematic", grip_times, holder="left",
+    station = add_station(builder, task.scenario, "physical" if physical else "kinematic", grip_times, holder=lead,
                           phase_input=task.governed or watched, controller_plant=control_plant)
     watchdog = None
     if watched:
@@ -444,7 +476,7 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
         phase = (governor.GetOutputPort("phase") if governor is not None
                  else builder.AddNamedSystem("clock", Clock()).GetOutputPort("phase"))
         watchdog = add_watchdog(builder, station, ik.GetOutputPort("arm_positions"), phase, ik, skill.hold_interval,
-                                "left", plant=control_plant)
+                                lead, plant=control_plant)
     else:
         if governor is not None:
             builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))

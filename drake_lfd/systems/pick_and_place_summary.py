@@ -125,8 +125,9 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
     cp, cr = closed_chain_error(lc[transport], fc[transport], T_obj)
     # Executed closed chain: FK of the joint angles the IK produced.
     ex = [ik.tcp_poses(qi) for qi in q]
-    el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
-    er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
+    # el, er: the leader's and the follower's palms (the order T_obj and the commands are in).
+    el = np.array([rigid_transform_to_pose7(e[skill.leader_side]) for e in ex])
+    er = np.array([rigid_transform_to_pose7(e[skill.follower_side]) for e in ex])
     ep, erot = closed_chain_error(el[transport], er[transport], T_obj)
     # Via-points of every adaptation that lie ahead of it.
     via_err = 0.0
@@ -146,7 +147,7 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
     box_final = rows[-1]["box"]
     goal_final = goal_events[-1][1].goal_pose
     box_err = float(np.linalg.norm(box_final[:3] - goal_final[:3]))
-    # Tracking: executed tcp vs the command at the same tick (leader = left arm).
+    # Tracking: executed tcp vs the command at the same tick (leader first, as el, er).
     trk_l = np.linalg.norm(el[:, :3] - lc[:, :3], axis=1)
     trk_r = np.linalg.norm(er[:, :3] - fc[:, :3], axis=1)
     track_l_hold = float(trk_l[transport].max()) if transport.any() else 0.0
@@ -222,8 +223,9 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     held = (ph >= t_a) & (ph <= t_b - 1.0 / TICK_HZ)
     transport = (ph >= t_a + 2.0 / TICK_HZ) & (ph <= t_b - 1.0 / TICK_HZ)
     ex = [ik.tcp_poses(qi) for qi in q_meas]
-    el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
-    er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
+    # el, er: the leader's and the follower's palms (the order T_obj and the commands are in).
+    el = np.array([rigid_transform_to_pose7(e[skill.leader_side]) for e in ex])
+    er = np.array([rigid_transform_to_pose7(e[skill.follower_side]) for e in ex])
     grip = _box_in_palms(el, er, box, held)
     tilts = [_tilt(b) for b in box[held]] + [_tilt(box[-1])]
     ep, erot = closed_chain_error(el[transport], er[transport], stages.coupling.T_obj)

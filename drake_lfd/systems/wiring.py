@@ -89,6 +89,10 @@ class LfdStages:
     latency: LatencyLog
     t_grid: np.ndarray
 
+    def leader_command_port(self):
+        """The output port of what the leading arm executes (its adapted trajectory)."""
+        return self.leader.GetOutputPort("trajectory")
+
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
                    T_obj=None, coupling_cls=None, phased: bool = False,
@@ -168,7 +172,7 @@ def add_speed_governor(builder, stages: LfdStages, ik, leader_side: str = "left"
         ik.joint_velocity_limits, leader_side, speed_fraction,
         held_interval=skill.hold_interval if held_speed_limit is not None else None,
         held_speed_limit=held_speed_limit, plant=ik.plant))
-    builder.Connect(stages.leader.GetOutputPort("trajectory"), gov.GetInputPort("leader_trajectory"))
+    builder.Connect(stages.leader_command_port(), gov.GetInputPort("leader_trajectory"))
     builder.Connect(stages.coupling.GetOutputPort("follower_command"), gov.GetInputPort("follower_trajectory"))
     builder.Connect(ik.GetOutputPort("arm_positions"), gov.GetInputPort("arm_positions"))
     for adapter in (stages.leader, stages.follower):
@@ -236,12 +240,14 @@ class Telemetry:
             return cur
 
         out = []
+        commands = getattr(self.stages.coupling, "commands", None)
         phase = self.phase_at(t)
         for k, tk in enumerate(t):
             lt, ft = in_effect(lead_hist, tk), in_effect(foll_hist, tk)
-            cmd = self.stages.coupling.command(lt, ft)
+            # A coupling whose roles swap rebuilds both commands (drake_lfd.systems.roles).
+            lc, fc = commands(lt, ft) if commands is not None else (lt, self.stages.coupling.command(lt, ft))
             out.append({"t": float(tk), "phase": float(phase[k]), "q": q[k], "box": box[min(k, len(box) - 1)],
-                        "leader_cmd": lt.at(phase[k]), "follower_cmd": cmd.at(phase[k])})
+                        "leader_cmd": lc.at(phase[k]), "follower_cmd": fc.at(phase[k])})
         return out
 
 
