@@ -31,7 +31,7 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 
 from drake_lfd.errors import DrakeLfdError  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
-from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
+from drake_lfd.systems.meshcat_replay import add_meshcat_replay, make_meshcat  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
     DEFAULT_GOALS,
@@ -84,6 +84,10 @@ def build_parser():
     ap.add_argument("--trace", type=Path, default=None,
                     help="physical mode: write per-tick phase, closed-chain error, slip, tilt and box position (CSV)")
     ap.add_argument("--realtime", action="store_true", help="pace to the wall clock (live Meshcat)")
+    ap.add_argument("--interactive", action="store_true",
+                    help="with --realtime: move the goal live from the Meshcat page's controls (sliders for the "
+                         "goal's x, y, z and yaw, a button per slot, 'swap leader', 'stop'); the replay is still "
+                         "recorded")
     ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
     ap.add_argument("--cache-dir", type=Path, default=default_cache_dir(),
@@ -111,17 +115,23 @@ def build_parser():
 
 
 def run(args) -> dict:
+    if args.interactive and not args.realtime:
+        raise DrakeLfdError("--interactive: needs --realtime (the goal is moved by hand while the robot moves)")
+    if args.interactive and args.no_meshcat:
+        raise DrakeLfdError("--interactive: the controls are on the Meshcat page; not with --no-meshcat")
     task = prepare_task(PickAndPlaceOptions.from_namespace(args))
     print(task.fit_report, flush=True)
     builder = DiagramBuilder()
-    carry = add_pick_and_place(builder, task)
+    meshcat = make_meshcat(args.host) if args.interactive else None
+    carry = add_pick_and_place(builder, task, meshcat=meshcat)
     replay = None
     if not args.no_meshcat:
+        # A live run is recorded too when it is interactive: the replay shows what the goals did.
         replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host,
-                                    record=not args.realtime, camera=CAMERA)
+                                    record=not args.realtime or args.interactive, camera=CAMERA, meshcat=meshcat)
         add_trajectory_drawer(builder, carry.stages, replay)
         if args.realtime:
-            print(f"live Meshcat at {replay.meshcat.web_url()}", file=sys.stderr)
+            print(f"live Meshcat at {replay.meshcat.web_url()}", file=sys.stderr, flush=True)
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)], realtime=args.realtime)

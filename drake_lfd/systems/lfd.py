@@ -401,8 +401,17 @@ class PathwiseAdapter(LeafSystem):
             # of it, taken again at every re-adaptation, would feed the trajectory's own
             # acceleration back into its rate and grow it tick after tick.
             lo, hi = max(now - self._rate_step, self.t_grid[0]), min(now + self._rate_step, self.t_grid[-1])
+            poses = via.poses
+            past = self.via_times < now - 1e-9
+            if past.any():
+                # Via-points the anchor has passed are history: they stay where the trajectory in effect
+                # went.  A goal that moves late in the carry (a stream, a slider) moves keyframes already
+                # passed (above the slot, once the box slides in); conditioned on those, the short stretch
+                # between them and the anchor would have to swing through the move.
+                poses = poses.copy()
+                poses[past] = current.sample(self.via_times[past])
             six = self.primitive.to_tangent(
-                np.vstack([via.poses, current.at(now)[None, :], current.at(lo)[None, :], current.at(hi)[None, :]]),
+                np.vstack([poses, current.at(now)[None, :], current.at(lo)[None, :], current.at(hi)[None, :]]),
                 "via_poses")
             rate = (six[V + 2] - six[V + 1]) / (hi - lo)
             poses = self._adapter.condition_six(six[:V], Anchor(now, six[V], rate))

@@ -43,15 +43,16 @@ class MeshcatReplay:
 
 
 def add_meshcat_replay(builder, query_object, *, host: str = "localhost", record: bool = True, camera=None,
-                       publish_period: float = 1.0 / TICK_HZ) -> MeshcatReplay:
+                       publish_period: float = 1.0 / TICK_HZ, meshcat: Meshcat | None = None) -> MeshcatReplay:
     """A :func:`make_meshcat` and a MeshcatVisualizer of the illustration geometry behind ``query_object``.
 
     ``query_object``: a SceneGraph's query output port (a station's ``query_object``) or the SceneGraph.
 
     ``camera``: ``(position, target)`` in the world frame, where the replay opens.
     ``record``: record the run (:meth:`MeshcatReplay.start` / ``finish``) for :meth:`MeshcatReplay.write_html`.
+    ``meshcat``: an existing Meshcat to use (e.g. one whose page already has the run's controls).
     """
-    meshcat = make_meshcat(host)
+    meshcat = make_meshcat(host) if meshcat is None else meshcat
     params = MeshcatVisualizerParams()
     params.publish_period = publish_period
     params.role = Role.kIllustration

@@ -33,6 +33,7 @@ from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
 from drake_lfd.systems.goal_stream import GoalStreamSource, StreamGoals, prepare_stream_goals
+from drake_lfd.systems.interactive import MeshcatGoalControls
 from drake_lfd.systems.lfd import (
     TICK_HZ,
     GoalCommand,
@@ -106,6 +107,8 @@ class PickAndPlaceOptions:
     leader: str = "left"
     #: role swaps while the box is held, ``SIDE[+dxM][+dyM][+dzM]@TIME`` items (drake_lfd.systems.roles)
     swap: str | None = None
+    #: the goal from the live Meshcat page's controls (drake_lfd.systems.interactive), from the first goal on
+    interactive: bool = False
 
     @classmethod
     def from_namespace(cls, ns) -> "PickAndPlaceOptions":
@@ -324,6 +327,9 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     if o.leader not in ("left", "right"):
         raise DrakeLfdError(f"--leader: expected 'left' or 'right', got {o.leader!r}")
     swaps = parse_swaps(o.swap) if o.swap is not None else None
+    if o.interactive and (o.goal_stream is not None or swaps is not None):
+        raise DrakeLfdError("--interactive: the goal and the swaps come from the browser; not with "
+                            + ("--goal-stream" if o.goal_stream is not None else "--swap"))
     if swaps is not None and o.uncoupled:
         raise DrakeLfdError("--swap: the roles swap through the coupling; not with --uncoupled")
     carry_speed_limit = o.carry_speed_limit
@@ -409,6 +415,8 @@ class PickAndPlace:
     watchdog: object | None = None
     #: the leader's :class:`~drake_lfd.systems.clearance.ClearanceRepair` (None: not checked)
     clearance: object | None = None
+    #: the browser's goal controls (an interactive run), else None
+    controls: object | None = None
     _root: object = field(default=None, repr=False)  # the simulator's root context, once initialized
 
     def initialize(self, task: PickAndPlaceTask, diagram):
@@ -423,12 +431,15 @@ class PickAndPlace:
 
     def unfinished(self, planned: float):
         """True at clock time t while the governor's phase has not reached ``planned`` (the run goes on)."""
-        if self.governor is None and self.watchdog is None:
+        if self.governor is None and self.watchdog is None and self.controls is None:
             return None
 
         run_on = load_control_settings().watchdog.run_on_after_stop
 
         def unfinished(t):
+            if self.controls is not None and self._root is not None and self.controls.log(
+                    self.controls.GetMyContextFromRoot(self._root)).stopped_at is not None:
+                return False  # stopped in the browser
             if self.watchdog is not None and self._root is not None:
                 stop = self.watchdog.state(self._root)
                 if stop.stopped:
@@ -438,8 +449,11 @@ class PickAndPlace:
         return unfinished
 
 
-def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
-    """LfD stages -> dual-arm IK -> (speed governor) -> station, and the loggers the summary reads."""
+def add_pick_and_place(builder, task: PickAndPlaceTask, meshcat=None) -> PickAndPlace:
+    """LfD stages -> dual-arm IK -> (speed governor) -> station, and the loggers the summary reads.
+
+    ``meshcat``: an interactive run's Meshcat, whose page gets the goal controls.
+    """
     skill, physical = task.skill, task.physical
     control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
@@ -450,7 +464,16 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     clearance, notes = prepare_clearance(task, *starts, lfd_time_grid(skill, task.duration))
     task.messages.extend(notes)
     source_cls = GoalStreamSource if task.goal_stream is not None else None
-    if task.options.swap is not None:
+    controls = []
+    if task.options.interactive:
+        if meshcat is None:
+            raise DrakeLfdError("--interactive: needs the live Meshcat (not with --no-meshcat)")
+
+        def source_cls(events):
+            controls.append(MeshcatGoalControls(meshcat, task.scenario, events[0][1], skill.hold_interval, lead,
+                                                task.q0, phase_input=task.governed))
+            return controls[-1]
+    if task.options.swap is not None or task.options.interactive:
         # The roles follow the goals (a swap hands the lead to the other arm); no clearance repair there.
         stages = add_role_lfd_stages(builder, skill, task.goal_events, *starts, task.duration, T_obj=task.T_obj,
                                      phased=task.governed, goal_source_cls=source_cls)
@@ -465,6 +488,8 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     governor = (add_speed_governor(builder, stages, ik, lead, mode.speed_fraction,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
+    if controls and task.governed:
+        builder.Connect(governor.GetOutputPort("phase"), controls[0].GetInputPort("phase"))
     names = list(skill.via_names)
     grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
     watched = physical and not task.options.no_watchdog
@@ -484,7 +509,8 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     measured_log = (LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / TICK_HZ)
                     if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
-    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog, clearance)
+    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog, clearance,
+                        controls[0] if controls else None)
 
 
 def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:

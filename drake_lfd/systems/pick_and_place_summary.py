@@ -45,12 +45,17 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     ``result``: the :class:`~drake_lfd.systems.simulation.SimulationResult`.
     """
     context, duration, planned = result.context, result.duration, result.planned
+    # A run stopped early (the browser's stop button) ends where the simulator stopped.
+    duration = min(duration, context.get_time())
     messages = list(task.messages)
     rows = carry.telemetry.rows(context)
     leader_history = carry.telemetry.history(context, "leader")
     args = (task.skill, carry.stages, carry.ik)
-    # The goals that took effect: a stream may go on past the run's end.
-    goal_events = [e for e in task.goal_events if e[0] <= duration + 1e-9]
+    # The goals that took effect: a stream may go on past the run's end; live goals are known only now.
+    controls = getattr(carry, "controls", None)
+    controls_context = controls.GetMyContextFromRoot(context) if controls is not None else None
+    events = task.goal_events if controls is None else controls.events(controls_context)
+    goal_events = [e for e in events if e[0] <= duration + 1e-9]
     if task.physical:
         summary = physical_summary(*args, rows, carry.measured_log.FindLog(context), carry.station,
                                    goal_events, task.scenario, duration, result.wall, messages, leader_history)
@@ -58,6 +63,8 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
         summary = kinematic_summary(*args, rows, goal_events, task.scenario, duration, result.wall, messages,
                                     leader_history)
     series = summary.pop("_series", None)
+    if controls is not None:
+        summary["interactive"] = interactive_summary(controls, controls_context, messages)
     summary["box_width_m"] = task.scenario.box.width
     summary["speed_governor"] = task.governed
     if carry.governor is not None:
@@ -84,6 +91,22 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     summary["realtime_factor_cpu"] = float(duration / result.cpu) if result.cpu > 0 else float("inf")
     summary["recording"] = result.recorded
     return summary, series
+
+
+def interactive_summary(controls, context, messages: list) -> dict:
+    """What the browser's controls did: each goal they passed on, swaps refused, goals held, the stop."""
+    log = controls.log(context)
+    held = controls.held(context)
+    for s in held:
+        until = f"to {s['until_s']:.2f} s" if s["until_s"] is not None else "on"
+        messages.append(f"browser goal from {s['from_s']:.2f} s {until} out of reach (up to "
+                        f"{s['max_distance_m'] * 100:.1f} cm from the goal held; {s['reason']})")
+    for r in log.refused:
+        messages.append(f"leader swap at {r['time_s']:.2f} s refused: {r['reason']}")
+    return {"goals": [{"time": float(t), "goal": g.name, "leader": g.leader,
+                       "position": [float(v) for v in g.goal_pose[:3]]} for t, g in log.events],
+            "swaps_refused": [dict(r) for r in log.refused], "held_unreachable": held,
+            "stopped_at_s": log.stopped_at}
 
 
 def write_trace(path, series: dict) -> None:

@@ -250,6 +250,8 @@ class RoleCoupling(Se3Coupling):
         goal, task = self._goal.Eval(context), self._task.Eval(context)
         self._now = context.get_time()
         key = (first.revision, second.revision, goal.revision, task.revision)
+        # A live goal source's goals are known only as they come: remember who leads for each.
+        self._leader_of.setdefault(int(goal.revision), getattr(goal, "leader", self.first_side))
         return self._cached("via", key, lambda: self.vias(first, second, validate_goal(goal), task), "coupling_via")
 
     def _commands_out(self, context):

@@ -145,7 +145,17 @@ def test_se3_coupling_keeps_the_follower_on_the_closed_chain(box_skill, goal_fac
     inside = (tg >= t_a) & (tg <= t_b)
     pos, rot = closed_chain_error(leader.poses[inside], cmd.poses[inside], skill.T_obj)
     assert pos.max() < 1e-12 and rot.max() < 1e-7
-    np.testing.assert_allclose(cmd.poses[~inside], follower.poses[~inside])
+    # Outside the hold the follower's own trajectory -- after the release with the step where the chain
+    # ends decaying to nothing by its released via-pose (so no jump there either).
+    decay = (tg > t_b) & (tg < skill.t_released)
+    np.testing.assert_allclose(cmd.poses[~inside & ~decay], follower.poses[~inside & ~decay])
+    k_b = int(np.flatnonzero(tg <= t_b + 1e-9)[-1])
+    offset = np.linalg.norm(cmd.poses[decay, :3] - follower.poses[decay, :3], axis=1)
+    assert np.all(np.diff(offset) <= 1e-12)  # it only decays
+    gap_b = np.linalg.norm(follower.poses[k_b, :3] - cmd.poses[k_b, :3])
+    assert offset[0] <= gap_b + 1e-12
+    step = np.linalg.norm(np.diff(cmd.poses[k_b - 3:k_b + 4, :3], axis=0), axis=1)
+    assert step.max() < 0.01
     # At the hold's ends the free follower already meets the coupling: no jump at the switch.
     for tv in (t_a, t_b):
         k = int(np.argmin(np.abs(tg - tv)))
