@@ -10,14 +10,14 @@ dual-arm differential IK -> ADAM station (physical by default, ``--kinematic``) 
 carries another box (T_obj from its size, no retraining); the fitted skill is cached
 (``--cache-dir``; ``--refit`` fits anew).  The parts are in :mod:`drake_lfd.systems.pick_and_place`,
 the summary in :mod:`drake_lfd.systems.pick_and_place_summary`.  Exit status: 0 every target
-met, 2 refused before the run, 3 a target missed, 4 the physical run's watchdog stopped it
-safely (the summary's ``targets_missed`` and messages say which and why).
+met, 2 refused before the run (a bad argument or file: the message names it), 3 a target missed,
+4 the physical run's watchdog stopped it safely (the summary's ``targets_missed`` and messages say
+which and why), 5 an output file could not be written (the others were).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -29,8 +29,13 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 
+from drake_lfd.checks import Outputs, run_main  # noqa: E402
 from drake_lfd.errors import DrakeLfdError  # noqa: E402
 from drake_lfd.files import write_atomic  # noqa: E402
+from drake_lfd.summary_json import dumps_strict  # noqa: E402
+from drake_lfd.systems.cli_checks import add_host_arguments, check_pick_and_place_args  # noqa: E402
+from drake_lfd.systems.cycles import CYCLE_KEYS  # noqa: E402
+from drake_lfd.systems.goal_stream import STREAM_RULES  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay, make_meshcat  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
@@ -41,6 +46,7 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     add_trajectory_drawer,
     default_cache_dir,
     prepare_task,
+    run_cycles,
 )
 from drake_lfd.systems.pick_and_place_summary import PRINTED_KEYS, exit_status, summarize, write_trace  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
@@ -88,7 +94,7 @@ def build_parser():
                     help="with --realtime: move the goal live from the Meshcat page's controls (sliders for the "
                          "goal's x, y, z and yaw, a button per slot, 'swap leader', 'stop'); the replay is still "
                          "recorded")
-    ap.add_argument("--host", default="localhost", help="Meshcat host to bind (default: localhost)")
+    add_host_arguments(ap)
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
     ap.add_argument("--cache-dir", type=Path, default=default_cache_dir(),
                     help="fitted skills by demonstration files and fit settings (default: %(default)s)")
@@ -106,6 +112,13 @@ def build_parser():
                          "(physical default: the scenario's grasp.carry_speed_limit)")
     ap.add_argument("--python-ik", action="store_true",
                     help="use the Python dual-arm IK (several passes per tick) instead of Drake's C++ integrators")
+    ap.add_argument("--cycles", type=int, default=None,
+                    help="run the goal schedule this many times over, a new box on the table each cycle (a goal "
+                         "after the skill's span also starts a new cycle); the summary reports every cycle")
+    ap.add_argument("--soak", type=float, default=None, metavar="MINUTES",
+                    help="simulate this many minutes of cycles with random goals (seeded by --soak-seed), without "
+                         "recording; print memory, tick latency and task outcomes every simulated minute")
+    ap.add_argument("--soak-seed", type=int, default=0, help="seed of the soak's goal generator (default: 0)")
     ap.add_argument("--no-watchdog", action="store_true",
                     help="physical mode, for comparison: no watchdog (by default the box slipping out, an arm that "
                          "cannot follow, a joint past its limit or a diverging simulation stops the run safely)")
@@ -114,7 +127,8 @@ def build_parser():
     return ap
 
 
-def run(args) -> dict:
+def run(args) -> tuple[dict, Outputs]:
+    check_pick_and_place_args(args, STREAM_RULES)  # every argument and file, before the fit
     if args.interactive and not args.realtime:
         raise DrakeLfdError("--interactive: needs --realtime (the goal is moved by hand while the robot moves)")
     if args.interactive and args.no_meshcat:
@@ -125,7 +139,7 @@ def run(args) -> dict:
     meshcat = make_meshcat(args.host) if args.interactive else None
     carry = add_pick_and_place(builder, task, meshcat=meshcat)
     replay = None
-    if not args.no_meshcat:
+    if not args.no_meshcat and args.soak is None:  # a soak never records (its memory must stay flat)
         # A live run is recorded too when it is interactive: the replay shows what the goals did.
         replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host,
                                     record=not args.realtime or args.interactive, camera=CAMERA, meshcat=meshcat)
@@ -135,36 +149,40 @@ def run(args) -> dict:
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)], realtime=args.realtime)
-    print(f"simulating {task.duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
-    result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
-    summary, series = summarize(task, carry, result)
+    if task.cycles is not None:
+        print(f"simulating cycle after cycle{f' for {task.duration:.1f} s' if task.duration else ''} at 30 Hz ...",
+              file=sys.stderr, flush=True)
+        summary, series = run_cycles(task, carry, simulator, replay), None
+    else:
+        print(f"simulating {task.duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
+        result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
+        summary, series = summarize(task, carry, result)
 
-    if args.trace is not None and series is not None:
-        write_trace(args.trace, series)
-        print(f"wrote {args.trace}", file=sys.stderr)
-    if args.html is not None and replay is not None:
-        replay.write_html(args.html)
-        print(f"wrote {args.html}", file=sys.stderr)
-    if args.summary is not None:
-        write_atomic(args.summary, json.dumps(summary, indent=2))
-        print(f"wrote {args.summary}", file=sys.stderr)
-    return summary
+    # Each output on its own: one that fails is reported, the others are still written.
+    outputs = Outputs()
+    if series is not None:
+        outputs.write("--trace", args.trace, lambda p: write_trace(p, series))
+    if replay is not None:
+        outputs.write("--html", args.html, replay.write_html)
+    if outputs.failed:
+        summary["outputs_failed"] = list(outputs.failed)
+    outputs.write("--summary", args.summary, lambda p: write_atomic(p, dumps_strict(summary)))
+    return summary, outputs
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        summary = run(args)
-    except DrakeLfdError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    for key in PRINTED_KEYS:
+def report(summary: dict, outputs: Outputs) -> int:
+    for key in (CYCLE_KEYS if summary.get("cycles") else PRINTED_KEYS):
         if key in summary:
             print(f"  {key}: {summary[key]}")
     for msg in summary["messages"]:
         print(f"  note: {msg}")
-    # A run that missed a target says so in its exit status too (a safe stop is one of those).
-    return exit_status(summary)
+    # A run that missed a target says so in its exit status too (a safe stop is one of those), a lost output too.
+    return outputs.status(exit_status(summary))
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_main(lambda: report(*run(args)), prog="pick_and_place.py")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ name; :func:`add_trajectory_drawer` draws the adapted paths into a replay.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -23,12 +24,22 @@ import yaml
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_lfd.checks import goal_schedule_times
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.clearance import prepare_clearance
+from drake_lfd.systems.cycles import (
+    CYCLE_OVERRUN,
+    CycleGoals,
+    CycleRunner,
+    repeat_cycles,
+    soak_cycles,
+    soak_goal_specs,
+    split_cycles,
+)
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
@@ -109,6 +120,11 @@ class PickAndPlaceOptions:
     swap: str | None = None
     #: the goal from the live Meshcat page's controls (drake_lfd.systems.interactive), from the first goal on
     interactive: bool = False
+    #: run the goal schedule this many times over, a new box each cycle (None: the schedule as given)
+    cycles: int | None = None
+    #: simulated minutes of random cycles (:func:`~drake_lfd.systems.cycles.soak_cycles`), goals drawn with soak_seed
+    soak: float | None = None
+    soak_seed: int = 0
 
     @classmethod
     def from_namespace(cls, ns) -> "PickAndPlaceOptions":
@@ -134,25 +150,32 @@ class PickAndPlaceTask:
     messages: list = field(default_factory=list)
     #: one line for the user: the skill was fitted (in how long, cached where) or loaded from the cache
     fit_report: str = ""
+    #: a run of many cycles: the :class:`~drake_lfd.systems.cycles.Cycle` list (or a soak's endless supply);
+    #: None: one cycle, the goal schedule as given
+    cycles: object = None
     #: the goal stream the goals came from (None: the ``--goal`` schedule)
     goal_stream: StreamGoals | None = None
 
 
 def parse_goals(text: str) -> list:
-    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0)."""
+    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0).
+
+    Times must be finite, >= 0 and in order (not decreasing): the schedule is
+    run, and scored, as written (:func:`drake_lfd.checks.goal_schedule_times`).
+    """
     events = []
     for item in text.split(","):
         item = item.strip()
         if not item:
             continue
         spec, _, t = item.partition("@")
-        try:
-            events.append((spec, float(t) if t else 0.0))
-        except ValueError:
-            raise DrakeLfdError(f"--goal: {item!r}: expected SLOT[+yawDEG]@TIME with TIME in seconds") from None
+        if not spec.strip():
+            raise DrakeLfdError(f"--goal: got {item!r}, expected SLOT[+yawDEG]@TIME (the slot is missing)")
+        events.append((spec.strip(), t))
     if not events:
-        raise DrakeLfdError("--goal: give at least one SLOT[@TIME]")
-    return events
+        raise DrakeLfdError(f"--goal: got {text!r}, expected at least one SLOT[@TIME]")
+    times = goal_schedule_times("--goal", [f"{spec}@{t}" for spec, t in events], [t for _, t in events])
+    return [(spec, t) for (spec, _), t in zip(events, times)]
 
 
 def goal_events_from_text(scenario, text: str) -> list:
@@ -167,14 +190,15 @@ def goal_events_from_text(scenario, text: str) -> list:
     return out
 
 
-def reachability_report(scenario, goals, check_pick: bool = False, q_start=None) -> list:
+def reachability_report(scenario, goals, check_pick: bool = False, q_start=None, defer=()) -> list:
     """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose).
 
     With ``q_start`` (the joints the run starts from), each goal's carry is
     also followed along its keyframes from there
     (:func:`~drake_lfd.systems.goal_check.carry_clearance`): a goal whose
     carry would bring the box into an arm, or an arm into the robot, is
-    reported too.
+    reported too; ``defer``: fixed models whose collisions between keyframes are
+    the clearance repair's to remove (:func:`~drake_lfd.systems.goal_check.carry_clearance`).
     """
     msgs = []
     ik = DualArmIK(scenario)
@@ -186,7 +210,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
     for g in goals:
         # The carry first (from the run's start posture): where it reaches the slot, its joints seed the
         # slot's own check, so that is made in the elbow family the run's IK will be in.
-        clear = (carry_clearance(ik, g.keyframes, q_start, margin=load_control_settings().pre_run.carry_clearance)
+        clear = (carry_clearance(ik, g.keyframes, q_start, margin=load_control_settings().pre_run.carry_clearance,
+                                 defer=defer)
                  if q_start is not None else None)
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
@@ -320,6 +345,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     left_path, right_path = demo_dir / f"{o.demo}_left.csv", demo_dir / f"{o.demo}_right.csv"
     left, right = load_demo(left_path), load_demo(right_path)
     meta = yaml.safe_load((demo_dir / f"{o.demo}.yaml").read_text())
+    check_cycle_options(o)
     scenario, demo_scenario = _scenarios(o, meta)
     physical = not o.kinematic
     if o.goal_stream is not None and o.goal is not None:
@@ -332,6 +358,16 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
                             + ("--goal-stream" if o.goal_stream is not None else "--swap"))
     if swaps is not None and o.uncoupled:
         raise DrakeLfdError("--swap: the roles swap through the coupling; not with --uncoupled")
+    if (o.cycles is not None or o.soak is not None) and (o.goal_stream is not None or swaps is not None
+                                                         or o.interactive):
+        raise DrakeLfdError(f"{'--soak' if o.soak is not None else '--cycles'}: runs its schedule cycle after cycle; "
+                            "not with --goal-stream, --swap or --interactive")
+    # A scene that needs its own goals (an obstacle scenario) carries them.
+    goal_text = o.goal if o.goal is not None else scenario.goals or (PHYSICAL_DEFAULT_GOALS if physical
+                                                                     else DEFAULT_GOALS)
+    if o.soak is not None:
+        # Every goal a soak may draw, checked for reach below like a schedule's.
+        goal_text = ",".join(f"{spec}@0" for spec in soak_goal_specs(scenario, "physical" if physical else "kinematic"))
     carry_speed_limit = o.carry_speed_limit
     if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
         carry_speed_limit = scenario.grasp.carry_speed_limit
@@ -342,9 +378,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     q0 = _start_posture(scenario, demo_scenario, o.demo, demo_width)
     stream = prepare_stream_goals(o.goal_stream, scenario, q0) if o.goal_stream is not None else None
     if stream is None:
-        # A scene that needs its own goals (an obstacle scenario) carries them.
-        goal_events = goal_events_from_text(scenario, o.goal if o.goal is not None else scenario.goals or
-                                            (PHYSICAL_DEFAULT_GOALS if physical else DEFAULT_GOALS))
+        goal_events = goal_events_from_text(scenario, goal_text)
         # Each distinct goal once (a schedule may name one slot twice).
         goals = list({g.name: g for _, g in goal_events}.values())
     else:
@@ -353,7 +387,11 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         goal_events = stream.events
         goals = [goal_events[0][1], goal_events[-1][1]][:len(goal_events)]
     # Before the (slow) fit: none of this depends on it.
-    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0)
+    # With the clearance repair on, the fixed models between keyframes are its to clear (it checks the
+    # arms along the repaired path before the run, prepare_clearance).
+    repaired = scenario.clearance.enabled and not o.no_repair
+    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
+                                defer=scenario.fixed_model_names if repaired else ())
     if physical and reach:
         # A physical run with an unreachable hold would drop or crush the box: refuse it.
         raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
@@ -383,7 +421,14 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
             raise PhysicalSetupError("physical run refused: " + "; ".join(moved))
         reach = reach + moved
         messages.append("roles swap: " + ", ".join(f"{side} leads from {t:g} s" for t, side, _ in swaps))
-    late = late_change_report(goal_events, skill.via_names, skill.via_times)
+    # A stream, a swap or the browser: one carry (a long --duration only runs on).
+    cycles = _cycles(o, goal_text, skill) if stream is None and swaps is None and not o.interactive else None
+    late = []
+    for cycle in (cycles if isinstance(cycles, list) else [None]):
+        # Each cycle's changes against its own earlier goals (a cycle's times are from its start).
+        events = goal_events if cycle is None else goal_events_from_text(
+            scenario, ",".join(f"{spec}@{t}" for t, spec in cycle.items))
+        late += late_change_report(events, skill.via_names, skill.via_times)
     if late:
         raise DrakeLfdError(("--goal: " if stream is None else "--goal-stream: ") + "; ".join(late))
     messages += reach
@@ -396,10 +441,51 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     # Whether each mode runs governed by default, and why: models/scenarios/control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     governed = (mode.governor or o.governor) and not o.no_governor
-    return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events,
-                            o.duration if o.duration is not None else skill.t_end + 0.5,
-                            q0, physical, governed,
-                            carry_speed_limit, coupling_cls, messages, fit_report, stream)
+    if cycles is not None:
+        duration = o.duration if o.soak is None else 60.0 * o.soak
+    else:
+        duration = o.duration if o.duration is not None else skill.t_end + 0.5
+    return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events, duration, q0, physical, governed,
+                            carry_speed_limit, coupling_cls, messages, fit_report, cycles=cycles, goal_stream=stream)
+
+
+def check_cycle_options(o: PickAndPlaceOptions) -> None:
+    """Refuse ``--cycles`` and ``--soak`` settings that cannot run, before the fit (names the flag)."""
+    if o.cycles is not None and not (isinstance(o.cycles, int) and not isinstance(o.cycles, bool) and o.cycles >= 1):
+        raise DrakeLfdError(f"--cycles: expected a whole number of cycles >= 1, got {o.cycles!r}")
+    if o.soak is not None:
+        if not (isinstance(o.soak, (int, float)) and math.isfinite(o.soak) and o.soak > 0):
+            raise DrakeLfdError(f"--soak: expected simulated minutes > 0, got {o.soak!r}")
+        for flag, given in (("--goal", o.goal is not None), ("--cycles", o.cycles is not None),
+                            ("--duration", o.duration is not None)):
+            if given:
+                raise DrakeLfdError(f"--soak: draws its own goals for its own length; leave out {flag}")
+        if not (isinstance(o.soak_seed, int) and o.soak_seed >= 0):
+            raise DrakeLfdError(f"--soak-seed: expected a whole number >= 0, got {o.soak_seed!r}")
+    if (o.cycles is not None or o.soak is not None) and o.no_governor:
+        raise DrakeLfdError(f"{'--soak' if o.soak is not None else '--cycles'}: a run of many cycles needs the "
+                            "speed governor (its phase restarts with each cycle); leave out --no-governor")
+
+
+def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
+    """The run's cycles (:mod:`drake_lfd.systems.cycles`), or None for a run of one cycle as before."""
+    span = float(skill.t_end)
+    if o.soak is not None:
+        names = list(skill.via_names)
+        t_front = float(skill.via_times[names.index("in_front")])
+        # Changes early enough for any change of board (late_change_report's rule), with a tick to spare.
+        latest = t_front - load_control_settings().pre_run.level_change_lead - 2.0 / TICK_HZ
+        specs = [spec for spec, _ in parse_goals(goal_text)]
+        return soak_cycles(specs, np.random.default_rng(o.soak_seed), latest)
+    cycles = split_cycles(parse_goals(goal_text), span)
+    # One cycle in a run not much longer than it: the run as it always was.  A longer run is a run of
+    # cycles (of one), so its records are summarized and dropped as it goes, not kept to the end.
+    if o.cycles is None and len(cycles) == 1 and (o.duration is None or o.duration <= span + CYCLE_OVERRUN):
+        return None
+    if o.no_governor:
+        raise DrakeLfdError(f"--goal: a goal after the skill's span ({span:.2f} s) starts another cycle, and a run "
+                            "of many cycles needs the speed governor; leave out --no-governor")
+    return repeat_cycles(cycles, o.cycles or 1)
 
 
 @dataclass
@@ -459,28 +545,31 @@ def add_pick_and_place(builder, task: PickAndPlaceTask, meshcat=None) -> PickAnd
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
     lead = skill.leader_side  # the arm whose adapter takes the task's via-points (--leader)
     starts = rigid_transform_to_pose7(X0[lead]), rigid_transform_to_pose7(X0[skill.follower_side])
+    # A run of many cycles has no fixed length (None): its grid is the skill's span.
+    duration = task.duration or skill.t_end
     # Each adaptation of the leader is checked against the scene and repaired; a goal with no free
     # path is refused here, before the run.
-    clearance, notes = prepare_clearance(task, *starts, lfd_time_grid(skill, task.duration))
+    clearance, notes = prepare_clearance(task, *starts, lfd_time_grid(skill, duration))
     task.messages.extend(notes)
-    source_cls = GoalStreamSource if task.goal_stream is not None else None
-    controls = []
+    # A run of many cycles: its goal source takes each cycle's goals as it starts (CycleRunner); a stream's
+    # source serves its changed ticks; an interactive run's is the browser's controls.
+    source = CycleGoals(task.goal_events[:1]) if task.cycles is not None else None
+    if task.goal_stream is not None:
+        source = GoalStreamSource(task.goal_events)
+    controls = None
     if task.options.interactive:
         if meshcat is None:
             raise DrakeLfdError("--interactive: needs the live Meshcat (not with --no-meshcat)")
-
-        def source_cls(events):
-            controls.append(MeshcatGoalControls(meshcat, task.scenario, events[0][1], skill.hold_interval, lead,
-                                                task.q0, phase_input=task.governed))
-            return controls[-1]
+        source = controls = MeshcatGoalControls(meshcat, task.scenario, task.goal_events[0][1], skill.hold_interval,
+                                                lead, task.q0, phase_input=task.governed)
     if task.options.swap is not None or task.options.interactive:
         # The roles follow the goals (a swap hands the lead to the other arm); no clearance repair there.
-        stages = add_role_lfd_stages(builder, skill, task.goal_events, *starts, task.duration, T_obj=task.T_obj,
-                                     phased=task.governed, goal_source_cls=source_cls)
+        stages = add_role_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
+                                     phased=task.governed, goal_source=source)
     else:
-        stages = add_lfd_stages(builder, skill, task.goal_events, *starts, task.duration, T_obj=task.T_obj,
+        stages = add_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
                                 coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,
-                                goal_source_cls=source_cls)
+                                goal_source=source)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, lead, cpp=not task.options.python_ik,
@@ -488,8 +577,8 @@ def add_pick_and_place(builder, task: PickAndPlaceTask, meshcat=None) -> PickAnd
     governor = (add_speed_governor(builder, stages, ik, lead, mode.speed_fraction,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
-    if controls and task.governed:
-        builder.Connect(governor.GetOutputPort("phase"), controls[0].GetInputPort("phase"))
+    if controls is not None and task.governed:
+        builder.Connect(governor.GetOutputPort("phase"), controls.GetInputPort("phase"))
     names = list(skill.via_names)
     grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
     watched = physical and not task.options.no_watchdog
@@ -510,7 +599,7 @@ def add_pick_and_place(builder, task: PickAndPlaceTask, meshcat=None) -> PickAnd
                     if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
     return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog, clearance,
-                        controls[0] if controls else None)
+                        controls)
 
 
 def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:
@@ -543,6 +632,29 @@ def run_pick_and_place(task: PickAndPlaceTask, *, record: bool = False, host: st
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
+    if task.cycles is not None:
+        return run_cycles(task, carry, simulator, replay), None, replay
     result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
     summary, series = summarize(task, carry, result)
     return summary, series, replay
+
+
+def run_cycles(task: PickAndPlaceTask, carry: PickAndPlace, simulator, replay=None, log=None) -> dict:
+    """Run a task of many cycles (``task.cycles``) on a built diagram; the summary of the whole run.
+
+    A soak (``task.options.soak``) keeps only totals and prints a line every
+    simulated minute; otherwise each cycle's summary is kept.
+    """
+    soak = task.options.soak is not None
+    runner = CycleRunner(task, carry, simulator, keep_summaries=not soak, log=log)
+    if replay is not None:
+        replay.start()
+    summary = runner.run(task.cycles, task.duration, report_every=60.0 if soak else None)
+    if replay is not None:
+        replay.finish()
+    summary["recording"] = replay is not None
+    summary["messages"] = (list(task.messages) + summary.pop("notes", []) + summary.get("return_notes", [])
+                           + [f"target missed: {m}" for m in summary["targets_missed"]])
+    summary["speed_governor"] = task.governed
+    summary["box_width_m"] = task.scenario.box.width
+    return summary

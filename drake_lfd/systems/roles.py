@@ -270,7 +270,7 @@ class RoleStages(LfdStages):
 
 
 def add_role_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
-                        T_obj=None, phased: bool = False, goal_source_cls=None) -> RoleStages:
+                        T_obj=None, phased: bool = False, goal_source=None) -> RoleStages:
     """:func:`~drake_lfd.systems.wiring.add_lfd_stages` with the roles following the goals (:class:`LedGoal`).
 
     ``leader`` / ``follower`` of the result are the adapters of the arm that
@@ -281,9 +281,9 @@ def add_role_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start,
     t_grid = lfd_time_grid(skill, duration)
     latency = LatencyLog()
     prim = builder.AddNamedSystem("gp_primitive", GpPrimitive(skill, t_grid))
-    goals = builder.AddNamedSystem("goal_source", (goal_source_cls or GoalSchedule)(goal_events))
+    goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events) if goal_source is None else goal_source)
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
-    task.prepare([g for _, g in goal_events[:32]])
+    task.prepare([g for _, g in (goal_events[:1] if getattr(goal_source, "plans_on_tick", False) else goal_events)])
     adapters = [builder.AddNamedSystem(f"{role}_adapter", CommandAnchoredAdapter(
         pp, skill.via_times, t_grid, role, latency, phased)) for role, pp in (("leader", skill.leader),
                                                                            ("follower", skill.follower))]

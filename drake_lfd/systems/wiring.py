@@ -96,7 +96,7 @@ class LfdStages:
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
                    T_obj=None, coupling_cls=None, phased: bool = False,
-                   leader_prior: str = "additive", leader_repair=None, goal_source_cls=None) -> LfdStages:
+                   leader_prior: str = "additive", leader_repair=None, goal_source=None) -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
@@ -108,16 +108,16 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     the leader through the object and stays additive.  ``leader_repair`` (a
     :class:`~drake_lfd.systems.clearance.ClearanceRepair`) checks and repairs each of the
     leader's adaptations against the scene; the follower follows through the coupling.
-    ``goal_source_cls`` replaces :class:`GoalSchedule` (same constructor and port), e.g.
-    with a goal stream's source.
+    ``goal_source``: a system with a ``goal`` output in place of a :class:`GoalSchedule`
+    of ``goal_events`` (e.g. :class:`~drake_lfd.systems.cycles.CycleGoals`).
     """
     t_grid = lfd_time_grid(skill, duration)
     latency = LatencyLog()
     prim = builder.AddNamedSystem("gp_primitive", GpPrimitive(skill, t_grid))
-    goals = builder.AddNamedSystem("goal_source", (goal_source_cls or GoalSchedule)(goal_events))
+    goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events) if goal_source is None else goal_source)
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     # A schedule's few goals are planned now; a stream's are planned on their tick, as a live one's would be.
-    task.prepare([g for _, g in (goal_events if goal_source_cls is None else goal_events[:1])])
+    task.prepare([g for _, g in (goal_events[:1] if getattr(goal_source, "plans_on_tick", False) else goal_events)])
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
                                                                       "leader", latency, phased, prior=leader_prior,
                                                                       repair=leader_repair))
@@ -222,6 +222,12 @@ class Telemetry:
         """``(t (K,), pose7 (K, 7))``: the box at every tick."""
         log = self._box.FindLog(root_context)
         return log.sample_times().copy(), log.data().T.copy()
+
+    def clear(self, root_context) -> None:
+        """Forget the joint angles and box poses logged so far in ``root_context`` (a run of many cycles
+        summarizes each cycle, then clears, so its logs hold one cycle however long the run)."""
+        for logger in (self._q, self._box):
+            logger.FindMutableLog(root_context).Clear()
 
     def rows(self, root_context):
         """One dict per tick: t, phase, q (12,), box (7,), leader_cmd (7,), follower_cmd (7,) (at the phase)."""
