@@ -30,7 +30,6 @@ from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, GoalSchedule, pose7_to_rigid_transform
 from drake_lfd.systems.wiring import goal_keyframes, slot_keyframes
 
-
 #: ``--goal-stream``'s check for ``drake_lfd.systems.cli_checks.check_pick_and_place_args`` (its ``extra``)
 STREAM_RULES = {"goal_stream": InputFile(optional=True, text=True, suffixes=(".csv",), what="goal stream CSV")}
 

@@ -98,7 +98,7 @@ class MeshcatGoalControls(LeafSystem):
             meshcat.AddButton(slot_button(name))
         meshcat.AddButton(SWAP)
         meshcat.AddButton(STOP)
-        first = LedGoal(0, first_goal.name, np.asarray(first_goal.keyframes, float), leader)
+        first = LedGoal(0, first_goal.name, np.asarray(first_goal.keyframes, float), leader=leader)
         self._buttons = [slot_button(n) for n in self.slots] + [SWAP, STOP]
         log = LiveLog(((0.0, first),), (base, 0.0, 0.0, 0.0, 0.0, leader), tuple(0 for _ in self._buttons))
         self._log = self.DeclareAbstractState(AbstractValue.Make(log))
@@ -156,7 +156,7 @@ class MeshcatGoalControls(LeafSystem):
             spans = HeldGoals(list(map(dict, held)))
             if ok:
                 spans.close(t)
-                events = events + ((float(t), LedGoal(len(events), name, keys, leader)),)
+                events = events + ((float(t), LedGoal(len(events), name, keys, leader=leader)),)
             else:
                 # Held: the goal stays the last reachable one (a swap asked with it waits for a reachable goal).
                 spans.add(t, last.name, float(np.linalg.norm(keys[-1, :3] - last.goal_pose[:3])), reason)

@@ -125,7 +125,7 @@ def swap_events(goal_events, swaps, skill: DualArmSkill, first_leader: str) -> l
         if np.any(offset):
             ahead = key_times > t + 1e-9
             shifted[ahead, :3] += offset
-        out.append((t, LedGoal(len(out), name, shifted, leader)))
+        out.append((t, LedGoal(len(out), name, shifted, leader=leader)))
     return out
 
 
