@@ -127,13 +127,23 @@ def build_parser():
     return ap
 
 
+def check_cycle_outputs(args, task=None) -> None:
+    """A trace a run of many cycles does not write is refused, not silently skipped (before the run)."""
+    many = args.soak is not None or args.cycles is not None or (task is not None and task.cycles is not None)
+    if many and args.trace is not None:
+        raise DrakeLfdError("--trace: the per-tick trace is written for a run of one cycle; a run of many cycles "
+                            "summarizes each cycle instead (leave out --trace)")
+
+
 def run(args) -> tuple[dict, Outputs]:
     check_pick_and_place_args(args, STREAM_RULES)  # every argument and file, before the fit
+    check_cycle_outputs(args)
     if args.interactive and not args.realtime:
         raise DrakeLfdError("--interactive: needs --realtime (the goal is moved by hand while the robot moves)")
     if args.interactive and args.no_meshcat:
         raise DrakeLfdError("--interactive: the controls are on the Meshcat page; not with --no-meshcat")
     task = prepare_task(PickAndPlaceOptions.from_namespace(args))
+    check_cycle_outputs(args, task)
     print(task.fit_report, flush=True)
     builder = DiagramBuilder()
     meshcat = make_meshcat(args.host) if args.interactive else None
