@@ -47,22 +47,35 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     ``result``: the :class:`~drake_lfd.systems.simulation.SimulationResult`.
     """
     context, duration, planned = result.context, result.duration, result.planned
+    # A run stopped early (the browser's stop button) ends where the simulator stopped.
+    duration = min(duration, context.get_time())
     messages = list(task.messages)
     rows = carry.telemetry.rows(context)
     leader_history = carry.telemetry.history(context, "leader")
     args = (task.skill, carry.stages, carry.ik)
+    # The goals that took effect: a stream may go on past the run's end; live goals are known only now.
+    controls = getattr(carry, "controls", None)
+    controls_context = controls.GetMyContextFromRoot(context) if controls is not None else None
+    events = task.goal_events if controls is None else controls.events(controls_context)
+    goal_events = [e for e in events if e[0] <= duration + 1e-9]
     if task.physical:
         summary = physical_summary(*args, rows, carry.measured_log.FindLog(context), carry.station,
-                                   task.goal_events, task.scenario, duration, result.wall, messages, leader_history)
+                                   goal_events, task.scenario, duration, result.wall, messages, leader_history)
     else:
-        summary = kinematic_summary(*args, rows, task.goal_events, task.scenario, duration, result.wall, messages,
+        summary = kinematic_summary(*args, rows, goal_events, task.scenario, duration, result.wall, messages,
                                     leader_history)
     series = summary.pop("_series", None)
+    if controls is not None:
+        summary["interactive"] = interactive_summary(controls, controls_context, messages)
     summary["box_width_m"] = task.scenario.box.width
     summary["speed_governor"] = task.governed
     if carry.governor is not None:
         summary.update(governor_summary(carry.governor, duration, planned, messages))
     summary["coupled"] = not task.options.uncoupled
+    # The initial adaptation is not a re-adaptation: one per tick whose goal changed.
+    summary["leader_readaptations"] = len(leader_history) - 1
+    if getattr(task, "goal_stream", None) is not None:
+        summary["goal_stream"] = task.goal_stream.summary()
     if getattr(carry, "watchdog", None) is not None:
         stop = carry.watchdog.stop_record(context)
         summary.update(stop)
@@ -89,6 +102,22 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
             mark_undefined(summary, key, "the run took no measurable time")
     summary["recording"] = result.recorded
     return summary, series
+
+
+def interactive_summary(controls, context, messages: list) -> dict:
+    """What the browser's controls did: each goal they passed on, swaps refused, goals held, the stop."""
+    log = controls.log(context)
+    held = controls.held(context)
+    for s in held:
+        until = f"to {s['until_s']:.2f} s" if s["until_s"] is not None else "on"
+        messages.append(f"browser goal from {s['from_s']:.2f} s {until} out of reach (up to "
+                        f"{s['max_distance_m'] * 100:.1f} cm from the goal held; {s['reason']})")
+    for r in log.refused:
+        messages.append(f"leader swap at {r['time_s']:.2f} s refused: {r['reason']}")
+    return {"goals": [{"time": float(t), "goal": g.name, "leader": g.leader,
+                       "position": [float(v) for v in g.goal_pose[:3]]} for t, g in log.events],
+            "swaps_refused": [dict(r) for r in log.refused], "held_unreachable": held,
+            "stopped_at_s": log.stopped_at}
 
 
 def write_trace(path, series: dict) -> None:
@@ -130,8 +159,9 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
     cp, cr = closed_chain_error(lc[transport], fc[transport], T_obj)
     # Executed closed chain: FK of the joint angles the IK produced.
     ex = [ik.tcp_poses(qi) for qi in q]
-    el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
-    er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
+    # el, er: the leader's and the follower's palms (the order T_obj and the commands are in).
+    el = np.array([rigid_transform_to_pose7(e[skill.leader_side]) for e in ex])
+    er = np.array([rigid_transform_to_pose7(e[skill.follower_side]) for e in ex])
     ep, erot = closed_chain_error(el[transport], er[transport], T_obj)
     # Via-points of every adaptation that lie ahead of it.
     via_err = 0.0
@@ -153,7 +183,7 @@ def kinematic_summary(skill, stages, ik, rows, goal_events, scenario, duration, 
     box_err = float(np.linalg.norm(box_final[:3] - goal_final[:3]))
     box = np.array([r["box"] for r in rows])
     outcome = box_outcome(box, el, er, ph, skill.hold_interval, goal_final)
-    # Tracking: executed tcp vs the command at the same tick (leader = left arm).
+    # Tracking: executed tcp vs the command at the same tick (leader first, as el, er).
     trk_l = np.linalg.norm(el[:, :3] - lc[:, :3], axis=1)
     trk_r = np.linalg.norm(er[:, :3] - fc[:, :3], axis=1)
     track_l_hold = float(trk_l[transport].max()) if transport.any() else 0.0
@@ -229,8 +259,9 @@ def physical_summary(skill, stages, ik, rows, measured, station, goal_events, sc
     held = (ph >= t_a) & (ph <= t_b - 1.0 / TICK_HZ)
     transport = (ph >= t_a + 2.0 / TICK_HZ) & (ph <= t_b - 1.0 / TICK_HZ)
     ex = [ik.tcp_poses(qi) for qi in q_meas]
-    el = np.array([rigid_transform_to_pose7(e["left"]) for e in ex])
-    er = np.array([rigid_transform_to_pose7(e["right"]) for e in ex])
+    # el, er: the leader's and the follower's palms (the order T_obj and the commands are in).
+    el = np.array([rigid_transform_to_pose7(e[skill.leader_side]) for e in ex])
+    er = np.array([rigid_transform_to_pose7(e[skill.follower_side]) for e in ex])
     grip = _box_in_palms(el, er, box, held)
     tilts = [_tilt(b) for b in box[held]] + [_tilt(box[-1])]
     ep, erot = closed_chain_error(el[transport], er[transport], stages.coupling.T_obj)
