@@ -86,3 +86,47 @@ def test_moving_the_goal_slider_in_the_browser_changes_the_runs_goal(tmp_path):
     assert s["box_final_position_error_m"] < 0.02  # against the goal the slider made
     assert s["closed_chain_command_error_max_m"] < 1e-9
     assert s["recording"] is True and html.stat().st_size > 100_000  # the replay is still written
+
+
+@needs_chromium
+def test_a_swap_after_the_release_is_refused_and_stop_ends_the_run(tmp_path):
+    summary, html = tmp_path / "summary.json", tmp_path / "replay.html"
+    cmd = [sys.executable, str(REPO / "diagrams" / "pick_and_place.py"), "--kinematic", "--realtime", "--interactive",
+           "--goal", "low_back@0", "--summary", str(summary), "--html", str(html)]
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           env=dict(os.environ, PYTHONPATH=str(REPO)), cwd=tmp_path)
+    seen = []
+    try:
+        url = _lines_until(run.stderr, r"live Meshcat at (\S+)", seen).group(1)
+        _lines_until(run.stderr, r"simulating", seen)
+        t_sim = time.monotonic()
+        flags = [f for f in RENDER_FLAGS if f != "--headless" and not f.startswith(("--enable-logging", "--v="))]
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=flags)
+            page = browser.new_page()
+            page.goto(url)
+            page.wait_for_function("() => window.viewer !== undefined", timeout=30000)
+            page.locator(".dg.main .close-button").first.click()
+            swap = page.locator(".dg li.cr", has_text="swap leader")
+            swap.wait_for(timeout=15000)
+            # After the release (9.0 s of the skill; the run's planned end is 11.8 s): a swap is refused.
+            time.sleep(max(0.0, 9.8 - (time.monotonic() - t_sim)))
+            swap.click()
+            time.sleep(0.3)
+            page.locator(".dg li.cr", has_text="stop").click()
+            stopped_at = time.monotonic() - t_sim
+            time.sleep(0.5)
+            browser.close()
+        out, err = run.communicate(timeout=300)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    s = json.loads(summary.read_text())
+    live = s["interactive"]
+    assert len(live["swaps_refused"]) == 1, live
+    assert "the box is not held" in live["swaps_refused"][0]["reason"]
+    assert live["stopped_at_s"] is not None and abs(live["stopped_at_s"] - stopped_at) < 1.5
+    assert live["stopped_at_s"] < 11.7  # before the planned end: the stop ended it
+    assert s["duration_s"] == pytest.approx(live["stopped_at_s"], abs=2.0 / 30)  # the run ended there
+    assert s["goal_changes"] == 0 and all(g["leader"] == "left" for g in live["goals"])
+    assert html.stat().st_size > 100_000  # the replay is written all the same
