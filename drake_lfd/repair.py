@@ -48,7 +48,7 @@ class SdfGrid:
     values: np.ndarray
 
     def __post_init__(self):
-        lower = np.asarray(self.lower, float).reshape(-1)
+        lower = np.array(self.lower, float).reshape(-1)
         values = np.asarray(self.values, float)
         if lower.shape != (3,) or not np.all(np.isfinite(lower)):
             raise DrakeLfdError(f"lower: expected 3 finite numbers (m), got {self.lower!r}")
@@ -57,6 +57,9 @@ class SdfGrid:
         if values.ndim != 3 or min(values.shape) < 2 or not np.all(np.isfinite(values)):
             raise DrakeLfdError(f"values: expected finite distances on a grid of at least 2 x 2 x 2, got shape "
                                 f"{values.shape}")
+        values = values.copy()
+        values.flags.writeable = False  # shared between runs of a scene: never changed after sampling
+        lower.flags.writeable = False
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "spacing", float(self.spacing))

@@ -28,6 +28,8 @@ from __future__ import annotations
 import time as _time
 
 import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
+from pydrake.multibody.parsing import ModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
@@ -61,14 +63,31 @@ def static_scene_query(scenario):
     return diagram, context, query
 
 
+#: grids already sampled in this process, by scene, box and step (a grid is immutable; a few seconds each)
+_GRIDS: dict = {}
+
+
 def static_scene_grid(scenario, lower, upper, spacing: float, cap: float = 0.3) -> SdfGrid:
     """The signed distance to the scenario's fixed models on a grid over ``[lower, upper]`` (SceneGraph).
 
     Each grid point is one ``ComputeSignedDistanceToPoint`` with threshold
     ``cap``: farther from every model than that, the grid reads ``cap`` (the
     repair only needs the near field).  A scene without fixed models reads
-    ``cap`` everywhere.
+    ``cap`` everywhere.  The box is widened to multiples of 5 cm and the grid
+    kept for the process: runs of the same scene share it.
     """
+    lower = np.floor(np.asarray(lower, float) / 0.05) * 0.05
+    upper = np.ceil(np.asarray(upper, float) / 0.05) * 0.05
+    key = (yaml_dump_typed(ModelDirectives(directives=list(scenario.directives))), tuple(np.round(lower, 6)),
+           tuple(np.round(upper, 6)), float(spacing), float(cap))
+    if key not in _GRIDS:
+        if len(_GRIDS) >= 8:
+            _GRIDS.clear()
+        _GRIDS[key] = _sample_grid(scenario, lower, upper, spacing, cap)
+    return _GRIDS[key]
+
+
+def _sample_grid(scenario, lower, upper, spacing, cap) -> SdfGrid:
     _, _, query = static_scene_query(scenario)
     qo = query()
 
@@ -374,7 +393,8 @@ def clearance_summary(task, carry, context) -> dict:
     ``clearance_min_planned_m``: the same for the plans executed;
     ``clearance_min_m``: what the run did -- SceneGraph's signed distances of
     the box and both arms to the fixed models and of arm to arm over the
-    carry, from the logged joints (measured ones in physical mode) and box;
+    carry (``clearance_window_s``, skill time: the scenario's ``clearance.window``),
+    from the logged joints (measured ones in physical mode) and box;
     ``repairs``: repair via-points added over the run (``repairs_pushed`` of them
     pushed out of the scene, the rest holding the plan against a swing).
     """
@@ -405,7 +425,7 @@ def clearance_summary(task, carry, context) -> dict:
     phase = carry.telemetry.phase_at(t[:n])
     t0, t1 = (float(task.skill.via_times[list(task.skill.via_names).index(w)]) for w in task.scenario.clearance.window)
     ran = run_clearance(task.scenario, t[:n], q[:n], box[:n], (phase >= t0) & (phase <= t1))
-    out.update({"clearance_box_m": ran["box"], "clearance_arms_m": ran["arms"], "clearance_arm_arm_m": ran["arm_arm"],
+    out.update({"clearance_window_s": [t0, t1], "clearance_box_m": ran["box"], "clearance_arms_m": ran["arms"], "clearance_arm_arm_m": ran["arm_arm"],
                 "clearance_min_m": finite_min(v for v in (ran["box"], ran["arms"], ran["arm_arm"]) if v is not None),
                 "clearance_where": ran["where"]})
     return out

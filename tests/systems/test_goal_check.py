@@ -70,3 +70,24 @@ def test_bad_keyframes_are_refused(wide_ik):
         carry_clearance(wide_ik, np.zeros((5, 6)))
     with pytest.raises(DrakeLfdError, match="samples_per_leg"):
         carry_clearance(wide_ik, slot_keyframes(wide_ik.scenario, "low_back"), samples_per_leg=0)
+
+
+def test_scene_collisions_between_keyframes_can_be_deferred_to_the_repair_but_not_at_keyframes(tmp_path):
+    """A beam across the straight carry from `lifted` to `in_front`: refused unless deferred; at a keyframe, always."""
+    from drake_lfd.systems.adam import models_dir
+
+    text = (models_dir() / "scenarios" / "box_shelf_beam_obstacle.yaml").read_text()
+    mid = tmp_path / "beam_mid_obstacle.yaml"
+    mid.write_text(text.replace("[0.285, 0.095, 1.43]", "[0.285, 0.0, 1.05]"))
+    sc = load_scenario(mid)
+    ik = DualArmIK(sc)
+    keys = slot_keyframes(sc, "high_front")
+    refused = carry_clearance(ik, keys)
+    assert not refused.ok and any("beam" in a or "beam" in b for a, b, _ in refused.collisions)
+    assert carry_clearance(ik, keys, defer=("beam",)).ok
+    # The beam through the `lifted` keyframe's box: no repair can move a via-point, deferred or not.
+    at_key = tmp_path / "beam_key_obstacle.yaml"
+    at_key.write_text(text.replace("[0.285, 0.095, 1.43]", "[0.29, -0.13, 0.81]"))
+    ik_key = DualArmIK(load_scenario(at_key))
+    blocked = carry_clearance(ik_key, slot_keyframes(ik_key.scenario, "high_front"), defer=("beam",))
+    assert not blocked.ok
