@@ -35,7 +35,8 @@ from drake_lfd.files import write_atomic  # noqa: E402
 from drake_lfd.summary_json import dumps_strict  # noqa: E402
 from drake_lfd.systems.cli_checks import add_host_arguments, check_pick_and_place_args  # noqa: E402
 from drake_lfd.systems.cycles import CYCLE_KEYS  # noqa: E402
-from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
+from drake_lfd.systems.goal_stream import STREAM_RULES  # noqa: E402
+from drake_lfd.systems.meshcat_replay import add_meshcat_replay, make_meshcat  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
     DEFAULT_GOALS,
@@ -56,6 +57,15 @@ def build_parser():
     ap.add_argument("--goal", default=None,
                     help=f"goal schedule, comma-separated SLOT[+yawDEG]@TIME (default: {DEFAULT_GOALS}; "
                          f"physical: {PHYSICAL_DEFAULT_GOALS})")
+    ap.add_argument("--goal-stream", type=Path, default=None,
+                    help="the box's goal as a stream instead of --goal: a CSV time,x,y,z,qx,qy,qz,qw (or time,slot), "
+                         "any rate; every tick whose goal changed re-adapts the leader (models/goal_streams/)")
+    ap.add_argument("--leader", default="left", metavar="{left,right}",
+                    help="the arm that leads (takes the task's via-points); the other follows through the box "
+                         "(default: left)")
+    ap.add_argument("--swap", default=None,
+                    help="hand the lead to the other arm while the box is held: SIDE[+dxM][+dyM][+dzM]@TIME items "
+                         "(the offset constrains that palm: the rest of its carry shifted), e.g. right+dz0.02@5.5")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--kinematic", action="store_true",
                       help="kinematic execution: the IK's joint angles are the robot's, the box rides with the palm")
@@ -80,6 +90,10 @@ def build_parser():
     ap.add_argument("--trace", type=Path, default=None,
                     help="physical mode: write per-tick phase, closed-chain error, slip, tilt and box position (CSV)")
     ap.add_argument("--realtime", action="store_true", help="pace to the wall clock (live Meshcat)")
+    ap.add_argument("--interactive", action="store_true",
+                    help="with --realtime: move the goal live from the Meshcat page's controls (sliders for the "
+                         "goal's x, y, z and yaw, a button per slot, 'swap leader', 'stop'); the replay is still "
+                         "recorded")
     add_host_arguments(ap)
     ap.add_argument("--seed", type=int, default=0, help="seed of the GP hyperparameter search")
     ap.add_argument("--cache-dir", type=Path, default=default_cache_dir(),
@@ -122,20 +136,26 @@ def check_cycle_outputs(args, task=None) -> None:
 
 
 def run(args) -> tuple[dict, Outputs]:
-    check_pick_and_place_args(args)  # every argument and file, before the fit
+    check_pick_and_place_args(args, STREAM_RULES)  # every argument and file, before the fit
     check_cycle_outputs(args)
+    if args.interactive and not args.realtime:
+        raise DrakeLfdError("--interactive: needs --realtime (the goal is moved by hand while the robot moves)")
+    if args.interactive and args.no_meshcat:
+        raise DrakeLfdError("--interactive: the controls are on the Meshcat page; not with --no-meshcat")
     task = prepare_task(PickAndPlaceOptions.from_namespace(args))
     check_cycle_outputs(args, task)
     print(task.fit_report, flush=True)
     builder = DiagramBuilder()
-    carry = add_pick_and_place(builder, task)
+    meshcat = make_meshcat(args.host) if args.interactive else None
+    carry = add_pick_and_place(builder, task, meshcat=meshcat)
     replay = None
     if not args.no_meshcat and args.soak is None:  # a soak never records (its memory must stay flat)
+        # A live run is recorded too when it is interactive: the replay shows what the goals did.
         replay = add_meshcat_replay(builder, carry.station.GetOutputPort("query_object"), host=args.host,
-                                    record=not args.realtime, camera=CAMERA)
+                                    record=not args.realtime or args.interactive, camera=CAMERA, meshcat=meshcat)
         add_trajectory_drawer(builder, carry.stages, replay)
         if args.realtime:
-            print(f"live Meshcat at {replay.meshcat.web_url()}", file=sys.stderr)
+            print(f"live Meshcat at {replay.meshcat.web_url()}", file=sys.stderr, flush=True)
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)], realtime=args.realtime)

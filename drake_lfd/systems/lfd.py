@@ -31,7 +31,7 @@ from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
-from drake_lfd.se3 import as_unit_quaternions
+from drake_lfd.se3 import as_unit_quaternions, quat_conjugate, quat_multiply, slerp
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
@@ -390,6 +390,7 @@ class PathwiseAdapter(LeafSystem):
         self.t_grid = np.asarray(t_grid, float)
         self.via_times = np.asarray(via_times, float)
         self._adapter = primitive.adapter(self.t_grid, self.via_times, prior=prior)
+        self._rate_step = 1.0 / TICK_HZ  # half the chord the anchor's rate is measured over
         self._repair = repair
         self._warm_up()
         self._latency = latency
@@ -407,6 +408,11 @@ class PathwiseAdapter(LeafSystem):
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)  # lets tests and tools step it by hand
+
+    @property
+    def adapter(self):
+        """The :class:`~drake_lfd.gp.PoseAdapter` this system conditions (built once, for the fixed via times)."""
+        return self._adapter
 
     def get_history(self, context) -> list:
         """(clock time, PoseTrajectory) of every adaptation in ``context``, oldest first.
@@ -435,6 +441,13 @@ class PathwiseAdapter(LeafSystem):
     def _calc(self, context, out):
         out.set_value(context.get_abstract_state(self._state).get_value())
 
+    def anchor_trajectory(self, context, current: PoseTrajectory) -> PoseTrajectory:
+        """What a re-adaptation leaves from (its pose and rate at the anchor): the trajectory in effect.
+
+        A subclass whose arm executes something else (a follower's command on the chain) says so here.
+        """
+        return current
+
     def _warm_up(self):
         """Run one anchored adaptation on the nominal via-poses and discard it, so the
         first real goal change does not also pay for first-call set-up in numpy/scipy."""
@@ -444,17 +457,34 @@ class PathwiseAdapter(LeafSystem):
 
     def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None):
         """The adapted trajectory for ``via``, anchored to ``current`` at ``now``."""
-        if via.poses.shape != (self.via_times.size, 7) or not np.allclose(via.times, self.via_times):
+        # np.allclose's test written out: allclose itself costs more than the rest of the check.
+        times = np.asarray(via.times, float)
+        if via.poses.shape != (self.via_times.size, 7) or times.shape != self.via_times.shape or \
+                not np.all(np.abs(times - self.via_times) <= 1e-8 + 1e-5 * np.abs(self.via_times)):
             raise DrakeLfdError(f"via_poses: {self.label} expects {self.via_times.size} via-poses at times "
                                 f"{np.round(self.via_times, 3)}, got shape {via.poses.shape}")
         V = self.via_times.size
         if current is not None and current.revision >= 0 and now > self.t_grid[0]:
             # One trip to the tangent space for the via-poses, the anchor pose and the two
             # poses either side of it (its rate): the tick's cost is mostly per-call overhead.
-            k = int(np.clip(np.searchsorted(self.t_grid, now), 1, self.t_grid.size - 2))
+            # The rate is the chord over one tick either side of the anchor itself, not of the grid
+            # sample nearest it: a governed phase sits between samples, and a chord centred ahead
+            # of it, taken again at every re-adaptation, would feed the trajectory's own
+            # acceleration back into its rate and grow it tick after tick.
+            lo, hi = max(now - self._rate_step, self.t_grid[0]), min(now + self._rate_step, self.t_grid[-1])
+            poses = via.poses
+            past = self.via_times < now - 1e-9
+            if past.any():
+                # Via-points the anchor has passed are history: they stay where the trajectory in effect
+                # went.  A goal that moves late in the carry (a stream, a slider) moves keyframes already
+                # passed (above the slot, once the box slides in); conditioned on those, the short stretch
+                # between them and the anchor would have to swing through the move.
+                poses = poses.copy()
+                poses[past] = current.sample(self.via_times[past])
             six = self.primitive.to_tangent(
-                np.vstack([via.poses, current.at(now)[None, :], current.poses[[k - 1, k + 1]]]), "via_poses")
-            rate = (six[V + 2] - six[V + 1]) / (self.t_grid[k + 1] - self.t_grid[k - 1])
+                np.vstack([poses, current.at(now)[None, :], current.at(lo)[None, :], current.at(hi)[None, :]]),
+                "via_poses")
+            rate = (six[V + 2] - six[V + 1]) / (hi - lo)
             # Validated above (the via-poses and the trajectory in effect, made by this package): the
             # adapter's trusted path, bitwise the validating one's arithmetic.
             poses = self._adapter.condition_six_trusted(six[:V], Anchor(now, six[V], rate))
@@ -484,7 +514,7 @@ class PathwiseAdapter(LeafSystem):
         # invalidate the trajectory output and make every consumer recompute from it.
         status = _DID_NOTHING
         if via.revision != current.revision:
-            traj = self.adapt(via, now, current)
+            traj = self.adapt(via, now, self.anchor_trajectory(context, current))
             history = context.get_abstract_state(self._history).get_value()
             state.get_mutable_abstract_state(self._history).set_value(history.appended(context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
@@ -559,12 +589,35 @@ class Se3Coupling(LeafSystem):
         return ViaPoses(leader.revision, plan.times, poses)
 
     def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
+        return self.chain_command(leader, follower, self.T_obj)
+
+    def chain_command(self, leader: PoseTrajectory, follower: PoseTrajectory, T_obj) -> PoseTrajectory:
+        """``follower``'s command: ``leader * T_obj`` while held, its own trajectory after (the step spread out)."""
+        T_obj = np.asarray(T_obj, float)
         t_a, t_b = self.skill.hold_interval
         held = (leader.t >= t_a - 1e-9) & (leader.t <= t_b + 1e-9)
         poses = follower.poses.copy()
-        poses[held] = couple(leader.poses[held], self.T_obj)
+        poses[held] = couple(leader.poses[held], T_obj)
+        # After the release the command is the follower's own trajectory, and the step where the chain
+        # ends (between the last held via-point and the released one the two differ by millimetres,
+        # which in one tick asks a joint for most of its speed) is spread out: the offset at the
+        # release decays smoothly to zero by the released via-pose.  (Not a blend towards the chain:
+        # that would make the free palm follow the leader's retreat, back into the box.)
+        t_r = float(self.skill.t_released)
+        after = (leader.t > t_b + 1e-9) & (leader.t < t_r - 1e-9)
+        if after.any() and t_r > t_b:
+            at_b = couple(leader.at(t_b)[None, :], T_obj)[0]
+            own_b = follower.at(t_b)
+            u = (leader.t[after] - t_b) / (t_r - t_b)
+            keep = 1.0 - u * u * (3.0 - 2.0 * u)
+            poses[after, :3] += keep[:, None] * (at_b[:3] - own_b[:3])
+            # The rotation offset in the world frame, a decaying fraction of it applied on the left.
+            q_off = quat_multiply(at_b[3:], quat_conjugate(own_b[3:]))
+            q_id = np.array([0.0, 0.0, 0.0, 1.0])
+            part = slerp(np.broadcast_to(q_id, (keep.size, 4)), np.broadcast_to(q_off, (keep.size, 4)), keep)
+            poses[after, 3:] = quat_multiply(part, poses[after, 3:])
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
-                                     meta={"leader_revision": leader.revision}, leader=leader, T_obj=self.T_obj,
+                                     meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
                                      hold=(float(t_a), float(t_b)))
 
     # Both outputs are recomputed only when an input's revision changed, not on every tick.
