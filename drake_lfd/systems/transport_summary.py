@@ -42,6 +42,7 @@ from drake_lfd.coupling import closed_chain_error
 from drake_lfd.demos import load_demo
 from drake_lfd.files import write_atomic
 from drake_lfd.se3 import log_map, quat_rotate, rotation_angle_between
+from drake_lfd.summary_json import mark_undefined
 from drake_lfd.systems.lfd import TICK_HZ, rigid_transform_to_pose7
 
 
@@ -308,8 +309,23 @@ def transport_summary(args, src, safety, command, ik, q_log, T_obj, duration, wa
     if out["follower_error_max_m"] is not None and out["follower_error_max_m"] > 0.01:
         messages.append(f"the follower was {out['follower_error_max_m'] * 1e3:.1f} mm from its coupled target at "
                         "worst while tracking (the IK saturated: reach or joint speed)")
+    for key, why in _UNDEFINED_WHY.items():
+        v = out.get(key)
+        if isinstance(v, float) and not np.isfinite(v):
+            mark_undefined(out, key, why)
     out["messages"] = messages
     return out
+
+
+#: why a metric of the transport summary can be undefined (it is then null in the JSON, with this reason)
+_UNDEFINED_WHY = {
+    "hand_tracking_error_m": "no frame had a tracked hand to compare with the truth",
+    "hand_tracking_error_p95_m": "no frame had a tracked hand to compare with the truth",
+    "hand_tracking_error_max_m": "no frame had a tracked hand to compare with the truth",
+    "via_point_vs_truth_error_mean_m": "the safety filter never held a valid via-point",
+    "via_point_vs_truth_error_max_m": "the safety filter never held a valid via-point",
+    "realtime_factor": "the run took no measurable wall time",
+}
 
 
 def _tracking_figures(args, obs, valid, hist, messages) -> dict:
