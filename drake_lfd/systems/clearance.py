@@ -28,6 +28,8 @@ from __future__ import annotations
 import time as _time
 
 import numpy as np
+from pydrake.common.yaml import yaml_dump_typed
+from pydrake.multibody.parsing import ModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
@@ -61,14 +63,31 @@ def static_scene_query(scenario):
     return diagram, context, query
 
 
+#: grids already sampled in this process, by scene, box and step (a grid is immutable; a few seconds each)
+_GRIDS: dict = {}
+
+
 def static_scene_grid(scenario, lower, upper, spacing: float, cap: float = 0.3) -> SdfGrid:
     """The signed distance to the scenario's fixed models on a grid over ``[lower, upper]`` (SceneGraph).
 
     Each grid point is one ``ComputeSignedDistanceToPoint`` with threshold
     ``cap``: farther from every model than that, the grid reads ``cap`` (the
     repair only needs the near field).  A scene without fixed models reads
-    ``cap`` everywhere.
+    ``cap`` everywhere.  The box is widened to multiples of 5 cm and the grid
+    kept for the process: runs of the same scene share it.
     """
+    lower = np.floor(np.asarray(lower, float) / 0.05) * 0.05
+    upper = np.ceil(np.asarray(upper, float) / 0.05) * 0.05
+    key = (yaml_dump_typed(ModelDirectives(directives=list(scenario.directives))), tuple(np.round(lower, 6)),
+           tuple(np.round(upper, 6)), float(spacing), float(cap))
+    if key not in _GRIDS:
+        if len(_GRIDS) >= 8:
+            _GRIDS.clear()
+        _GRIDS[key] = _sample_grid(scenario, lower, upper, spacing, cap)
+    return _GRIDS[key]
+
+
+def _sample_grid(scenario, lower, upper, spacing, cap) -> SdfGrid:
     _, _, query = static_scene_query(scenario)
     qo = query()
 
@@ -142,8 +161,11 @@ class ClearanceRepair:
     """Checks and repairs the leader's adapted plans (the hook of :class:`~drake_lfd.systems.lfd.PathwiseAdapter`).
 
     Called with the adapter's :class:`~drake_lfd.poses.PoseAdapter`, the
-    adapted poses (Q, 7) and the anchor's time (None when unanchored) and
-    whether it carried a rate; returns the poses to use and what it found
+    adapted poses (Q, 7), the anchor's time (None when unanchored), whether it
+    carried a rate, and the poses of the plan in effect (None if none); returns
+    the poses to use -- the repaired plan, or when none is found the plan in
+    effect (the goal change is refused; with no plan in effect, the command
+    held where it is) -- and what it found
     (``meta`` of the trajectory: ``clearance_unrepaired_m``, ``clearance_m``,
     ``clearance`` per sample, ``repair_times``, ``repair_positions``,
     ``repair_ok``, ``repair_reason``, ``repair_seconds``).
@@ -158,7 +180,7 @@ class ClearanceRepair:
     def __init__(self, grid: SdfGrid, probes, settings: RepairSettings, enabled: bool = True):
         self.grid, self.probes, self.settings, self.enabled = grid, list(probes), settings, bool(enabled)
 
-    def __call__(self, adapter, poses, anchor_time=None, anchor_velocity=False):
+    def __call__(self, adapter, poses, anchor_time=None, anchor_velocity=False, in_effect=None):
         t0 = _time.perf_counter()
         t = np.asarray(adapter.t_query, float)
         if self.enabled:
@@ -169,7 +191,9 @@ class ClearanceRepair:
                                reason="" if before >= self.settings.margin else "repair disabled")
         out = res.poses
         if self.enabled and not res.ok:
-            out = _hold(t, poses, anchor_time)
+            # No free path to the new goal: keep the plan in effect (checked when it was adopted), or, with
+            # none, stay where the command is.
+            out = np.array(in_effect, float) if in_effect is not None else _hold(t, poses, anchor_time)
         final = self._sweep(t, out, anchor_time)
         meta = {"clearance_unrepaired_m": res.clearance_before, "clearance_m": final.minimum,
                 "clearance_margin_m": self.settings.margin,
@@ -279,7 +303,10 @@ def run_clearance(scenario, t, q, box_poses, window, max_distance: float = 0.3) 
     for k in np.flatnonzero(np.asarray(window, bool)):
         for i, side in enumerate(ARM_SIDES):
             set_arm_positions(plant, pc, handles.adam, side, q[k, 6 * i:6 * i + 6])
-        plant.SetFreeBodyPose(pc, handles.box_body, pose7_to_rigid_transform(box_poses[k]))
+        # The simulated box's quaternion (its free-body state, as logged) is unit only approximately.
+        box = np.array(box_poses[k], float)
+        box[3:] /= np.linalg.norm(box[3:])
+        plant.SetFreeBodyPose(pc, handles.box_body, pose7_to_rigid_transform(box))
         qo = scene_graph.get_query_output_port().Eval(sgc)
         for pair in qo.ComputeSignedDistancePairwiseClosestPoints(max_distance):
             a, b = (kinds.setdefault(g, kind(g)) for g in (pair.id_A, pair.id_B))
@@ -366,7 +393,8 @@ def clearance_summary(task, carry, context) -> dict:
     ``clearance_min_planned_m``: the same for the plans executed;
     ``clearance_min_m``: what the run did -- SceneGraph's signed distances of
     the box and both arms to the fixed models and of arm to arm over the
-    carry, from the logged joints (measured ones in physical mode) and box;
+    carry (``clearance_window_s``, skill time: the scenario's ``clearance.window``),
+    from the logged joints (measured ones in physical mode) and box;
     ``repairs``: repair via-points added over the run (``repairs_pushed`` of them
     pushed out of the scene, the rest holding the plan against a swing).
     """
@@ -397,7 +425,7 @@ def clearance_summary(task, carry, context) -> dict:
     phase = carry.telemetry.phase_at(t[:n])
     t0, t1 = (float(task.skill.via_times[list(task.skill.via_names).index(w)]) for w in task.scenario.clearance.window)
     ran = run_clearance(task.scenario, t[:n], q[:n], box[:n], (phase >= t0) & (phase <= t1))
-    out.update({"clearance_box_m": ran["box"], "clearance_arms_m": ran["arms"], "clearance_arm_arm_m": ran["arm_arm"],
+    out.update({"clearance_window_s": [t0, t1], "clearance_box_m": ran["box"], "clearance_arms_m": ran["arms"], "clearance_arm_arm_m": ran["arm_arm"],
                 "clearance_min_m": finite_min(v for v in (ran["box"], ran["arms"], ran["arm_arm"]) if v is not None),
                 "clearance_where": ran["where"]})
     return out

@@ -33,6 +33,7 @@ from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.clearance import prepare_clearance
 from drake_lfd.systems.cycles import (
     CYCLE_OVERRUN,
+    SOAK_CHANGE_LEAD,
     CycleGoals,
     CycleRunner,
     repeat_cycles,
@@ -43,6 +44,8 @@ from drake_lfd.systems.cycles import (
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.goal_check import carry_clearance
+from drake_lfd.systems.goal_stream import GoalStreamSource, StreamGoals, prepare_stream_goals
+from drake_lfd.systems.interactive import MeshcatGoalControls
 from drake_lfd.systems.lfd import (
     TICK_HZ,
     GoalCommand,
@@ -59,6 +62,7 @@ from drake_lfd.systems.physical_station import (
 )
 from drake_lfd.systems.pick_and_place_summary import summarize
 from drake_lfd.systems.replay import TrajectoryDrawer
+from drake_lfd.systems.roles import add_role_lfd_stages, parse_swaps, swap_events
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
 from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.systems.simulation import make_simulator, simulate
@@ -109,6 +113,14 @@ class PickAndPlaceOptions:
     #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
     cache_dir: str | Path | None = None
     refit: bool = False
+    #: a goal stream CSV (drake_lfd.goal_stream), instead of ``goal``
+    goal_stream: str | Path | None = None
+    #: the arm whose adapter takes the task's via-points; the other follows through T_obj
+    leader: str = "left"
+    #: role swaps while the box is held, ``SIDE[+dxM][+dyM][+dzM]@TIME`` items (drake_lfd.systems.roles)
+    swap: str | None = None
+    #: the goal from the live Meshcat page's controls (drake_lfd.systems.interactive), from the first goal on
+    interactive: bool = False
     #: run the goal schedule this many times over, a new box each cycle (None: the schedule as given)
     cycles: int | None = None
     #: simulated minutes of random cycles (:func:`~drake_lfd.systems.cycles.soak_cycles`), goals drawn with soak_seed
@@ -142,6 +154,8 @@ class PickAndPlaceTask:
     #: a run of many cycles: the :class:`~drake_lfd.systems.cycles.Cycle` list (or a soak's endless supply);
     #: None: one cycle, the goal schedule as given
     cycles: object = None
+    #: the goal stream the goals came from (None: the ``--goal`` schedule)
+    goal_stream: StreamGoals | None = None
 
 
 def parse_goals(text: str) -> list:
@@ -335,13 +349,26 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     check_cycle_options(o)
     scenario, demo_scenario = _scenarios(o, meta)
     physical = not o.kinematic
+    if o.goal_stream is not None and o.goal is not None:
+        raise DrakeLfdError("--goal-stream: give either --goal or --goal-stream, not both")
+    if o.leader not in ("left", "right"):
+        raise DrakeLfdError(f"--leader: expected 'left' or 'right', got {o.leader!r}")
+    swaps = parse_swaps(o.swap) if o.swap is not None else None
+    if o.interactive and (o.goal_stream is not None or swaps is not None):
+        raise DrakeLfdError("--interactive: the goal and the swaps come from the browser; not with "
+                            + ("--goal-stream" if o.goal_stream is not None else "--swap"))
+    if swaps is not None and o.uncoupled:
+        raise DrakeLfdError("--swap: the roles swap through the coupling; not with --uncoupled")
+    if (o.cycles is not None or o.soak is not None) and (o.goal_stream is not None or swaps is not None
+                                                         or o.interactive):
+        raise DrakeLfdError(f"{'--soak' if o.soak is not None else '--cycles'}: runs its schedule cycle after cycle; "
+                            "not with --goal-stream, --swap or --interactive")
     # A scene that needs its own goals (an obstacle scenario) carries them.
     goal_text = o.goal if o.goal is not None else scenario.goals or (PHYSICAL_DEFAULT_GOALS if physical
                                                                      else DEFAULT_GOALS)
     if o.soak is not None:
         # Every goal a soak may draw, checked for reach below like a schedule's.
         goal_text = ",".join(f"{spec}@0" for spec in soak_goal_specs(scenario, "physical" if physical else "kinematic"))
-    goal_events = goal_events_from_text(scenario, goal_text)
     carry_speed_limit = o.carry_speed_limit
     if carry_speed_limit is None and physical and scenario.grasp.carry_speed_limit > 0:
         carry_speed_limit = scenario.grasp.carry_speed_limit
@@ -350,8 +377,16 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
 
     demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
     q0 = _start_posture(scenario, demo_scenario, o.demo, demo_width)
-    # Each distinct goal once (a schedule may name one slot twice).
-    goals = list({g.name: g for _, g in goal_events}.values())
+    stream = prepare_stream_goals(o.goal_stream, scenario, q0) if o.goal_stream is not None else None
+    if stream is None:
+        goal_events = goal_events_from_text(scenario, goal_text)
+        # Each distinct goal once (a schedule may name one slot twice).
+        goals = list({g.name: g for _, g in goal_events}.values())
+    else:
+        # Every streamed goal was checked for reach as it was made; the carries to the first and the last are
+        # checked here as a schedule's are.
+        goal_events = stream.events
+        goals = [goal_events[0][1], goal_events[-1][1]][:len(goal_events)]
     # Before the (slow) fit: none of this depends on it.
     # With the clearance repair on, the fixed models between keyframes are its to clear (it checks the
     # arms along the repaired path before the run, prepare_clearance).
@@ -372,7 +407,23 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
                                               left, right, keys_demo)
     messages = [f"simulated demonstration '{o.demo}' (slot {meta['slot']}); {fit_note}"]
     skill, T_obj = _resized(skill, scenario, demo_scenario, meta, messages)
-    cycles = _cycles(o, goal_text, skill)
+    if o.leader != skill.leader_side:
+        # The other arm leads: the same primitives, the roles and T_obj swapped (no refit).
+        skill = skill.with_leader(o.leader)
+        T_obj = None if T_obj is None else skill.T_obj
+        messages.append(f"the {o.leader} arm leads; the other follows through T_obj^-1 of the demonstration's")
+    if swaps is not None:
+        # Each swap is a goal event naming the new leader (its palm offset shifts the carry still to come);
+        # the shifted goals are checked for reach as the others were.
+        goal_events = swap_events(goal_events, swaps, skill, skill.leader_side)
+        shifted = [g for _, g in goal_events if not any(np.array_equal(g.keyframes, h.keyframes) for h in goals)]
+        moved = reachability_report(scenario, shifted, q_start=q0) if shifted else []
+        if physical and moved:
+            raise PhysicalSetupError("physical run refused: " + "; ".join(moved))
+        reach = reach + moved
+        messages.append("roles swap: " + ", ".join(f"{side} leads from {t:g} s" for t, side, _ in swaps))
+    # A stream, a swap or the browser: one carry (a long --duration only runs on).
+    cycles = _cycles(o, goal_text, skill) if stream is None and swaps is None and not o.interactive else None
     late = []
     for cycle in (cycles if isinstance(cycles, list) else [None]):
         # Each cycle's changes against its own earlier goals (a cycle's times are from its start).
@@ -380,8 +431,10 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
             scenario, ",".join(f"{spec}@{t}" for t, spec in cycle.items))
         late += late_change_report(events, skill.via_names, skill.via_times)
     if late:
-        raise DrakeLfdError("--goal: " + "; ".join(late))
+        raise DrakeLfdError(("--goal: " if stream is None else "--goal-stream: ") + "; ".join(late))
     messages += reach
+    if stream is not None:
+        messages += stream.messages()
     coupling_cls = None
     if o.uncoupled:
         coupling_cls = make_uncoupled_follower(o.follower_goal_yaw)
@@ -394,7 +447,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     else:
         duration = o.duration if o.duration is not None else skill.t_end + 0.5
     return PickAndPlaceTask(o, scenario, skill, T_obj, goal_events, duration, q0, physical, governed,
-                            carry_speed_limit, coupling_cls, messages, fit_report, cycles)
+                            carry_speed_limit, coupling_cls, messages, fit_report, cycles=cycles, goal_stream=stream)
 
 
 def check_cycle_options(o: PickAndPlaceOptions) -> None:
@@ -421,8 +474,11 @@ def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
     if o.soak is not None:
         names = list(skill.via_names)
         t_front = float(skill.via_times[names.index("in_front")])
-        # Changes early enough for any change of board (late_change_report's rule), with a tick to spare.
-        latest = t_front - load_control_settings().pre_run.level_change_lead - 2.0 / TICK_HZ
+        # Changes early enough for any change of board (late_change_report's rule, and the mode's own
+        # lead), with a tick to spare.
+        lead = max(load_control_settings().pre_run.level_change_lead,
+                   SOAK_CHANGE_LEAD["physical" if not o.kinematic else "kinematic"])
+        latest = t_front - lead - 2.0 / TICK_HZ
         specs = [spec for spec, _ in parse_goals(goal_text)]
         return soak_cycles(specs, np.random.default_rng(o.soak_seed), latest)
     cycles = split_cycles(parse_goals(goal_text), span)
@@ -449,6 +505,8 @@ class PickAndPlace:
     watchdog: object | None = None
     #: the leader's :class:`~drake_lfd.systems.clearance.ClearanceRepair` (None: not checked)
     clearance: object | None = None
+    #: the browser's goal controls (an interactive run), else None
+    controls: object | None = None
     _root: object = field(default=None, repr=False)  # the simulator's root context, once initialized
 
     def initialize(self, task: PickAndPlaceTask, diagram):
@@ -463,12 +521,15 @@ class PickAndPlace:
 
     def unfinished(self, planned: float):
         """True at clock time t while the governor's phase has not reached ``planned`` (the run goes on)."""
-        if self.governor is None and self.watchdog is None:
+        if self.governor is None and self.watchdog is None and self.controls is None:
             return None
 
         run_on = load_control_settings().watchdog.run_on_after_stop
 
         def unfinished(t):
+            if self.controls is not None and self._root is not None and self.controls.log(
+                    self.controls.GetMyContextFromRoot(self._root)).stopped_at is not None:
+                return False  # stopped in the browser
             if self.watchdog is not None and self._root is not None:
                 stop = self.watchdog.state(self._root)
                 if stop.stopped:
@@ -478,34 +539,54 @@ class PickAndPlace:
         return unfinished
 
 
-def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
-    """LfD stages -> dual-arm IK -> (speed governor) -> station, and the loggers the summary reads."""
+def add_pick_and_place(builder, task: PickAndPlaceTask, meshcat=None) -> PickAndPlace:
+    """LfD stages -> dual-arm IK -> (speed governor) -> station, and the loggers the summary reads.
+
+    ``meshcat``: an interactive run's Meshcat, whose page gets the goal controls.
+    """
     skill, physical = task.skill, task.physical
     control_plant, _ = load_adam_plant()  # one ADAM-only plant for the IK, the governor and the controllers
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
-    starts = rigid_transform_to_pose7(X0["left"]), rigid_transform_to_pose7(X0["right"])
+    lead = skill.leader_side  # the arm whose adapter takes the task's via-points (--leader)
+    starts = rigid_transform_to_pose7(X0[lead]), rigid_transform_to_pose7(X0[skill.follower_side])
     # A run of many cycles has no fixed length (None): its grid is the skill's span.
     duration = task.duration or skill.t_end
     # Each adaptation of the leader is checked against the scene and repaired; a goal with no free
     # path is refused here, before the run.
     clearance, notes = prepare_clearance(task, *starts, lfd_time_grid(skill, duration))
     task.messages.extend(notes)
-    # A run of many cycles: its goal source takes each cycle's goals as it starts (CycleRunner).
+    # A run of many cycles: its goal source takes each cycle's goals as it starts (CycleRunner); a stream's
+    # source serves its changed ticks; an interactive run's is the browser's controls.
     source = CycleGoals(task.goal_events[:1]) if task.cycles is not None else None
-    stages = add_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
-                            coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,
-                            goal_source=source)
+    if task.goal_stream is not None:
+        source = GoalStreamSource(task.goal_events)
+    controls = None
+    if task.options.interactive:
+        if meshcat is None:
+            raise DrakeLfdError("--interactive: needs the live Meshcat (not with --no-meshcat)")
+        source = controls = MeshcatGoalControls(meshcat, task.scenario, task.goal_events[0][1], skill.hold_interval,
+                                                lead, task.q0, phase_input=task.governed)
+    if task.options.swap is not None or task.options.interactive:
+        # The roles follow the goals (a swap hands the lead to the other arm); no clearance repair there.
+        stages = add_role_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
+                                     phased=task.governed, goal_source=source)
+    else:
+        stages = add_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
+                                coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,
+                                goal_source=source)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
-    ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,
+    ik = add_dual_arm_diff_ik(builder, stages, task.q0, lead, cpp=not task.options.python_ik,
                               velocity_scale=mode.ik_velocity_scale, plant=control_plant)
-    governor = (add_speed_governor(builder, stages, ik, "left", mode.speed_fraction,
+    governor = (add_speed_governor(builder, stages, ik, lead, mode.speed_fraction,
                                    held_speed_limit=task.carry_speed_limit)
                 if task.governed else None)
+    if controls is not None and task.governed:
+        builder.Connect(governor.GetOutputPort("phase"), controls.GetInputPort("phase"))
     names = list(skill.via_names)
     grip_times = (skill.via_times[names.index("grasp")], skill.via_times[names.index("slot")], skill.hold_interval[1])
     watched = physical and not task.options.no_watchdog
-    station = add_station(builder, task.scenario, "physical" if physical else "kinematic", grip_times, holder="left",
+    station = add_station(builder, task.scenario, "physical" if physical else "kinematic", grip_times, holder=lead,
                           phase_input=task.governed or watched, controller_plant=control_plant)
     watchdog = None
     if watched:
@@ -513,7 +594,7 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
         phase = (governor.GetOutputPort("phase") if governor is not None
                  else builder.AddNamedSystem("clock", Clock()).GetOutputPort("phase"))
         watchdog = add_watchdog(builder, station, ik.GetOutputPort("arm_positions"), phase, ik, skill.hold_interval,
-                                "left", plant=control_plant)
+                                lead, plant=control_plant)
     else:
         if governor is not None:
             builder.Connect(governor.GetOutputPort("phase"), station.GetInputPort("phase"))
@@ -521,7 +602,8 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     measured_log = (LogVectorOutput(station.GetOutputPort("adam_position_measured"), builder, 1.0 / TICK_HZ)
                     if physical else None)
     telemetry = Telemetry(builder, ik.GetOutputPort("arm_positions"), station.box_pose_output, stages, governor)
-    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog, clearance)
+    return PickAndPlace(stages, ik, governor, station, telemetry, measured_log, watchdog, clearance,
+                        controls)
 
 
 def add_trajectory_drawer(builder, stages: LfdStages, replay) -> TrajectoryDrawer:
