@@ -46,6 +46,8 @@ CASES = {
     "output without viewer": (PICK + ["--html", "{d}/r.html", "--no-meshcat"], "--html: got '{d}/r.html' with --no"),
     "host": (PICK + ["--host", "0.0.0.0"], "--host: got '0.0.0.0' (every network interface)"),
     "host unresolvable": (PICK + ["--host", "no-such-host.invalid"], "--host: got 'no-such-host.invalid'"),
+    "goal stream file": (PICK + ["--goal-stream", "{d}/binary.yaml"], "--goal-stream: got '{d}/binary.yaml'"),
+    "leader": (PICK + ["--leader", "middle"], "--leader: got 'middle', expected one of left, right"),
     "transport number": (TRANSPORT + ["--source", "video", "--input", "{d}/dummy.avi", "--max-speed", "0"],
                          "--max-speed: got 0.0"),
     "demo cell": (CLI + ["demo", "--demo", "{d}/badcell.csv", "--out", "{d}/o"], "line 5, column 'y': got 'abc'"),
