@@ -191,3 +191,16 @@ def test_a_run_longer_than_its_cycle_holds_at_rest_with_its_records_dropped(reus
     assert summary["duration_s"] == pytest.approx(25.0) and summary["held_at_rest_s"] > 8.0
     assert summary["holds_that_moved_the_placed_box"] == 0
     assert carry.telemetry.arm_positions(simulator.get_context())[0].size <= 0.5 * TICK_HZ + 1
+
+
+def test_a_short_soak_reports_its_minutes_and_keeps_only_totals(reuse_fit, capsys):
+    task = pp.prepare_task(pp.PickAndPlaceOptions(kinematic=True, soak=0.5, soak_seed=4), fit=reuse_fit)
+    summary = pp.run_pick_and_place(task)[0]
+    assert summary["duration_s"] == pytest.approx(30.0)
+    assert summary["cycles_completed"] >= 1 and summary["cycles_met_every_target"] == summary["cycles_completed"]
+    assert "cycle_summaries" not in summary  # a soak keeps totals, not every cycle
+    (row,) = summary["minutes"]  # the half minute's row, at its end
+    assert row["minute_end_s"] == pytest.approx(30.0) and row["rss_mb"] > 0
+    assert 0 < row["tick_ms_p50"] <= row["tick_ms_p99"] and 0 < row["lfd_ms_p50"] <= row["lfd_ms_p99"]
+    assert set(summary["per_target"]) >= {"box_final_position_error_m", "closed_chain_position_error_max_m"}
+    assert "rss" in capsys.readouterr().err
