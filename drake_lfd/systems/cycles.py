@@ -411,12 +411,11 @@ class CycleRunner:
         dog = self.carry.watchdog
         return dog is not None and dog.state(self.root).stopped
 
-    def goal_events(self, cycle: Cycle, start: float, starts=None) -> list:
-        """The cycle's ``[(clock time, GoalCommand), ...]``: revisions new to the run, planned from ``starts``."""
+    def goal_events(self, cycle: Cycle, start: float) -> list:
+        """The cycle's ``[(clock time, GoalCommand), ...]``, from clock time ``start``: revisions new to the run."""
         out = []
         for t, spec in cycle.items:
-            out.append((start + float(t), GoalCommand(self._revision, spec, slot_keyframes(self.task.scenario, spec),
-                                                      starts)))
+            out.append((start + float(t), GoalCommand(self._revision, spec, slot_keyframes(self.task.scenario, spec))))
             self._revision += 1
         return out
 
@@ -525,7 +524,7 @@ class CycleRunner:
             raise DrakeLfdError("cycles: expected at least one cycle")
         # The first cycle's goals are in the Context before the initialization adapts to them.
         start = 0.0
-        events = self.goal_events(cycle, start, None)
+        events = self.goal_events(cycle, start)
         self.begin(events, True)
         self.simulator.Initialize()
         gc.collect()
@@ -552,7 +551,7 @@ class CycleRunner:
                 if self.return_to_start(events[-1][1], end) != "done":
                     break
                 start = self.root.get_time()
-                events = self.goal_events(cycle, start, None)
+                events = self.goal_events(cycle, start)
                 self.begin(events, False)
         finally:
             gc.unfreeze()

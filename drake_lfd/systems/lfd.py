@@ -48,18 +48,11 @@ _SUCCEEDED = EventStatus.Succeeded()
 # ------------------------------------------------------------------ values
 @dataclass(frozen=True)
 class GoalCommand:
-    """Where the object goes: pick pose plus carry keyframes (5, 7), named.
-
-    ``starts``: the leader's and the follower's tool-centre poses (7,) the
-    plan starts from, or None for the arms' poses at time 0 (the stages'
-    own); a later cycle of a task starts where the last one ended
-    (:mod:`drake_lfd.systems.cycles`).
-    """
+    """Where the object goes: pick pose plus carry keyframes (5, 7), named."""
 
     revision: int
     name: str
     keyframes: np.ndarray
-    starts: tuple | None = None
 
     def __deepcopy__(self, memo):  # immutable: Drake's value copies need not copy it
         return self
@@ -112,11 +105,6 @@ def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
     if np.any(np.abs(n - 1.0) > 1e-6):
         raise DrakeLfdError(f"{where}: goal {goal.name!r} has a non-unit quaternion (norm {n[np.argmax(np.abs(n - 1))]:.6g}); "
                             "goal orientations must be unit quaternions x,y,z,w")
-    if goal.starts is not None:
-        st = np.asarray(goal.starts, float)
-        if st.shape != (2, 7) or not np.all(np.isfinite(st)):
-            raise DrakeLfdError(f"{where}: starts of goal {goal.name!r} must be two finite pose7 rows (leader, "
-                                f"follower), got shape {st.shape}")
     return goal
 
 
@@ -330,7 +318,7 @@ class TaskViaPoints(LeafSystem):
             prerequisites_of_calc={self.input_port_ticket(self._goal.get_index())})
 
     def plan(self, goal: GoalCommand):
-        return self.skill.plan(goal.keyframes, *(self._starts if goal.starts is None else goal.starts))
+        return self.skill.plan(goal.keyframes, *self._starts)
 
     def prepare(self, goals):
         """Plan goals known in advance (a schedule) now, so their tick only looks them up."""
@@ -424,7 +412,7 @@ class PathwiseAdapter(LeafSystem):
 
     def restart(self, context, via: ViaPoses) -> PoseTrajectory:
         """Start a new cycle of the task in ``context`` (this system's): the trajectory adapted to ``via``
-        from the skill's start, without an anchor (the plan starts where the arms are), is the one in
+        from the skill's start, without an anchor (the arms are at the plan's start), is the one in
         effect, and the history holds only it, so a run of many cycles keeps one cycle's adaptations."""
         traj = self.adapt(via, float(self.t_grid[0]), None)
         context.get_mutable_abstract_state(self._state).set_value(traj)
@@ -581,7 +569,7 @@ class Se3Coupling(LeafSystem):
                                                               self.input_port_ticket(self._follower.get_index())})
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
-        plan = self.skill.plan(goal.keyframes, *(self._starts if goal.starts is None else goal.starts))
+        plan = self.skill.plan(goal.keyframes, *self._starts)
         poses = plan.follower.copy()
         # eq. 9 on the leader's *adapted* trajectory at the held via times.
         leader_at = np.array([leader.at(t) for t in plan.times[self._held]])
@@ -661,8 +649,7 @@ class UncoupledFollower(Se3Coupling):
         self.goal_yaw = float(np.deg2rad(goal_yaw_deg))
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
-        starts = self._starts if goal.starts is None else goal.starts
-        poses = self.skill.uncoupled_follower_via(goal.keyframes, *starts, self.goal_yaw, self.T_obj)
+        poses = self.skill.uncoupled_follower_via(goal.keyframes, *self._starts, self.goal_yaw, self.T_obj)
         return ViaPoses(leader.revision, self.skill.via_times, poses)
 
     def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
