@@ -146,6 +146,7 @@ class SpeedGovernor(LeafSystem):
         self._v_idx = {s: np.array([self.plant.GetJointByName(n, self.adam).velocity_start()
                                     for n in arm_joint_names(s)]) for s in ARM_SIDES}
         self._frames = {s: self.plant.GetFrameByName(tcp_frame_name(s), self.adam) for s in ARM_SIDES}
+        self._vmax_sides = np.stack([vmax[:6, None], vmax[6:, None]])  # (2, 6, 1), as ARM_SIDES
         #: telemetry, per tick: (t, phase, speed scale, next tick's demand at full speed (nan on a cheap
         #: tick), IK lag in m)
         self.log = []
@@ -204,28 +205,37 @@ class SpeedGovernor(LeafSystem):
         worst = np.zeros(n)
         world = self.plant.world_frame()
         full = np.zeros(self.plant.num_positions())
+        full[self._q_idx["left"]], full[self._q_idx["right"]] = q[:6], q[6:]
+        V = {}
         for s in ARM_SIDES:
-            full[self._q_idx[s]] = q[:6] if s == "left" else q[6:]
-        for s in ARM_SIDES:
-            V = twists(trajectories[s].sample(times), self.period)  # (n, 6); zero past the trajectory's end
-            vmax = self.vmax[:6] if s == "left" else self.vmax[6:]
+            V[s] = twists(trajectories[s].sample(times), self.period)  # (n, 6); zero past the trajectory's end
             if self.held_speed_limit is not None:
                 # While the object is held its speed is limited too (friction holds it, not a latch).
                 t_a, t_b = self.held_interval
                 held = (times[:-1] >= t_a) & (times[:-1] <= t_b)
-                worst = np.maximum(worst, np.where(held, np.linalg.norm(V[:, 3:], axis=1) / self.held_speed_limit,
-                                                   0.0))
-            qs = full.copy()
-            for k0 in range(0, n, self.jacobian_every):
-                self.plant.SetPositions(self._ctx, qs)
-                J = self.plant.CalcJacobianSpatialVelocity(self._ctx, JacobianWrtVariable.kV, self._frames[s],
-                                                           np.zeros(3), world, world)[:, self._v_idx[s]]
-                block = V[k0:k0 + self.jacobian_every]
-                # Damped least squares: near a singularity the demand is large but finite.
-                dq = J.T @ np.linalg.solve(J @ J.T + self._damping, block.T)  # (6, block)
-                worst[k0:k0 + block.shape[0]] = np.maximum(worst[k0:k0 + block.shape[0]],
-                                                           np.max(np.abs(dq) / vmax[:, None], axis=0))
-                qs[self._q_idx[s]] += dq.sum(axis=1) * self.period
+                worst = np.maximum(worst, np.where(held, np.linalg.norm(V[s][:, 3:], axis=1) /
+                                                   self.held_speed_limit, 0.0))
+        # Both arms advance together: their chains share no joint, so one arm's Jacobian does not
+        # depend on the other's angles, one SetPositions (one kinematics pass) serves both, and the
+        # two damped least-squares solves are one batched call.
+        Vs = np.stack([V[s] for s in ARM_SIDES]).transpose(0, 2, 1)  # (2, 6, n)
+        every, zero, frames, v_idx = self.jacobian_every, np.zeros(3), self._frames, self._v_idx
+        q_l, q_r = self._q_idx["left"], self._q_idx["right"]
+        calc, kV = self.plant.CalcJacobianSpatialVelocity, JacobianWrtVariable.kV
+        J = np.empty((2, 6, 6))
+        for k0 in range(0, n, every):
+            self.plant.SetPositions(self._ctx, full)
+            for i, s in enumerate(ARM_SIDES):
+                J[i] = calc(self._ctx, kV, frames[s], zero, world, world)[:, v_idx[s]]
+            Jt = J.transpose(0, 2, 1)
+            block = Vs[:, :, k0:k0 + every]
+            # Damped least squares: near a singularity the demand is large but finite.
+            dq = Jt @ np.linalg.solve(J @ Jt + self._damping, block)  # (2, 6, block)
+            k1 = k0 + block.shape[2]
+            worst[k0:k1] = np.maximum(worst[k0:k1], (np.abs(dq) / self._vmax_sides).max(axis=(0, 1)))
+            step = dq.sum(axis=2) * self.period
+            full[q_l] += step[0]
+            full[q_r] += step[1]
         return worst
 
     def profile(self, q, trajectories: dict, phase: float):
