@@ -254,6 +254,10 @@ class RepairSettings:
         Farther than ``min_separation`` from every push, the path may move at
         most this far, m: beyond it, rows holding the plan's own positions are
         added (with a long length-scale one push would swing the whole carry).
+    allowance : float
+        What execution takes off the plan's clearance (tracking error, the box
+        moving in the palms), m: the plans are held to ``margin + allowance``
+        (:attr:`required`) so that the run keeps ``margin``.
     """
 
     margin: float = 0.02
@@ -263,15 +267,21 @@ class RepairSettings:
     via_gap: float = 0.25
     overshoot: float = 0.005
     max_detour: float = 0.03
+    allowance: float = 0.0
 
     def __post_init__(self):
-        for name in ("margin", "min_separation", "via_gap", "overshoot", "max_detour"):
+        for name in ("margin", "min_separation", "via_gap", "overshoot", "max_detour", "allowance"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise DrakeLfdError(f"clearance.{name}: expected a value >= 0, got {v!r}")
         for name in ("max_rounds", "per_round"):
             if int(getattr(self, name)) < 1:
                 raise DrakeLfdError(f"clearance.{name}: expected at least 1, got {getattr(self, name)!r}")
+
+    @property
+    def required(self) -> float:
+        """The clearance a plan must keep, m: the margin plus the execution's allowance."""
+        return self.margin + self.allowance
 
 
 @dataclass(frozen=True)
@@ -283,7 +293,7 @@ class RepairResult:
     poses : ndarray (Q, 7)
         The repaired plan (the input array itself when nothing needed repair).
     ok : bool
-        The plan's clearance is at least the margin everywhere it is checked.
+        The plan's clearance is at least ``settings.required`` everywhere it is checked.
     clearance_before, clearance_after : float
         The plan's smallest clearance before and after the repair, m.
     via_times : ndarray (e,)
@@ -316,7 +326,8 @@ class RepairResult:
 
 def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = RepairSettings(),
            anchor_time: float | None = None, anchor_velocity: bool = False) -> RepairResult:
-    """Push the plan ``poses`` (Q, 7) on ``adapter.t_query`` out of the scene to ``settings.margin``.
+    """Push the plan ``poses`` (Q, 7) on ``adapter.t_query`` out of the scene to ``settings.required``
+    (the margin plus the execution's allowance).
 
     ``adapter`` is the plan's :class:`~drake_lfd.poses.PoseAdapter` (or any
     object with ``t_query``, ``via_times`` and ``residual_covariance``);
@@ -329,7 +340,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     """
     t = np.asarray(adapter.t_query, float)
     poses = np.asarray(poses, float)
-    cutoff = settings.margin + 0.02  # below it the sweep is exact; above, a lower bound is enough
+    cutoff = settings.required + 0.02  # below it the sweep is exact; above, a lower bound is enough
 
     def swept(p):
         out = sweep(grid, t, p, probes, cutoff)
@@ -339,7 +350,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
 
     s = swept(poses)
     before = s.minimum
-    if before >= settings.margin:
+    if before >= settings.required:
         return RepairResult(poses, True, before, before)
     # Where a repair row may go: away from the via-points and the anchor (the path is pinned there).
     pinned = np.asarray(adapter.via_times, float)
@@ -349,7 +360,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     if anchor_time is not None:
         free &= t > float(anchor_time)
     at_pin = np.min(np.abs(t[:, None] - pinned[None, :]), axis=1) <= 1e-9 * max(1.0, float(np.ptp(t)))
-    stuck = np.flatnonzero((s.clearance < settings.margin) & at_pin)
+    stuck = np.flatnonzero((s.clearance < settings.required) & at_pin)
     if stuck.size:
         # At a via-point (or the anchor) itself nothing may move the path: no repair can reach the margin there.
         k = stuck[np.argmin(s.clearance[stuck])]
@@ -366,7 +377,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     rounds = 0
     reason = ""
     for rounds in range(1, settings.max_rounds + 1):
-        low = s.clearance < settings.margin
+        low = s.clearance < settings.required
         pick = _worst_minima(s.clearance, low & (t > (-np.inf if anchor_time is None else float(anchor_time))),
                              free, t, settings, rows)
         if not pick:
@@ -374,7 +385,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
             reason = (f"clearance {s.clearance[k] * 1e3:.1f} mm at t = {t[k]:.2f} s "
                       f"({probes[s.probe[k]].name}) where the path is pinned by a via-point or the anchor")
             break
-        target = settings.margin + settings.overshoot
+        target = settings.required + settings.overshoot
         moves = [_push(grid, t[i], current[i], probes, target - s.clearance[i], target) for _, i in pick]
         if any(not np.any(m) for m in moves):
             k = pick[[not np.any(m) for m in moves].index(True)][1]
@@ -397,7 +408,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
             keep[k] = x0[k].copy()
             current = _condition_rows(adapter, poses, rows, keep, anchor_time, anchor_velocity)
         s = swept(current)
-        if s.minimum >= settings.margin:
+        if s.minimum >= settings.required:
             reason = ""
             break
     else:
@@ -406,7 +417,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
                   f"{settings.max_rounds} rounds: no free path found near the plan")
     idx = np.array(sorted(rows), int)
     kdx = np.array(sorted(keep), int)
-    ok = s.minimum >= settings.margin
+    ok = s.minimum >= settings.required
     return RepairResult(current, ok, before, s.minimum, t[idx], np.array([rows[i] for i in idx]).reshape(-1, 3),
                         rounds, "" if ok else (reason or "clearance below the margin"), t[kdx],
                         np.array([keep[i] for i in kdx]).reshape(-1, 3))

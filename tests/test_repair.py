@@ -68,6 +68,28 @@ def test_straight_path_through_a_sphere_is_pushed_out_to_the_margin(line):
         assert np.allclose(res.poses[k, :3], pv, atol=1e-9)
 
 
+def test_the_tracking_allowance_is_kept_on_top_of_the_margin(line):
+    """A plan clear of the margin but not of margin + allowance is repaired; its sweep then keeps the sum."""
+    pp, ad, via_t, via = line
+    plan = ad.condition(via)
+    centre = np.array([0.5, 0.19, 0.0])   # the line passes 4 cm from the sphere
+    grid = SdfGrid.from_function(lambda p: np.linalg.norm(p - centre, axis=1) - 0.15,
+                                 [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
+    probes = _point_probe()
+    assert 0.03 < sweep(grid, T, plan, probes).minimum < 0.05
+    plain = repair(grid, ad, plan, probes, RepairSettings(margin=0.03, max_detour=0.25))
+    assert plain.ok and plain.repairs == 0 and plain.poses is plan
+    settings = RepairSettings(margin=0.03, max_detour=0.25, allowance=0.02)
+    assert settings.required == pytest.approx(0.05)
+    res = repair(grid, ad, plan, probes, settings)
+    assert res.ok and res.repairs >= 1
+    assert res.clearance_after >= 0.05 and sweep(grid, T, res.poses, probes).minimum >= 0.05
+    exact = np.linalg.norm(res.poses[:, :3] - centre, axis=1) - 0.15
+    assert exact.min() >= 0.05 - 2e-3
+    # With no allowance the repair reads the margin alone, exactly as before.
+    assert RepairSettings(margin=0.03).required == 0.03
+
+
 def test_repair_keeps_the_via_points_and_the_anchor_exact(line):
     pp, ad, via_t, via = line
     ta = 0.8
@@ -122,6 +144,8 @@ def test_a_pinned_collision_is_reported_not_repaired(line):
 def test_bad_settings_and_probes_are_refused():
     with pytest.raises(DrakeLfdError, match="clearance.margin"):
         RepairSettings(margin=float("nan"))
+    with pytest.raises(DrakeLfdError, match="clearance.allowance"):
+        RepairSettings(allowance=-0.001)
     with pytest.raises(DrakeLfdError, match="max_rounds"):
         RepairSettings(max_rounds=0)
     with pytest.raises(DrakeLfdError, match="window"):

@@ -187,8 +187,8 @@ class ClearanceRepair:
             res = repair(self.grid, adapter, poses, self.probes, self.settings, anchor_time, anchor_velocity)
         else:
             before = self._sweep(t, poses, anchor_time).minimum
-            res = RepairResult(poses, before >= self.settings.margin, before, before,
-                               reason="" if before >= self.settings.margin else "repair disabled")
+            res = RepairResult(poses, before >= self.settings.required, before, before,
+                               reason="" if before >= self.settings.required else "repair disabled")
         out = res.poses
         if self.enabled and not res.ok:
             # No free path to the new goal: keep the plan in effect (checked when it was adopted), or, with
@@ -196,7 +196,7 @@ class ClearanceRepair:
             out = np.array(in_effect, float) if in_effect is not None else _hold(t, poses, anchor_time)
         final = self._sweep(t, out, anchor_time)
         meta = {"clearance_unrepaired_m": res.clearance_before, "clearance_m": final.minimum,
-                "clearance_margin_m": self.settings.margin,
+                "clearance_margin_m": self.settings.margin, "clearance_required_m": self.settings.required,
                 "clearance": final.clearance, "repair_times": res.via_times, "repair_positions": res.via_positions,
                 "repair_keep_times": res.keep_times, "repair_keep_positions": res.keep_positions,
                 "repair_ok": res.ok, "repair_reason": res.reason, "repair_rounds": res.rounds,
@@ -205,7 +205,7 @@ class ClearanceRepair:
 
     def _sweep(self, t, poses, anchor_time):
         # Exact below the margin and a little above; farther, a lower bound (the field's Lipschitz bound).
-        s = sweep(self.grid, t, poses, self.probes, self.settings.margin + 0.02)
+        s = sweep(self.grid, t, poses, self.probes, self.settings.required + 0.02)
         if anchor_time is not None:
             s.clearance[t < float(anchor_time)] = np.inf
         return s
@@ -359,9 +359,10 @@ def prepare_clearance(task, leader_start, follower_start, t_grid) -> tuple[Clear
             if not arms.ok and arms.collisions:
                 refused.append(f"goal {g.name!r}: the repaired carry is not clear for the arms: {arms.describe()}")
                 continue
-        if res.clearance_before < rep.settings.margin:
+        if res.clearance_before < rep.settings.required:
             what = (f"goal {g.name!r}: its plan comes {res.clearance_before * 1e3:.1f} mm from the scene "
-                    f"(margin {rep.settings.margin * 1e3:.0f} mm)")
+                    f"(margin {rep.settings.margin * 1e3:.0f} mm + tracking allowance "
+                    f"{rep.settings.allowance * 1e3:.0f} mm)")
             if not enabled:
                 msgs.append(what + "; the repair is off")
             elif res.ok:
@@ -388,6 +389,9 @@ def box_path(skill, t_grid, leader_poses, scenario, every: float = 0.2) -> np.nd
 def clearance_summary(task, carry, context) -> dict:
     """The summary's clearance keys (None where nothing was measured; never NaN).
 
+    ``clearance_margin_m``: what the run must keep; ``clearance_allowance_m``:
+    what the plans keep beyond it for the execution (they are repaired to the
+    sum);
     ``clearance_min_unrepaired_m``: the leader's adapted plans before repair,
     swept against the scene's field (palms and box, over the carry);
     ``clearance_min_planned_m``: the same for the plans executed;
@@ -408,7 +412,8 @@ def clearance_summary(task, carry, context) -> dict:
         v = [float(x) for x in values if np.isfinite(x)]
         return min(v) if v else None
 
-    out = {"clearance_margin_m": rep.settings.margin, "clearance_repair": rep.enabled,
+    out = {"clearance_margin_m": rep.settings.margin, "clearance_allowance_m": rep.settings.allowance,
+           "clearance_repair": rep.enabled,
            "clearance_min_unrepaired_m": finite_min(m["clearance_unrepaired_m"] for m in metas),
            "clearance_min_planned_m": finite_min(m["clearance_m"] for m in metas),
            "repairs": int(sum(len(m["repair_times"]) + len(m["repair_keep_times"]) for m in metas)),

@@ -231,6 +231,12 @@ class ClearanceSpec:
         Step of the scene's distance grid, m.
     grid_padding : float
         How far the grid reaches beyond the plans' positions, m.
+    tracking_allowance : float
+        What execution takes off a plan's clearance (the arms' tracking error
+        and the box moving in the palms), m: the plans are repaired to
+        ``margin + tracking_allowance`` so that the run itself keeps ``margin``
+        (``docs/clearance.md`` has the measured error it is set from).  0 holds
+        the plans, not the run, to the margin.
     max_rounds, per_round, min_separation, via_gap, overshoot, max_detour
         :class:`~drake_lfd.repair.RepairSettings`.
     """
@@ -246,10 +252,11 @@ class ClearanceSpec:
     via_gap: float = 0.25
     overshoot: float = 0.005
     max_detour: float = 0.03
+    tracking_allowance: float = 0.0
 
     def settings(self) -> RepairSettings:
         return RepairSettings(self.margin, self.max_rounds, self.per_round, self.min_separation, self.via_gap,
-                              self.overshoot, self.max_detour)
+                              self.overshoot, self.max_detour, self.tracking_allowance)
 
     def validate(self, where: str) -> None:
         try:

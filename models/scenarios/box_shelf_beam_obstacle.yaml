@@ -52,4 +52,5 @@ simulation:
   penetration_allowance: 0.001
 goals: "high_front@0,high_back@4.5"
 clearance:
-  margin: 0.008                # m: the plans keep this from the beam, the boards and the table
+  margin: 0.008                # m: the run keeps this from the beam, the boards and the table
+  tracking_allowance: 0.005    # m: what tracking and the box moving in the palms take off a plan's clearance

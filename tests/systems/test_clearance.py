@@ -72,7 +72,7 @@ def test_the_beam_scenario_is_repaired_before_the_run(box_skill):
     ad = skill.leader.adapter(tg, skill.via_times)
     plan = ad.condition(skill.plan(task.goal_events[0][1].keyframes, *_starts(task)).leader)
     res = rep.check(ad, plan)
-    assert res.clearance_before < 0 <= rep.settings.margin <= res.clearance_after
+    assert res.clearance_before < 0 <= rep.settings.margin < rep.settings.required <= res.clearance_after
     # The via-points of the goal are where they were.
     k = [int(np.argmin(np.abs(tg - t))) for t in skill.via_times]
     assert np.abs(res.poses[k] - plan[k]).max() < 1e-9
@@ -116,8 +116,11 @@ def test_the_beam_scene_physically_with_and_without_the_repair(run_pick_and_plac
     """Without the repair the held box strikes the beam; with it the box is placed and nothing touches."""
     repaired = run_pick_and_place(scenario="box_shelf_beam_obstacle")
     assert repaired["repairs"] >= 1 and repaired["clearance_min_unrepaired_m"] < 0
-    assert repaired["clearance_min_planned_m"] >= repaired["clearance_margin_m"]
-    assert repaired["clearance_min_m"] > 0 and repaired["box_touched_while_held"] == []
+    # The plans keep the margin plus the tracking allowance, and so the run itself (SceneGraph on the logged
+    # joints and box) keeps the margin.
+    assert repaired["clearance_allowance_m"] > 0
+    assert repaired["clearance_min_planned_m"] >= repaired["clearance_margin_m"] + repaired["clearance_allowance_m"]
+    assert repaired["clearance_min_m"] >= repaired["clearance_margin_m"] and repaired["box_touched_while_held"] == []
     assert not repaired["box_dropped"] and repaired["box_final_position_error_m"] < 0.02
     assert repaired["box_slip_max_m"] <= 0.010 and repaired["joint_limit_violations"] == 0
     assert repaired["closed_chain_position_error_max_m"] <= 0.005
