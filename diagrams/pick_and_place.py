@@ -35,7 +35,6 @@ from drake_lfd.files import write_atomic  # noqa: E402
 from drake_lfd.summary_json import dumps_strict  # noqa: E402
 from drake_lfd.systems.cli_checks import add_host_arguments, check_pick_and_place_args  # noqa: E402
 from drake_lfd.systems.cycles import CYCLE_KEYS  # noqa: E402
-from drake_lfd.systems.goal_stream import STREAM_RULES  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay, make_meshcat  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
@@ -136,7 +135,7 @@ def check_cycle_outputs(args, task=None) -> None:
 
 
 def run(args) -> tuple[dict, Outputs]:
-    check_pick_and_place_args(args, STREAM_RULES)  # every argument and file, before the fit
+    check_pick_and_place_args(args)  # every argument and file, before the fit
     check_cycle_outputs(args)
     if args.interactive and not args.realtime:
         raise DrakeLfdError("--interactive: needs --realtime (the goal is moved by hand while the robot moves)")

@@ -20,7 +20,7 @@ def _run(argv, cwd):
     (["--goal-stream", "missing.csv"], "--goal-stream: got 'missing.csv', expected an existing goal stream CSV"),
     (["--goal-stream", "bad.csv"], "--goal-stream bad.csv: row 3: quaternion"),
     (["--goal-stream", "bad.csv", "--goal", "low_back@0"], "--goal-stream: give either --goal or --goal-stream"),
-    (["--leader", "both"], "--leader: expected 'left' or 'right', got 'both'"),
+    (["--leader", "both"], "--leader: got 'both', expected one of left, right"),
     (["--swap", "up@5"], "--swap: 'up@5': expected SIDE"),
     (["--interactive"], "--interactive: needs --realtime"),
 ])

@@ -23,16 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drake_lfd.checks import InputFile
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.goal_stream import GoalStream, load_goal_stream
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, GoalSchedule, pose7_to_rigid_transform
 from drake_lfd.systems.wiring import goal_keyframes, slot_keyframes
-
-#: ``--goal-stream``'s check for ``drake_lfd.systems.cli_checks.check_pick_and_place_args`` (its ``extra``)
-STREAM_RULES = {"goal_stream": InputFile(optional=True, text=True, suffixes=(".csv",), what="goal stream CSV")}
-
 
 @dataclass
 class HeldGoals:
