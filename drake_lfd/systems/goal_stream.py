@@ -29,6 +29,7 @@ from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, GoalSchedule, pose7_to_rigid_transform
 from drake_lfd.systems.wiring import goal_keyframes, slot_keyframes
 
+
 @dataclass
 class HeldGoals:
     """Spans of a stream whose goals were out of reach: the source held the last reachable goal.
