@@ -8,19 +8,39 @@ transform ``T_i`` moving the i-th via frame (``T_i = X'_i X_i^-1``: new frame
 times the inverse of the frame the primitive has there) at each via time
 ``t_i``, and blends between consecutive ones:
 
-* phase and weight, on the segment ``t_i <= t <= t_{i+1}``: the phase
-  ``s(t)`` runs from 0 to 1, either in time, ``s = (t - t_i) / (t_{i+1} - t_i)``,
-  or along the path, ``s = (l(t) - l(t_i)) / (l(t_{i+1}) - l(t_i))`` with
-  ``l(t) = int |h'|`` the arc length of the carried trajectory (``path`` of
-  :class:`FrameBlend`); and the weight is the quintic smooth step
-  ``w(s) = 10 s^3 - 15 s^4 + 6 s^5``, so ``w(0) = 0``, ``w(1) = 1`` and
-  ``w' = w'' = 0`` at both ends: at a via time the transform is ``T_i`` and
-  is not changing (to second order), so the trajectory there keeps the
-  primitive's velocity and acceleration turned by ``R_i``. With the phase along
-  the path, a motion that is (nearly) at rest -- the start of most human
-  demonstrations -- is not deformed while it does not move: the frames carry
-  the motion in proportion to the distance it has travelled, so its first and
-  last strokes keep their direction in the turned frames;
+* phase and weight, on the segment ``t_i <= t <= t_{i+1}``, with
+  ``s(t) = (t - t_i) / (t_{i+1} - t_i)`` the fraction of its duration, in one
+  of three ways (``phase`` of :class:`FrameBlend`):
+
+  - ``"progress"`` (the default of the 2-D comparison): the weight is the
+    trajectory's own progress along its path, counted through a window that
+    closes at the via times,
+
+    ``w(t) = L(t) / L(t_{i+1})``, ``L(t) = int_{t_i}^t rho(s(u)) |h'(u)| du``,
+    ``rho(s) = q(min(s, 1 - s) / a)``, ``a = 1/3`` (:data:`PROGRESS_RAMP`),
+
+    with ``q`` the quintic smooth step below: the window rises from 0 to 1
+    over the first third of the segment's duration, stays 1 over the middle
+    third and falls back to 0 over the last. Where it is 1 the frames carry
+    the motion in proportion to the distance it travels -- the bend is spread
+    evenly along the path, the least a time-varying rigid motion can deform a
+    shape -- and its rate ``w' = rho(s) |h'| / L(t_{i+1})`` and second
+    derivative are zero at both via times, where ``rho = rho' = 0``, and the
+    rate is zero wherever the motion rests: the first and last
+    strokes keep their direction in the turned frames however slowly they
+    start or end;
+  - ``"path"``: ``w = q(l)`` with ``l = (ell(t) - ell(t_i)) / (ell(t_{i+1}) - ell(t_i))``
+    the fraction of the arc length ``ell(t) = int |h'|``: also at rest where the
+    motion rests, but concentrated at mid-path, which bends a stroke that is
+    straight at its ends (a peg's insertion) more than it need;
+  - ``"time"``: ``w = q(s)``, the ``frame-blend`` reference's: the motion is
+    deformed at its start and end by the clock, even while it barely moves;
+
+  the quintic smooth step ``q(s) = 10 s^3 - 15 s^4 + 6 s^5`` has ``q(0) = 0``,
+  ``q(1) = 1`` and ``q' = q'' = 0`` at both ends: in every phase, at a via time
+  the transform is ``T_i`` and is not changing (to second order), so the
+  trajectory there keeps the primitive's velocity and acceleration turned by
+  ``R_i``. A segment along which the path does not move uses the time phase;
 * rotation along the geodesic: ``R(t) = R_i Exp(w Log(R_i^T R_{i+1}))``
   (the shorter way round);
 * translation about a pivot on the primitive's own chord,
@@ -58,6 +78,19 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.se3 import exp_map, log_map, quat_multiply
 
 _IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
+
+#: The blend's phases (:class:`FrameBlend`, module docstring).
+FRAME_PHASES = ("progress", "path", "time")
+
+#: Fraction of a segment's duration over which the ``"progress"`` phase's window opens (and closes).
+PROGRESS_RAMP = 1.0 / 3.0
+
+
+def check_frame_phase(phase) -> str:
+    """``phase`` if it is one of :data:`FRAME_PHASES`, else a :class:`DrakeLfdError`."""
+    if phase not in FRAME_PHASES:
+        raise DrakeLfdError(f"frame_phase: expected one of {FRAME_PHASES}, got {phase!r}")
+    return phase
 
 
 def quintic(s):
@@ -156,6 +189,14 @@ def se2(x: float, y: float, theta: float) -> np.ndarray:
     """Homogeneous 3x3 transform of a planar frame: rotation ``theta``, origin ``(x, y)``."""
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
+
+
+def _progress_window(knot_times, times, ramp):
+    """The ``"progress"`` phase's window ``rho(s(t))`` at ``times``: zero outside the knots' span."""
+    kt = knot_times
+    seg = np.clip(np.searchsorted(kt, times, side="right") - 1, 0, kt.size - 2)
+    s = (times - kt[seg]) / (kt[seg + 1] - kt[seg])
+    return quintic(np.minimum(s, 1.0 - s) / ramp)
 
 
 class BlendedTransforms:
@@ -284,9 +325,14 @@ class FrameBlend:
     times : ndarray (P,)
         Where ``T(t)`` is evaluated (e.g. the query grid, or the via rows).
     path : (ndarray (N,), ndarray (N, d)), optional
-        The carried trajectory sampled densely (times, points): the phase is
-        then its arc length (module docstring); in time otherwise. A segment
-        along which the path does not move falls back to the phase in time.
+        The carried trajectory sampled densely (times, points), for the phases
+        that follow its progress. Without it the phase is in time.
+    phase : {"path", "progress", "time"}
+        How the weight runs on each segment (module docstring); ``"path"`` and
+        ``"progress"`` need ``path``.
+    ramp : float
+        With ``phase="progress"``: the fraction of each segment's duration over
+        which the window opens and closes, in (0, 1/2].
 
     Raises
     ------
@@ -294,16 +340,20 @@ class FrameBlend:
         If the knot times are not finite and strictly increasing, or shapes disagree.
     """
 
-    def __init__(self, knot_times, pivots, times, path=None):
+    def __init__(self, knot_times, pivots, times, path=None, phase: str = "path", ramp: float = PROGRESS_RAMP):
         kt = np.asarray(knot_times, dtype=float).reshape(-1)
         piv = np.asarray(pivots, dtype=float)
         if kt.size == 0 or not np.all(np.isfinite(kt)) or np.any(np.diff(kt) <= 0):
             raise DrakeLfdError(f"knot_times: expected finite, strictly increasing times, got {kt}")
         if piv.shape not in ((kt.size, 2), (kt.size, 3)) or not np.all(np.isfinite(piv)):
             raise DrakeLfdError(f"pivots: expected finite points of shape ({kt.size}, 2 or 3), got {piv.shape}")
+        check_frame_phase(phase)
+        if not (isinstance(ramp, (int, float)) and 0.0 < ramp <= 0.5):
+            raise DrakeLfdError(f"ramp: expected a fraction in (0, 0.5], got {ramp!r}")
         t = np.asarray(times, dtype=float).reshape(-1)
         self.knot_times, self.pivots, self.times = kt, piv, t
         self.d = piv.shape[1]
+        self.phase = phase if path is not None else "time"
         K = kt.size
         if K == 1:
             self._seg = np.zeros(t.size, int)
@@ -314,11 +364,11 @@ class FrameBlend:
             seg = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, K - 2)
             span = kt[seg + 1] - kt[seg]
             s, sdot = (t - kt[seg]) / span, 1.0 / span
-            if path is not None:
-                s, sdot = self._arc_phase(kt, seg, t, s, sdot, path, piv.shape[1])
+            w, wdot = quintic(s), quintic_rate(s) * sdot
+            if self.phase != "time":
+                w, wdot = self._path_weight(kt, seg, t, w, wdot, path, piv.shape[1], self.phase, float(ramp))
             self._seg, self._nxt = seg, seg + 1
-            self._w = quintic(s)
-            self._wdot = quintic_rate(s) * sdot
+            self._w, self._wdot = w, wdot
         # c(t) = W @ h(t_knots) and its rate Wd @ h(t_knots): (1 - w) on the segment's first
         # knot and w on its second, so every interpolation below is one small matrix product.
         rows = np.arange(t.size)
@@ -336,26 +386,38 @@ class FrameBlend:
             self._pivc = [complex(x, y) for x, y in piv]
 
     @staticmethod
-    def _arc_phase(kt, seg, t, s_time, sdot_time, path, d):
+    def _path_weight(kt, seg, t, w_time, wdot_time, path, d, phase, ramp):
+        """The weight and its rate along the path (``"path"``, ``"progress"``; module docstring)."""
         tp, hp = (np.asarray(a, dtype=float) for a in path)
         if tp.ndim != 1 or hp.shape != (tp.size, d) or tp.size < 2 or np.any(np.diff(tp) <= 0) \
                 or not (np.all(np.isfinite(tp)) and np.all(np.isfinite(hp))):
             raise DrakeLfdError(f"path: expected increasing finite times (N,) and points (N, {d}), "
                                 f"got {tp.shape} and {hp.shape}")
         step = np.linalg.norm(np.diff(hp, axis=0), axis=1)
+        dt = np.diff(tp)
+        inside = (t >= tp[0]) & (t <= tp[-1])
+        idx = np.clip(np.searchsorted(tp, t, side="right") - 1, 0, tp.size - 2)
+        raw_rate = np.where(inside, step[idx] / dt[idx], 0.0)     # |h'| at t (chord speed of its step)
+        if phase == "progress":
+            # Each step of the dense path counts with the window at its midpoint (in its segment);
+            # the rate uses the window at t itself, so that it is exactly zero at the via times.
+            step = step * _progress_window(kt, 0.5 * (tp[1:] + tp[:-1]), ramp)
+            rate_t = _progress_window(kt, t, ramp) * raw_rate
+        else:
+            rate_t = raw_rate
+        # The counted length is piecewise linear between the samples.
         ell = np.concatenate([[0.0], np.cumsum(step)])
-        speed = np.concatenate([step / np.diff(tp), [step[-1] / (tp[-1] - tp[-2])]])
-        # Arc length is piecewise linear between the samples; its rate the chord speed.
-        idx = np.clip(np.searchsorted(tp, t, side="right") - 1, 0, tp.size - 1)
         ell_t = np.interp(t, tp, ell)
-        rate_t = np.where((t >= tp[0]) & (t <= tp[-1]), speed[idx], 0.0)
         ell_k = np.interp(kt, tp, ell)
         span = ell_k[seg + 1] - ell_k[seg]
         moving = span > 1e-9 * max(ell[-1], 1e-300)
         safe = np.where(moving, span, 1.0)
-        s = np.where(moving, (ell_t - ell_k[seg]) / safe, s_time)
-        sdot = np.where(moving, rate_t / safe, sdot_time)
-        return s, sdot
+        frac = np.clip((ell_t - ell_k[seg]) / safe, 0.0, 1.0)
+        if phase == "path":
+            w, wdot = quintic(frac), quintic_rate(frac) * rate_t / safe
+        else:
+            w, wdot = frac, rate_t / safe
+        return np.where(moving, w, w_time), np.where(moving, wdot, wdot_time)
 
     def evaluate(self, transforms, quaternions=None) -> BlendedTransforms:
         """``T(t)`` and its rate for knot transforms (K, d+1, d+1) (validated by the caller).
@@ -403,3 +465,117 @@ class FrameBlend:
         b = self._W @ new_piv - np.einsum("pij,pj->pi", R, self._c)
         bdot = self._Wd @ new_piv - np.einsum("pij,pj->pi", Rdot, self._c) - np.einsum("pij,pj->pi", R, self._cdot)
         return BlendedTransforms(R, b, Rdot, bdot, q)
+
+
+class PlanarFramePair:
+    """The frame-aware update for two planar frames, fused: ``x(t) = T(t) [h(t) + G (T_i^-1 y - h(T))]``.
+
+    The common case of the 2-D comparison -- a start and a goal frame, every row
+    constrained -- done in complex arithmetic, with everything that does not
+    depend on the new frames stored here: per adaptation, the targets are
+    pulled back with a few float operations, the correction is one complex
+    matrix-vector product, and the push-forward by ``T(t)`` (one complex ``exp``
+    on the grid) is fused with it. The same equations as the general path of
+    :class:`~drake_lfd.pathwise.PathwiseAdapter` (targets pulled back by
+    ``T_i^-1``, :meth:`FrameBlend.evaluate`, :meth:`BlendedTransforms.apply`),
+    to rounding.
+
+    Parameters
+    ----------
+    blend : FrameBlend
+        On the query grid, with d = 2 and two knots.
+    base : ndarray (Q, 2)
+        The carried trajectory ``h`` on the grid.
+    gains : ndarray (2, Q, r)
+        Per dimension, the gain ``G`` on the rows: the position rows in time
+        order, then the velocity rows in time order.
+    base_rows : ndarray (2, r)
+        ``h`` (or its rate) at the rows.
+    knot_order : ndarray (2,)
+        The caller's via index of the first and second knot (time order).
+    velocity_knots : ndarray (W,)
+        For each velocity row in the caller's order, the via index whose
+        transform pulls it back (its time is that via time, where ``T' = 0``).
+    velocity_order : ndarray (W,)
+        The caller's velocity index of each velocity row, in time order.
+    """
+
+    def __init__(self, blend: FrameBlend, base, gains, base_rows, knot_order, velocity_knots, velocity_order):
+        if blend.d != 2 or blend.knot_times.size != 2:
+            raise DrakeLfdError("PlanarFramePair: expected a planar blend with two knots")
+        G = np.asarray(gains, dtype=float)
+        Q, r = G.shape[1], G.shape[2]
+        nw = len(velocity_order)
+        if G.shape[0] != 2 or r != 2 + nw or np.shape(base) != (Q, 2) or np.shape(base_rows) != (2, r):
+            raise DrakeLfdError(f"PlanarFramePair: gains {G.shape}, base {np.shape(base)} and base rows "
+                                f"{np.shape(base_rows)} do not describe {2 + nw} rows on one grid")
+        # One real product does both dimensions and adds h - c, the carried trajectory about the moving
+        # pivot (what T(t) rotates): the gains interleaved (x, y per sample; x-rows, y-rows, then a
+        # column for h - c against a constant 1), so that the result read as complex numbers is
+        # h - c + G r, as x + i y.
+        gains2 = np.zeros((Q, 2, 2 * r + 1))
+        gains2[:, 0, :r], gains2[:, 1, r:2 * r] = G[0], G[1]
+        gains2[:, :, -1] = np.asarray(base, dtype=float) - blend._c
+        self._gains = gains2.reshape(2 * Q, 2 * r + 1)
+        self._base_rows = np.asarray(base_rows, dtype=float).reshape(-1).tolist()
+        # The pivot's new chord (1 - w) q0 + w q1 as one more interleaved product.
+        chord2 = np.zeros((Q, 2, 4))
+        chord2[:, 0, 0] = chord2[:, 1, 1] = 1.0 - blend._w
+        chord2[:, 0, 2] = chord2[:, 1, 3] = blend._w
+        self._chord = chord2.reshape(2 * Q, 4)
+        self._w = blend._w
+        self._piv = blend._pivc
+        self._order = [int(k) for k in knot_order]
+        self._vel = [(int(j), int(velocity_knots[j])) for j in velocity_order]
+        # Scratch for the rotation angle and e^{i angle} (never returned, so reused across calls).
+        self._angle = np.empty(Q)
+        self._turn = np.empty(Q, complex)
+
+    def condition(self, T, y, velocity=None) -> np.ndarray:
+        """The adapted trajectory (Q, 2) for *validated* transforms (2, 3, 3), targets (2, 2), velocities (W, 2).
+
+        Arrays or nested lists, in the caller's via order. Nothing is checked
+        here: :meth:`PathwiseAdapter.condition <drake_lfd.pathwise.PathwiseAdapter.condition>`
+        validates and then calls this; a caller that built its inputs from
+        validated frames may call it directly (the same output, bit for bit).
+        """
+        Tl = T.tolist() if isinstance(T, np.ndarray) else T
+        yl = y.tolist() if isinstance(y, np.ndarray) else y
+        rot = []
+        for (c, ms, bx), (s, _, by), _ in Tl:
+            rot.append((c, s, bx, by))
+        zx, zy = [], []
+        for k in self._order:                                    # position rows: R_i^T (y_i - b_i)
+            c, s, bx, by = rot[k]
+            dx, dy = yl[k][0] - bx, yl[k][1] - by
+            zx.append(c * dx + s * dy)
+            zy.append(c * dy - s * dx)
+        if self._vel:
+            vl = velocity.tolist() if isinstance(velocity, np.ndarray) else velocity
+            for j, k in self._vel:                               # velocity rows: R_i^T v (T' = 0 there)
+                c, s, _, _ = rot[k]
+                vx, vy = vl[j]
+                zx.append(c * vx + s * vy)
+                zy.append(c * vy - s * vx)
+        resid = [a - b for a, b in zip(zx + zy, self._base_rows)]
+        resid.append(1.0)
+        # The blend's knots: angles (the shorter way round), and the pivots carried to the new chord.
+        k0, k1 = self._order
+        c0, s0, bx0, by0 = rot[k0]
+        c1, s1, bx1, by1 = rot[k1]
+        a0 = math.atan2(s0, c0)
+        a1 = math.atan2(s1, c1)
+        step = (a1 - a0 + math.pi) % (2.0 * math.pi) - math.pi
+        # Rotations from their angles, as FrameBlend.evaluate: unit even if the matrices are only nearly so.
+        q0 = complex(math.cos(a0), math.sin(a0)) * self._piv[0] + complex(bx0, by0)
+        q1 = complex(math.cos(a0 + step), math.sin(a0 + step)) * self._piv[1] + complex(bx1, by1)
+        # x = R(t) (h - c + G r) + c'(t), R(t) = e^{i (a0 + step w)}, c' = (1 - w) q0 + w q1.
+        angle, turn = self._angle, self._turn
+        np.multiply(self._w, step, out=angle)
+        angle += a0
+        np.cos(angle, out=turn.real)
+        np.sin(angle, out=turn.imag)
+        z = self._gains.dot(resid).view(complex)
+        z *= turn
+        z += self._chord.dot([q0.real, q0.imag, q1.real, q1.imag]).view(complex)
+        return z.view(float).reshape(-1, 2)

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.linalg
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.frame_prior import FrameBlend, check_transforms
+from drake_lfd.frame_prior import FrameBlend, PlanarFramePair, check_frame_phase, check_transforms
 from drake_lfd.linalg import robust_cholesky
 
 #: via-points closer than this many length-scales are merged (the kernel cannot separate them)
@@ -130,9 +130,12 @@ class PathwiseAdapter:
         output by exactly that motion. In this mode velocity via-points must
         be at position via times (where ``T'(t) = 0``, so a velocity is pulled
         back by ``R_i^T`` alone), and masks are not supported.
-    frame_phase : {"path", "time"}
-        With ``prior="frames"``: the blend's phase runs along the arc length of
-        ``h`` (default; the motion is not deformed while it rests) or in time.
+    frame_phase : {"progress", "path", "time"}
+        With ``prior="frames"``: how the blend's weight runs
+        (:mod:`drake_lfd.frame_prior`): with ``h``'s progress along its path
+        through a window closing at the via times (default: the bend spread
+        evenly along the path, the motion not deformed while it rests), with
+        the quintic of its arc length, or with the quintic of time.
 
     Notes
     -----
@@ -144,7 +147,7 @@ class PathwiseAdapter:
     """
 
     def __init__(self, mp, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None,
-                 prior: str = "additive", frame_phase: str = "path"):
+                 prior: str = "additive", frame_phase: str = "progress"):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior: expected one of {PRIOR_MODES}, got {prior!r}")
         self.prior_mode = prior
@@ -243,8 +246,7 @@ class PathwiseAdapter:
         vt, wt = self.via_times, self.velocity_times
         if M not in (2, 3):
             raise DrakeLfdError(f"prior='frames' carries points of SE(2) or SE(3); this primitive has {M} dimensions")
-        if phase not in ("path", "time"):
-            raise DrakeLfdError(f"frame_phase: expected 'path' or 'time', got {phase!r}")
+        check_frame_phase(phase)
         if via_mask is not None or velocity_mask is not None:
             raise DrakeLfdError("prior='frames': via_mask and velocity_mask are not supported (every via-point is a "
                                 "frame)")
@@ -266,14 +268,26 @@ class PathwiseAdapter:
         z = np.zeros(kt.size, int)
         pivots = np.stack([mp._post_mean(m, kt, z) for m in range(M)], axis=1)
         path = None
-        if phase == "path":
+        if phase != "time":
             t0, t1 = mp.t_span
             tp = np.linspace(t0, t1, 512)
             zp = np.zeros(tp.size, int)
             path = (tp, np.stack([mp._post_mean(m, tp, zp) for m in range(M)], axis=1))
         self._frame_path = path
-        self._blend = FrameBlend(kt, pivots, self.t_query, path)
+        self._frame_phase = phase
+        self._blend = FrameBlend(kt, pivots, self.t_query, path, phase)
         self._blend_knots = (kt, pivots)
+        self._planar = None
+        if M == 2 and kt.size == 2 and self._simple:
+            self._planar = PlanarFramePair(self._blend, self._base_q, self._G, self._base_rows, order,
+                                           self._vel_knot, self._vel_order)
+
+    @property
+    def frame_pair(self):
+        """With ``prior="frames"``, two planar via frames and every row constrained: the fused update
+        :class:`~drake_lfd.frame_prior.PlanarFramePair` that :meth:`condition` calls after validating,
+        for callers that validated their inputs themselves; None otherwise."""
+        return getattr(self, "_planar", None)
 
     def _frames_for(self, frames, via_values):
         """Validated transforms (V, M+1, M+1) in the caller's via order; translations by default."""
@@ -291,15 +305,20 @@ class PathwiseAdapter:
         M = self.mp.n_dims
         y = _finite_rows(via_values, self.via_times.size, M, "via_values")
         T = self._frames_for(frames, y)
+        nw = self.velocity_times.size
+        v = None
+        if nw:
+            v = _finite_rows(velocity_values, nw, M, "velocity_values")
+        elif velocity_values is not None:
+            check_values(velocity_values, 0, M, "velocity_values")
+        if anchor is None and self._planar is not None:
+            # A start and a goal frame in the plane, every row constrained: the fused update.
+            return self._planar.condition(T, y, v)
         R, b = T[:, :M, :M], T[:, :M, M]
         # Pull the targets back into the primitive's own coordinates (T_i^-1 at the via times).
         z_via = (np.swapaxes(R, 1, 2) @ (y - b)[:, :, None])[:, :, 0]
-        nw = self.velocity_times.size
         if nw:
-            v = _finite_rows(velocity_values, nw, M, "velocity_values")
             z_vel = (np.swapaxes(R[self._vel_knot], 1, 2) @ v[:, :, None])[:, :, 0]
-        elif velocity_values is not None:
-            check_values(velocity_values, 0, M, "velocity_values")
         blended = self._blend.evaluate(T[self._knot_order])
         if anchor is None and self._simple:
             # The common case, without the general gathering of _targets: rows in time order.
@@ -313,7 +332,7 @@ class PathwiseAdapter:
         z_anchor = None
         if anchor is not None:
             ta = float(check_times_in_span(self.mp, [anchor.time], "anchor.time")[0])
-            at = FrameBlend(*self._blend_knots, [ta], self._frame_path).evaluate(T[self._knot_order])
+            at = FrameBlend(*self._blend_knots, [ta], self._frame_path, self._frame_phase).evaluate(T[self._knot_order])
             xa = check_values(np.asarray(anchor.value, float).reshape(1, -1), 1, M, "anchor.value")
             za = at.pull_back(xa)
             zd = None

@@ -609,7 +609,7 @@ class GaussianMovementPrimitive:
         return BaseKernelView(self)
 
     def adapter(self, t_query, via_times, velocity_times=(), via_mask=None, velocity_mask=None, *,
-                prior: str = "additive", frame_phase: str = "path"):
+                prior: str = "additive", frame_phase: str = "progress"):
         """Precompute the pathwise update for via-points at fixed times (eq. 7-8).
 
         See :class:`PathwiseAdapter` (``prior="frames"``: the frame-aware prior, step 5b).

@@ -39,18 +39,19 @@ def test_quintic_ends_and_rate():
 
 
 @pytest.mark.parametrize("d", [2, 3])
-@pytest.mark.parametrize("arc", [False, True])
-def test_blend_is_rigid_and_pinned_at_knots(d, arc):
+@pytest.mark.parametrize("phase", ["time", "path", "progress"])
+def test_blend_is_rigid_and_pinned_at_knots(d, phase):
     t, h = _path(d)
     kt = np.array([0.0, 0.8, 2.0])
     piv = np.stack([np.interp(kt, t, h[:, j]) for j in range(d)], 1)
-    fb = FrameBlend(kt, piv, t, path=(t, h) if arc else None)
+    arc = phase != "time"
+    fb = FrameBlend(kt, piv, t, path=(t, h) if arc else None, phase=phase)
     T = _knots(d)
     bt = fb.evaluate(T)
     R = bt.R
     np.testing.assert_allclose(np.einsum("pji,pjk->pik", R, R), np.broadcast_to(np.eye(d), R.shape), atol=1e-12)
     assert np.all(np.linalg.det(R) > 0)
-    at = FrameBlend(kt, piv, kt, path=(t, h) if arc else None).evaluate(T)
+    at = FrameBlend(kt, piv, kt, path=(t, h) if arc else None, phase=phase).evaluate(T)
     np.testing.assert_allclose(at.R, T[:, :d, :d], atol=1e-12)
     np.testing.assert_allclose(at.b, T[:, :d, d], atol=1e-12)
     # At a knot the transform is not changing: w' = 0.
@@ -102,6 +103,54 @@ def test_arc_length_phase_holds_the_transform_while_the_path_rests():
     fb = FrameBlend([0.0, 1.0], h[[0, -1]], t, path=(t, h))
     bt = fb.evaluate(np.stack([se2(0, 0, 0.5), se2(1, 1, -0.5)]))
     np.testing.assert_allclose(bt.R[:41], np.broadcast_to(se2(0, 0, 0.5)[:2, :2], (41, 2, 2)), atol=1e-12)
+
+
+def _blend_angle(fb):
+    """The blended rotation's angle when the knots turn by 0 and then 1 rad: the weight w(t) itself."""
+    R = fb.evaluate(np.stack([se2(0, 0, 0.0), se2(0, 0, 1.0)])).R
+    return np.arctan2(R[:, 1, 0], R[:, 0, 0])
+
+
+def test_progress_phase_against_hand_computed_weights():
+    # A straight line at constant speed: w(t) = int_0^t rho / int_0^1 rho, with int_0^1 rho = 1 - a = 2/3,
+    # so w(a) = (a / 2) / (2 / 3) = 1/4, w(1/2) = 1/2, w(1 - a) = 3/4, and w linear in between.
+    tp = np.linspace(0.0, 1.0, 3001)
+    h = np.column_stack([2.0 * tp, np.zeros_like(tp)])
+    tq = np.array([0.0, 1.0 / 3.0, 0.4, 0.5, 2.0 / 3.0, 1.0])
+    fb = FrameBlend([0.0, 1.0], h[[0, -1]], tq, path=(tp, h), phase="progress")
+    np.testing.assert_allclose(_blend_angle(fb), [0.0, 0.25, 0.25 + 1.5 * (0.4 - 1 / 3), 0.5, 0.75, 1.0], atol=2e-4)
+    # Its rate is zero at the via times and (3/4 - 1/4) / (1/3) = 1.5 per unit time in the middle third.
+    bt = fb.evaluate(np.stack([se2(0, 0, 0.0), se2(0, 0, 1.0)]))
+    rate = bt.Rdot[:, 1, 0] / bt.R[:, 0, 0]
+    np.testing.assert_allclose(rate[[0, -1]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(rate[[2, 3]], 1.5, rtol=1e-9)
+    # The quintic of time and of the arc length (the same here: constant speed).
+    for phase in ("time", "path"):
+        got = _blend_angle(FrameBlend([0.0, 1.0], h[[0, -1]], tq, path=(tp, h), phase=phase))
+        np.testing.assert_allclose(got, quintic(tq), atol=1e-9)
+
+
+def test_progress_phase_holds_the_transform_while_the_path_rests_and_counts_distance_where_it_moves():
+    t = np.linspace(0.0, 1.0, 1001)
+    h = np.zeros((t.size, 2))
+    moving = t >= 0.4
+    h[moving, 0] = (t[moving] - 0.4) / 0.6          # at rest until t = 0.4, then constant speed
+    fb = FrameBlend([0.0, 1.0], h[[0, -1]], t, path=(t, h), phase="progress")
+    w = _blend_angle(fb)
+    assert np.abs(w[t <= 0.4]).max() < 1e-12
+    assert np.all(np.diff(w) >= -1e-15) and abs(w[-1] - 1.0) < 1e-12
+    # Where the window is open (1/3 < t < 2/3 of the duration) w grows in proportion to the distance.
+    mid = (t > 0.45) & (t < 0.65)
+    slope = np.diff(w[mid]) / np.diff(h[mid, 0])
+    np.testing.assert_allclose(slope, slope.mean(), rtol=1e-6)
+
+
+def test_bad_phase_rejected():
+    t, h = _path(2)
+    with pytest.raises(DrakeLfdError, match="frame_phase"):
+        FrameBlend([0.0, 2.0], h[[0, -1]], t, path=(t, h), phase="arc")
+    with pytest.raises(DrakeLfdError, match="ramp"):
+        FrameBlend([0.0, 2.0], h[[0, -1]], t, path=(t, h), phase="progress", ramp=0.7)
 
 
 def test_bad_transforms_and_knots_rejected():
@@ -157,7 +206,7 @@ def test_frames_mode_identity_reproduces_the_mean(planar):
     np.testing.assert_allclose(xi, mp.predict(t)[0], atol=1e-9)
 
 
-@pytest.mark.parametrize("phase", ["path", "time"])
+@pytest.mark.parametrize("phase", ["progress", "path", "time"])
 def test_frames_mode_is_equivariant_under_a_common_rigid_motion(planar, phase):
     t, mp = planar
     ends = np.array([t[0], 0.45, t[-1]])
@@ -172,6 +221,33 @@ def test_frames_mode_is_equivariant_under_a_common_rigid_motion(planar, phase):
     # Shape error 0: the outputs differ by a rigid motion only.
     from drake_lfd.compare.metrics import shape_error
     assert shape_error(moved, base) < 1e-9
+
+
+@pytest.mark.parametrize("phase", ["progress", "path", "time"])
+def test_two_planar_frames_fused_update_is_the_general_one(planar, phase):
+    # The fused update (PlanarFramePair) against eq. 7-8 on the pulled-back targets, pushed forward by
+    # the blend evaluated on its own: x(t) = T(t) [h(t) + G (T_i^-1 y - h(T))].
+    t, mp = planar
+    ends = np.array([t[0], t[-1]])
+    ad = mp.adapter(t, ends, velocity_times=ends[::-1], prior="frames", frame_phase=phase)
+    assert ad.frame_pair is not None
+    T = np.stack([se2(0.3, -0.2, 0.9), se2(0.7, 0.1, -2.9)])
+    y = np.array([[0.1, 0.2], [1.5, 0.8]])
+    v = np.array([[-2.0, 0.3], [0.5, 1.0]])                 # in the order of velocity_times: goal first
+    R, b = T[:, :2, :2], T[:, :2, 2]
+    z_via = np.einsum("kji,kj->ki", R, y - b)
+    z_vel = np.einsum("kji,kj->ki", R[::-1], v)
+    z = mp.adapter(t, ends, velocity_times=ends[::-1]).condition(z_via, z_vel)
+    path = (np.linspace(t[0], t[-1], 512), mp.predict(np.linspace(t[0], t[-1], 512))[0])
+    blend = FrameBlend(ends, mp.predict(ends)[0], t, path=None if phase == "time" else path, phase=phase)
+    expected = blend.evaluate(T).apply(z)
+    got = ad.condition(y, v, frames=T)
+    np.testing.assert_allclose(got, expected, atol=1e-12)
+    # Called directly (trusted inputs, nested lists): the same, bit for bit.
+    assert np.array_equal(ad.frame_pair.condition(T.tolist(), y.tolist(), v.tolist()), got)
+    # Another call does not disturb the first result (no shared output buffer).
+    ad.condition(y + 1.0, v, frames=T)
+    assert np.array_equal(ad.frame_pair.condition(T, y, v), got)
 
 
 def test_frames_mode_anchor_is_met(planar):

@@ -12,8 +12,9 @@ No window of samples is constrained: the heading comes from the frames alone.
 
 * ``"frames"`` (default, method step 5b): the fitted mean is first carried by
   the rigid transform blended from the start frame's motion ``S' S^-1`` into the
-  goal frame's ``G' G^-1`` (:mod:`drake_lfd.frame_prior`, phase along the mean's
-  arc length), and the pathwise update corrects the small residual in the
+  goal frame's ``G' G^-1`` (:mod:`drake_lfd.frame_prior`; by default the blend
+  follows the mean's own progress along its path, through a window that closes
+  at the end points), and the pathwise update corrects the small residual in the
   moving frame: the skill keeps its shape between the end points;
 * ``"additive"``: eq. 7-8 on the unmoved mean; the whole displacement of the
   frames is spread by the kernel, which bends the shape in the far cases.
@@ -33,6 +34,7 @@ import numpy as np
 
 from drake_lfd.compare.base import Method
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.frame_prior import check_frame_phase
 from drake_lfd.pathwise import PRIOR_MODES
 from drake_lfd.primitive import GaussianMovementPrimitive
 
@@ -46,19 +48,21 @@ class Ours(Method):
         Seed of the primitive's hyperparameter search (ABC).
     prior : {"frames", "additive"}
         The frame-aware prior (default) or eq. 7-8 on the unmoved mean (module docstring).
-    frame_phase : {"path", "time"}
-        Phase of the frames' blend with ``prior="frames"``: along the mean's arc
-        length (default: a demonstration that starts or ends nearly at rest is not
-        deformed there) or in time (as the ``frame-blend`` reference).
+    frame_phase : {"progress", "path", "time"}
+        Phase of the frames' blend with ``prior="frames"``
+        (:mod:`drake_lfd.frame_prior`): the mean's progress along its path through
+        a window closing at the end points (default: the bend spread evenly along
+        the path, and a demonstration that starts or ends nearly at rest not
+        deformed there), the quintic of its arc length, or the quintic of time
+        (as the ``frame-blend`` reference).
     """
 
     name = "ours"
 
-    def __init__(self, seed: int = 0, prior: str = "frames", frame_phase: str = "path"):
+    def __init__(self, seed: int = 0, prior: str = "frames", frame_phase: str = "progress"):
         if prior not in PRIOR_MODES:
             raise DrakeLfdError(f"prior must be one of {PRIOR_MODES}, got {prior!r}")
-        if frame_phase not in ("path", "time"):
-            raise DrakeLfdError(f"frame_phase must be 'path' or 'time', got {frame_phase!r}")
+        check_frame_phase(frame_phase)
         self.seed = int(seed)
         self.prior = prior
         self.frame_phase = frame_phase
@@ -80,24 +84,30 @@ class Ours(Method):
                                                 frame_phase=self.frame_phase)
 
     def _constraints(self, start, goal):
-        # Built from floats in one go: this is most of what an adaptation costs besides the adapter.
+        """Targets, velocities and frame motions as nested lists of floats, in the adapter's via order."""
         (ax, ay), (bx, by) = self.local_velocities_
         cs, ss, cg, sg = math.cos(start.theta), math.sin(start.theta), math.cos(goal.theta), math.sin(goal.theta)
-        via = np.array([[start.x, start.y], [goal.x, goal.y]])
-        velocity = np.array([[cs * ax - ss * ay, ss * ax + cs * ay], [cg * bx - sg * by, sg * bx + cg * by]])
+        via = [[start.x, start.y], [goal.x, goal.y]]
+        velocity = [[cs * ax - ss * ay, ss * ax + cs * ay], [cg * bx - sg * by, sg * bx + cg * by]]
         frames = None
         if self.prior == "frames":
-            frames = np.array([_motion(self.frames_[0], start), _motion(self.frames_[1], goal)])
+            frames = [_motion(self.frames_[0], start), _motion(self.frames_[1], goal)]
         return via, velocity, frames
 
     def adapt(self, start, goal):
         self._check_adapt_args(start, goal)
         via, velocity, frames = self._constraints(start, goal)
-        return self.adapter_.condition(via, velocity, frames=frames)
+        fused = self.adapter_.frame_pair
+        if fused is not None:
+            # Built here from validated frames (finite, rotations by construction): the adapter's fused
+            # update without its checks; the same output as adapter_.condition, bit for bit.
+            return fused.condition(frames, via, velocity)
+        return self.adapter_.condition(np.array(via), np.array(velocity),
+                                       frames=None if frames is None else np.array(frames))
 
     def adapt_with_cov(self, start, goal):
         self._check_adapt_args(start, goal)
-        via, velocity, frames = self._constraints(start, goal)
+        via, velocity, frames = (None if a is None else np.array(a) for a in self._constraints(start, goal))
         return self.adapter_.condition(via, velocity, frames=frames), self.adapter_.covariance(frames)
 
 

@@ -157,6 +157,17 @@ def test_ours_frames_keeps_the_shape_better_than_additive(arc_demo):
     assert err["frames"]["shape_err"] < err["additive"]["shape_err"]
 
 
+@pytest.mark.parametrize("phase", ["progress", "path", "time"])
+def test_ours_fused_adaptation_is_the_validating_one_bit_for_bit(arc_demo, phase):
+    t, demo = arc_demo
+    m = make_method("ours", frame_phase=phase).fit(t, demo)
+    assert m.adapter_.frame_pair is not None
+    start, goal = m.frames_
+    for k in range(5):
+        new = (start.moved(0.1 * k, -0.2, 0.3 * k - 0.5), goal.moved(-0.3, 0.05 * k, 1.0 - 0.4 * k))
+        assert np.array_equal(m.adapt(*new), m.adapt_with_cov(*new)[0])
+
+
 def test_ours_rejects_unknown_prior():
     with pytest.raises(DrakeLfdError, match="prior"):
         make_method("ours", prior="sideways")
