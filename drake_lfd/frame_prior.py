@@ -474,8 +474,8 @@ class PlanarFramePair:
     constrained -- done in complex arithmetic, with everything that does not
     depend on the new frames stored here: per adaptation, the targets are
     pulled back with a few float operations, the correction is one complex
-    matrix-vector product, and the push-forward by ``T(t)`` (one complex ``exp``
-    on the grid) is fused with it. The same equations as the general path of
+    matrix-vector product, and the push-forward by ``T(t)`` (a cosine and a sine
+    on the grid, and one more small product for the moving pivot) is fused with it. The same equations as the general path of
     :class:`~drake_lfd.pathwise.PathwiseAdapter` (targets pulled back by
     ``T_i^-1``, :meth:`FrameBlend.evaluate`, :meth:`BlendedTransforms.apply`),
     to rounding.
