@@ -145,6 +145,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--matrix", action="store_true", help="run the 3 x 2 x 2 test matrix (recording off)")
     ap.add_argument("--sim", default=None, help="plant settings YAML (default: the physical run's own)")
+    ap.add_argument("--leader-prior", choices=("frames", "additive"), default="frames",
+                    help="the leader adapter's prior (default: the frame-aware prior, the run's default)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per RTF row (the median is shown)")
     ap.add_argument("--json", type=Path, default=None, help="also write the rows to this file")
     ap.add_argument("--plot", type=Path, default=None,
@@ -152,6 +154,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     fit = OneFit()
     extra = {"sim": args.sim} if args.sim else {}
+    extra["leader_prior"] = args.leader_prior
     if args.plot is not None:
         return plot_governor(fit, extra, args.plot)
     rows = []

@@ -68,6 +68,9 @@ def build_parser():
                     help="override the scenario's grasp.press_depth (m): how far the palm targets lie inside the faces")
     ap.add_argument("--uncoupled", action="store_true",
                     help="for comparison: the follower adapted on its own to its own goal, without T_obj")
+    ap.add_argument("--leader-prior", choices=("frames", "additive"), default="frames",
+                    help="the leader's adaptation: the frame-aware prior (default: a turned slot turns the approach "
+                         "and insertion with it) or, for comparison, eq. 7-8 on the unmoved mean")
     ap.add_argument("--follower-goal-yaw", type=float, default=0.0,
                     help="with --uncoupled: the follower's own goal turned by this many degrees about the vertical")
     ap.add_argument("--demo", default="box_demo", help="recorded demonstration in models/demos (default: box_demo)")

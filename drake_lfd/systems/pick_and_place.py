@@ -26,6 +26,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.pathwise import PRIOR_MODES
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.skill_cache import fit_or_load
 from drake_lfd.systems.adam import load_adam_plant, models_dir
@@ -103,6 +104,8 @@ class PickAndPlaceOptions:
     carry_speed_limit: float | None = None
     python_ik: bool = False
     no_watchdog: bool = False
+    #: the leader adapter's prior: "frames" (the frame-aware prior) or "additive" (eq. 7-8 on the unmoved mean)
+    leader_prior: str = "frames"
     #: check each adaptation's clearance but do not repair it (for comparison)
     no_repair: bool = False
     #: directory of fitted skills keyed by the demonstration files and fit settings (None: always fit)
@@ -340,6 +343,8 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         carry_speed_limit = scenario.grasp.carry_speed_limit
     if carry_speed_limit is not None and not carry_speed_limit > 0:
         raise DrakeLfdError(f"--carry-speed-limit: expected a speed > 0 m/s, got {carry_speed_limit}")
+    if o.leader_prior not in PRIOR_MODES:
+        raise DrakeLfdError(f"--leader-prior: expected one of {PRIOR_MODES}, got {o.leader_prior!r}")
 
     demo_width = float(meta.get("box_size", demo_scenario.box.size)[1])
     q0 = _start_posture(scenario, demo_scenario, o.demo, demo_width)
@@ -483,7 +488,7 @@ def add_pick_and_place(builder, task: PickAndPlaceTask) -> PickAndPlace:
     source = CycleGoals(task.goal_events[:1]) if task.cycles is not None else None
     stages = add_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
                             coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,
-                            goal_source=source)
+                            goal_source=source, leader_prior=task.options.leader_prior)
     # The IK's cap and the governor's fraction of the joints' velocity limits: control.yaml (execution).
     mode = getattr(load_control_settings().execution, "physical" if physical else "kinematic")
     ik = add_dual_arm_diff_ik(builder, stages, task.q0, "left", cpp=not task.options.python_ik,

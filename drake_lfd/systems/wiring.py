@@ -92,16 +92,17 @@ class LfdStages:
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
                    T_obj=None, coupling_cls=None, phased: bool = False,
-                   leader_prior: str = "additive", leader_repair=None, goal_source=None) -> LfdStages:
+                   leader_prior: str = "frames", leader_repair=None, goal_source=None) -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
     ``coupling_cls`` replaces :class:`Se3Coupling` (same constructor and ports),
     e.g. with an uncoupled follower for comparison.  ``phased`` gives the
     adapters and samplers a ``phase`` input, for :func:`add_speed_governor`.
-    ``leader_prior="frames"`` adapts the leader with the frame-aware prior (a turned
-    slot turns the final approach and insertion with it); the follower is tied to
-    the leader through the object and stays additive.  ``leader_repair`` (a
+    ``leader_prior``: the leader is adapted with the frame-aware prior (``"frames"``,
+    the default: a turned slot turns the final approach and insertion with it) or
+    with eq. 7-8 on the unmoved mean (``"additive"``, for comparison); the follower
+    is tied to the leader through the object and stays additive.  ``leader_repair`` (a
     :class:`~drake_lfd.systems.clearance.ClearanceRepair`) checks and repairs each of the
     leader's adaptations against the scene; the follower follows through the coupling.
     ``goal_source``: a system with a ``goal`` output in place of a :class:`GoalSchedule`

@@ -47,3 +47,20 @@ def test_a_turned_slot_turns_the_approach_and_insertion_with_it(box_skill, goal_
         assert err < 1e-9  # the whole final approach and insertion, turned with the slot
     else:
         assert err > 1e-4  # additive: only the via-poses themselves are turned
+
+
+def test_the_pick_and_place_leader_uses_the_frame_aware_prior_by_default_and_refuses_an_unknown_one():
+    import inspect
+
+    from drake_lfd.errors import DrakeLfdError
+    from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, prepare_task
+    from drake_lfd.systems.wiring import add_lfd_stages
+
+    assert inspect.signature(add_lfd_stages).parameters["leader_prior"].default == "frames"
+    assert PickAndPlaceOptions().leader_prior == "frames"
+
+    def no_fit(*_args):
+        raise AssertionError("the fit must not start for a refused setting")
+
+    with pytest.raises(DrakeLfdError, match="leader-prior"):
+        prepare_task(PickAndPlaceOptions(kinematic=True, leader_prior="rigid"), fit=no_fit)

@@ -2,9 +2,10 @@
 
 The checks are exercised one by one on measurements set by hand (each just
 under and just over its bound), the latching and the held outputs in a
-Simulator, and the whole loop on a physical run whose follower is uncoupled:
-the box starts slipping out, the watchdog stops the run, and the box stays
-held instead of being dropped.
+Simulator, and the whole loop on a physical run whose follower is uncoupled
+and whose leader is adapted additively (eq. 7-8 on the unmoved mean): the box
+starts slipping out, the watchdog stops the run, and the box stays held instead
+of being dropped.
 """
 
 import math
@@ -190,7 +191,12 @@ def test_exit_status_says_stop_or_miss():
 
 @pytest.fixture(scope="module")
 def uncoupled_watched(run_pick_and_place):
-    return run_pick_and_place(uncoupled=True)
+    # The additive leader: uncoupled from it, the follower pulls the box straight out of the palms (a
+    # slip past the bound, the box still upright), the case this test is about. With the default
+    # frame-aware leader the uncoupled follower tilts the box 7.9 deg and slips it 13 mm, under the
+    # watchdog's bounds and out of the targets (test_physical.py); with a wider box it slips out
+    # faster than a stop can hold it.
+    return run_pick_and_place(uncoupled=True, leader_prior="additive")
 
 
 def test_a_box_slipping_out_is_stopped_safely_and_stays_held(uncoupled_watched):
