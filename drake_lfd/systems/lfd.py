@@ -17,6 +17,7 @@ stages alone.
 from __future__ import annotations
 
 import functools
+import math
 import time as _time
 from dataclasses import dataclass
 
@@ -120,14 +121,15 @@ def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
 
 
 def pose7_to_rigid_transform(p) -> RigidTransform:
-    p = np.asarray(p, float)
-    q = p[3:]
-    n = float(np.sqrt(q @ q))
+    # Scalar arithmetic: this runs for every sampled pose on every tick, where numpy's per-call
+    # overhead on seven values costs more than the conversion.
+    x, y, z, qx, qy, qz, qw = p.tolist() if isinstance(p, np.ndarray) else (float(v) for v in p)
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if not (abs(n - 1.0) < 1e-9):  # the fast path for values this package made; validate the rest
-        q = as_unit_quaternions(q, "pose")
+        qx, qy, qz, qw = as_unit_quaternions(np.array([qx, qy, qz, qw]), "pose").tolist()
     else:
-        q = q / n
-    return RigidTransform(Quaternion(wxyz=[q[3], q[0], q[1], q[2]]), p[:3])
+        qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+    return RigidTransform(Quaternion(qw, qx, qy, qz), [x, y, z])
 
 
 def rigid_transform_to_pose7(X: RigidTransform) -> np.ndarray:
@@ -145,7 +147,7 @@ class LatencyLog:
     cycles moves it to each cycle's start.
     """
 
-    def __init__(self, window_s: float = 300.0):
+    def __init__(self, window_s: float = 120.0):
         self._capacity = max(int(round(float(window_s) * TICK_HZ)), 1)
         self._per_tick = TickRing(self._capacity)
         self._stages = {}
@@ -375,7 +377,7 @@ class PathwiseAdapter(LeafSystem):
             frame-aware prior: the mean is carried by the via-poses' rigid motions
             first, see :class:`~drake_lfd.gp.PoseAdapter`).
         repair: called after each adaptation as ``repair(pose_adapter, poses, anchor_time,
-            anchor_velocity) -> (poses, meta)`` (a
+            anchor_velocity, poses_in_effect) -> (poses, meta)`` (a
             :class:`~drake_lfd.systems.clearance.ClearanceRepair`): the poses it returns are
             the trajectory, ``meta`` goes into the trajectory's.
     """
@@ -453,14 +455,17 @@ class PathwiseAdapter(LeafSystem):
             six = self.primitive.to_tangent(
                 np.vstack([via.poses, current.at(now)[None, :], current.poses[[k - 1, k + 1]]]), "via_poses")
             rate = (six[V + 2] - six[V + 1]) / (self.t_grid[k + 1] - self.t_grid[k - 1])
-            poses = self._adapter.condition_six(six[:V], Anchor(now, six[V], rate))
+            # Validated above (the via-poses and the trajectory in effect, made by this package): the
+            # adapter's trusted path, bitwise the validating one's arithmetic.
+            poses = self._adapter.condition_six_trusted(six[:V], Anchor(now, six[V], rate))
             anchored = float(now)
         else:
             poses = self._adapter.condition(via.poses)
             anchored = None
         meta = {"anchor_time": float(now)}
         if self._repair is not None:
-            poses, found = self._repair(self._adapter, poses, anchored, anchored is not None)
+            in_effect = current.poses if anchored is not None and current.t.size == poses.shape[0] else None
+            poses, found = self._repair(self._adapter, poses, anchored, anchored is not None, in_effect)
             meta.update(found)
         # The variance carried along (the replay's uncertainty tube) is the primitive's predictive
         # variance given the via-points: zero there, the demonstrations' variability between them.

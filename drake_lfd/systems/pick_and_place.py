@@ -24,6 +24,7 @@ import yaml
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_lfd.checks import goal_schedule_times
 from drake_lfd.demos import load_demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.pathwise import PRIOR_MODES
@@ -33,6 +34,7 @@ from drake_lfd.systems.adam import load_adam_plant, models_dir
 from drake_lfd.systems.clearance import prepare_clearance
 from drake_lfd.systems.cycles import (
     CYCLE_OVERRUN,
+    SOAK_CHANGE_LEAD,
     CycleGoals,
     CycleRunner,
     repeat_cycles,
@@ -147,20 +149,24 @@ class PickAndPlaceTask:
 
 
 def parse_goals(text: str) -> list:
-    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0)."""
+    """``SLOT[+mods]@TIME`` items, comma-separated, as ``[(spec, time), ...]`` (a missing time is 0).
+
+    Times must be finite, >= 0 and in order (not decreasing): the schedule is
+    run, and scored, as written (:func:`drake_lfd.checks.goal_schedule_times`).
+    """
     events = []
     for item in text.split(","):
         item = item.strip()
         if not item:
             continue
         spec, _, t = item.partition("@")
-        try:
-            events.append((spec, float(t) if t else 0.0))
-        except ValueError:
-            raise DrakeLfdError(f"--goal: {item!r}: expected SLOT[+yawDEG]@TIME with TIME in seconds") from None
+        if not spec.strip():
+            raise DrakeLfdError(f"--goal: got {item!r}, expected SLOT[+yawDEG]@TIME (the slot is missing)")
+        events.append((spec.strip(), t))
     if not events:
-        raise DrakeLfdError("--goal: give at least one SLOT[@TIME]")
-    return events
+        raise DrakeLfdError(f"--goal: got {text!r}, expected at least one SLOT[@TIME]")
+    times = goal_schedule_times("--goal", [f"{spec}@{t}" for spec, t in events], [t for _, t in events])
+    return [(spec, t) for (spec, _), t in zip(events, times)]
 
 
 def goal_events_from_text(scenario, text: str) -> list:
@@ -175,14 +181,15 @@ def goal_events_from_text(scenario, text: str) -> list:
     return out
 
 
-def reachability_report(scenario, goals, check_pick: bool = False, q_start=None) -> list:
+def reachability_report(scenario, goals, check_pick: bool = False, q_start=None, defer=()) -> list:
     """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose).
 
     With ``q_start`` (the joints the run starts from), each goal's carry is
     also followed along its keyframes from there
     (:func:`~drake_lfd.systems.goal_check.carry_clearance`): a goal whose
     carry would bring the box into an arm, or an arm into the robot, is
-    reported too.
+    reported too; ``defer``: fixed models whose collisions between keyframes are
+    the clearance repair's to remove (:func:`~drake_lfd.systems.goal_check.carry_clearance`).
     """
     msgs = []
     ik = DualArmIK(scenario)
@@ -194,7 +201,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None)
     for g in goals:
         # The carry first (from the run's start posture): where it reaches the slot, its joints seed the
         # slot's own check, so that is made in the elbow family the run's IK will be in.
-        clear = (carry_clearance(ik, g.keyframes, q_start, margin=load_control_settings().pre_run.carry_clearance)
+        clear = (carry_clearance(ik, g.keyframes, q_start, margin=load_control_settings().pre_run.carry_clearance,
+                                 defer=defer)
                  if q_start is not None else None)
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
@@ -351,7 +359,11 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     # Each distinct goal once (a schedule may name one slot twice).
     goals = list({g.name: g for _, g in goal_events}.values())
     # Before the (slow) fit: none of this depends on it.
-    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0)
+    # With the clearance repair on, the fixed models between keyframes are its to clear (it checks the
+    # arms along the repaired path before the run, prepare_clearance).
+    repaired = scenario.clearance.enabled and not o.no_repair
+    reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
+                                defer=scenario.fixed_model_names if repaired else ())
     if physical and reach:
         # A physical run with an unreachable hold would drop or crush the box: refuse it.
         raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
@@ -415,8 +427,11 @@ def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
     if o.soak is not None:
         names = list(skill.via_names)
         t_front = float(skill.via_times[names.index("in_front")])
-        # Changes early enough for any change of board (late_change_report's rule), with a tick to spare.
-        latest = t_front - load_control_settings().pre_run.level_change_lead - 2.0 / TICK_HZ
+        # Changes early enough for any change of board (late_change_report's rule, and the mode's own
+        # lead), with a tick to spare.
+        lead = max(load_control_settings().pre_run.level_change_lead,
+                   SOAK_CHANGE_LEAD["physical" if not o.kinematic else "kinematic"])
+        latest = t_front - lead - 2.0 / TICK_HZ
         specs = [spec for spec, _ in parse_goals(goal_text)]
         return soak_cycles(specs, np.random.default_rng(o.soak_seed), latest)
     cycles = split_cycles(parse_goals(goal_text), span)
