@@ -114,7 +114,9 @@ def test_a_goal_change_with_no_free_path_keeps_the_plan_in_effect(box_skill):
 
 def test_the_beam_scene_physically_with_and_without_the_repair(run_pick_and_place):
     """Without the repair the held box strikes the beam; with it the box is placed and nothing touches."""
-    repaired = run_pick_and_place(scenario="box_shelf_beam_obstacle")
+    # The additive leader's plan is the one that strikes the beam (planned clearance -11 mm); the default
+    # frame-aware leader carries the approach with the slot and clears it by 9.7 mm unrepaired.
+    repaired = run_pick_and_place(scenario="box_shelf_beam_obstacle", leader_prior="additive")
     assert repaired["repairs"] >= 1 and repaired["clearance_min_unrepaired_m"] < 0
     assert repaired["clearance_min_planned_m"] >= repaired["clearance_margin_m"]
     assert repaired["clearance_min_m"] > 0 and repaired["box_touched_while_held"] == []
@@ -122,7 +124,7 @@ def test_the_beam_scene_physically_with_and_without_the_repair(run_pick_and_plac
     assert repaired["box_slip_max_m"] <= 0.010 and repaired["joint_limit_violations"] == 0
     assert repaired["closed_chain_position_error_max_m"] <= 0.005
     assert repaired["targets_missed"] == []
-    unrepaired = run_pick_and_place(scenario="box_shelf_beam_obstacle", no_repair=True)
+    unrepaired = run_pick_and_place(scenario="box_shelf_beam_obstacle", no_repair=True, leader_prior="additive")
     assert unrepaired["repairs"] == 0 and unrepaired["clearance_min_planned_m"] < 0
     assert "obstacle_beam" in unrepaired["box_touched_while_held"]
     assert unrepaired["targets_missed"]
