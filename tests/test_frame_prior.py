@@ -243,6 +243,15 @@ def test_two_planar_frames_fused_update_is_the_general_one(planar, phase):
     expected = blend.evaluate(T).apply(z)
     got = ad.condition(y, v, frames=T)
     np.testing.assert_allclose(got, expected, atol=1e-12)
+    # Identity frames at the mean's own ends and velocities: the primitive's mean.
+    mean_ends, vel_ends = mp.predict(ends)[0], mp.predict_derivative(ends[::-1])
+    np.testing.assert_allclose(ad.condition(mean_ends, vel_ends, frames=np.stack([np.eye(3)] * 2)),
+                               mp.predict(t)[0], atol=1e-9)
+    # One rigid motion U of both frames moves the whole output by exactly U.
+    U = se2(-2.0, 1.5, 2.4)
+    moved = ad.condition(y @ U[:2, :2].T + U[:2, 2], v @ U[:2, :2].T, frames=U @ T)
+    np.testing.assert_allclose(moved, got @ U[:2, :2].T + U[:2, 2], atol=1e-9)
+    np.testing.assert_allclose(got[[0, -1]], y, atol=1e-9)
     # Called directly (trusted inputs, nested lists): the same, bit for bit.
     assert np.array_equal(ad.frame_pair.condition(T.tolist(), y.tolist(), v.tolist()), got)
     # Another call does not disturb the first result (no shared output buffer).
