@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import map_coordinates
 from scipy.spatial.transform import Rotation
 
 from drake_lfd.errors import DrakeLfdError
@@ -63,6 +62,14 @@ class SdfGrid:
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "spacing", float(self.spacing))
+        n = values.shape
+        strides = np.array([n[1] * n[2], n[2], 1], np.intp)
+        object.__setattr__(self, "_strides", strides)
+        object.__setattr__(self, "_corners", np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+                           @ strides)
+        object.__setattr__(self, "_top", np.array(n, float) - 1.0)
+        object.__setattr__(self, "_last", np.array(n, np.intp) - 2)
+        object.__setattr__(self, "_flat", values.reshape(-1))
 
     @classmethod
     def from_function(cls, distance, lower, upper, spacing: float) -> SdfGrid:
@@ -88,8 +95,15 @@ class SdfGrid:
     def distance(self, points) -> np.ndarray:
         """Signed distance (N,) at ``points`` (N, 3), m (negative inside an obstacle)."""
         p = np.asarray(points, float).reshape(-1, 3)
-        u = np.clip((p - self.lower) / self.spacing, 0.0, np.array(self.values.shape) - 1.0)
-        return map_coordinates(self.values, u.T, order=1, mode="nearest")
+        u = np.minimum(np.maximum((p - self.lower) / self.spacing, 0.0), self._top)
+        # Trilinear on the flat array: the cell's lower corner (the last cell for points on the upper faces),
+        # its eight corners gathered by offsets, the weights folded one axis at a time.
+        i0 = np.minimum(u.astype(np.intp), self._last)
+        f = u - i0
+        c = np.take(self._flat, (i0 @ self._strides)[:, None] + self._corners)       # (N, 8): (x, y, z) bits, z last
+        c = c[:, 0::2] + f[:, 2:3] * (c[:, 1::2] - c[:, 0::2])                    # (N, 4) along z
+        c = c[:, 0::2] + f[:, 1:2] * (c[:, 1::2] - c[:, 0::2])                    # (N, 2) along y
+        return c[:, 0] + f[:, 0] * (c[:, 1] - c[:, 0])
 
     def gradient(self, points) -> np.ndarray:
         """Unit direction of increasing distance (N, 3) at ``points``: central differences one grid step wide.
@@ -135,6 +149,7 @@ class RigidProbe:
         object.__setattr__(self, "radii", radii)
         object.__setattr__(self, "window", w)
         object.__setattr__(self, "_clusters", _octants(pts, radii))
+        object.__setattr__(self, "_flat", _flat_groups(pts, radii, self._clusters))
 
     @property
     def clusters(self) -> tuple:
@@ -160,6 +175,21 @@ def _octants(points, radii, levels: int = 1) -> tuple:
             split += [idx[key == k] for k in np.unique(key)]
         groups = split
     return tuple(group(idx) for idx in groups)
+
+
+def _flat_groups(points, radii, clusters) -> tuple:
+    """The groups' centres (C, 3) and reaches (C,), and their octants as flat arrays: centres (G, 3), reaches
+    (G,), the group of each (G,), its members (G, P_max) -- a short octant padded with its first member (a
+    repeated point changes no minimum) -- and its member nearest its centre (G,)."""
+    centres = np.array([c for _, c, _ in clusters])
+    reach = np.array([r for _, _, r in clusters])
+    sub = [(g, members[idx], c, r) for g, (members, _, _) in enumerate(clusters)
+           for idx, c, r in _octants(points[members], radii[members])]
+    width = max(len(m) for _, m, _, _ in sub)
+    s_members = np.array([np.r_[m, np.full(width - len(m), m[0])] for _, m, _, _ in sub], np.intp)
+    s_mid = np.array([m[np.argmin(np.linalg.norm(points[m] - c, axis=1))] for _, m, c, _ in sub], np.intp)
+    return (centres, reach, np.array([c for _, _, c, _ in sub]), np.array([r for _, _, _, r in sub]),
+            np.array([g for g, _, _, _ in sub], np.intp), s_members, s_mid)
 
 
 @dataclass(frozen=True)
@@ -203,28 +233,62 @@ def sweep(grid: SdfGrid, t, poses, probes, cutoff: float = np.inf) -> Sweep:
         idx = np.flatnonzero((t >= probe.window[0] - 1e-9) & (t <= probe.window[1] + 1e-9))
         if idx.size == 0:
             continue
-        # The field is 1-Lipschitz: a group of points whose centre is farther from the scene than the
-        # group's reach (plus what is already the best there) cannot be nearer; only the rest is read point by
-        # point. Groups certainly beyond ``cutoff`` leave that bound as the sample's value.
-        for members, centre, reach in probe.clusters:
-            c_world = np.einsum("qij,j->qi", R[idx], centre) + poses[idx, :3]
-            bound = grid.distance(c_world) - reach
-            far = (bound >= cutoff) & (bound < best[idx])
-            best[idx[far]], point[idx[far]], which[idx[far]] = bound[far], c_world[far], j
-            near = idx[bound < np.minimum(best[idx], cutoff)]
-            if near.size == 0:
-                continue
-            pts = probe.points[members]
-            world = np.einsum("qij,pj->qpi", R[near], pts) + poses[near, None, :3]     # (q, P, 3)
-            d = grid.distance(world.reshape(-1, 3)).reshape(near.size, -1) - probe.radii[members][None, :]
-            k = np.argmin(d, axis=1)
-            dk = d[np.arange(near.size), k]
-            better = dk < best[near]
-            sel = near[better]
-            best[sel] = dk[better]
-            point[sel] = world[np.flatnonzero(better), k[better]]
-            which[sel] = j
+        _sweep_probe(grid, R[idx], poses[idx, :3], idx, probe, cutoff, j, best, point, which)
     return Sweep(best, point, which)
+
+
+def _sweep_probe(grid, R, x, idx, probe, cutoff, j, best, point, which) -> None:
+    """One probe's part of :func:`sweep` at the samples ``idx`` (rotations ``R`` (q, 3, 3), positions ``x`` (q, 3)).
+
+    The field is 1-Lipschitz: a group of points whose centre is farther from the
+    scene than the group's reach cannot come nearer than that.  Groups certainly
+    beyond ``cutoff`` leave that bound as the sample's value; of the others, the
+    octants that could still come below the best so far are read point by point
+    -- all samples and octants at once, three reads of the field in all.  Every
+    minimum below ``cutoff`` is the exact one over all of the probe's points.
+    """
+    centres, reach, s_centres, s_reach, s_group, s_members, s_mid = probe._flat
+    Rt = np.swapaxes(R, 1, 2)
+    c_world = np.matmul(centres[None], Rt) + x[:, None]                                   # (q, C, 3)
+    bound = grid.distance(c_world.reshape(-1, 3)).reshape(idx.size, -1) - reach[None, :]
+    rows = np.arange(idx.size)
+    far = bound >= cutoff
+    if far.any():
+        fb = np.where(far, bound, np.inf)
+        k = np.argmin(fb, axis=1)
+        v = fb[rows, k]
+        up = v < best[idx]
+        sel = idx[up]
+        best[sel], point[sel], which[sel] = v[up], c_world[up, k[up]], j
+    b = best[idx]
+    near = bound < np.minimum(b, cutoff)[:, None]                                        # (q, C)
+    qs, gs = np.nonzero(near[:, s_group])                                                # (sample, octant) pairs
+    if qs.size == 0:
+        return
+    # Of each octant, its centre less its reach bounds its points from below, and its point nearest the centre
+    # is a value the sample's minimum cannot exceed: octants not below both are not read point by point.
+    Rq = Rt[qs]
+    o_world = np.matmul(np.stack([s_centres[gs], probe.points[s_mid[gs]]], axis=1), Rq) + x[qs][:, None]
+    d_o = grid.distance(o_world.reshape(-1, 3)).reshape(-1, 2)
+    lb = d_o[:, 0] - s_reach[gs]
+    d_mid = d_o[:, 1] - probe.radii[s_mid[gs]]
+    ub = np.full(idx.size, np.inf)
+    np.minimum.at(ub, qs, d_mid)
+    keep = lb < np.minimum(b, ub)[qs]
+    cand_q, cand_d, cand_w = qs, d_mid, o_world[:, 1]
+    qs, gs, Rq = qs[keep], gs[keep], Rq[keep]
+    if qs.size:
+        m = s_members[gs]                                                                # (T, P_max)
+        world = np.matmul(probe.points[m], Rq) + x[qs][:, None]                           # (T, P_max, 3)
+        d = grid.distance(world.reshape(-1, 3)).reshape(qs.size, -1) - probe.radii[m]
+        k = np.argmin(d, axis=1)
+        t_ = np.arange(qs.size)
+        cand_q, cand_d, cand_w = np.r_[cand_q, qs], np.r_[cand_d, d[t_, k]], np.vstack([cand_w, world[t_, k]])
+    order = np.lexsort((cand_d, cand_q))                                                 # each sample's least first
+    f = order[np.r_[True, cand_q[order][1:] != cand_q[order][:-1]]]
+    f = f[cand_d[f] < b[cand_q[f]]]
+    sel = idx[cand_q[f]]
+    best[sel], point[sel], which[sel] = cand_d[f], cand_w[f], j
 
 
 # ------------------------------------------------------------------ the repair
@@ -444,10 +508,11 @@ def _push(grid, t, pose, probes, deficit, target) -> np.ndarray:
     """
     pose = np.asarray(pose, float)
     h = max(float(deficit), 0.02)
-    here = sweep(grid, [t], pose[None], probes).clearance[0]
-    trial = np.tile(pose, (len(_DIRECTIONS), 1))
-    trial[:, :3] += h * _DIRECTIONS
-    c = sweep(grid, np.full(len(_DIRECTIONS), float(t)), trial, probes).clearance
+    # The pose itself and its 26 translates in one sweep (each sample's clearance is its own).
+    trial = np.tile(pose, (len(_DIRECTIONS) + 1, 1))
+    trial[1:, :3] += h * _DIRECTIONS
+    c = sweep(grid, np.full(len(_DIRECTIONS) + 1, float(t)), trial, probes).clearance
+    here, c = c[0], c[1:]
     best = int(np.argmax(c))
     if not c[best] > here:
         return np.zeros(3)

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from drake_lfd.abc_smc import ABCSettings
 from drake_lfd.errors import DrakeLfdError
@@ -66,6 +67,52 @@ def test_straight_path_through_a_sphere_is_pushed_out_to_the_margin(line):
     for tv, pv in zip(np.r_[res.via_times, res.keep_times], np.vstack([res.via_positions, res.keep_positions])):
         k = int(np.argmin(np.abs(T - tv)))
         assert np.allclose(res.poses[k, :3], pv, atol=1e-9)
+
+
+def test_the_sweep_is_the_minimum_over_every_point_of_every_probe():
+    """The pruned, batched sweep against the plain reading of every point (trilinear by hand) at every sample."""
+    rng = np.random.default_rng(3)
+    lower, spacing = np.array([-0.4, -0.4, -0.4]), 0.02
+    grid = SdfGrid.from_function(lambda p: np.minimum(np.linalg.norm(p - CENTRE, axis=1) - 0.12,
+                                                      np.abs(p[:, 2] + 0.05) - 0.01),
+                                 lower, [1.4, 0.4, 0.4], spacing)
+    box = np.stack(np.meshgrid(*[np.linspace(-0.08, 0.08, 9)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    probes = [RigidProbe("box", box, 0.0, (0.0, 3.0)),
+              RigidProbe("pads", rng.uniform(-0.1, 0.1, (11, 3)), rng.uniform(0.0, 0.02, 11), (1.0, 4.0))]
+    t = np.linspace(0.0, 4.0, 80)
+    poses = np.zeros((t.size, 7))
+    poses[:, 0] = np.linspace(-0.2, 1.2, t.size)
+    poses[:, 1:3] = rng.normal(0.0, 0.05, (t.size, 2))
+    q = rng.normal(size=(t.size, 4))
+    poses[:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    def trilinear(p):
+        n = np.array(grid.values.shape)
+        u = np.clip((p - lower) / spacing, 0.0, n - 1.0)
+        i = np.minimum(np.floor(u).astype(int), n - 2)
+        f = u - i
+        out = np.zeros(len(p))
+        for corner in np.ndindex(2, 2, 2):
+            w = np.prod(np.where(np.array(corner), f, 1.0 - f), axis=1)
+            out += w * grid.values[tuple((i + corner).T)]
+        return out
+
+    R = Rotation.from_quat(poses[:, 3:]).as_matrix()
+    ref = np.full(t.size, np.inf)
+    for probe in probes:
+        inside = (t >= probe.window[0]) & (t <= probe.window[1])
+        world = np.einsum("qij,pj->qpi", R, probe.points) + poses[:, None, :3]
+        d = trilinear(world.reshape(-1, 3)).reshape(t.size, -1) - probe.radii
+        ref = np.where(inside, np.minimum(ref, d.min(axis=1)), ref)
+    assert np.allclose(grid.distance(box), trilinear(box), rtol=0, atol=1e-12)
+    exact = sweep(grid, t, poses, probes)
+    assert np.allclose(exact.clearance, ref, rtol=0, atol=1e-12)
+    assert ref.min() < 0.0 < ref.max()          # the box goes through the sphere and the slab, and out
+    # With a cutoff: exact below it, a lower bound of the exact value above it.
+    cut = sweep(grid, t, poses, probes, cutoff=0.03)
+    below = ref < 0.03
+    assert np.allclose(cut.clearance[below], ref[below], rtol=0, atol=1e-12)
+    assert np.all(cut.clearance <= ref + 1e-12) and np.all(cut.clearance[~below] >= 0.03 - 1e-12)
 
 
 def test_the_tracking_allowance_is_kept_on_top_of_the_margin(line):
