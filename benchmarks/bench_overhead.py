@@ -107,7 +107,7 @@ def run_replay(task, record, t, q, phase, duration):
 
 
 def run_ik_alone(task, duration):
-    """The C++ dual-arm differential IK on its own, held on fixed targets 5 cm above the start: its RTF."""
+    """The C++ dual-arm differential IK on its own, held on fixed targets 5 cm above the start: its RTF (wall, CPU)."""
     control_plant, _ = load_adam_plant()
     X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
     builder = DiagramBuilder()
@@ -118,7 +118,7 @@ def run_ik_alone(task, duration):
         builder.Connect(source.get_output_port(), ik.GetInputPort(f"{side}_pose_desired"))
     diagram = builder.Build()
     result = simulate(make_simulator(diagram, [lambda ctx: ik.initialize(ctx, diagram)]), duration)
-    return result.duration / result.wall
+    return result.duration / result.wall, result.duration / result.cpu
 
 
 def main(argv=None) -> int:
@@ -158,8 +158,18 @@ def main(argv=None) -> int:
               f"{np.median(r[:, 3]):.1f}, {np.median(cpu_ratios):.2f} | {r[:, 4].max() * 1e3:.2f} | {verdict} |")
     print("\nCPU time (the process's, all threads) is what the runs did; on a shared machine the wall time adds "
           "the waits for a core, so the CPU-time ratio is the steadier one.")
+    ik = np.array(ik_alone)  # wall, CPU
     print(f"\nFor scale, in the same run: the C++ dual-arm differential IK alone (two QPs a tick, fixed targets) "
-          f"runs at RTF {np.median(ik_alone):.0f} (median of {len(ik_alone)}); the diagram runs it every tick.")
+          f"runs at RTF {np.median(ik[:, 0]):.0f} (CPU time: {np.median(ik[:, 1]):.0f}; median of {len(ik)}); the "
+          f"diagram runs it every tick.")
+    # The diagram does at least the replay's work plus the IK's, so its ratio cannot pass
+    # 1 / (1 + RTF_replay / RTF_IK) even if every LfD stage cost nothing.
+    for record in (False, True):
+        r = np.array(rows[("kinematic", record)])
+        cap_wall = 1.0 / (1.0 + np.median(r[:, 2]) / np.median(ik[:, 0]))
+        cap_cpu = 1.0 / (1.0 + np.median(r[:, 3]) / np.median(ik[:, 1]))
+        print(f"Kinematic, recording {'on' if record else 'off'}: with the IK alone in the loop and zero-cost LfD "
+              f"stages the ratio could reach at most {cap_wall:.2f} (CPU time: {cap_cpu:.2f}).")
     return 0
 
 
