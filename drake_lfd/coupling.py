@@ -23,6 +23,56 @@ def couple(leader_poses, T_obj) -> np.ndarray:
     return compose_pose7(leader_poses, np.broadcast_to(np.asarray(T_obj, float), leader_poses.shape))
 
 
+SIDES = ("left", "right")
+
+
+class RoleChain:
+    """The closed chain read from whichever end leads: the follower's pose from the leader's (eq. 9 both ways).
+
+    ``T_obj`` takes the ``first`` arm's palm to the other's: with the first
+    arm leading the follower is ``X_W2 = X_W1 * T_obj``, with the other
+    leading the first arm follows ``X_W1 = X_W2 * T_obj^-1``.  One object
+    for every leader-follower pair of the package: the robot's arms swapping
+    roles (:mod:`drake_lfd.systems.roles`, the leader a planned trajectory)
+    and the person leading the transport (:mod:`drake_lfd.systems.transport`,
+    the leader a measured box pose, the robot's palms its followers).
+
+    Args:
+        T_obj: (7,) the first arm's palm to the other arm's palm.
+        first: the arm ``T_obj`` starts from, ``"left"`` or ``"right"``.
+    """
+
+    def __init__(self, T_obj, first: str = "left"):
+        if first not in SIDES:
+            raise DrakeLfdError(f"first: expected 'left' or 'right', got {first!r}")
+        self.T_obj = np.asarray(T_obj, float)
+        if self.T_obj.shape != (7,):
+            raise DrakeLfdError(f"T_obj: expected a pose7 (7,), got shape {self.T_obj.shape}")
+        self.T_inv = relative_pose7(self.T_obj, np.array([0, 0, 0, 0, 0, 0, 1.0]))
+        self.first = first
+
+    def other(self, side: str) -> str:
+        """The arm that is not ``side``."""
+        if side not in SIDES:
+            raise DrakeLfdError(f"leader: expected 'left' or 'right', got {side!r}")
+        return SIDES[1 - SIDES.index(side)]
+
+    def transform(self, leader: str) -> np.ndarray:
+        """The leader-palm-to-follower-palm transform (7,) when ``leader`` leads: ``T_obj`` or ``T_obj^-1``."""
+        self.other(leader)  # names a bad side
+        return self.T_obj if leader == self.first else self.T_inv
+
+    def follower_poses(self, leader_poses, leader: str, validate: bool = True) -> np.ndarray:
+        """The follower's poses (..., 7) on the chain from the leading arm's (..., 7), ``leader`` naming that arm.
+
+        ``validate=False`` skips the unit-norm checks, for poses the caller
+        produced itself (the control tick).
+        """
+        leader_poses = np.asarray(leader_poses, float)
+        T = self.transform(leader)
+        return compose_pose7(leader_poses, np.broadcast_to(T, leader_poses.shape), validate=validate)
+
+
 def grasp_transform_from_demo(leader_poses, follower_poses, held=None) -> tuple[np.ndarray, float, float]:
     """T_obj measured from a demonstration: the mean of X_W1^-1 X_W2 while held.
 

@@ -44,7 +44,7 @@ from pydrake.geometry import Box, Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from drake_lfd.coupling import couple
+from drake_lfd.coupling import RoleChain
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.perception.follower import rate_limit_pose7
 from drake_lfd.perception.fusion import FusedBox, velocity_at
@@ -256,11 +256,13 @@ class HumanLedGraspTargets(LeafSystem):
         self.max_twist = (float(max_twist[0]), float(max_twist[1]))
         self.X_B_hands = np.asarray(X_B_hands, float)
         self.X_B_leader = np.asarray(X_B_leader, float)
-        self.T_obj = np.asarray(T_obj, float)
+        #: the person leads through the box; on it the left palm is the chain's leader, the right its follower
+        self.chain = RoleChain(T_obj, "left")
+        self.T_obj = self.chain.T_obj
         self.via_times = np.asarray(via_times, float)
         self.starts = np.asarray(starts, float)
         self.via_rel = np.asarray(via_rel, float)
-        self._X_B_palms = np.array([self.X_B_leader, couple(self.X_B_leader, self.T_obj)])
+        self._X_B_palms = np.array([self.X_B_leader, self.chain.follower_poses(self.X_B_leader, "left")])
         V = self.via_times.size
         if self.via_rel.shape != (2, V - 1, 7) or self.starts.shape != (2, 7):
             raise DrakeLfdError(f"via_rel, starts: expected shapes (2, {V - 1}, 7) and (2, 7), got "
@@ -547,6 +549,10 @@ class CoupledTarget(LeafSystem):
     follower's target is the leader's *command* coupled, so whatever the
     leader's command does (its last-resort limiter catching up after the
     grasp included), the two commands stay on the closed chain exactly.
+    The coupling is :class:`~drake_lfd.coupling.RoleChain`'s, the one the
+    robot's role swaps use (:mod:`drake_lfd.systems.roles`): with ``leader``
+    the arm whose command comes in, the target is the other's through
+    ``T_obj`` or ``T_obj^-1``.
 
     Input ports
     -----------
@@ -557,16 +563,19 @@ class CoupledTarget(LeafSystem):
     target : pose7 (7,)
 
     Args:
-        T_obj: (7,) leader-palm-to-follower-palm transform.
+        chain: the :class:`~drake_lfd.coupling.RoleChain` of the two palms (or a (7,) ``T_obj`` from the left palm).
+        leader: the arm whose command is the input, ``"left"`` or ``"right"``.
     """
 
-    def __init__(self, T_obj):
+    def __init__(self, chain, leader: str = "left"):
         super().__init__()
-        self.T_obj = np.asarray(T_obj, float)
+        self.chain = chain if isinstance(chain, RoleChain) else RoleChain(chain, "left")
+        self.leader = leader
+        self.T_obj = self.chain.transform(leader)  # names a bad side now, not on the first tick
         self._cmd = self.DeclareAbstractInputPort("leader_command", AbstractValue.Make(_IDENTITY.copy()))
         self.DeclareAbstractOutputPort("target", lambda: AbstractValue.Make(_IDENTITY.copy()),
-                                       lambda c, o: o.set_value(compose_pose7(np.asarray(self._cmd.Eval(c), float),
-                                                                             self.T_obj, validate=False)))
+                                       lambda c, o: o.set_value(self.chain.follower_poses(
+                                           self._cmd.Eval(c), self.leader, validate=False)))
 
 
 class CarryCommand(LeafSystem):

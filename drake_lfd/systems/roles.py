@@ -34,9 +34,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from drake_lfd.coupling import couple
+from drake_lfd.coupling import RoleChain
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.se3 import relative_pose7
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.systems.lfd import (
     GoalCommand,
@@ -185,12 +184,13 @@ class RoleCoupling(Se3Coupling):
                  latency: LatencyLog | None = None, events=()):
         LeafSystem.__init__(self)  # the parent's ports are not these: only its state is set up here
         self.skill = skill
-        self.T_obj = np.asarray(skill.T_obj if T_obj is None else T_obj, float)
-        self.T_inv = relative_pose7(self.T_obj, _IDENTITY7)
+        self.first_side = skill.leader_side
+        #: the chain read from either end (shared with the human-led transport)
+        self.chain = RoleChain(skill.T_obj if T_obj is None else T_obj, self.first_side)
+        self.T_obj, self.T_inv = self.chain.T_obj, self.chain.T_inv
         self._starts = (np.asarray(leader_start, float), np.asarray(follower_start, float))
         self._latency = latency
         self._held = np.array([n in ("grasp",) + CARRY_KEYS for n in skill.via_names])
-        self.first_side = skill.leader_side
         self._leader_of = {g.revision: getattr(g, "leader", self.first_side) for _, g in events}
         self._caches = {}
         self._now = 0.0
@@ -217,22 +217,24 @@ class RoleCoupling(Se3Coupling):
 
     def commands(self, first: PoseTrajectory, second: PoseTrajectory) -> tuple:
         """``(first_command, second_command)``: the leader's trajectory and the follower's chain."""
-        if self.leader_of(max(first.revision, second.revision)) == self.first_side:
-            return first, self.chain_command(first, second, self.T_obj)
-        return self.chain_command(second, first, self.T_inv), second
+        leader = self.leader_of(max(first.revision, second.revision))
+        if leader == self.first_side:
+            return first, self.chain_command(first, second, self.chain.transform(leader))
+        return self.chain_command(second, first, self.chain.transform(leader)), second
 
     def vias(self, first: PoseTrajectory, second: PoseTrajectory, goal: GoalCommand, task: ViaPoses) -> tuple:
         """``(first_via_poses, second_via_poses)`` for ``goal``."""
         plan = self.skill.plan(goal.keyframes, *self._starts)
         held_times = plan.times[self._held]
-        if getattr(goal, "leader", self.first_side) == self.first_side:
+        leader = getattr(goal, "leader", self.first_side)
+        if leader == self.first_side:
             poses = plan.follower.copy()
-            poses[self._held] = couple(np.array([first.at(t) for t in held_times]), self.T_obj)
+            poses[self._held] = self.chain.follower_poses(np.array([first.at(t) for t in held_times]), leader)
             return task, ViaPoses(first.revision, plan.times, poses)
         # The second arm leads: its own task via-points (the plan's follower rows are its palm on the
         # box), and the first arm's held via-points from it through T_obj^-1.
         poses = plan.leader.copy()
-        poses[self._held] = couple(np.array([second.at(t) for t in held_times]), self.T_inv)
+        poses[self._held] = self.chain.follower_poses(np.array([second.at(t) for t in held_times]), leader)
         return ViaPoses(second.revision, plan.times, poses), ViaPoses(goal.revision, plan.times, plan.follower)
 
     def _cached(self, name, key, make, stage):

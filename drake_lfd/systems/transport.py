@@ -289,8 +289,10 @@ def add_transport_stages(builder, task: TransportTask) -> TransportStages:
     coupled = None
     if fused:
         builder.Connect(out(safety, "fused_box"), inp(targets, "fused_box"))
-        # The follower's carry target is the leader's command coupled (eq. 9): the commanded chain is exact.
-        coupled = builder.AddNamedSystem("coupled_target", CoupledTarget(task.T_obj))
+        # The person leads (the measured box); on the box the left palm leads the chain and the right follows
+        # it: its carry target is the left palm's command through the role chain the robot's own role swaps
+        # use (eq. 9, drake_lfd.coupling.RoleChain), so the commanded chain is exact.
+        coupled = builder.AddNamedSystem("coupled_target", CoupledTarget(targets.chain, "left"))
         builder.Connect(out(followers["leader"], "command"), inp(coupled, "leader_command"))
     for r in ROLES:
         if fused:
