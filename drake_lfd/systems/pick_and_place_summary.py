@@ -27,7 +27,7 @@ PRINTED_KEYS = ("mode", "goal_changes", "box_final_position_error_m", "closed_ch
                 "closed_chain_position_error_max_m", "closed_chain_rotation_error_max_rad", "via_point_error_max_m",
                 "joint_limit_violations", "realtime_factor", "realtime_factor_cpu", "tick_latency_ms_p50",
                 "tick_latency_ms_p99", *PHYSICAL_KEYS, "clearance_min_m", "clearance_min_unrepaired_m",
-                "clearance_margin_m", "repairs", "stopped", "stop_time_s", "stop_reason")
+                "clearance_margin_m", "clearance_allowance_m", "repairs", "stopped", "stop_time_s", "stop_reason")
 #: exit statuses of ``diagrams/pick_and_place.py`` beyond 0 (every target met) and 2 (refused before the run)
 EXIT_TARGET_MISSED, EXIT_SAFE_STOP = 3, 4
 
