@@ -3,8 +3,8 @@
 The ports are the station contract of :mod:`drake_lfd.systems.station`
 (inputs ``adam_position_command``, ``phase``; outputs
 ``adam_position_measured`` -- the plant's joint angles --, ``box_pose`` -- the
-free box's pose7 --, ``query_object``), plus ``adam_state_estimated`` (24) and
-``contact_results``.
+free box's pose7 --, ``query_object``), plus ``adam_state_estimated`` (24),
+``contact_results`` and ``box_max_contact_force`` (1, N: the largest contact force on the box).
 
 Inside, everything on the plant's step is one of Drake's C++ systems: a
 discrete :class:`MultibodyPlant` (time step, contact model, solver from the
@@ -43,7 +43,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import ContactResults, MultibodyPlantConfig
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.controllers import InverseDynamics
-from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem, ValueProducer
 from pydrake.systems.primitives import Adder, MatrixGain, PassThrough, StateInterpolatorWithDiscreteDerivative
 
 from drake_lfd.errors import DrakeLfdError
@@ -156,16 +156,43 @@ class SqueezeLog:
         return np.asarray(self.t, float), np.asarray(self.squeeze, float).reshape(-1, 2), np.asarray(self.support)
 
 
+@dataclass(frozen=True)
+class BoxContacts:
+    """The contact forces on the box at one instant, from the plant's contact results.
+
+    ``palm_force``: the force each palm (left, right) exerts on the box, N (world frame, (3,) each);
+    ``support``: the summed magnitude of the box's other contact forces (table, shelf), N;
+    ``touching``: the body indices of those other bodies; ``max_force``: the largest single
+    contact force on the box, N (every hydroelastic contact counts: the box is the only
+    compliant-hydroelastic body).
+    """
+
+    palm_force: tuple
+    support: float
+    touching: frozenset
+    max_force: float
+
+    def __deepcopy__(self, memo):  # immutable: Drake's value copies need not copy it
+        return self
+
+
 class SqueezeMonitor(LeafSystem):
     """Reads the plant's contact results at the tick: each palm's squeeze on the box.
+
+    The contact results are walked once per plant state (a cache entry), for both the
+    squeeze log and the ``box_max_contact_force`` output the watchdog reads.
 
     Input ports
     -----------
     contact_results : ContactResults
     box_pose : BasicVector (7), pose7 (the squeeze axis is the box's y)
 
-    Records into :attr:`log` (a :class:`SqueezeLog`) on a periodic publish
-    event; no output ports.
+    Output ports
+    ------------
+    box_max_contact_force : BasicVector (1), N
+        The largest contact force on the box (:attr:`BoxContacts.max_force`).
+
+    Records into :attr:`log` (a :class:`SqueezeLog`) on a periodic publish event.
 
     Args:
         plant, scene_graph: the station's plant (finalized) and its SceneGraph.
@@ -182,6 +209,13 @@ class SqueezeMonitor(LeafSystem):
         self._box_pose = self.DeclareVectorInputPort("box_pose", 7)
         self._body_of_geometry = {}
         self.log = SqueezeLog()
+        none = BoxContacts((np.zeros(3), np.zeros(3)), 0.0, frozenset(), 0.0)
+        self._box_contacts = self.DeclareCacheEntry(
+            "box contacts", ValueProducer(allocate=AbstractValue.Make(none).Clone, calc=self._calc_box_contacts),
+            prerequisites_of_calc={self.input_port_ticket(self._contacts.get_index())})
+        self.DeclareVectorOutputPort("box_max_contact_force", 1,
+                                     lambda c, o: o.SetAtIndex(0, self._box_contacts.Eval(c).max_force),
+                                     prerequisites_of_calc={self._box_contacts.ticket()})
         self.DeclarePeriodicPublishEvent(period, 0.0, self._read)
 
     def _body(self, inspector, gid):
@@ -190,11 +224,11 @@ class SqueezeMonitor(LeafSystem):
             b = self._body_of_geometry[gid] = self.plant.GetBodyFromFrameId(inspector.GetFrameId(gid)).index()
         return b
 
-    def _read(self, context):
-        results = self._contacts.Eval(context)
+    def box_contacts(self, results) -> BoxContacts:
+        """The :class:`BoxContacts` of a plant's contact results."""
         # Forces on the box summed per palm first, projected once (this runs every tick).
         palm_force = [np.zeros(3), np.zeros(3)]
-        support, touching = 0.0, set()
+        support, touching, worst2 = 0.0, set(), 0.0
         box, palm = self._box, self._palm
         info_of = results.point_pair_contact_info  # bound once: this loop runs over every contact, every tick
         for i in range(results.num_point_pair_contacts()):
@@ -205,35 +239,46 @@ class SqueezeMonitor(LeafSystem):
             other = a if b == box else b
             k = palm.get(other)
             f = info.contact_force()
+            # Squared norms compared, one square root at the end.
+            f2 = float(f @ f)
+            worst2 = max(worst2, f2)
             if k is not None:
                 palm_force[k] += f
             else:
-                support += math.sqrt(f @ f)
+                support += math.sqrt(f2)
                 touching.add(other)
         n_hydro = results.num_hydroelastic_contacts()
         if n_hydro:
             inspector = self._scene_graph.model_inspector()
             for i in range(n_hydro):
                 info = results.hydroelastic_contact_info(i)
+                f = info.F_Ac_W().translational()
+                worst2 = max(worst2, float(f @ f))  # the box is the only compliant-hydroelastic body
                 surf = info.contact_surface()
                 a, b = self._body(inspector, surf.id_M()), self._body(inspector, surf.id_N())
                 if box != a and box != b:
                     continue
                 other = a if b == box else b
                 k = self._palm.get(other)
-                f = info.F_Ac_W().translational()
                 if k is not None:
                     palm_force[k] += f
                 else:
                     support += np.linalg.norm(f)
                     touching.add(other)
+        return BoxContacts(tuple(palm_force), support, frozenset(touching), math.sqrt(worst2))
+
+    def _calc_box_contacts(self, context, value):
+        value.set_value(self.box_contacts(self._contacts.Eval(context)))
+
+    def _read(self, context):
+        c = self._box_contacts.Eval(context)
         x, y, z, w = self._box_pose.Eval(context)[3:]
         # The box's y axis in the world (second column of its rotation matrix): the squeeze direction.
         axis = np.array([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)])
         self.log.t.append(context.get_time())
-        self.log.squeeze.append(np.abs([palm_force[0] @ axis, palm_force[1] @ axis]))
-        self.log.support.append(support)
-        self.log.touching.append(sorted(self.plant.get_body(b).name() for b in touching) if touching else [])
+        self.log.squeeze.append(np.abs([c.palm_force[0] @ axis, c.palm_force[1] @ axis]))
+        self.log.support.append(c.support)
+        self.log.touching.append(sorted(self.plant.get_body(b).name() for b in c.touching) if c.touching else [])
 
 
 def _smoothstep(x):
@@ -347,7 +392,7 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
     """Add the physically simulated ADAM, the scene and the free box as a sub-diagram (see the module doc).
 
     Its ports are the station contract of :mod:`drake_lfd.systems.station`,
-    plus ``adam_state_estimated`` (24) and ``contact_results``.
+    plus ``adam_state_estimated`` (24), ``contact_results`` and ``box_max_contact_force`` (1, N).
 
     Parameters
     ----------
@@ -427,6 +472,7 @@ def add_physical_station(builder, scenario, *, monitor_period: float = 1.0 / TIC
     inner.ExportOutput(scene.scene_graph.get_query_output_port(), "query_object")
     inner.ExportOutput(plant.get_state_output_port(adam), "adam_state_estimated")
     inner.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    inner.ExportOutput(monitor.GetOutputPort("box_max_contact_force"), "box_max_contact_force")
     diagram = builder.AddNamedSystem(name, inner.Build())
     station = Station("physical", diagram, plant, scene.scene_graph, adam, scene.box_body, scenario,
                       {"interpolator": interp, "gravity_compensation": gravity, "squeeze_monitor": monitor,

@@ -30,7 +30,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from drake_lfd.errors import DrakeLfdError
@@ -124,7 +123,8 @@ class Watchdog(LeafSystem):
     adam_position_command : BasicVector (12), the IK's joint angles (left then right).
     adam_state_estimated : BasicVector (24), the plant's measured joint angles and velocities.
     box_pose : BasicVector (7), the box's pose7 in the world.
-    contact_results : ContactResults, the plant's (for the contact forces on the box; may be left unconnected).
+    box_max_contact_force : BasicVector (1), N, the largest contact force on the box (the physical station's,
+        :class:`~drake_lfd.systems.physical_station.SqueezeMonitor`; may be left unconnected: no force check).
 
     Output ports
     ------------
@@ -136,15 +136,13 @@ class Watchdog(LeafSystem):
         position_lower, position_upper, velocity_limits: (12,) joint limits, rad and rad/s (left then right).
         held_interval: (t_a, t_b), the skill times between which the box is held.
         leader_side: the arm whose palm frame the slip is measured in.
-        box_body_index: the box's body index in the station's plant (contact forces); None skips them.
         limits: a :class:`WatchdogLimits`.
         period: the tick, s.
         plant: the run's ADAM-only control plant (loaded if omitted), for the palms' forward kinematics.
     """
 
     def __init__(self, position_lower, position_upper, velocity_limits, held_interval, leader_side: str = "left",
-                 box_body_index=None, limits: WatchdogLimits | None = None, period: float = 1.0 / TICK_HZ,
-                 plant=None):
+                 limits: WatchdogLimits | None = None, period: float = 1.0 / TICK_HZ, plant=None):
         super().__init__()
         lo, hi, vmax = (np.asarray(a, float) for a in (position_lower, position_upper, velocity_limits))
         if lo.shape != (12,) or hi.shape != (12,) or not np.all(lo < hi):
@@ -161,7 +159,6 @@ class Watchdog(LeafSystem):
         self.lo, self.hi, self.vmax = lo, hi, vmax
         self.held_interval, self.leader_side, self.period = (t_a, t_b), leader_side, float(period)
         self.limits = limits or WatchdogLimits.from_settings()
-        self._box_index = box_body_index
         self.plant, self.adam = control_plant_instance(plant)
         self._ctx = self.plant.CreateDefaultContext()
         self._q_idx = {s: arm_joint_indices(self.plant, self.adam, s) for s in ARM_SIDES}
@@ -171,7 +168,7 @@ class Watchdog(LeafSystem):
         self._cmd = self.DeclareVectorInputPort("adam_position_command", 12)
         self._meas = self.DeclareVectorInputPort("adam_state_estimated", 24)
         self._box = self.DeclareVectorInputPort("box_pose", 7)
-        self._contacts = self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
+        self._force = self.DeclareVectorInputPort("box_max_contact_force", 1)
         self._state = self.DeclareAbstractState(AbstractValue.Make(WatchState()))
         # The last tick's measurements (for the speeds), numeric: [valid, t, q (12), box (7)]. A discrete
         # update stores them after the tick's checks, so the abstract state -- and with it the whole
@@ -235,24 +232,6 @@ class Watchdog(LeafSystem):
         self.plant.SetPositions(self._ctx, full)
         X = {s: self._frames[s].CalcPoseInWorld(self._ctx) for s in ARM_SIDES}
         return np.array([X[s].translation() for s in ARM_SIDES]), X[self.leader_side].GetAsMatrix4()
-
-    def max_box_contact_force(self, results) -> float:
-        """The largest contact force (N) on the box in the plant's contact results (0 without a box index)."""
-        if self._box_index is None:
-            return 0.0
-        box, worst2 = self._box_index, 0.0
-        # Squared norms compared, one square root at the end: this loop runs over every contact, every tick.
-        info_of = results.point_pair_contact_info
-        for i in range(results.num_point_pair_contacts()):
-            info = info_of(i)
-            if info.bodyA_index() == box or info.bodyB_index() == box:
-                f = info.contact_force()
-                worst2 = max(worst2, float(f @ f))
-        hydro_of = results.hydroelastic_contact_info
-        for i in range(results.num_hydroelastic_contacts()):
-            f = hydro_of(i).F_Ac_W().translational()
-            worst2 = max(worst2, float(f @ f))  # the box is the only compliant-hydroelastic body
-        return math.sqrt(worst2)
 
     def check(self, t, phase, q_cmd, q, v, box, contact_force, prev: WatchState):
         """``(reason or "", X_1O_ref)`` for one tick's measurements; ``prev`` holds the last tick's."""
@@ -321,8 +300,8 @@ class Watchdog(LeafSystem):
         x = np.asarray(self._meas.Eval(context), float)
         q, v = x[:12], x[12:]
         box = self._box_measured(context)
-        # Contact forces where the plant's results are connected (a test may leave them out).
-        force = self.max_box_contact_force(self._contacts.Eval(context)) if self._contacts.HasValue(context) else 0.0
+        # The station's contact force where it is connected (a test may leave it out).
+        force = float(self._force.Eval(context)[0]) if self._force.HasValue(context) else 0.0
         prev = self._with_prev(context, s)
         reason, ref = self.check(t, phase, q_cmd, q, v, box, force, prev)
         if reason:
@@ -379,18 +358,17 @@ def add_watchdog(builder, station, command_output, phase_output, ik, held_interv
     ``command_output``: the IK's ``arm_positions``; ``phase_output``: the
     governor's ``phase`` (or a clock's).  Both reach the station only through
     the watchdog, which reads the station's measured state, box pose and
-    contact results.  ``ik``: the run's IK (its ``limits`` and
+    largest contact force on the box.  ``ik``: the run's IK (its ``limits`` and
     ``joint_velocity_limits``, the same the summary counts violations
     against).  The station must have been added with ``phase_input=True``.
     """
     lo = np.concatenate([ik.limits["left"][0], ik.limits["right"][0]])
     hi = np.concatenate([ik.limits["left"][1], ik.limits["right"][1]])
     dog = builder.AddNamedSystem("watchdog", Watchdog(
-        lo, hi, ik.joint_velocity_limits, held_interval, leader_side, station.box_body.index(), limits,
-        plant=plant))
+        lo, hi, ik.joint_velocity_limits, held_interval, leader_side, limits, plant=plant))
     builder.Connect(command_output, dog.GetInputPort("adam_position_command"))
     builder.Connect(phase_output, dog.GetInputPort("phase"))
-    for name in ("adam_state_estimated", "box_pose", "contact_results"):
+    for name in ("adam_state_estimated", "box_pose", "box_max_contact_force"):
         builder.Connect(station.GetOutputPort(name), dog.GetInputPort(name))
     builder.Connect(dog.GetOutputPort("adam_position_command"), station.arm_positions_input)
     builder.Connect(dog.GetOutputPort("phase"), station.GetInputPort("phase"))
