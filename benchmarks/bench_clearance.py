@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from drake_lfd.poses import PoseAnchor
 from drake_lfd.repair import repair, sweep
-from drake_lfd.systems.clearance import make_clearance_repair, static_scene_query
+from drake_lfd.systems.clearance import leader_adapter, make_clearance_repair, static_scene_query
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.lfd import rigid_transform_to_pose7
 from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, default_cache_dir, prepare_task
@@ -43,7 +43,7 @@ def main(argv=None):
     rep = make_clearance_repair(task, *starts)
     build = time.perf_counter() - t0
     tg = lfd_time_grid(skill, task.duration)
-    ad = skill.leader.adapter(tg, skill.via_times)
+    ad = leader_adapter(task, tg)  # the run's leader prior
     goals = [g for _, g in task.goal_events]
     first = rep.check(ad, ad.condition(skill.plan(goals[0].keyframes, *starts).leader)).poses
     target = skill.plan(goals[-1].keyframes, *starts).leader

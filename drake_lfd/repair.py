@@ -324,7 +324,7 @@ class RepairSettings:
         (:attr:`required`) so that the run keeps ``margin``.
     """
 
-    margin: float = 0.02
+    margin: float = 0.005
     max_rounds: int = 8
     per_round: int = 3
     min_separation: float = 0.5

@@ -327,6 +327,13 @@ def run_clearance(scenario, t, q, box_poses, window, max_distance: float = 0.3) 
     return {**best, "where": where}
 
 
+def leader_adapter(task, t_grid):
+    """The leader's :class:`~drake_lfd.poses.PoseAdapter` as the run builds it: the skill's via times on
+    ``t_grid``, with the run's leader prior (``--leader-prior``)."""
+    return task.skill.leader.adapter(np.asarray(t_grid, float), task.skill.via_times,
+                                     prior=task.options.leader_prior)
+
+
 class ClearanceError(DrakeLfdError):
     """A goal whose carry has no free path at the clearance margin (the pre-run check)."""
 
@@ -342,7 +349,8 @@ def prepare_clearance(task, leader_start, follower_start, t_grid) -> tuple[Clear
     enabled = task.scenario.clearance.enabled and not getattr(task.options, "no_repair", False)
     rep = make_clearance_repair(task, leader_start, follower_start, enabled)
     skill = task.skill
-    adapter = skill.leader.adapter(t_grid, skill.via_times)
+    # The plans the run will adapt: the leader's adapter with the prior the run uses.
+    adapter = leader_adapter(task, t_grid)
     msgs, refused = [], []
     seen = set()
     for _, g in task.goal_events:

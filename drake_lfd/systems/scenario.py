@@ -242,21 +242,26 @@ class ClearanceSpec:
     """
 
     enabled: bool = True
-    margin: float = 0.005
+    margin: float = RepairSettings.margin
     window: list[str] = dataclasses.field(default_factory=lambda: ["lifted", "in_front"])
     grid_spacing: float = 0.015
     grid_padding: float = 0.1
-    max_rounds: int = 8
-    per_round: int = 3
-    min_separation: float = 0.5
-    via_gap: float = 0.25
-    overshoot: float = 0.005
-    max_detour: float = 0.03
-    tracking_allowance: float = 0.0
+    # The repair's settings: their defaults are RepairSettings' own (one place), under the block's names.
+    max_rounds: int = RepairSettings.max_rounds
+    per_round: int = RepairSettings.per_round
+    min_separation: float = RepairSettings.min_separation
+    via_gap: float = RepairSettings.via_gap
+    overshoot: float = RepairSettings.overshoot
+    max_detour: float = RepairSettings.max_detour
+    tracking_allowance: float = RepairSettings.allowance
+
+    #: RepairSettings' field -> this block's key, where they differ
+    _RENAMED = {"allowance": "tracking_allowance"}
 
     def settings(self) -> RepairSettings:
-        return RepairSettings(self.margin, self.max_rounds, self.per_round, self.min_separation, self.via_gap,
-                              self.overshoot, self.max_detour, self.tracking_allowance)
+        """The block's :class:`~drake_lfd.repair.RepairSettings` (every field of it, by name)."""
+        return RepairSettings(**{f.name: getattr(self, self._RENAMED.get(f.name, f.name))
+                                 for f in dataclasses.fields(RepairSettings)})
 
     def validate(self, where: str) -> None:
         try:

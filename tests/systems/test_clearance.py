@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 
+from drake_lfd.repair import RepairSettings
 from drake_lfd.systems import pick_and_place as pp
 from drake_lfd.systems.adam import models_dir
-from drake_lfd.systems.clearance import ClearanceError, static_scene_grid, static_scene_query
+from drake_lfd.systems.clearance import ClearanceError, leader_adapter, static_scene_grid, static_scene_query
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.lfd import rigid_transform_to_pose7
-from drake_lfd.systems.scenario import load_scenario
+from drake_lfd.systems.scenario import ClearanceSpec, load_scenario
 from drake_lfd.systems.wiring import lfd_time_grid
 
 OBSTACLE_SCENARIOS = sorted((models_dir() / "scenarios").glob("*obstacle*.yaml"))
@@ -33,6 +34,34 @@ def test_there_are_obstacle_scenarios_and_each_carries_its_goals():
         assert any("obstacle" in d.add_model.file for d in sc.directives if d.add_model is not None)
 
 
+def test_the_scenarios_clearance_block_is_the_repairs_settings():
+    """One set of defaults: a block with nothing set is RepairSettings(), and every field of it is a key."""
+    import dataclasses
+
+    assert ClearanceSpec().settings() == RepairSettings()
+    values = {"margin": 0.011, "max_rounds": 3, "per_round": 2, "min_separation": 0.4, "via_gap": 0.2,
+              "overshoot": 0.004, "max_detour": 0.05, "tracking_allowance": 0.006}
+    got = ClearanceSpec(**values).settings()
+    assert dataclasses.asdict(got) == {("allowance" if k == "tracking_allowance" else k): v for k, v in values.items()}
+
+
+def test_the_pre_run_check_sweeps_the_prior_that_runs(box_skill):
+    """prepare_clearance conditions the leader with the run's --leader-prior, as the run's adapter does."""
+    from drake_lfd.systems.lfd import PathwiseAdapter
+
+    plans = {}
+    for prior in ("additive", "frames"):
+        task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True, leader_prior=prior)
+        tg = lfd_time_grid(task.skill, task.duration)
+        via = task.skill.plan(task.goal_events[0][1].keyframes, *_starts(task)).leader
+        ad = leader_adapter(task, tg)
+        assert ad.prior_mode == prior
+        plans[prior] = ad.condition(via)
+        run = PathwiseAdapter(task.skill.leader, task.skill.via_times, tg, prior=prior).adapter
+        assert np.array_equal(plans[prior], run.condition(via))
+    assert np.abs(plans["frames"] - plans["additive"]).max() > 0.01  # the two priors plan differently here
+
+
 def test_the_grid_reads_scenegraphs_signed_distances():
     sc = load_scenario("box_shelf_beam_obstacle")
     grid = static_scene_grid(sc, [0.15, -0.05, 1.30], [0.45, 0.25, 1.50], 0.01)
@@ -54,7 +83,7 @@ def test_plans_of_the_default_scene_are_not_touched(box_skill):
     rep, notes = pp.prepare_clearance(task, *starts, lfd_time_grid(task.skill, task.duration))
     assert notes == []
     skill = task.skill
-    ad = skill.leader.adapter(lfd_time_grid(skill, task.duration), skill.via_times)
+    ad = leader_adapter(task, lfd_time_grid(skill, task.duration))
     for _, g in task.goal_events:
         plan = ad.condition(skill.plan(g.keyframes, *starts).leader)
         res = rep.check(ad, plan)
@@ -63,13 +92,13 @@ def test_plans_of_the_default_scene_are_not_touched(box_skill):
 
 
 def test_the_beam_scenario_is_repaired_before_the_run(box_skill):
-    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True)
+    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True, leader_prior="additive")
     assert [g.name for _, g in task.goal_events] == [s.split("@")[0] for s in task.scenario.goals.split(",")]
     tg = lfd_time_grid(task.skill, task.duration)
     rep, notes = pp.prepare_clearance(task, *_starts(task), tg)
     assert notes and all("repaired with" in n for n in notes)
     skill = task.skill
-    ad = skill.leader.adapter(tg, skill.via_times)
+    ad = leader_adapter(task, tg)
     plan = ad.condition(skill.plan(task.goal_events[0][1].keyframes, *_starts(task)).leader)
     res = rep.check(ad, plan)
     assert res.clearance_before < 0 <= rep.settings.margin < rep.settings.required <= res.clearance_after
@@ -94,11 +123,11 @@ def test_a_goal_change_with_no_free_path_keeps_the_plan_in_effect(box_skill):
     from drake_lfd.poses import PoseAnchor
     from drake_lfd.systems.wiring import slot_keyframes
 
-    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True)
+    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True, leader_prior="additive")
     skill, tg = task.skill, lfd_time_grid(task.skill, task.duration)
     starts = _starts(task)
     rep, _ = pp.prepare_clearance(task, *starts, tg)
-    ad = skill.leader.adapter(tg, skill.via_times)
+    ad = leader_adapter(task, tg)
     in_effect = rep.check(ad, ad.condition(skill.plan(task.goal_events[0][1].keyframes, *starts).leader)).poses
     k = int(np.argmin(np.abs(tg - 5.0)))
     six = skill.leader.to_tangent(in_effect[k - 1:k + 2])
