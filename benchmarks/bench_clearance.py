@@ -6,11 +6,14 @@
 For each of ``--n`` anchored re-adaptations of the leader (a goal change from
 the scenario's first goal to its second, anchored at times spread over the
 approach and the carry) it times, in the same run: the pathwise adaptation
-(``PoseAdapter.condition`` with the anchor), the clearance check and repair of
-its plan (:func:`drake_lfd.repair.repair` on the scene's grid), and, for
+(``PoseAdapter.condition`` with the anchor), the clearance check alone (the
+sweep of the plan's future on the scene's grid: what a plan that needs no
+repair costs), the adapter's hook (:class:`~drake_lfd.systems.clearance.ClearanceRepair`:
+the check, the repair where needed), and, for
 comparison, one plan's sweep with SceneGraph queries per sample instead of the
 grid (the box and palm probes' points as ``ComputeSignedDistanceToPoint``
-calls).  Prints p50 / p99 (ms) and the ratios; the grid's build time once.
+calls).  Prints p50 / p99 (ms, wall and CPU: on a shared machine the CPU time
+is the steadier) and the ratios; the grid's build time once.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drake_lfd.poses import PoseAnchor
-from drake_lfd.repair import repair, sweep
+from drake_lfd.repair import sweep
 from drake_lfd.systems.clearance import leader_adapter, make_clearance_repair, static_scene_query
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.lfd import rigid_transform_to_pose7
@@ -47,24 +50,32 @@ def main(argv=None):
     goals = [g for _, g in task.goal_events]
     first = rep.check(ad, ad.condition(skill.plan(goals[0].keyframes, *starts).leader)).poses
     target = skill.plan(goals[-1].keyframes, *starts).leader
-    times = {"adapt": [], "repair": [], "scenegraph sweep": []}
+    stages = ("adapt", "check", "check + repair")
+    times = {name: ([], []) for name in stages}
     repairs, failed = [], []
     _, _, query = static_scene_query(task.scenario)
     qo = query()
+
+    def timed(name, f):
+        w, c = time.perf_counter(), time.process_time()
+        out = f()
+        times[name][0].append(time.perf_counter() - w)
+        times[name][1].append(time.process_time() - c)
+        return out
+
     for ta in np.linspace(3.2, 5.5, args.n):
         k = int(np.argmin(np.abs(tg - ta)))
         six = skill.leader.to_tangent(first[k - 1:k + 2])
         anchor = PoseAnchor(tg[k], first[k], (six[2] - six[0]) / (tg[k + 1] - tg[k - 1]))
-        a = time.perf_counter()
-        plan = ad.condition(target, anchor=anchor)
-        b = time.perf_counter()
-        res = repair(rep.grid, ad, plan, rep.probes, rep.settings, tg[k], True)
-        c = time.perf_counter()
-        times["adapt"].append(b - a)
-        times["repair"].append(c - b)
-        repairs.append(res.repairs)
-        if not res.ok:
-            failed.append(f"anchor {tg[k]:.2f} s: {res.reason}")
+        plan = timed("adapt", lambda: ad.condition(target, anchor=anchor))
+        # The check alone: the sweep of the plan's future (what a plan that needs no repair costs) ...
+        timed("check", lambda: sweep(rep.grid, tg, plan, rep.probes, rep.settings.exact_below, tg[k]))
+        # ... and what the adapter's hook does: the check, the repair where needed, the summary of it.
+        _, meta = timed("check + repair", lambda: rep(ad, plan, tg[k], True, first))
+        repairs.append(len(meta["repair_times"]) + len(meta["repair_keep_times"]))
+        if not meta["repair_ok"]:
+            failed.append(f"anchor {tg[k]:.2f} s: {meta['repair_reason']}")
+    sg = []
     # One plan swept by SceneGraph point queries (the alternative to the grid), a few times.
     s = sweep(rep.grid, tg, first, rep.probes)
     for _ in range(3):
@@ -75,7 +86,7 @@ def main(argv=None):
             for q in idx:
                 for p in (R[q] @ probe.points.T).T + first[q, :3]:
                     qo.ComputeSignedDistanceToPoint(p, 0.3)
-        times["scenegraph sweep"].append(time.perf_counter() - a)
+        sg.append(time.perf_counter() - a)
     print(f"scenario {args.scenario}: grid {rep.grid.values.shape} at {rep.grid.spacing * 1e3:.0f} mm built in "
           f"{build:.2f} s; probes {[(p.name, len(p.points)) for p in rep.probes]}; plan min clearance "
           f"{s.minimum * 1e3:.1f} mm")
@@ -83,13 +94,15 @@ def main(argv=None):
           f"{max(repairs)} (max); not repaired: {len(failed)}")
     for f in failed:
         print(f"  {f}")
-    print(f"{'stage':<20}{'p50 ms':>10}{'p99 ms':>10}")
-    for name, v in times.items():
-        v = 1e3 * np.asarray(v)
-        print(f"{name:<20}{np.percentile(v, 50):>10.2f}{np.percentile(v, 99):>10.2f}")
-    ad50, rp50 = np.percentile(times["adapt"], 50), np.percentile(times["repair"], 50)
-    print(f"repair / adaptation (p50): {rp50 / ad50:.1f}x")
-
+    print(f"{'stage, ms':<18}{'wall p50':>10}{'wall p99':>10}{'cpu p50':>10}{'cpu p99':>10}")
+    for name in stages:
+        w, c = (1e3 * np.asarray(v) for v in times[name])
+        print(f"{name:<18}{np.percentile(w, 50):>10.2f}{np.percentile(w, 99):>10.2f}{np.percentile(c, 50):>10.2f}"
+              f"{np.percentile(c, 99):>10.2f}")
+    print(f"{'scenegraph sweep':<18}{1e3 * np.median(sg):>10.1f}   (one plan, every probe point a SceneGraph query)")
+    ad50 = np.percentile(times["adapt"][1], 50)
+    print("cpu p50 / adaptation's: " + ", ".join(f"{n} {np.percentile(times[n][1], 50) / ad50:.1f}x"
+                                                for n in stages[1:]))
 
 if __name__ == "__main__":
     main()

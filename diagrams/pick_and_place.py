@@ -125,7 +125,9 @@ def build_parser():
                     help="physical mode, for comparison: no watchdog (by default the box slipping out, an arm that "
                          "cannot follow, a joint past its limit or a diverging simulation stops the run safely)")
     ap.add_argument("--no-repair", action="store_true",
-                    help="for comparison: check each adapted plan's clearance against the scene but do not repair it")
+                    help="for comparison: check each adapted plan's clearance against the scene but do not repair "
+                         "it (the plans run as adapted, into whatever they meet between keyframes; the notes say "
+                         "how close they come)")
     return ap
 
 

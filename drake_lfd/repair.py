@@ -65,8 +65,8 @@ class SdfGrid:
         n = values.shape
         strides = np.array([n[1] * n[2], n[2], 1], np.intp)
         object.__setattr__(self, "_strides", strides)
-        object.__setattr__(self, "_corners", np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-                           @ strides)
+        object.__setattr__(self, "_sx", int(strides[0]))
+        object.__setattr__(self, "_sy", int(strides[1]))
         object.__setattr__(self, "_top", np.array(n, float) - 1.0)
         object.__setattr__(self, "_last", np.array(n, np.intp) - 2)
         object.__setattr__(self, "_flat", values.reshape(-1))
@@ -94,16 +94,26 @@ class SdfGrid:
 
     def distance(self, points) -> np.ndarray:
         """Signed distance (N,) at ``points`` (N, 3), m (negative inside an obstacle)."""
-        p = np.asarray(points, float).reshape(-1, 3)
-        u = np.minimum(np.maximum((p - self.lower) / self.spacing, 0.0), self._top)
-        # Trilinear on the flat array: the cell's lower corner (the last cell for points on the upper faces),
-        # its eight corners gathered by offsets, the weights folded one axis at a time.
-        i0 = np.minimum(u.astype(np.intp), self._last)
+        u = np.asarray(points, float).reshape(-1, 3) - self.lower
+        u /= self.spacing
+        np.clip(u, 0.0, self._top, out=u)
+        # Trilinear on the flat array: the cell's lower corner (the last cell for points on the upper faces), its
+        # eight corners read as four pairs along z (adjacent in memory), the weights folded one axis at a time.
+        i0 = u.astype(np.intp)
+        np.minimum(i0, self._last, out=i0)
         f = u - i0
-        c = np.take(self._flat, (i0 @ self._strides)[:, None] + self._corners)       # (N, 8): (x, y, z) bits, z last
-        c = c[:, 0::2] + f[:, 2:3] * (c[:, 1::2] - c[:, 0::2])                    # (N, 4) along z
-        c = c[:, 0::2] + f[:, 1:2] * (c[:, 1::2] - c[:, 0::2])                    # (N, 2) along y
-        return c[:, 0] + f[:, 0] * (c[:, 1] - c[:, 0])
+        sx, sy = self._sx, self._sy
+        base = i0[:, 0] * sx + i0[:, 1] * sy + i0[:, 2]
+        v = self._flat
+        fz = f[:, 2]
+        pairs = []
+        for off in (0, sy, sx, sx + sy):
+            a = v[base + off]
+            pairs.append(a + fz * (v[base + (off + 1)] - a))
+        fy = f[:, 1]
+        y0 = pairs[0] + fy * (pairs[1] - pairs[0])
+        y1 = pairs[2] + fy * (pairs[3] - pairs[2])
+        return y0 + f[:, 0] * (y1 - y0)
 
     def gradient(self, points) -> np.ndarray:
         """Unit direction of increasing distance (N, 3) at ``points``: central differences one grid step wide.
@@ -211,12 +221,13 @@ class Sweep:
         return float(np.min(self.clearance)) if self.clearance.size else float("inf")
 
 
-def sweep(grid: SdfGrid, t, poses, probes, cutoff: float = np.inf) -> Sweep:
+def sweep(grid: SdfGrid, t, poses, probes, cutoff: float = np.inf, t_min: float = -np.inf) -> Sweep:
     """Clearance of the probes carried by ``poses`` (Q, 7) at times ``t`` (Q,) against ``grid``.
 
     Samples whose clearance is certainly at least ``cutoff`` (by the field's
     Lipschitz bound) may read a lower bound of it instead: a repair needs the
-    exact value only below its margin.
+    exact value only below its margin.  Samples before ``t_min`` (an anchored
+    plan's past, which nothing replans) are not swept: they read +inf.
     """
     t = np.asarray(t, float)
     poses = np.asarray(poses, float)
@@ -230,11 +241,31 @@ def sweep(grid: SdfGrid, t, poses, probes, cutoff: float = np.inf) -> Sweep:
         return Sweep(best, point, which)
     R = Rotation.from_quat(poses[:, 3:]).as_matrix()
     for j, probe in enumerate(probes):
-        idx = np.flatnonzero((t >= probe.window[0] - 1e-9) & (t <= probe.window[1] + 1e-9))
+        idx = np.flatnonzero((t >= probe.window[0] - 1e-9) & (t <= probe.window[1] + 1e-9) & (t >= t_min))
         if idx.size == 0:
             continue
-        _sweep_probe(grid, R[idx], poses[idx, :3], idx, probe, cutoff, j, best, point, which)
+        if probe.points.shape[0] <= _DIRECT:
+            _read_probe(grid, R[idx], poses[idx, :3], idx, probe, j, best, point, which)
+        else:
+            _sweep_probe(grid, R[idx], poses[idx, :3], idx, probe, cutoff, j, best, point, which)
     return Sweep(best, point, which)
+
+
+#: A probe of this many points or fewer is read point by point at every sample (one read of the field):
+#: bounding its groups first would cost more reads and calls than it saves.
+_DIRECT = 16
+
+
+def _read_probe(grid, R, x, idx, probe, j, best, point, which) -> None:
+    """One small probe's part of :func:`sweep`: every point at every sample ``idx``, exact."""
+    world = np.matmul(probe.points[None], np.swapaxes(R, 1, 2)) + x[:, None]                  # (q, P, 3)
+    d = grid.distance(world.reshape(-1, 3)).reshape(idx.size, -1) - probe.radii
+    k = np.argmin(d, axis=1)
+    rows = np.arange(idx.size)
+    v = d[rows, k]
+    up = v < best[idx]
+    sel = idx[up]
+    best[sel], point[sel], which[sel] = v[up], world[up, k[up]], j
 
 
 def _sweep_probe(grid, R, x, idx, probe, cutoff, j, best, point, which) -> None:
@@ -243,7 +274,8 @@ def _sweep_probe(grid, R, x, idx, probe, cutoff, j, best, point, which) -> None:
     The field is 1-Lipschitz: a group of points whose centre is farther from the
     scene than the group's reach cannot come nearer than that.  Groups certainly
     beyond ``cutoff`` leave that bound as the sample's value; of the others, the
-    octants that could still come below the best so far are read point by point
+    octants (bounded the same way) that could still come below both the cutoff
+    and the best so far are read point by point
     -- all samples and octants at once, three reads of the field in all.  Every
     minimum below ``cutoff`` is the exact one over all of the probe's points.
     """
@@ -274,8 +306,12 @@ def _sweep_probe(grid, R, x, idx, probe, cutoff, j, best, point, which) -> None:
     d_mid = d_o[:, 1] - probe.radii[s_mid[gs]]
     ub = np.full(idx.size, np.inf)
     np.minimum.at(ub, qs, d_mid)
-    keep = lb < np.minimum(b, ub)[qs]
+    keep = lb < np.minimum(np.minimum(b, ub), cutoff)[qs]
     cand_q, cand_d, cand_w = qs, d_mid, o_world[:, 1]
+    cut = lb >= cutoff
+    if cut.any():
+        # Octants certainly beyond the cutoff leave their bound, as far groups do.
+        cand_q, cand_d, cand_w = np.r_[cand_q, qs[cut]], np.r_[cand_d, lb[cut]], np.vstack([cand_w, o_world[cut, 0]])
     qs, gs, Rq = qs[keep], gs[keep], Rq[keep]
     if qs.size:
         m = s_members[gs]                                                                # (T, P_max)
@@ -294,7 +330,11 @@ def _sweep_probe(grid, R, x, idx, probe, cutoff, j, best, point, which) -> None:
 # ------------------------------------------------------------------ the repair
 @dataclass(frozen=True)
 class RepairSettings:
-    """How a plan is repaired (the scenario's ``clearance`` block sets these).
+    """How a plan is repaired (the scenario's ``clearance`` block sets these; its defaults are these).
+
+    The defaults of ``margin`` and ``allowance`` are the ADAM scenes' (``docs/clearance.md`` says why):
+    the allowance is the clearance the physical runs were measured to lose between plan and execution,
+    the margin what the default scenes' runs then keep.
 
     Attributes
     ----------
@@ -324,14 +364,14 @@ class RepairSettings:
         (:attr:`required`) so that the run keeps ``margin``.
     """
 
-    margin: float = 0.005
+    margin: float = 0.002
     max_rounds: int = 8
     per_round: int = 3
     min_separation: float = 0.5
     via_gap: float = 0.25
     overshoot: float = 0.005
     max_detour: float = 0.03
-    allowance: float = 0.0
+    allowance: float = 0.007
 
     def __post_init__(self):
         for name in ("margin", "min_separation", "via_gap", "overshoot", "max_detour", "allowance"):
@@ -346,6 +386,12 @@ class RepairSettings:
     def required(self) -> float:
         """The clearance a plan must keep, m: the margin plus the execution's allowance."""
         return self.margin + self.allowance
+
+    @property
+    def exact_below(self) -> float:
+        """Below this clearance a sweep reads exact values, m: the required clearance (what is decided on) or
+        2 cm above the margin (the replay's bands), whichever is larger; above, a lower bound."""
+        return max(self.required, self.margin + 0.02)
 
 
 @dataclass(frozen=True)
@@ -367,6 +413,8 @@ class RepairResult:
     rounds : int
     keep_times, keep_positions : ndarray (k,), (k, 3)
         The rows that hold the plan's own positions against a swing (``max_detour``).
+    sweep : Sweep
+        The sweep of ``poses`` (the one the result was decided on; the anchored past reads +inf).
     reason : str
         Why the plan could not be repaired (empty if ``ok``).
     """
@@ -381,6 +429,7 @@ class RepairResult:
     reason: str = ""
     keep_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     keep_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sweep: Sweep | None = None
 
     @property
     def repairs(self) -> int:
@@ -404,18 +453,15 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     """
     t = np.asarray(adapter.t_query, float)
     poses = np.asarray(poses, float)
-    cutoff = settings.required + 0.02  # below it the sweep is exact; above, a lower bound is enough
+    cutoff = settings.exact_below
 
-    def swept(p):
-        out = sweep(grid, t, p, probes, cutoff)
-        if anchor_time is not None:
-            out.clearance[t < float(anchor_time)] = np.inf  # the past is not replanned
-        return out
+    def swept(p):  # the past (before the anchor) is not replanned: not swept
+        return sweep(grid, t, p, probes, cutoff, -np.inf if anchor_time is None else float(anchor_time))
 
     s = swept(poses)
     before = s.minimum
     if before >= settings.required:
-        return RepairResult(poses, True, before, before)
+        return RepairResult(poses, True, before, before, sweep=s)
     # Where a repair row may go: away from the via-points and the anchor (the path is pinned there).
     pinned = np.asarray(adapter.via_times, float)
     if anchor_time is not None:
@@ -430,11 +476,13 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
         k = stuck[np.argmin(s.clearance[stuck])]
         tp = pinned[np.argmin(np.abs(pinned - t[k]))]
         what = "the anchor" if anchor_time is not None and tp == float(anchor_time) else "a via-point"
-        return RepairResult(poses, False, before, before,
+        return RepairResult(poses, False, before, before, sweep=s,
                             reason=f"clearance {s.clearance[k] * 1e3:.1f} mm at t = {t[k]:.2f} s "
                                    f"({probes[s.probe[k]].name}), {abs(t[k] - tp):.2f} s from {what} "
                                    f"(t = {tp:.2f} s): the path is pinned there")
     x0 = poses[:, :3]
+    # A keep row holds the plan where it was: only where it was clear (elsewhere it would hold it into the scene).
+    clear0 = s.clearance >= settings.required
     current = poses
     rows: dict[int, np.ndarray] = {}   # grid index -> target position (pushed out)
     keep: dict[int, np.ndarray] = {}   # grid index -> the plan's own position (held against a swing)
@@ -443,7 +491,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     for rounds in range(1, settings.max_rounds + 1):
         low = s.clearance < settings.required
         pick = _worst_minima(s.clearance, low & (t > (-np.inf if anchor_time is None else float(anchor_time))),
-                             free, t, settings, rows)
+                             free, t, settings, rows, keep)
         if not pick:
             k = int(np.argmin(s.clearance))
             reason = (f"clearance {s.clearance[k] * 1e3:.1f} mm at t = {t[k]:.2f} s "
@@ -457,12 +505,13 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
                       f"{s.clearance[k] * 1e3:.1f} mm): enclosed")
             break
         for (r, i), m in zip(pick, moves):
+            keep.pop(r, None)  # a held row next to a low sample is pushed from where it holds the path
             rows[r] = rows.get(r, current[r, :3]) + m
         current = _condition_rows(adapter, poses, rows, keep, anchor_time, anchor_velocity)
         # A long length-scale turns a local push into a swing of the whole carry: where the path moved
         # more than max_detour away from every push, a keep row holds it where it was (a few per round).
         for _ in range(settings.per_round):
-            far = free.copy()
+            far = free & clear0
             for r in list(rows) + list(keep):
                 far &= np.abs(t - t[r]) >= settings.min_separation
             moved = np.linalg.norm(current[:, :3] - x0, axis=1) * far
@@ -484,7 +533,7 @@ def repair(grid: SdfGrid, adapter, poses, probes, settings: RepairSettings = Rep
     ok = s.minimum >= settings.required
     return RepairResult(current, ok, before, s.minimum, t[idx], np.array([rows[i] for i in idx]).reshape(-1, 3),
                         rounds, "" if ok else (reason or "clearance below the margin"), t[kdx],
-                        np.array([keep[i] for i in kdx]).reshape(-1, 3))
+                        np.array([keep[i] for i in kdx]).reshape(-1, 3), s)
 
 
 #: The directions a push is searched along: the 26 neighbours of a cube's centre, unit length.
@@ -540,11 +589,12 @@ def _condition_rows(adapter, poses, rows, keep, anchor_time, anchor_velocity) ->
     return out
 
 
-def _worst_minima(c, low, free, t, settings, rows) -> list:
+def _worst_minima(c, low, free, t, settings, rows, keep=()) -> list:
     """Up to ``per_round`` pairs (row index, sample index) at the worst samples of ``c`` where ``low``.
 
-    A sample within ``min_separation`` of a row already placed pushes that row
-    again (by the sample's deficit); otherwise it becomes a new row, at least
+    A sample within ``min_separation`` of a row already placed (pushed, or one
+    of the ``keep`` rows holding the plan) pushes the nearest such row again
+    (by the sample's deficit); otherwise it becomes a new row, at least
     ``min_separation`` from every other row.  A sample next to a via-point (not
     ``free``) is pushed through the nearest free sample, up to ``2 via_gap``
     away: the path is pinned at the via-point, not beside it.
@@ -564,11 +614,11 @@ def _worst_minima(c, low, free, t, settings, rows) -> list:
             j = int(free_idx[np.argmin(np.abs(t[free_idx] - t[i]))])
             if abs(t[j] - t[i]) > 2.0 * settings.via_gap:
                 continue
-        taken = np.array(sorted(set(rows) | {r for r, _ in chosen}), int)
+        taken = np.array(sorted(set(rows) | set(keep) | {r for r, _ in chosen}), int)
         near = taken[np.abs(t[taken] - t[j]) < settings.min_separation] if taken.size else taken
         if near.size:
             r = int(near[np.argmin(np.abs(t[near] - t[j]))])
-            if r in rows and r not in used:
+            if (r in rows or r in keep) and r not in used:
                 chosen.append((r, int(i)))
                 used.add(r)
             continue

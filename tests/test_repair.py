@@ -54,7 +54,7 @@ def test_straight_path_through_a_sphere_is_pushed_out_to_the_margin(line):
     probes = _point_probe()
     before = sweep(grid, T, plan, probes).minimum
     assert before < -0.1                       # the line goes through the sphere's middle
-    settings = RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25)
+    settings = RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25, allowance=0.0)
     res = repair(grid, ad, plan, probes, settings)
     assert res.ok, res.reason
     assert res.repairs >= 1
@@ -113,6 +113,10 @@ def test_the_sweep_is_the_minimum_over_every_point_of_every_probe():
     below = ref < 0.03
     assert np.allclose(cut.clearance[below], ref[below], rtol=0, atol=1e-12)
     assert np.all(cut.clearance <= ref + 1e-12) and np.all(cut.clearance[~below] >= 0.03 - 1e-12)
+    # From t_min on (an anchored plan's future), the same sweep, bitwise; before it nothing is read.
+    later = sweep(grid, t, poses, probes, cutoff=0.03, t_min=t[37])
+    assert np.all(np.isinf(later.clearance[:37])) and np.all(later.probe[:37] == -1)
+    assert np.array_equal(later.clearance[37:], cut.clearance[37:]) and np.array_equal(later.point[37:], cut.point[37:])
 
 
 def test_the_tracking_allowance_is_kept_on_top_of_the_margin(line):
@@ -124,7 +128,7 @@ def test_the_tracking_allowance_is_kept_on_top_of_the_margin(line):
                                  [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
     probes = _point_probe()
     assert 0.03 < sweep(grid, T, plan, probes).minimum < 0.05
-    plain = repair(grid, ad, plan, probes, RepairSettings(margin=0.03, max_detour=0.25))
+    plain = repair(grid, ad, plan, probes, RepairSettings(margin=0.03, max_detour=0.25, allowance=0.0))
     assert plain.ok and plain.repairs == 0 and plain.poses is plan
     settings = RepairSettings(margin=0.03, max_detour=0.25, allowance=0.02)
     assert settings.required == pytest.approx(0.05)
@@ -134,7 +138,7 @@ def test_the_tracking_allowance_is_kept_on_top_of_the_margin(line):
     exact = np.linalg.norm(res.poses[:, :3] - centre, axis=1) - 0.15
     assert exact.min() >= 0.05 - 2e-3
     # With no allowance the repair reads the margin alone, exactly as before.
-    assert RepairSettings(margin=0.03).required == 0.03
+    assert RepairSettings(margin=0.03, allowance=0.0).required == 0.03
 
 
 def test_repair_keeps_the_via_points_and_the_anchor_exact(line):
@@ -146,7 +150,7 @@ def test_repair_keeps_the_via_points_and_the_anchor_exact(line):
     anchor = PoseAnchor(ta, plan0[k] + [0.0, 0.05, 0.0, 0, 0, 0, 0], np.r_[rate, 0, 0, 0])
     plan = ad.condition(via, anchor=anchor)
     grid = SdfGrid.from_function(_sphere(0.15), [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
-    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25),
+    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25, allowance=0.0),
                  anchor_time=ta, anchor_velocity=True)
     assert res.ok and res.repairs >= 1
     for tv, pv in zip(via_t, via):
@@ -157,7 +161,7 @@ def test_repair_keeps_the_via_points_and_the_anchor_exact(line):
     # that keeps the anchor's value only, its slope there is a small fraction.
     d = res.poses[:, :3] - plan[:, :3]
     assert np.abs(d[k]).max() < 1e-9
-    value_only = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25),
+    value_only = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.03, max_rounds=8, max_detour=0.25, allowance=0.0),
                         anchor_time=ta, anchor_velocity=False).poses[:, :3] - plan[:, :3]
     assert np.abs(value_only[k]).max() < 1e-9
     slope, slope_value_only = (np.abs(x[k + 1] - x[k - 1]).max() for x in (d, value_only))
@@ -171,7 +175,7 @@ def test_an_obstacle_far_from_the_path_changes_nothing(line):
     plan = ad.condition(via)
     far = lambda p: np.linalg.norm(p - np.array([0.5, 2.0, 0.0]), axis=1) - 0.1  # noqa: E731
     grid = SdfGrid.from_function(far, [-0.3, -0.5, -0.5], [1.3, 2.5, 0.5], 0.05)
-    res = repair(grid, ad, plan, _point_probe(0.01), RepairSettings(margin=0.05))
+    res = repair(grid, ad, plan, _point_probe(0.01), RepairSettings(margin=0.05, allowance=0.0))
     assert res.ok and res.repairs == 0
     assert res.poses is plan and np.array_equal(res.poses, plan)
 
@@ -182,7 +186,7 @@ def test_a_pinned_collision_is_reported_not_repaired(line):
     # The goal itself inside the obstacle: no via-point may move it.
     grid = SdfGrid.from_function(lambda p: np.linalg.norm(p - [1.0, 0.0, 0.0], axis=1) - 0.1,
                                  [-0.3, -0.5, -0.5], [1.3, 0.5, 0.5], 0.01)
-    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.02))
+    res = repair(grid, ad, plan, _point_probe(), RepairSettings(margin=0.02, allowance=0.0))
     assert not res.ok
     assert "pinned" in res.reason and "a via-point (t = 4.00 s)" in res.reason
     assert np.all(np.isfinite(res.poses))

@@ -186,15 +186,16 @@ class ClearanceRepair:
         if self.enabled:
             res = repair(self.grid, adapter, poses, self.probes, self.settings, anchor_time, anchor_velocity)
         else:
-            before = self._sweep(t, poses, anchor_time).minimum
-            res = RepairResult(poses, before >= self.settings.required, before, before,
-                               reason="" if before >= self.settings.required else "repair disabled")
+            s = self._sweep(t, poses, anchor_time)
+            res = RepairResult(poses, s.minimum >= self.settings.required, s.minimum, s.minimum, sweep=s,
+                               reason="" if s.minimum >= self.settings.required else "repair disabled")
         out = res.poses
         if self.enabled and not res.ok:
             # No free path to the new goal: keep the plan in effect (checked when it was adopted), or, with
             # none, stay where the command is.
             out = np.array(in_effect, float) if in_effect is not None else _hold(t, poses, anchor_time)
-        final = self._sweep(t, out, anchor_time)
+        # The poses the repair decided on were swept already (the same sweep): only a held plan is swept anew.
+        final = res.sweep if out is res.poses and res.sweep is not None else self._sweep(t, out, anchor_time)
         meta = {"clearance_unrepaired_m": res.clearance_before, "clearance_m": final.minimum,
                 "clearance_margin_m": self.settings.margin, "clearance_required_m": self.settings.required,
                 "clearance": final.clearance, "repair_times": res.via_times, "repair_positions": res.via_positions,
@@ -205,10 +206,8 @@ class ClearanceRepair:
 
     def _sweep(self, t, poses, anchor_time):
         # Exact below the margin and a little above; farther, a lower bound (the field's Lipschitz bound).
-        s = sweep(self.grid, t, poses, self.probes, self.settings.required + 0.02)
-        if anchor_time is not None:
-            s.clearance[t < float(anchor_time)] = np.inf
-        return s
+        return sweep(self.grid, t, poses, self.probes, self.settings.exact_below,
+                     -np.inf if anchor_time is None else float(anchor_time))
 
     def check(self, adapter, poses):
         """:func:`~drake_lfd.repair.repair` of an unanchored plan (the pre-run check of a goal)."""

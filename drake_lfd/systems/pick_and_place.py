@@ -393,11 +393,12 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         goal_events = stream.events
         goals = [goal_events[0][1], goal_events[-1][1]][:len(goal_events)]
     # Before the (slow) fit: none of this depends on it.
-    # With the clearance repair on, the fixed models between keyframes are its to clear (it checks the
-    # arms along the repaired path before the run, prepare_clearance).
-    repaired = scenario.clearance.enabled and not o.no_repair
+    # With the clearance check on, the fixed models between keyframes are the repair's to clear (it checks the
+    # arms along the repaired path before the run, prepare_clearance).  The --no-repair comparison run takes
+    # the same path: its plans run as adapted, and prepare_clearance reports how close they come.
+    checked = scenario.clearance.enabled
     reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
-                                defer=scenario.fixed_model_names if repaired else ())
+                                defer=scenario.fixed_model_names if checked else ())
     if physical and reach:
         # A physical run with an unreachable hold would drop or crush the box: refuse it.
         raise PhysicalSetupError("physical run refused: " + "; ".join(reach))

@@ -1,11 +1,12 @@
-# The default scene with an obstacle over the carry path: a beam (a low board
-# or bar) in front of the rack, its underside 4 cm above the box's top where
-# the box arrives in front of the top slots, between where the palms pass.
-# Carried to a top slot as demonstrated, the box rises past its carry height on
-# the way to the rack and strikes the beam; the keyframes themselves, and the
-# straight carry between them, pass below it.  The clearance repair
-# (`clearance`) lowers the path under it.  `goals` is the schedule a run of
-# this scene uses when none is given.
+# The default scene with an obstacle on the carry path: a beam across the
+# rack's front between its two boards (a rail, 3 cm square, as wide as the
+# boards), standing 1 cm into the path of the box's front face.  Carried to a
+# top slot as adapted (the frame-aware leader rises from the lift straight to
+# in front of the slot), the held box's front strikes the beam on the way up;
+# the keyframes themselves pass clear of it.  The clearance repair
+# (`clearance`) backs the path away from the rack while it passes.  The beam
+# closes the low slots (their keyframes are behind it): a goal there is refused.
+# `goals` is the schedule a run of this scene uses when none is given.
 X_WRobot: {xyz: [0.0, 0.0, 0.0]}
 initial_arm_q:                  # palms 0.06 m beside the box at the pick pose
   left: [2.047, -0.892, 1.262, -2.371, -0.891, -0.94]
@@ -16,7 +17,7 @@ directives:                     # Drake's model directives: the fixed models, we
   - add_model: {name: shelf, file: "package://drake_lfd_models/scene/shelf.sdf"}
   - add_weld: {parent: world, child: "shelf::shelf", X_PC: {translation: [0.38, 0.13, 0.0]}}
   - add_model: {name: beam, file: "package://drake_lfd_models/scene/obstacle_beam.sdf"}
-  - add_weld: {parent: world, child: "beam::obstacle_beam", X_PC: {translation: [0.285, 0.095, 1.43]}}
+  - add_weld: {parent: world, child: "beam::obstacle_beam", X_PC: {translation: [0.37, 0.13, 1.10], rotation: !Rpy {deg: [0, 0, 90]}}}
 box:
   size: [0.16, 0.20, 0.16]     # [depth x, width y (squeezed), height z]
   mass: 1.0
@@ -53,4 +54,3 @@ simulation:
 goals: "high_front@0,high_back@4.5"
 clearance:
   margin: 0.008                # m: the run keeps this from the beam, the boards and the table
-  tracking_allowance: 0.005    # m: what tracking and the box moving in the palms take off a plan's clearance

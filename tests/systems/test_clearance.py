@@ -64,15 +64,15 @@ def test_the_pre_run_check_sweeps_the_prior_that_runs(box_skill):
 
 def test_the_grid_reads_scenegraphs_signed_distances():
     sc = load_scenario("box_shelf_beam_obstacle")
-    grid = static_scene_grid(sc, [0.15, -0.05, 1.30], [0.45, 0.25, 1.50], 0.01)
+    grid = static_scene_grid(sc, [0.20, -0.05, 0.95], [0.50, 0.25, 1.25], 0.01)
     _, _, query = static_scene_query(sc)
     qo = query()
     rng = np.random.default_rng(0)
-    pts = rng.uniform([0.16, -0.04, 1.31], [0.44, 0.24, 1.49], (200, 3))
+    pts = rng.uniform([0.21, -0.04, 0.96], [0.49, 0.24, 1.24], (200, 3))
     exact = np.array([min([r.distance for r in qo.ComputeSignedDistanceToPoint(p, 0.3)] + [0.3]) for p in pts])
     # Trilinear interpolation is exact for a plane and off by a fraction of a step near an edge.
     assert np.abs(grid.distance(pts) - exact).max() < 0.005
-    inside = np.array([[0.285, 0.095, 1.43]])
+    inside = np.array([[0.37, 0.13, 1.10]])
     assert grid.distance(inside)[0] < -0.008  # the beam's middle, 15 mm from its faces (the grid's nodes: 10 mm)
 
 
@@ -88,42 +88,46 @@ def test_plans_of_the_default_scene_are_not_touched(box_skill):
         plan = ad.condition(skill.plan(g.keyframes, *starts).leader)
         res = rep.check(ad, plan)
         assert res.ok and res.repairs == 0 and res.poses is plan
-        assert res.clearance_before >= rep.settings.margin
+        assert res.clearance_before >= rep.settings.required > rep.settings.margin  # margin + allowance kept
 
 
-def test_the_beam_scenario_is_repaired_before_the_run(box_skill):
-    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True, leader_prior="additive")
+@pytest.mark.parametrize("path", OBSTACLE_SCENARIOS, ids=lambda p: p.stem)
+def test_each_obstacle_scenario_is_repaired_before_the_run(box_skill, path):
+    """With the default (frame-aware) leader each obstacle scene's plans go into its obstacle; repaired, they
+    keep the margin plus the allowance, and the goal's via-points are where they were."""
+    task = _task(box_skill, scenario=path.stem, kinematic=True)
+    assert task.options.leader_prior == "frames"
     assert [g.name for _, g in task.goal_events] == [s.split("@")[0] for s in task.scenario.goals.split(",")]
     tg = lfd_time_grid(task.skill, task.duration)
     rep, notes = pp.prepare_clearance(task, *_starts(task), tg)
     assert notes and all("repaired with" in n for n in notes)
     skill = task.skill
     ad = leader_adapter(task, tg)
-    plan = ad.condition(skill.plan(task.goal_events[0][1].keyframes, *_starts(task)).leader)
-    res = rep.check(ad, plan)
-    assert res.clearance_before < 0 <= rep.settings.margin < rep.settings.required <= res.clearance_after
-    # The via-points of the goal are where they were.
     k = [int(np.argmin(np.abs(tg - t))) for t in skill.via_times]
-    assert np.abs(res.poses[k] - plan[k]).max() < 1e-9
+    for _, g in task.goal_events:
+        plan = ad.condition(skill.plan(g.keyframes, *_starts(task)).leader)
+        res = rep.check(ad, plan)
+        assert res.clearance_before < 0 <= rep.settings.margin < rep.settings.required <= res.clearance_after
+        assert np.abs(res.poses[k] - plan[k]).max() < 1e-9
+        assert np.all(np.isfinite(res.poses))
 
 
-def test_an_obstacle_over_a_via_point_is_refused_with_the_reason(box_skill, tmp_path):
-    """The beam lowered onto the box's carry height in front of the rack: a via-point is inside it."""
-    text = (models_dir() / "scenarios" / "box_shelf_beam_obstacle.yaml").read_text()
-    text = text.replace("[0.285, 0.095, 1.43]", "[0.285, 0.095, 1.37]")
-    path = tmp_path / "beam_low_obstacle.yaml"
-    path.write_text(text)
-    with pytest.raises(ClearanceError, match="no free path.*from a via-point.*pinned"):
-        task = _task(box_skill, scenario=str(path), kinematic=True)
+def test_a_goal_behind_the_beam_is_refused_with_the_reason(box_skill):
+    """The beam closes the low slots: the keyframe in front of one is inside it, so no repair can free it."""
+    with pytest.raises(ClearanceError, match="goal 'low_front'.*from a via-point.*pinned"):
+        task = _task(box_skill, scenario="box_shelf_beam_obstacle", goal="low_front", kinematic=True)
         pp.run_pick_and_place(task)
+    # A physical run is refused before the fit, by the carry check at that keyframe.
+    with pytest.raises(pp.PhysicalSetupError, match="low_front.*beam"):
+        _task(box_skill, scenario="box_shelf_beam_obstacle", goal="low_front")
 
 
 def test_a_goal_change_with_no_free_path_keeps_the_plan_in_effect(box_skill):
-    """During the run: the new goal's slot raised into the beam; its adaptation is refused, the old plan kept."""
+    """During the run: a change to a slot behind the beam; its adaptation is refused, the old plan kept."""
     from drake_lfd.poses import PoseAnchor
     from drake_lfd.systems.wiring import slot_keyframes
 
-    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True, leader_prior="additive")
+    task = _task(box_skill, scenario="box_shelf_beam_obstacle", kinematic=True)
     skill, tg = task.skill, lfd_time_grid(task.skill, task.duration)
     starts = _starts(task)
     rep, _ = pp.prepare_clearance(task, *starts, tg)
@@ -132,20 +136,22 @@ def test_a_goal_change_with_no_free_path_keeps_the_plan_in_effect(box_skill):
     k = int(np.argmin(np.abs(tg - 5.0)))
     six = skill.leader.to_tangent(in_effect[k - 1:k + 2])
     anchor = PoseAnchor(tg[k], in_effect[k], (six[2] - six[0]) / (tg[k + 1] - tg[k - 1]))
-    raised = slot_keyframes(task.scenario, "high_front+dz0.06")
-    plan = ad.condition(skill.plan(raised, *starts).leader, anchor=anchor)
+    closed = slot_keyframes(task.scenario, "low_front")
+    plan = ad.condition(skill.plan(closed, *starts).leader, anchor=anchor)
     out, meta = rep(ad, plan, tg[k], True, in_effect)
     assert meta["repair_held"] and not meta["repair_ok"] and "pinned" in meta["repair_reason"]
     assert np.array_equal(out, in_effect)
-    assert meta["clearance_unrepaired_m"] < 0 and meta["clearance_m"] >= rep.settings.margin
+    assert meta["clearance_unrepaired_m"] < 0 and meta["clearance_m"] >= rep.settings.required
     assert all(np.all(np.isfinite(np.asarray(v, float))) for v in (out, meta["clearance_m"], meta["repair_seconds"]))
 
 
-def test_the_beam_scene_physically_with_and_without_the_repair(run_pick_and_place):
-    """Without the repair the held box strikes the beam; with it the box is placed and nothing touches."""
-    # The additive leader's plan is the one that strikes the beam (planned clearance -11 mm); the default
-    # frame-aware leader carries the approach with the slot and clears it by 9.7 mm unrepaired.
-    repaired = run_pick_and_place(scenario="box_shelf_beam_obstacle", leader_prior="additive")
+@pytest.mark.parametrize("path", OBSTACLE_SCENARIOS, ids=lambda p: p.stem)
+def test_each_obstacle_scene_physically_with_and_without_the_repair(run_pick_and_place, path):
+    """The default leader: without the repair the held box strikes the obstacle; with it the box is placed and
+    the run keeps the margin."""
+    model = next(d.add_model.name for d in load_scenario(path).directives
+                 if d.add_model is not None and "obstacle" in d.add_model.file)
+    repaired = run_pick_and_place(scenario=path.stem)
     assert repaired["repairs"] >= 1 and repaired["clearance_min_unrepaired_m"] < 0
     # The plans keep the margin plus the tracking allowance, and so the run itself (SceneGraph on the logged
     # joints and box) keeps the margin.
@@ -155,8 +161,10 @@ def test_the_beam_scene_physically_with_and_without_the_repair(run_pick_and_plac
     assert not repaired["box_dropped"] and repaired["box_final_position_error_m"] < 0.02
     assert repaired["box_slip_max_m"] <= 0.010 and repaired["joint_limit_violations"] == 0
     assert repaired["closed_chain_position_error_max_m"] <= 0.005
+    assert repaired["closed_chain_rotation_error_max_rad"] <= np.radians(2.0)
     assert repaired["targets_missed"] == []
-    unrepaired = run_pick_and_place(scenario="box_shelf_beam_obstacle", no_repair=True, leader_prior="additive")
+    unrepaired = run_pick_and_place(scenario=path.stem, no_repair=True)
     assert unrepaired["repairs"] == 0 and unrepaired["clearance_min_planned_m"] < 0
-    assert "obstacle_beam" in unrepaired["box_touched_while_held"]
+    assert unrepaired["clearance_min_m"] < 0                       # the run went into the obstacle
+    assert f"obstacle_{model}" in unrepaired["box_touched_while_held"]
     assert unrepaired["targets_missed"]
