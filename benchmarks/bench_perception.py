@@ -18,16 +18,30 @@ for that loop.  The loop runs the fused pipeline (both hands -> one box pose)
 and, alternating with it in the same run, the previous per-hand one, so the
 two are timed under the same load.
 
+For the video source it then states the issue's bound and its verdict, on
+wall time and on CPU time (the simulator thread's): the whole tick's p50
+against 1.5 x (the vision floor + the IK's own cost) and its p99 against the
+33.3 ms budget.  The vision floor is OpenCV's own decode + ``detectMarkers``
++ ``solvePnP`` on the loop's own video, frame by frame, alone; the IK's own
+cost is Drake's C++ dual-arm differential IK alone on fixed targets; both are
+measured in every round, between the transport runs, under the same load.
+It also prints the load average, the CPU the process's other threads
+(OpenBLAS, OpenCV, FFmpeg workers) spent during the runs, and how often the
+tick's thread was preempted: on a shared machine wall time minus CPU time is
+the time the tick waited for a core.
+
 Usage::
 
-    python benchmarks/bench_perception.py [--duration 6] [--repeat 3] [--cores 2]
+    python benchmarks/bench_perception.py [--duration 6] [--repeat 3] [--cores 2] [--loop [--loop-repeat 3]]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
+import threading
 import time
 
 import cv2
@@ -53,6 +67,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=6.0)
     ap.add_argument("--repeat", type=int, default=3, help="passes over the frames for the timings")
     ap.add_argument("--cores", type=int, default=2)
+    ap.add_argument("--cv-threads", type=int, default=1,
+                    help="OpenCV threads, for the frames and the loop (default: the transport's own default)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--loop-repeat", type=int, default=3, help="runs of the whole loop per source")
     ap.add_argument("--loop", action="store_true",
@@ -62,7 +78,7 @@ def main(argv=None) -> int:
     if hasattr(os, "sched_setaffinity"):
         cpus = sorted(os.sched_getaffinity(0))[: args.cores]
         os.sched_setaffinity(0, cpus)
-    cv2.setNumThreads(args.cores)
+    cv2.setNumThreads(args.cv_threads)
     camera = load_camera()
     config = SynthConfig(duration=args.duration, seed=args.seed, drop_fraction=0.1, occlusion_fraction=0.1,
                          long_occlusion=0.8)
@@ -153,7 +169,7 @@ def main(argv=None) -> int:
             print(f"| {name:<8} | {hand:<5} | {int(v.sum()):>9} / {int((~lost[:, k]).sum()):<9} | {e.mean():11.2f} | "
                   f"{np.percentile(e, 95):10.2f} | {e.max():10.2f} | {ang} |")
     if args.loop:
-        _loop(args, float(np.percentile(vision_floor, 50)), float(np.percentile(vision_floor, 99)))
+        _loop(args)
     return 0
 
 
@@ -163,21 +179,19 @@ def _subpix_params():
     return params
 
 
-def _ik_alone_ms(task, n_ticks: int) -> np.ndarray:
-    """Per-tick wall ms of the transport's C++ dual-arm differential IK alone, held on fixed targets."""
+def _ik_alone_ms(task, n_ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-tick wall and CPU ms of the transport's C++ dual-arm differential IK alone, held on fixed targets."""
     from pydrake.common.value import AbstractValue
     from pydrake.math import RigidTransform
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantValueSource
 
-    from drake_lfd.systems.adam import load_adam_plant
     from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
     from drake_lfd.systems.simulation import make_simulator, simulate
 
-    plant, _ = load_adam_plant()
-    X0 = DualArmDiffIK(task.q0, plant=plant).tcp_poses(task.q0)
+    X0 = DualArmDiffIK(task.q0, plant=task.control_plant).tcp_poses(task.q0)
     builder = DiagramBuilder()
-    ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=plant))
+    ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=task.control_plant))
     for side in ("left", "right"):
         target = RigidTransform(X0[side].rotation(), X0[side].translation() + [0.0, 0.0, 0.05])
         source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(target)))
@@ -185,13 +199,97 @@ def _ik_alone_ms(task, n_ticks: int) -> np.ndarray:
     diagram = builder.Build()
     result = simulate(make_simulator(diagram, [lambda ctx: ik.initialize(ctx, diagram)]), n_ticks / 30.0,
                       time_steps=True)
-    return np.asarray(result.step_wall_ms[1:])
+    return np.asarray(result.step_wall_ms[1:]), np.asarray(result.step_cpu_ms[1:])
 
 
-def _loop(args, floor_p50: float, floor_p99: float):
+def _vision_floor_ms(video, camera, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame wall and CPU ms of OpenCV's own decode + ``detectMarkers`` + ``solvePnP`` on ``video``, alone:
+    no validation, no disambiguation, no world pose (the least work the tracking must do)."""
+    detector = cv2.aruco.ArucoDetector(aruco_dictionary(cfg.dictionary), _subpix_params())
+    h = 0.5 * cfg.marker_length
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
+    cap, _, _ = open_video(video)
+    wall, cpu = [], []
+    try:
+        while True:
+            w0, c0 = time.perf_counter(), time.thread_time()
+            ok, img = cap.read()
+            if not ok:
+                break
+            corners, ids, _ = detector.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+            for c in corners:
+                cv2.solvePnP(obj, c.reshape(4, 1, 2).astype(np.float64), camera.K, camera.distortion,
+                             flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            wall.append((time.perf_counter() - w0) * 1e3)
+            cpu.append((time.thread_time() - c0) * 1e3)
+    finally:
+        cap.release()
+    return np.asarray(wall), np.asarray(cpu)
+
+
+def _other_threads_cpu_s() -> float:
+    """CPU seconds so far of this process's threads other than the calling one (Linux; 0 elsewhere)."""
+    me, total = threading.get_native_id(), 0.0
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return 0.0
+    for tid in tids:
+        if int(tid) == me:
+            continue
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
+def _preemptions() -> int:
+    """Involuntary context switches of the calling thread so far (Linux; 0 elsewhere)."""
+    who = getattr(resource, "RUSAGE_THREAD", None)
+    return resource.getrusage(who).ru_nivcsw if who is not None else 0
+
+
+def _load() -> str:
+    return "/".join(f"{v:.2f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+
+
+def _median_pct(runs, q) -> float:
+    return float(np.median([np.percentile(r, q) for r in runs]))
+
+
+def _verdict_table(floor, ik, tick, budget: float):
+    """The issue's bound for the transport tick and its verdict, on wall and on CPU time.
+
+    ``floor``, ``ik``, ``tick``: {"wall": [per-run ms arrays], "cpu": [...]} (per frame / per tick); each cell
+    is the median over the runs of that run's percentile.
+    """
+    cell = {(k, kind, q): _median_pct(d[kind], q) for k, d in (("floor", floor), ("ik", ik), ("tick", tick))
+            for kind in ("wall", "cpu") for q in (50, 99)}
+    cols = [("wall", 50), ("wall", 99), ("cpu", 50), ("cpu", 99)]
+    bound = {c: 1.5 * (cell[("floor",) + c] + cell[("ik",) + c]) for c in cols}
+    print("\ntransport tick against the issue's bound (video, fused; median over the runs of each run's p50 / p99)")
+    print(f"| {'':<50} | wall p50 | wall p99 |  CPU p50 |  CPU p99 |")
+    print(f"|{'-' * 52}|----------|----------|----------|----------|")
+    for label, key in (("vision floor: decode + detectMarkers + solvePnP", "floor"),
+                       ("IK alone (Drake's C++ dual-arm differential IK)", "ik"), ("whole tick", "tick")):
+        print(f"| {label:<50} | " + " | ".join(f"{cell[(key,) + c]:8.2f}" for c in cols) + " |")
+    print(f"| {'bound: 1.5 x (floor + IK)':<50} | " + " | ".join(f"{bound[c]:8.2f}" for c in cols) + " |")
+    print(f"| {'tick / bound':<50} | " + " | ".join(f"{cell[('tick',) + c] / bound[c]:8.2f}" for c in cols) + " |")
+    p50 = {k: "met" if cell[("tick", k, 50)] <= bound[(k, 50)] else "MISSED" for k in ("wall", "cpu")}
+    p99 = {k: "met" if cell[("tick", k, 99)] <= budget else "MISSED" for k in ("wall", "cpu")}
+    print(f"| {'verdict p50 <= 1.5 x (floor + IK)':<50} | {p50['wall']:>8} | {'':>8} | {p50['cpu']:>8} | {'':>8} |")
+    print(f"| {f'verdict p99 <= {budget:.1f} ms budget':<50} | {'':>8} | {p99['wall']:>8} | {'':>8} | "
+          f"{p99['cpu']:>8} |")
+
+
+def _loop(args):
     """Per-stage wall and CPU time of the whole diagram, per source, against the 33.3 ms budget of a 30 Hz tick:
     the fused pipeline (both hands -> one box pose) and, in the same run, alternating with it, the previous
-    per-hand one (the safety filter on each hand, the box from their mean)."""
+    per-hand one (the safety filter on each hand, the box from their mean); for the video source, in every
+    round also the vision floor and the IK alone, and the issue's bound and verdict."""
     # The transport diagram loads pydrake: only for --loop.
     from drake_lfd.systems.transport import TransportOptions, prepare_transport, run_transport
 
@@ -202,23 +300,37 @@ def _loop(args, floor_p50: float, floor_p99: float):
              "follower_adapter": "follower adapter (eq. 10)", "ik_station_rest": "IK + station + framework",
              "tick": "whole tick (wall)", "tick_cpu": "whole tick (CPU, simulator thread)"}
     pipelines = ("fused", "per-hand")
+    print(f"\nloop: load average (1/5/15 min) at the start {_load()}")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = SynthConfig(duration=9.0, hold_start=4.0, long_occlusion=0.8, seed=args.seed)
         out = write_synthetic(tmp, cfg, progress=None)
+        camera = load_camera()
         for source, inp in (("video", out.video), ("keypoints", out.keypoints)):
             runs = {p: [] for p in pipelines}
+            floor = {"wall": [], "cpu": []}
+            ik = {"wall": [], "cpu": []}
             for _ in range(args.loop_repeat):
+                if source == "video":  # the floor and the IK alone, in every round, under the same load
+                    cv2.setNumThreads(args.cv_threads)
+                    w, c = _vision_floor_ms(inp, camera, cfg)
+                    floor["wall"].append(w)
+                    floor["cpu"].append(c)
+                    w, c = _ik_alone_ms(prepare_transport(TransportOptions(source=source, input=inp)), 270)
+                    ik["wall"].append(w)
+                    ik["cpu"].append(c)
                 for p in pipelines:  # round robin: the machine's load falls on both alike
-                    c0 = time.process_time()
-                    summary = run_transport(prepare_transport(TransportOptions(source=source, input=inp,
-                                                                               per_hand=p == "per-hand")))[0]
-                    runs[p].append((summary, time.process_time() - c0))
+                    task = prepare_transport(TransportOptions(source=source, input=inp, per_hand=p == "per-hand",
+                                                              cv_threads=args.cv_threads))
+                    c0, o0, n0 = time.process_time(), _other_threads_cpu_s(), _preemptions()
+                    summary, _, result, _ = run_transport(task)
+                    runs[p].append((summary, time.process_time() - c0, _other_threads_cpu_s() - o0,
+                                    _preemptions() - n0, result))
             print()
             print(f"loop, source {source}: 9 s carry, 20 % frames lost + 0.8 s occlusion, no Meshcat, "
                   f"{args.loop_repeat} runs per pipeline, alternating (per stage over all their ticks: median of "
-                  f"the runs' p50 / p99)")
-            print(f"| {'stage':<30} | fused p50 | fused p99 | per-hand p50 | per-hand p99 | fused p99 / 33.3 ms |")
-            print(f"|{'-' * 32}|-----------|-----------|--------------|--------------|---------------------|")
+                  f"the runs' p50 / p99); load average now {_load()}")
+            print(f"| {'stage':<34} | fused p50 | fused p99 | per-hand p50 | per-hand p99 | fused p99 / 33.3 ms |")
+            print(f"|{'-' * 36}|-----------|-----------|--------------|--------------|---------------------|")
             for key, label in names.items():
                 cells = []
                 for p in pipelines:
@@ -230,25 +342,28 @@ def _loop(args, floor_p50: float, floor_p99: float):
                 f = ("%9.2f | %9.2f" % cells[0]) if cells[0] else f"{'-':>9} | {'-':>9}"
                 h = ("%12.2f | %12.2f" % cells[1]) if cells[1] else f"{'-':>12} | {'-':>12}"
                 share = f"{100 * cells[0][1] / budget:18.1f}%" if cells[0] else f"{'-':>19}"
-                print(f"| {label:<30} | {f} | {h} | {share} |")
+                print(f"| {label:<34} | {f} | {h} | {share} |")
             if source == "video":
-                ik = _ik_alone_ms(prepare_transport(TransportOptions(source=source, input=inp)), 270)
-                tick = [r[0]["stage_ms"]["tick"] for r in runs["fused"]]
-                for q, fl, key in ((50, floor_p50, "p50"), (99, floor_p99, "p99")):
-                    bound = 1.5 * (fl + float(np.percentile(ik, q)))
-                    t = float(np.median([v[key] for v in tick]))
-                    print(f"  whole tick {key} {t:.2f} ms vs 1.5 x (vision floor {fl:.2f} + IK alone "
-                          f"{np.percentile(ik, q):.2f}) = {bound:.2f} ms: {t / bound:.2f} of the bound"
-                          + (f"; budget 33.3 ms: {'within' if t <= budget else 'over'}" if q == 99 else ""))
+                fused = runs["fused"]
+                tick = {"wall": [np.asarray(r[4].step_wall_ms[1:]) for r in fused],
+                        "cpu": [np.asarray(r[4].step_cpu_ms[1:]) for r in fused]}
+                _verdict_table(floor, ik, tick, budget)
+            else:
+                tick = [r[0]["stage_ms"] for r in runs["fused"]]
+                for kind, key in (("wall", "tick"), ("CPU", "tick_cpu")):
+                    t99 = float(np.median([v[key]["p99"] for v in tick]))
+                    print(f"  fused tick p99 on {kind} {t99:.2f} ms: "
+                          f"{'within' if t99 <= budget else 'over'} the 33.3 ms budget")
             for p in pipelines:
-                for s, cpu in runs[p]:
-                    ticks = int(round(s["duration_s"] * 30))
-                    wall = s["duration_s"] / s["realtime_factor"]
+                for s, cpu, other, preempt, result in runs[p]:
+                    ticks = len(result.step_wall_ms) - 1
                     chain = s["closed_chain_position_error_max_m"]
-                    print(f"  {p} run: {ticks} ticks in {wall:.2f} s wall = {ticks / wall:.0f} ticks/s (need 30); "
-                          f"CPU {cpu:.2f} s incl. fit and set-up; follower max "
+                    print(f"  {p} run: {ticks} ticks in {result.wall:.2f} s wall = {ticks / result.wall:.0f} ticks/s "
+                          f"(need 30); CPU {cpu:.2f} s incl. fit and set-up, other threads {1e3 * other:.0f} ms; "
+                          f"tick thread preempted {preempt / max(ticks, 1):.1f} times a tick; follower max "
                           f"{1e3 * (s['follower_error_max_m'] or 0):.2f} mm; closed chain max "
                           f"{'-' if chain is None else f'{1e3 * chain:.2f} mm'}")
+    print(f"loop: load average at the end {_load()}")
 
 
 if __name__ == "__main__":
