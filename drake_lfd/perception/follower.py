@@ -118,11 +118,13 @@ class ApproachReplanner:
         via_poses = np.asarray(via_poses, float)
         if via_poses.shape != (self.via_times.size, 7):
             raise DrakeLfdError(f"via_poses: expected shape ({self.via_times.size}, 7), got {via_poses.shape}")
+        # The adapter's trusted path (bitwise its validating one): the rows are checked here, finite and of
+        # the right shape, and the anchor's time is clipped into the span.
         if anchor_phase is None or not self.anchored(anchor_phase):
-            return self._pad.condition_six(self._tangent(via_poses))
+            return self._pad.condition_six_trusted(self._tangent(via_poses))
         ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
         six = self._tangent(np.vstack([via_poses, np.asarray(anchor_pose, float)[None]]))
-        return self._pad.condition_six(six[:-1], Anchor(ta, six[-1]))
+        return self._pad.condition_six_trusted(six[:-1], Anchor(ta, six[-1]))
 
     def _tangent(self, poses):
         """As :meth:`PosePrimitive.to_tangent` for the tick's own (finite, unit) poses, without its overhead."""
@@ -211,7 +213,9 @@ class CarryWindow:
         P = np.vstack([before, last, target]).astype(float)
         q0 = last[3:] / np.linalg.norm(last[3:])
         rel = np.concatenate([P[:, :3] - last[:3], log_map(P[:, 3:], q0)], axis=1)
-        six = self._ad.condition(rel)
+        if not np.isfinite(rel).all():  # checked once here: the adapter's trusted path does not check
+            raise DrakeLfdError("carry window: the poses it is conditioned on contain NaN or inf")
+        six = self._ad.condition_trusted(rel)
         out = np.concatenate([six[:, :3] + last[:3], exp_map(six[:, 3:], q0)], axis=1)
         return out
 

@@ -99,8 +99,10 @@ class MovingGraspReplanner(ApproachReplanner):
         if anchor_phase is not None and self.anchored(anchor_phase):
             ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
             anchor = Anchor(ta, self._tangent(np.asarray(anchor_pose, float)[None])[0])
-        # The library's bordered update (the anchor's row batched over dimensions).
-        return self.primitive.to_pose7(self._vad.condition(six, vel, anchor))
+        # The library's bordered update (the anchor's row batched over dimensions), on its trusted path: the
+        # rows were checked here (finite poses, a finite velocity, the anchor clipped into the span) and the
+        # arithmetic is the validating path's, bitwise.
+        return self.primitive.to_pose7(self._vad.condition_trusted(six, vel, anchor))
 
     def carried(self, vias, grasp_velocity, phase: float) -> np.ndarray:
         """The via-poses (V, 7) after the first, moved rigidly with the grasp's velocity to their via times
@@ -108,12 +110,14 @@ class MovingGraspReplanner(ApproachReplanner):
         vias = np.array(vias, float, copy=True)
         v, w = np.asarray(grasp_velocity[:3], float), np.asarray(grasp_velocity[3:], float)
         g = vias[-1].copy()
-        for k in range(1, len(vias)):
-            dt = float(np.clip(self.via_times[k] - phase, 0.0, self.lead))
-            if dt == 0.0:
-                continue
-            turn = exp_map(w * dt, _Q_ID)
-            vias[k, :3] = g[:3] + v * dt + quat_rotate(turn, vias[k, :3] - g[:3])
+        dt = np.clip(self.via_times - phase, 0.0, self.lead)
+        dt[0] = 0.0
+        k = np.flatnonzero(dt != 0.0)
+        if k.size:
+            # All the moved rows at once, each row's arithmetic as for one (the same elementwise operations).
+            d = dt[k, None]
+            turn = exp_map(w * d, _Q_ID)
+            vias[k, :3] = g[:3] + v * d + quat_rotate(turn, vias[k, :3] - g[:3])
             vias[k, 3:] = quat_multiply(turn, vias[k, 3:])
         return vias
 

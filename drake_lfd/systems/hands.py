@@ -267,16 +267,20 @@ class HumanLedGraspTargets(LeafSystem):
         if self.via_rel.shape != (2, V - 1, 7) or self.starts.shape != (2, 7):
             raise DrakeLfdError(f"via_rel, starts: expected shapes (2, {V - 1}, 7) and (2, 7), got "
                                 f"{self.via_rel.shape} and {self.starts.shape}")
-        self._memo = (None, None, 0)  # (hand poses bytes, outputs, revision)
+        # (filtered poses bytes, (box, leader, follower), revision); the via-poses and the grasp velocities
+        # of that revision are made when first asked for (the carry asks for neither).
+        self._memo = (None, None, 0)
+        self._via_memo = [None, None]  # per palm: (revision, ViaPoses)
+        self._vel_memo = None  # (the inputs' key, (leader, follower) velocities)
         self._status = self.DeclareAbstractInputPort("status", AbstractValue.Make(
             FilterOutput(0.0, np.tile(_IDENTITY, (2, 1)), False, "waiting", 0.0, np.inf)))
         empty = ViaPoses(-1, self.via_times, np.tile(_IDENTITY, (V, 1)))
         for name, k in (("box_pose", 0), ("leader_target", 1), ("follower_target", 2)):
             self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(_IDENTITY.copy()),
-                                           lambda c, o, k=k: o.set_value(self.targets(c)[k]))
-        for name, k in (("leader_via_poses", 3), ("follower_via_poses", 4)):
+                                           lambda c, o, k=k: o.set_value(self._poses(c)[0][k]))
+        for name, k in (("leader_via_poses", 0), ("follower_via_poses", 1)):
             self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(empty),
-                                           lambda c, o, k=k: o.set_value(self.targets(c)[k]))
+                                           lambda c, o, k=k: o.set_value(self._vias(c, k)))
         if self.from_box:
             self._fused = self.DeclareAbstractInputPort("fused_box", AbstractValue.Make(
                 FusedBox(0.0, _IDENTITY.copy(), np.zeros(6), False, "waiting")))
@@ -301,25 +305,42 @@ class HumanLedGraspTargets(LeafSystem):
             return zero, zero
         status = self._status.Eval(context)
         fused = self._fused.Eval(context)
+        (box, leader, follower), rev = self._poses(context)
+        # Both ports ask on the same tick: the pair is made once for the inputs it is a function of.
+        key = (rev, status.mode, bool(fused.valid), np.asarray(fused.twist, float).tobytes())
+        if self._vel_memo is not None and self._vel_memo[0] == key:
+            return self._vel_memo[1]
         if status.mode != "tracking" or not fused.valid:
-            return zero, zero
-        tw = np.array(fused.twist, float)
-        for sl, cap in ((slice(0, 3), self.max_twist[0]), (slice(3, 6), self.max_twist[1])):
-            n = np.linalg.norm(tw[sl])
-            if n > cap:
-                tw[sl] *= cap / n
-        box, leader, follower = self.targets(context)[:3]
-        return velocity_at(box, tw, leader), velocity_at(box, tw, follower)
+            out = (zero, zero)
+        else:
+            tw = np.array(fused.twist, float)
+            for sl, cap in ((slice(0, 3), self.max_twist[0]), (slice(3, 6), self.max_twist[1])):
+                n = np.linalg.norm(tw[sl])
+                if n > cap:
+                    tw[sl] *= cap / n
+            out = (velocity_at(box, tw, leader), velocity_at(box, tw, follower))
+        self._vel_memo = (key, out)
+        return out
 
-    def targets(self, context):
+    def _poses(self, context):
+        """``((box, leader, follower), revision)`` for the filtered poses now; a new revision when they moved."""
         hands = self._status.Eval(context).poses
         key = hands.tobytes()
         if key != self._memo[0]:
-            box, leader, follower = self.compute(hands)
-            rev = self._memo[2] + 1
-            vias = tuple(ViaPoses(rev, self.via_times, self.via_poses(k, tg)) for k, tg in enumerate((leader, follower)))
-            self._memo = (key, (box, leader, follower, *vias), rev)
-        return self._memo[1]
+            self._memo = (key, self.compute(hands), self._memo[2] + 1)
+        return self._memo[1], self._memo[2]
+
+    def _vias(self, context, k: int) -> ViaPoses:
+        """Palm k's via-poses (0 leader, 1 follower) for the filtered poses now (made once per revision)."""
+        poses, rev = self._poses(context)
+        memo = self._via_memo[k]
+        if memo is None or memo[0] != rev:
+            memo = self._via_memo[k] = (rev, ViaPoses(rev, self.via_times, self.via_poses(k, poses[1 + k])))
+        return memo[1]
+
+    def targets(self, context):
+        """(box, leader, follower, leader ViaPoses, follower ViaPoses) for the filtered poses now."""
+        return (*self._poses(context)[0], self._vias(context, 0), self._vias(context, 1))
 
 
 class PhaseClock(LeafSystem):
@@ -490,7 +511,8 @@ class PalmFollower(LeafSystem):
     def plan(self, st: FollowerState, via: np.ndarray, target: np.ndarray, phase: float, tick: int,
              grasp_velocity=None) -> Adaptation:
         """This tick's adaptation from the state, the via-poses (V, 7), the coupled target (7,), the phase and
-        (moving grasp) the grasp target's velocity (6,)."""
+        (moving grasp) the grasp target's velocity (6,).  The approach reads ``via`` and ``grasp_velocity``,
+        the carry ``target``: the other may be None."""
         if phase < self.t_grasp - 1e-9:
             rp = self.replanner
             if self.moving:
@@ -512,9 +534,15 @@ class PalmFollower(LeafSystem):
         tick = int(round(context.get_time() * TICK_HZ))
         st = FollowerState.from_vector(context.get_discrete_state(self._state).value())
         # Evaluating the inputs runs the upstream stages (targets from the hands); only this one is timed.
-        via, target = self._via.Eval(context).poses, np.asarray(self._target.Eval(context), float)
+        # Each mode reads only what it conditions on: the approach its via-poses (and the grasp's velocity),
+        # the carry its coupled target.
         phase = float(self._phase.Eval(context)[0])
-        vel = np.asarray(self._grasp_vel.Eval(context), float) if self.moving else None
+        via = target = vel = None
+        if phase < self.t_grasp - 1e-9:
+            via = self._via.Eval(context).poses
+            vel = np.asarray(self._grasp_vel.Eval(context), float) if self.moving else None
+        else:
+            target = np.asarray(self._target.Eval(context), float)
         t0 = _time.perf_counter()
         a = self.plan(st, via, target, phase, tick, vel)
         if a.mode == "approach":

@@ -150,6 +150,21 @@ def test_carry_window_meets_its_rows_and_commands_the_coupled_via_point(approach
     assert cw.tau[cw.i_next] == pytest.approx(DT)
 
 
+def test_carry_window_trusted_path_is_the_validating_one_and_nan_is_refused(approach):
+    from drake_lfd.errors import DrakeLfdError
+    from drake_lfd.perception.follower import CarryWindow
+
+    pp = approach[0]
+    cw = CarryWindow(pp.gmp.kernel, pp.gmp.hyperparameters, DT)
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        rel = rng.normal(0, 0.01, (3, 6))
+        assert np.array_equal(cw._ad.condition_trusted(rel), cw._ad.condition(rel))
+    before = np.array([0.4, 0.1, 0.8, 0, 0, 0, 1.0])
+    with pytest.raises(DrakeLfdError, match="NaN"):
+        cw.condition(before, before, np.r_[np.nan, before[1:]])
+
+
 def test_rate_limit_cuts_position_and_rotation_separately():
     from drake_lfd.perception.follower import rate_limit_pose7
 

@@ -115,3 +115,63 @@ def test_bad_velocity(approach):
     mg, _, world, target0, rel_pre = approach
     with pytest.raises(DrakeLfdError, match="velocity"):
         mg.tangent_velocity(target0, [0.0, np.nan, 0, 0, 0, 0])
+
+
+def _carried_one_by_one(mg, vias, vel, phase):
+    """The carried via-poses computed one row at a time (the definition, row by row)."""
+    from drake_lfd.se3 import exp_map, quat_multiply, quat_rotate
+
+    out = np.array(vias, float, copy=True)
+    g = out[-1].copy()
+    for k in range(1, len(out)):
+        dt = float(np.clip(mg.via_times[k] - phase, 0.0, mg.lead))
+        if dt == 0.0:
+            continue
+        turn = exp_map(vel[3:] * dt, np.array([0.0, 0.0, 0.0, 1.0]))
+        out[k, :3] = g[:3] + vel[:3] * dt + quat_rotate(turn, out[k, :3] - g[:3])
+        out[k, 3:] = quat_multiply(turn, out[k, 3:])
+    return out
+
+
+def test_carried_moves_all_rows_at_once_bitwise_as_one_by_one(approach):
+    mg, _, world, target0, rel_pre = approach
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        tg = np.r_[target0[:3] + rng.normal(0, 0.05, 3), Rotation.random(random_state=rng).as_quat()]
+        vias = np.vstack([world[0], compose_pose7(tg, rel_pre), tg])
+        vel = rng.normal(0, 1, 6) * rng.choice([0.0, 1e-6, 0.1, 1.0])
+        phase = rng.uniform(-0.2, mg.t_grasp + 0.2)
+        got = mg.carried(vias, vel, phase)
+        assert np.array_equal(got, _carried_one_by_one(mg, vias, vel, phase))
+        assert np.array_equal(got[0], vias[0])  # the start never moves
+        # The grasp row is the box moved with its velocity by the clipped lead time.
+        dt = float(np.clip(mg.via_times[-1] - phase, 0.0, mg.lead))
+        np.testing.assert_allclose(got[-1, :3], tg[:3] + vel[:3] * dt, atol=1e-12)
+
+
+def test_the_trusted_conditioning_is_the_validating_one_bitwise(approach):
+    from drake_lfd.pathwise import Anchor
+
+    mg, _, world, target0, rel_pre = approach
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        tg = np.r_[target0[:3] + rng.normal(0, 0.05, 3), Rotation.random(random_state=rng).as_quat()]
+        vias = np.vstack([world[0], compose_pose7(tg, rel_pre), tg])
+        vel = rng.normal(0, 0.3, 6)
+        ta = rng.uniform(0.0, mg.t_grasp)
+        anchor = Anchor(ta, mg._tangent(world[int(rng.integers(len(world)))][None])[0])
+        six, v6 = mg._tangent(vias), mg.tangent_velocity(vias[-1], vel)[None]
+        assert np.array_equal(mg._vad.condition_trusted(six, v6, anchor), mg._vad.condition(six, v6, anchor))
+        assert np.array_equal(mg._vad.condition_trusted(six, v6), mg._vad.condition(six, v6))
+
+
+def test_nan_via_poses_are_refused_before_the_trusted_path(approach):
+    from drake_lfd.errors import DrakeLfdError
+
+    mg, _, world, target0, rel_pre = approach
+    vias = np.vstack([world[0], compose_pose7(target0, rel_pre), target0])
+    vias[1, 0] = np.nan
+    with pytest.raises(DrakeLfdError, match="NaN"):
+        mg.condition_moving(vias, np.zeros(6), 0.5, world[10])
+    with pytest.raises(DrakeLfdError, match="NaN"):
+        mg.condition_moving(vias[[0, 0, 2]], np.zeros(6), 0.5, np.full(7, np.nan))
