@@ -106,6 +106,7 @@ class ArucoHandTracker:
         reason = ["not detected", "not detected"]
         reproj = np.full(2, np.nan)
         found = {} if ids is None else {int(i): c for i, c in zip(ids.reshape(-1), corners)}
+        world = []
         for k, mid in enumerate(self.marker_ids):
             if mid not in found:
                 continue
@@ -118,9 +119,12 @@ class ArucoHandTracker:
                 reason[k] = f"reprojection {err:.2f} px > {self.max_reprojection_px} px"
                 continue
             self._prev_R[k] = X_CM[:3, :3]
-            poses[k] = matrix_to_pose7(self.camera.pose_to_world(X_CM))
+            world.append(self.camera.pose_to_world(X_CM))
             valid[k] = True
             reason[k] = ""
+        if world:
+            # Both hands' rotations in one call (scipy's per-call overhead is most of it; each row's the same).
+            poses[valid] = matrix_to_pose7(np.stack(world))
         return HandObservation(float(time), poses, valid, True, int(frame), tuple(reason), reprojection_px=reproj)
 
 
