@@ -9,9 +9,9 @@ second slot at the first change time, and at the second change time the
 second slot turned about the vertical and shifted sideways (world y) and in
 depth (world x); the box's width is drawn too.  The ranges are printed and
 every one of them is an option.  Each run is ``diagrams/pick_and_place.py``
-driven through its command line (``--goal``, ``--box-width``, ``--summary``),
-in worker processes (``--jobs``), each of which fits the skill once and
-reuses it: the fit is the same for every run and not what is measured.
+run through its command line (``--goal``, ``--box-width``, ``--summary``), a
+process of its own, ``--jobs`` at a time; the fitted skill is cached, so only
+the first run fits it and the fit is not what is measured.
 
 Every run ends in one of:
 
@@ -34,16 +34,15 @@ stderr.  Exit status 0 when no run is silent or crashed.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import dataclasses
-import importlib.util
 import json
-import multiprocessing as mp
 import os
+import subprocess
 import sys
 import tempfile
 import time
+from multiprocessing.pool import ThreadPool
 from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -101,75 +100,34 @@ def draw_schedules(n: int, seed: int, ranges: Ranges) -> list[dict]:
     return out
 
 
-# -- the worker (one per process; fits once) ---------------------------------------------------------------
+# -- one run ----------------------------------------------------------------------------------------------
 
-_MODULE = None
-
-
-def _load_diagram():
-    global _MODULE
-    if _MODULE is None:
-        spec = importlib.util.spec_from_file_location("pick_and_place_cli", ROOT / "diagrams" / "pick_and_place.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        import drake_lfd.skill
-
-        original = drake_lfd.skill.DualArmSkill.fit.__func__
-        fitted = {}
-
-        def fit_once(cls, *a, **k):
-            # The same demonstration and seed in every run: fit on the first, reuse after.
-            key = repr((k.get("seed"), len(a)))
-            if key not in fitted:
-                fitted[key] = original(cls, *a, **k)
-            return fitted[key]
-
-        drake_lfd.skill.DualArmSkill.fit = classmethod(fit_once)
-        _MODULE = mod
-    return _MODULE
-
-
-@contextlib.contextmanager
-def _fds_to(path: Path):
-    """The run's stdout and stderr (Drake's C++ warnings included) to a file, not to the progress bar."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = os.dup(1), os.dup(2)
-    with open(path, "w") as f:
-        os.dup2(f.fileno(), 1)
-        os.dup2(f.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
+#: the diagram's exit statuses (drake_lfd.systems.pick_and_place_summary); any other is a crash
+KNOWN_EXITS = (0, 2, 3, 4, 5)
 
 
 def run_schedule(job: dict) -> dict:
-    """One run through the diagram's command line; returns the job with exit status, summary and output."""
-    mod = _load_diagram()
+    """One run of ``diagrams/pick_and_place.py`` as a user runs it, in its own process: exit status, summary, output.
+
+    Every run loads the fitted skill from the cache (the first one fits it), so the fit is not what is
+    measured; a process of its own per run means no run sees another's state.
+    """
     out_dir = Path(job["out_dir"])
     summary_path = out_dir / f"run{job['index']:04d}.json"
     log_path = out_dir / f"run{job['index']:04d}.log"
-    argv = ["--goal", job["goal"], "--box-width", f"{job['box_width']}", "--summary", str(summary_path),
-            "--no-meshcat", *job["extra"]]
+    cmd = [sys.executable, str(ROOT / "diagrams" / "pick_and_place.py"), "--goal", job["goal"],
+           "--box-width", f"{job['box_width']}", "--summary", str(summary_path), "--no-meshcat", *job["extra"]]
     t0 = time.perf_counter()
-    error = None
-    try:
-        with _fds_to(log_path):
-            rc = mod.main(argv)
-    except SystemExit as e:  # argparse or a refusal through SystemExit
-        rc = e.code if isinstance(e.code, int) else 1
-    except Exception as e:  # noqa: BLE001 - a crash is an outcome to report, not to stop the batch on
-        rc, error = None, f"{type(e).__name__}: {e}"
+    with open(log_path, "w") as log:
+        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT).returncode
     wall = time.perf_counter() - t0
+    text = log_path.read_text(errors="replace")
+    error = None
+    if "Traceback (most recent call last)" in text or rc not in KNOWN_EXITS:
+        tail = [ln for ln in text.strip().splitlines() if ln.strip()][-1:] or [f"exit {rc}"]
+        rc, error = None, f"exit {rc}: {tail[0].strip()}"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
-    log = log_path.read_text(errors="replace") if log_path.exists() else ""
-    return dict(job, exit=rc, error=error, summary=summary, log=log, wall_s=wall)
+    return dict(job, exit=rc, error=error, summary=summary, log=text, wall_s=wall)
 
 
 # -- judging a run ------------------------------------------------------------------------------------------
@@ -284,6 +242,8 @@ def main(argv=None) -> int:
     schedules = draw_schedules(args.schedules, args.seed, ranges)
     if args.only is not None:
         schedules = [s for s in schedules if s["index"] in set(args.only)]
+    if not schedules:
+        ap.error("--only: no schedule of the draw has these indices")
     print(f"{len(schedules)} random schedules, seed {args.seed}, {mode}, {args.jobs} jobs")
     print(f"ranges: {ranges.describe()}")
     if args.extra:
@@ -300,13 +260,19 @@ def main(argv=None) -> int:
     counts = {k: 0 for k in ("success", "handled", "failed", "silent", "crashed")}
     t0 = time.perf_counter()
     _progress(0, len(jobs), t0, counts)
-    ctx = mp.get_context("fork")
-    with ctx.Pool(min(args.jobs, len(jobs))) as pool:
-        for r in pool.imap_unordered(run_schedule, jobs):
-            r.update(judge(r, args.kinematic))
-            counts[r["outcome"]] += 1
-            results.append(r)
-            _progress(len(results), len(jobs), t0, counts)
+
+    def finished(r):
+        r.update(judge(r, args.kinematic))
+        counts[r["outcome"]] += 1
+        results.append(r)
+        _progress(len(results), len(jobs), t0, counts)
+
+    # The first run alone (it fits and caches the skill if the cache has none), then the rest in parallel:
+    # each run is a process of its own, so threads are enough to keep --jobs of them going.
+    finished(run_schedule(jobs[0]))
+    with ThreadPool(max(1, min(args.jobs, len(jobs) - 1))) as pool:
+        for r in pool.imap_unordered(run_schedule, jobs[1:]):
+            finished(r)
     sys.stderr.write("\n")
     results.sort(key=lambda r: r["index"])
     n = len(results)

@@ -84,10 +84,10 @@ PICK_AND_PLACE_RULES = {
     "seed": Seed(),
     "cache_dir": OutputDir(optional=True),
     "carry_speed_limit": Number(lo=0.0, lo_open=True, hi=10.0, optional=True, unit="m/s"),
-    # branch stream's flags (--swap's items and the combinations are checked in prepare_task)
+    # --swap's items and the flag combinations are checked in prepare_task
     "goal_stream": InputFile(optional=True, text=True, suffixes=(".csv",), what="goal stream CSV"),
     "leader": Choice(("left", "right")),
-    # branch cycles' flags (their combinations are checked in prepare_task)
+    # the cycles' combinations are checked in prepare_task
     "cycles": Number(lo=1, hi=100000, integer=True, optional=True),
     "soak": Number(lo=0.0, lo_open=True, hi=MAX_DURATION_S / 60.0, optional=True, unit="simulated minutes"),
     "soak_seed": Seed(),
