@@ -168,3 +168,30 @@ def product_of_gaussians(means: np.ndarray, covs: np.ndarray, jitter: float = 1e
     mean = np.einsum("...ij,...j->...i", cov, info)
     cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
     return mean, cov
+
+
+def fuse_local_gaussians(frames, local_mean: np.ndarray, local_var: np.ndarray):
+    """The product of each frame's local Gaussians, taken to the world frame.
+
+    The task-parameterized GPR and ProMP keep, per frame, a local mean and an
+    independent (diagonal) variance per step; a frame maps them to the world
+    (``mu_j = A_j m_j + b_j``, ``Sigma_j = A_j diag(v_j) A_j^T``) and the product
+    of Gaussians fuses the frames.
+
+    Parameters
+    ----------
+    frames : sequence of Frame2D, length P
+    local_mean, local_var : ndarray, shape (P, N, 2)
+
+    Returns
+    -------
+    mean : ndarray, shape (N, 2)
+    cov : ndarray, shape (N, 2, 2)
+    """
+    means = np.empty_like(local_mean)
+    covs = np.empty((len(frames), local_mean.shape[1], 2, 2))
+    for j, frame in enumerate(frames):
+        means[j] = frame.to_world(local_mean[j])
+        a = frame.rotation
+        covs[j] = np.einsum("ik,nk,jk->nij", a, local_var[j], a)
+    return product_of_gaussians(means, covs)

@@ -40,7 +40,7 @@ import numpy as np
 from movement_primitives.promp import ProMP
 
 from drake_lfd.compare.base import Method
-from drake_lfd.compare.frames import product_of_gaussians
+from drake_lfd.compare.frames import fuse_local_gaussians
 from drake_lfd.errors import DrakeLfdError
 
 WEIGHT_PRIORS = ("isotropic", "frame-distance")
@@ -106,10 +106,4 @@ class TPProMP(Method):
 
     def adapt_with_cov(self, start, goal):
         self._check_adapt_args(start, goal)
-        means = np.empty_like(self.local_mean_)
-        covs = np.empty((2, len(self.t_), 2, 2))
-        for j, frame in enumerate((start, goal)):
-            means[j] = frame.to_world(self.local_mean_[j])
-            a = frame.rotation
-            covs[j] = np.einsum("ik,nk,jk->nij", a, self.local_var_[j], a)
-        return product_of_gaussians(means, covs)
+        return fuse_local_gaussians((start, goal), self.local_mean_, self.local_var_)
