@@ -1,28 +1,62 @@
 #!/usr/bin/env python3
 """Each hot path against its floor -- the least work it must do -- measured in the same run.
 
-Rows (best of alternated batches: every pair is timed in turn, and on a shared
-machine the least-disturbed batch of each side is the fairest pair to divide):
+Rows (best of alternated batches: every function is timed in turn, and on a
+shared machine the least-disturbed batch of each side is the fairest pair to
+divide):
 
 * ``PoseAdapter.condition`` (6-D pose, 300 samples, 4 via-poses), the
   validating front door, and ``condition_six_trusted``, the control tick's
-  path. Floor: the gain product ``einsum`` on the same shapes plus scipy's
-  ``Rotation.from_rotvec(...).as_quat()`` on the 300 tangent rows (the
-  arithmetic an adaptation cannot skip; it reads no input and checks nothing).
+  path (via-points already in position + tangent rows);
 * the anchored update (a via-point at a run-time instant, value and rate, as
-  on a goal change) through both paths. Floor: the one above plus the anchor's
-  own unavoidable arithmetic in minimal numpy -- one kernel row (value and
-  derivative) against the grid, the via rows and the training rows, the
-  kernel sum of the mean there, the 2x2 Schur solve per dimension and the
-  second gain product.
+  on a goal change) through both paths;
 * movement_primitives' ProMP conditioned on a start and a goal plus its mean
   trajectory on the same 300 steps, beside ours (the ratio ProMP / ours).
-* with ``--ticks``: the pick-and-place's LfD stages per 30 Hz tick
-  (kinematic station, default schedule, no Meshcat) against the floor of
-  each tick: the same math-layer calls on the same inputs, made directly
-  (no Drake ports or events, no validation, no logging) -- on an ordinary
-  tick the two trajectory samples and their ``RigidTransform``, on a goal
-  tick also the plan, the two anchored adaptations and the coupling.
+
+The floors (:class:`Floors`). Everything that depends on the via *times* only
+is precomputed by the adapter once (the gain ``G = K(t, T) K(T, T)^-1``,
+``h(t)``, ``h(T)``, ``K(T, T)^-1``, the fixed rows' amplitudes); the floor
+reads those same arrays and does, per call, only what a new target forces --
+in plain numpy, the fewest calls found, preallocated output, no checks beyond
+those the operation's contract names:
+
+* condition, trusted (the math): the residual ``y - h(T)``, the gain product
+  ``h(t) + G (y - h(T))`` (one ``einsum``), and the exp map back to unit
+  quaternions *including* the product with the chart's reference rotation
+  (norm, sin, cos, one guard against a zero angle, one 4x4 product; no
+  renormalization). Last session's floor (``einsum`` + scipy's
+  ``Rotation.from_rotvec(...).as_quat()``) left the reference product out --
+  the output would be in the wrong frame -- and scipy's composition with it
+  costs 10x more, so it is printed for reference only;
+* condition, validating: the above plus what its contract adds -- the inputs
+  are poses, so the log map of the V via quaternions (a 4x4 product with the
+  conjugate reference, the short-way flip, atan2, one guard), and the least
+  validation: one ``isfinite`` over the input and the quaternion norms
+  against the unit tolerance. The table also gives the ratio against the
+  math alone, so the cost of validating is in plain sight;
+* the anchored update: the condition floor plus the anchor's own arithmetic
+  -- the mean's and the amplitude's splines at the anchor time (one knot
+  search, one Horner evaluation of both splines' coefficients side by side),
+  one kernel row (value and derivative) of the anchor against the grid, the
+  via rows and the training rows (one exp) with the amplitude products, the
+  kernel sum of the mean there, ``B = K(T, T)^-1 K(T, A)``, the 2x2 Schur
+  complement and its solve per dimension, and the correction folded into the
+  gain product (``G (r - K(T, A) c) + K(t, A) c``: less work than forming
+  ``K(t, A) - G K(T, A)``); validating, also the anchor's pose and rate in the
+  one ``isfinite`` and the log map.
+
+Not inflated: nothing in a floor is skipped by ours, and each floor is checked
+to compute the operation's result (to 1e-12) on the timed inputs before the
+timing. Not deflated: a floor leaves out only what a new target does not
+change or what the contract does not ask (renormalizing unit quaternions,
+warnings, error messages, the adapter's general gathering of masked rows).
+
+With ``--ticks``: the pick-and-place's LfD stages per 30 Hz tick (kinematic
+station, default schedule, no Meshcat) against the floor of each tick: the
+same math-layer calls on the same inputs, made directly (no Drake ports or
+events, no validation, no logging) -- on an ordinary tick the two trajectory
+samples and their ``RigidTransform``, on a goal tick also the two anchored
+adaptations and the coupling.
 
     python benchmarks/bench_floor.py [--repeat 300] [--ticks]
 """
@@ -30,6 +64,7 @@ machine the least-disturbed batch of each side is the fairest pair to divide):
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import io
 import os
@@ -91,50 +126,119 @@ def setup():
     return t, poses, pp, pp.adapter(tq, via_t), via, tq
 
 
-def floors(pp, pad, n_train: int):
-    """The floor functions (see the module docstring), on the adapter's own shapes.
+class Floors:
+    """The least work of each operation (see the module docstring), on the adapter's own arrays.
 
-    They read the adapter's gain ``G``, ``K(T, T)^-1`` and row times (private: the floor must use the
-    same arrays, not reproduce them) and time nothing but arithmetic on them.
+    Everything that depends on the times only is taken from the adapter (its gain ``G``, ``h(t)``,
+    ``h(T)``, ``K(T, T)^-1``, the fixed rows' amplitudes: private fields, read so the floor uses the
+    same numbers rather than reproducing them) or precomputed here; each call does only what a new
+    target forces, in the fewest numpy calls found, with no checks beyond those the validating
+    contract names. :meth:`check` asserts that every floor computes the operation's result.
     """
-    ad = pad._ad
-    M, (Q, r) = pp.gmp.n_dims, ad._G.shape[1:]
-    tq = ad.t_query
-    G = np.ascontiguousarray(ad._G)
-    resid = np.random.default_rng(0).normal(size=(M, r))
-    base = ad.prior_mean
-    t0, t1 = pp.t_span
-    X = np.linspace(t0, t1, n_train)           # the training rows' times
-    alpha = np.random.default_rng(1).normal(size=(M, X.size))
-    hp = pp.gmp.hyperparameters
-    ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
-    Kinv = ad._Kinv
-    T = ad._rows[0][0]
-    fixed = np.concatenate([tq, T, X])
-    yA = np.zeros((M, 2))
 
-    def condition_floor():
-        out = base + np.einsum("mqr,mr->qm", G, resid)
-        return Rotation.from_rotvec(out[:, 3:]).as_quat()
+    def __init__(self, pp, pad):
+        ad, mp = pad._ad, pp.gmp
+        if mp.kernel != "matern52" or not ad.simple or ad._anchor_fixed is None:
+            raise SystemExit("the floors are written for the plain Matern 5/2 primitive with every via row shared")
+        self.pp, self.ad, self.mp = pp, ad, mp
+        self.M, self.Q, self.r = ad._G.shape
+        self.G, self.base_q, self.base_rows = ad._G, ad._base_q, ad._base_rows
+        x, y, z, w = pp.q_ref
+        # quat_multiply(q_ref, .) and quat_multiply(conj(q_ref), .) as 4x4 matrices (transposed for row @ L^T)
+        Lref = np.array([[w, -z, y, x], [z, w, -x, y], [-y, x, w, z], [-x, -y, -z, w]])
+        self.LrefT = Lref.T.copy()
+        x, y, z = -x, -y, -z
+        self.LconjT = np.array([[w, -z, y, x], [z, w, -x, y], [-y, x, w, z], [-x, -y, -z, w]]).T.copy()
+        self.out, self.rel = np.empty((self.Q, 7)), np.empty((self.Q, 4))
+        # the anchor: every fixed time its kernel row runs against, their amplitudes, the splines' coefficients
+        t_fixed, a_ext, _, z2, n_obs = ad._anchor_fixed
+        self.t_fixed, self.a_fixed, self.kb2_0, self.nT = t_fixed, a_ext[:, :t_fixed.size].copy(), z2, t_fixed.size - n_obs
+        hp = mp.hyperparameters
+        self.ell, self.sv, self.alpha = hp.length_scale[:, None], hp.signal_variance[:, None], mp._alpha_all
+        self.knots = mp._mean_spline.x.tolist()
+        self.coef = np.concatenate([mp._mean_spline.c, mp._amp_spline.c], axis=2)       # (4, n, 2M)
+        self.amp_floor, self.Kinv = mp._amp_floor, ad._Kinv
 
-    def anchored_floor():
-        ta = 1.3
-        d = fixed - ta
-        u = _SQRT5 * np.abs(d) / ell
+    # -- pieces
+    def exp_into(self, z6):
+        """(Q, 6) position + tangent rows -> (Q, 7) poses: R_ref exp(v), the reference product included."""
+        out, rel, v = self.out, self.rel, z6[:, 3:]
+        th = np.sqrt(np.einsum("ij,ij->i", v, v))
+        h = 0.5 * th
+        np.multiply(v, (np.sin(h) / np.maximum(th, 1e-300))[:, None], out=rel[:, :3])
+        np.cos(h, out=rel[:, 3])
+        np.matmul(rel, self.LrefT, out=out[:, 3:])
+        out[:, :3] = z6[:, :3]
+        return out
+
+    def tangent_rows(self, poses):
+        """The validating contract's least: finite, quaternion norms within tolerance, then the log map."""
+        q = poses[:, 3:]
+        n = np.sqrt(np.einsum("ij,ij->i", q, q))
+        if not np.isfinite(poses).all() or np.abs(n - 1.0).max() > 0.1:
+            raise ValueError("refused")
+        rel = q @ self.LconjT
+        rel = np.where(rel[:, 3:] < 0.0, -rel, rel)                                 # the short way
+        u = rel[:, :3]
+        s = np.sqrt(np.einsum("ij,ij->i", u, u))
+        out = np.empty((poses.shape[0], 6))
+        out[:, :3] = poses[:, :3]
+        np.multiply(u, (2.0 * np.arctan2(s, rel[:, 3]) / np.maximum(s, 1e-300))[:, None], out=out[:, 3:])
+        return out
+
+    def gain(self, resid):
+        return self.base_q + np.einsum("mqr,mr->qm", self.G, resid)
+
+    def anchor(self, ta, value, rate, resid):
+        """The anchor's bordered update: (Q, M) correction, on top of the gain product of ``resid - K(T, A) c``."""
+        xs = self.knots
+        i = min(max(bisect.bisect_right(xs, ta) - 1, 0), len(xs) - 2)
+        s = ta - xs[i]
+        c = self.coef[:, i]
+        val = ((c[0] * s + c[1]) * s + c[2]) * s + c[3]
+        der = (3.0 * c[0] * s + 2.0 * c[1]) * s + c[2]
+        M = self.M
+        m0, m1, aA, dA = val[:M], der[:M], np.maximum(val[M:], self.amp_floor), der[M:]
+        d = self.t_fixed - ta
+        u = _SQRT5 * np.abs(d) / self.ell
         e = np.exp(-u)
-        k0 = sv * (1.0 + u + u * u / 3.0) * e
-        k1 = sv * (-5.0 / 3.0) * d / ell**2 * (1.0 + u) * e
-        K = np.stack([k0, -k1], axis=2)                          # (M, Q + r + N, 2)
-        KqA, KTA, KXA = K[:, :Q], K[:, Q:Q + r], K[:, Q + r:]
-        hA = np.einsum("mnk,mn->mk", KXA, alpha)
-        B = Kinv @ KTA
-        S = np.stack([np.stack([k0[:, 0], k1[:, 0]], 1), np.stack([k1[:, 0], k0[:, 0]], 1)], 1) \
-            - np.swapaxes(KTA, 1, 2) @ B
-        coef = np.linalg.solve(S, (yA - hA)[..., None])[..., 0]
-        out = base + np.einsum("mqr,mr->qm", G, resid) + np.einsum("mqk,mk->qm", KqA - G @ KTA, coef)
-        return Rotation.from_rotvec(out[:, 3:]).as_quat()
+        k0 = (1.0 + u + u * u / 3.0) * e
+        k1 = (-5.0 / 3.0) * d / self.ell**2 * (1.0 + u) * e
+        P = self.a_fixed * aA[:, None]
+        Q, nT = self.Q, self.nT
+        C = np.empty((2, M, d.size))
+        np.multiply(self.sv, P * k0, out=C[0])                                      # cov(f(t), f(ta))
+        np.multiply(self.sv, self.a_fixed * dA[:, None] * k0 - P * k1, out=C[1])    # cov(f(t), f'(ta))
+        hA = np.einsum("kmn,mn->mk", C[:, :, nT:], self.alpha)                      # the mean's kernel sum ...
+        hA[:, 0] += m0                                                               # ... and its spline
+        hA[:, 1] += m1
+        KTA = C[:, :, Q:nT].transpose(1, 2, 0)                                       # (M, r, 2)
+        a2 = self.sv[:, 0] * aA * aA
+        ad = self.sv[:, 0] * aA * dA
+        KAA = np.stack([np.stack([a2, ad], 1), np.stack([ad, self.sv[:, 0] * (dA * dA - aA * aA * self.kb2_0)], 1)], 1)
+        B = self.Kinv @ KTA
+        S = KAA - np.swapaxes(KTA, 1, 2) @ B
+        rhs = np.stack([value, rate], 1) - hA - np.einsum("mrk,mr->mk", B, resid)
+        coef = np.linalg.solve(S, rhs[..., None])                                    # (M, 2, 1)
+        return self.base_q + np.einsum("mqr,mr->qm", self.G, resid - (KTA @ coef)[..., 0]) + \
+            np.einsum("kmq,mk->qm", C[:, :, :Q], coef[..., 0])
 
-    return condition_floor, anchored_floor
+    # -- the four operations
+    def six(self, via_six):
+        return self.exp_into(self.gain(via_six.T - self.base_rows))
+
+    def poses(self, via_poses):
+        return self.six(self.tangent_rows(via_poses))
+
+    def six_anchored(self, via_six, a_six, a_rate, ta):
+        resid = via_six.T - self.base_rows
+        return self.exp_into(self.anchor(ta, a_six, a_rate, resid))
+
+    def poses_anchored(self, via_poses, a_pose, a_rate, ta):
+        if not np.isfinite(a_rate).all():
+            raise ValueError("refused")
+        six = self.tangent_rows(np.concatenate([via_poses, a_pose[None]]))
+        return self.six_anchored(six[:-1], six[-1], a_rate, ta)
 
 
 def promp_condition_fn(t, poses, pp, via, tq):
@@ -153,49 +257,77 @@ def promp_condition_fn(t, poses, pp, via, tq):
     return fn
 
 
+def old_floor_fn(pad):
+    """Last session's floor of condition (einsum + scipy's rotvec -> quat, no reference product), for reference."""
+    ad = pad._ad
+    G, base = np.ascontiguousarray(ad._G), ad.prior_mean
+    resid = np.random.default_rng(0).normal(size=ad._base_rows.shape)
+
+    def fn():
+        out = base + np.einsum("mqr,mr->qm", G, resid)
+        return Rotation.from_rotvec(out[:, 3:]).as_quat()
+    return fn
+
+
 def math_table(repeat: int):
     t, poses, pp, pad, via, tq = setup()
     six = pp.to_tangent(via)
     out = np.empty((tq.size, 7))
-    rate = np.full(6, 0.05)
-    a_six = Anchor(1.3, six[1], rate)
-    a_pose = PoseAnchor(1.3, via[1], rate)
-    a_six = Anchor(1.3, pp.to_tangent(via[1:2])[0], rate)  # the anchor pose as condition maps it
-    # The two paths are one computation: check it on the timed inputs before timing them.
+    ta, rate = 1.3, np.full(6, 0.05)
+    a_pose = PoseAnchor(ta, via[1], rate)
+    a_six = Anchor(ta, pp.to_tangent(via[1:2])[0], rate)  # the anchor pose as condition maps it
+    fl = Floors(pp, pad)
+    # The two paths are one computation, and each floor computes the operation's result: check both on the
+    # timed inputs before timing them.
     assert np.array_equal(pad.condition(via), pad.condition_six_trusted(six))
     assert np.array_equal(pad.condition(via, anchor=a_pose), pad.condition_six_trusted(six, a_six))
-    condition_floor, anchored_floor = floors(pp, pad, t.size)
+    for ours, floor in ((pad.condition(via), lambda: fl.poses(via)), (pad.condition(via), lambda: fl.six(six)),
+                        (pad.condition(via, anchor=a_pose), lambda: fl.poses_anchored(via, via[1], rate, ta)),
+                        (pad.condition(via, anchor=a_pose), lambda: fl.six_anchored(six, a_six.value, rate, ta))):
+        np.testing.assert_allclose(floor(), ours, rtol=0.0, atol=1e-12)
     fns = {
         "condition": lambda: pad.condition(via),
         "trusted": lambda: pad.condition_six_trusted(six, None, out),
-        "floor": condition_floor,
+        "floor poses": lambda: fl.poses(via),
+        "floor six": lambda: fl.six(six),
         "anchored": lambda: pad.condition(via, anchor=a_pose),
         "anchored trusted": lambda: pad.condition_six_trusted(six, a_six, out),
-        "anchored floor": anchored_floor,
+        "floor poses anchored": lambda: fl.poses_anchored(via, via[1], rate, ta),
+        "floor six anchored": lambda: fl.six_anchored(six, a_six.value, rate, ta),
+        "old floor": old_floor_fn(pad),
     }
     promp = promp_condition_fn(t, poses, pp, via, tq)
     if promp is not None:
         fns["promp"] = promp
+    c0 = time.process_time()
     med = alternate(fns, repeat)
-    f, fa = med["floor"], med["anchored floor"]
+    cpu = time.process_time() - c0
     pm = med.get("promp", float("nan"))
     rows = [
-        ("PoseAdapter.condition (validating)", med["condition"], f, "<= 2x"),
-        ("PoseAdapter.condition_six_trusted (the tick's path)", med["trusted"], f, "<= 2x"),
-        ("anchored update, PoseAdapter.condition (validating)", med["anchored"], fa, "<= 2x"),
-        ("anchored update, condition_six_trusted (the tick's path)", med["anchored trusted"], fa, "<= 2x"),
+        ("PoseAdapter.condition (validating)", "condition", "floor poses", "floor six"),
+        ("PoseAdapter.condition_six_trusted (the tick's path)", "trusted", "floor six", None),
+        ("anchored update, PoseAdapter.condition (validating)", "anchored", "floor poses anchored", "floor six anchored"),
+        ("anchored update, condition_six_trusted (the tick's path)", "anchored trusted", "floor six anchored", None),
     ]
-    print("\n6-D pose primitive, 300 samples, 4 via-poses; best of alternated batches\n")
-    print("| hot path | ours (us) | floor (us) | ours / floor | target | ProMP (us) | ProMP / ours |")
-    print("|---|---|---|---|---|---|---|")
-    for name, ours, floor, target in rows:
+    print(f"\n6-D pose primitive, {tq.size} samples, {via.shape[0]} via-poses; best of alternated batches "
+          f"(load average {os.getloadavg()[0]:.2f}; CPU {cpu:.1f} s over the batches' wall "
+          f"{sum(med.values()) * repeat * 5:.1f} s)\n")
+    print("| hot path | ours (us) | its floor (us) | ours / floor | target | ours / floor of the math alone | "
+          "ProMP (us) | ProMP / ours |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, key, fkey, mkey in rows:
+        ours, floor = med[key], med[fkey]
         ok = "met" if ours / floor <= 2.0 else "NOT met"
-        print(f"| {name} | {ours * 1e6:.1f} | {floor * 1e6:.1f} | {ours / floor:.2f} | {target}: {ok} | "
+        alone = f"{ours / med[mkey]:.2f}" if mkey else "(same)"
+        print(f"| {name} | {ours * 1e6:.1f} | {floor * 1e6:.1f} | {ours / floor:.2f} | <= 2x: {ok} | {alone} | "
               f"{pm * 1e6:.0f} | {pm / ours:.1f} |")
-    print(f"\nfloor of condition: einsum + scipy rotvec->quat = {f * 1e6:.1f} us; floor of the anchored update: "
-          f"{fa * 1e6:.1f} us. ProMP: start + goal conditioning and its mean, movement_primitives "
-          f"(target: ours >= 4x faster).")
-    return fa
+    print(f"\nfloors: the math of condition {med['floor six'] * 1e6:.1f} us, with the validating contract's least "
+          f"checks and the via-poses' log map {med['floor poses'] * 1e6:.1f} us; the anchored update "
+          f"{med['floor six anchored'] * 1e6:.1f} / {med['floor poses anchored'] * 1e6:.1f} us. Last session's "
+          f"floor of condition (einsum + scipy rotvec -> quat, no reference product) {med['old floor'] * 1e6:.1f} us. "
+          f"ProMP: start + goal conditioning and its mean, movement_primitives (target: ours >= 4x faster; the "
+          f"anchored update's own floor is only {pm / med['floor six anchored']:.1f}x below ProMP).")
+    return med["floor six anchored"]
 
 
 def tick_table(runs: int, anchored_floor_s: float):
@@ -272,8 +404,12 @@ def replay_goal_ticks(stages, leader_history, n_train: int, repeat: int = 20) ->
     """``(adapt s, clearance repair s, the rest s, floor s)`` (each the best of ``repeat``) per goal change: the leader adapter's ``adapt`` on the goal's
     via-poses, anchored where the run anchored it, to the trajectory then in effect; the floor on the
     skill adapter's own shapes."""
-    _, anchored_floor = floors(stages.leader.primitive, stages.leader.adapter, n_train)
-    anchored_floor_s = alternate({"floor": anchored_floor}, repeat)["floor"]
+    pp, pad = stages.leader.primitive, stages.leader.adapter
+    fl = Floors(pp, pad)
+    six = pp.gmp.predict(pad.via_times)[0]
+    ta = float(0.5 * (pad.t_query[0] + pad.t_query[-1]))
+    a_six, a_rate = pp.gmp.predict([ta])[0][0], np.full(6, 0.01)
+    anchored_floor_s = alternate({"floor": lambda: fl.six_anchored(six, a_six, a_rate, ta)}, repeat)["floor"]
     out = []
     for (_, before), (_, after) in zip(leader_history[:-1], leader_history[1:]):
         goal = next(g for _, g in stages.goals.events if g.revision == after.revision)

@@ -319,6 +319,20 @@ class PathwiseAdapter:
         if self._amp_rows is not None and not np.any(rows_o[0]):
             self._fused_rows = (np.concatenate([self.t_query, rows_t[0]]),
                                 np.concatenate([self._amp_q[0], self._amp_rows[0]]).T)
+        # The plain primitive's mean is a kernel sum over its training rows: then the anchor's mean
+        # comes from the same kernel evaluation as its blocks (_anchor_row), one row against every fixed time.
+        self._anchor_fixed = None
+        if self._fused_rows is not None and mp._mean_is_kernel_sum():
+            x_obs = mp._obs[0].t
+            t_fixed = np.concatenate([self._fused_rows[0], x_obs])
+            L = t_fixed.size
+            a_ext = np.empty((M, L + 1))
+            a_ext[:, :L] = np.concatenate([self._fused_rows[1], mp._amp(x_obs)[0].T], axis=1)
+            d = np.zeros(L + 1)                                                  # t - ta; the anchor itself last, 0
+            ell = mp.hyperparameters.length_scale[:, None]
+            # kb''(0), the only second derivative an anchor's velocity row needs
+            z2 = kernel_and_derivatives(mp.kernel, np.zeros((M, 1)), ell)[2][:, 0]
+            self._anchor_fixed = (t_fixed, a_ext, d, z2, x_obs.size)
         if prior == "frames":
             self._init_frames(via_mask, velocity_mask, frame_phase)
 
@@ -663,11 +677,17 @@ class PathwiseAdapter:
         M = mp.n_dims
         k = values.shape[1]
         at, ao = np.full(k, ta), np.arange(k)
-        # a'(ta) only where a typed (velocity) covariance needs it.
-        amp_a = mp._amp(at) if k > 1 or self._velocity_rows else (mp._amp_values(at), None)
-        rA = values - mp._post_mean_at(ta, k, amp_a).T                          # (M, k)
         r_max = self._G.shape[2]
-        if self._fused_rows is not None:
+        if self._anchor_fixed is not None:
+            hA, KqA, KTA, KAA = self._anchor_row(ta, k)
+            rA = values - hA.T                                                   # (M, k)
+        else:
+            # a'(ta) only where a typed (velocity) covariance needs it.
+            amp_a = mp._amp(at) if k > 1 or self._velocity_rows else (mp._amp_values(at), None)
+            rA = values - mp._post_mean_at(ta, k, amp_a).T                      # (M, k)
+        if self._anchor_fixed is not None:
+            pass
+        elif self._fused_rows is not None:
             KqA, KTA, KAA = self._anchor_blocks(ta, k, amp_a)
         else:
             KqA = self._cross_to_anchor(at, ao, amp_a)                           # (M, Q, k)
@@ -705,6 +725,48 @@ class PathwiseAdapter:
                 Geff[m, :, o] = 0.0
         coef = np.linalg.solve(S, rA[..., None])[..., 0]                        # (M, k)
         return np.einsum("mqk,mk->qm", Geff, coef)
+
+    def _anchor_row(self, ta, k):
+        """The prior mean at the anchor (k, M) and ``K(t, A)`` (M, Q, k), ``K(T, A)`` (M, r, k), ``K(A, A)`` (M, k, k).
+
+        One kernel row of the anchor against every fixed time -- the query
+        grid, the via rows and the primitive's training rows -- gives the
+        blocks and, summed against the training weights, the mean's kernel
+        part: one vector of time differences, one exp. Elementwise it is
+        :meth:`_anchor_blocks` and :meth:`~drake_lfd.primitive.GaussianMovementPrimitive._post_mean_at`
+        (their products in their order; ``|t - s|`` and the sign of ``kb'``
+        are exact under swapping t and s), so bitwise their numbers.
+        """
+        mp = self.mp
+        hp = mp.hyperparameters
+        t_fixed, a_ext, d, z2, n_obs = self._anchor_fixed
+        Q, L = self.t_query.size, t_fixed.size
+        nT = L - n_obs                                                           # query grid + via rows
+        np.subtract(t_fixed, ta, out=d[:L])
+        m0, m1, aA, dA = mp._splines_at(ta)
+        a_ext[:, L] = aA
+        ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
+        alpha = mp._alpha_all
+        if k == 1:
+            # _prior_cov_all's values-only branch, its association kept: (s a(t) a(s)) kb(t - s).
+            blk = (sv * (a_ext * aA[:, None])) * base_kernel(mp.kernel, d, ell)    # (M, L + 1)
+            hA = m0[None, :] + np.einsum("mij,mj->im", blk[:, None, nT:L], alpha)
+            return hA, blk[:, :Q, None], blk[:, Q:nT, None], blk[:, L:, None]
+        k0, k1, _ = kernel_and_derivatives(mp.kernel, d, ell, second=False)
+        # kernels.typed_cov with value rows against [value, velocity] columns: c00 and c01 ...
+        P = a_ext * aA[:, None]
+        W = np.empty((aA.size, 2, L + 1))
+        np.multiply(sv, P * k0, out=W[:, 0])
+        np.multiply(sv, a_ext * dA[:, None] * k0 - P * k1, out=W[:, 1])
+        # ... (at the training rows, c00 and c10 of the mean's row: kb' is odd) ...
+        hA = np.stack([m0, m1]) + np.einsum("mij,mj->im", W[:, :, nT:L], alpha)
+        V = W.transpose(0, 2, 1)                                                # (M, L + 1, 2)
+        # ... and the anchor's velocity row against itself: c10 and c11 at r = 0.
+        z0, z1, a, da = k0[:, L], k1[:, L], aA, dA
+        c10 = da * a * z0 + a * a * z1
+        c11 = da * da * z0 - da * a * z1 + a * da * z1 - a * a * z2
+        KAA = np.stack([V[:, L], sv * np.stack([c10, c11], axis=1)], axis=1)    # (M, 2, 2)
+        return hA, V[:, :Q], np.ascontiguousarray(V[:, Q:nT]), KAA
 
     def _anchor_blocks(self, ta, k, amp_a):
         """``K(t, A)`` (M, Q, k), ``K(T, A)`` (M, r, k), ``K(A, A)`` (M, k, k) from one kernel evaluation.

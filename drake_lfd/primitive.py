@@ -16,6 +16,7 @@ column per output dimension.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import sys
 from dataclasses import dataclass
@@ -253,6 +254,7 @@ class GaussianMovementPrimitive:
         self._sigma_spline = CubicSpline(self._t_ref, self._sigma_ref, axis=0)
         self._amp_memo = {}
         self._kernel_sum = None
+        self._spline_rows = None
         x = np.asarray(x, float)
         y, noise = np.asarray(y, float), np.asarray(noise, float)
         # One times array shared by every dimension: the adapter's batched updates rely on it.
@@ -527,6 +529,32 @@ class GaussianMovementPrimitive:
             else self._mean_spline(t)
         K = self._prior_cov_all(t, order, ob.t, ob.order, amp_t=amp_t)               # (M, n, n_obs)
         return out + np.einsum("mij,mj->im", K, self._alpha_all)
+
+    def _splines_at(self, ta: float):
+        """``m(ta)``, ``m'(ta)``, ``a(ta)``, ``a'(ta)`` (each (M,)) of the plain primitive at one time in its span.
+
+        The run-time anchor's four spline rows with one knot search and one
+        slice of the two splines' coefficients side by side: scipy's PPoly
+        evaluation of one point written out (the same products and sums in
+        the same order, so bitwise its numbers) without four calls' overhead.
+        Only for :meth:`_mean_is_kernel_sum` primitives (their splines are the
+        fitted ones).
+        """
+        if self._spline_rows is None:
+            knots = self._mean_spline.x
+            if not np.array_equal(knots, self._amp_spline.x):
+                raise DrakeLfdError("the mean and amplitude splines need the same knots")  # never, by construction
+            self._spline_rows = (knots.tolist(), np.ascontiguousarray(
+                np.concatenate([self._mean_spline.c, self._amp_spline.c], axis=2)))
+        xs, c = self._spline_rows
+        i = min(max(bisect.bisect_right(xs, ta) - 1, 0), len(xs) - 2)
+        s = ta - xs[i]
+        ci = c[:, i]
+        z2 = s * s
+        v = ci[3] + ci[2] * s + ci[1] * z2 + ci[0] * (z2 * s)
+        d = ci[2] + ci[1] * s * 2.0 + ci[0] * z2 * 3.0
+        M = self.n_dims
+        return v[:M], d[:M], np.maximum(v[M:], self._amp_floor), d[M:]
 
     def _post_mean_at(self, ta: float, k: int, amp_a):
         """:meth:`_post_mean_all` at one time ``ta``: the mean, and its derivative if k = 2, rows (k, M).

@@ -134,6 +134,28 @@ def test_anchor_blocks_are_the_primitives_covariances_bitwise(pose_primitive):
             assert np.array_equal(KAA, gmp._prior_cov_all(at, ao, at, ao))
             assert np.array_equal(ad._cross_to_anchor(at, ao, amp), KqA)
             assert np.array_equal(gmp._post_mean_at(ta, k, amp), gmp._post_mean_all(at, ao))
+            # One kernel row against the grid, the via rows and the training rows: the same numbers again.
+            hA, KqA2, KTA2, KAA2 = ad._anchor_row(ta, k)
+            assert np.array_equal(hA, gmp._post_mean_all(at, ao))
+            for a, b in ((KqA2, KqA), (KTA2, KTA), (KAA2, KAA)):
+                assert a.shape == b.shape and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_spline_rows_are_scipys_bitwise(pose_primitive, seed):
+    """The anchor's four spline rows from one knot search are scipy's own evaluation, bitwise, across the span."""
+    _, _, pp = pose_primitive
+    gmp = pp.gmp
+    t0, t1 = gmp.t_span
+    rng = np.random.default_rng(seed)
+    knots = gmp._mean_spline.x
+    for ta in np.concatenate([rng.uniform(t0, t1, 200), knots[rng.integers(0, knots.size, 20)], [t0, t1]]):
+        ta = float(ta)
+        m0, m1, a0, a1 = gmp._splines_at(ta)
+        a, da = gmp._amp(np.full(2, ta))
+        assert np.array_equal(m0, gmp._mean_spline(np.array([ta]))[0])
+        assert np.array_equal(m1, gmp._mean_spline(np.array([ta]), 1)[0])
+        assert np.array_equal(a0, a[0]) and np.array_equal(a1, da[0])
 
 
 @pytest.mark.parametrize("kernel", KERNEL_NAMES)
