@@ -24,6 +24,7 @@ smoothly); the phase advances by ``scale * dt``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -40,17 +41,28 @@ from drake_lfd.trajectory import PoseTrajectory
 
 
 def twists(poses: np.ndarray, dt: float) -> np.ndarray:
-    """World-frame spatial velocities [w, v] (K-1, 6) between consecutive pose7 rows (K, 7), over ``dt``."""
+    """World-frame spatial velocities [w, v] (..., K-1, 6) between consecutive pose7 rows (..., K, 7), over ``dt``.
+
+    Row by row, so a stack of trajectories (both arms at once) gives each one's twists exactly.
+    """
     poses = np.asarray(poses, float)
-    v = np.diff(poses[:, :3], axis=0) / dt
-    w = world_rotation_vector(poses[:-1, 3:], poses[1:, 3:]) / dt
-    return np.hstack([w, v])
+    v = np.diff(poses[..., :3], axis=-2) / dt
+    w = world_rotation_vector(poses[..., :-1, 3:], poses[..., 1:, 3:]) / dt
+    return np.concatenate([w, v], axis=-1)
 
 
 def trajectory_key(trajectory) -> tuple:
     """What identifies an adapted trajectory: its revision and its leader's (-1 if none), as floats."""
     lead = trajectory.meta.get("leader_revision")
     return (float(trajectory.revision), -1.0 if lead is None else float(lead))
+
+
+def _as_slice(indices):
+    """``indices`` as a slice where they are consecutive (a view, not a gather), else as they are."""
+    indices = np.asarray(indices)
+    if indices.size and np.array_equal(indices, np.arange(indices[0], indices[0] + indices.size)):
+        return slice(int(indices[0]), int(indices[0]) + indices.size)
+    return indices
 
 
 #: Layout of the governor's discrete state: the phase clock, then the demand profile.
@@ -147,6 +159,16 @@ class SpeedGovernor(LeafSystem):
                                     for n in arm_joint_names(s)]) for s in ARM_SIDES}
         self._frames = {s: self.plant.GetFrameByName(tcp_frame_name(s), self.adam) for s in ARM_SIDES}
         self._vmax_sides = np.stack([vmax[:6, None], vmax[6:, None]])  # (2, 6, 1), as ARM_SIDES
+        # ADAM's control plant has the two arms' joints as its positions, left then right: the
+        # joint angles then go to it as they are, and each arm's Jacobian columns are a slice.
+        order = np.concatenate([self._q_idx[s] for s in ARM_SIDES])
+        self._q_direct = self.plant.num_positions() == 12 and np.array_equal(order, np.arange(12))
+        self._v_cols = [_as_slice(self._v_idx[s]) for s in ARM_SIDES]
+        self._frame_pair = [self._frames[s] for s in ARM_SIDES]
+        self._world, self._zero3 = self.plant.world_frame(), np.zeros(3)
+        # Scratch for the demand's Jacobian blocks (overwritten by every block, never state).
+        self._J = np.empty((2, 6, 6))
+        self._JJt = np.empty((2, 6, 6))
         #: telemetry, per tick: (t, phase, speed scale, next tick's demand at full speed (nan on a cheap
         #: tick), IK lag in m)
         self.log = []
@@ -160,6 +182,9 @@ class SpeedGovernor(LeafSystem):
         self._profile_offsets = self.period * np.arange(self._n_profile)
         self._slack_steps = self.max_scale_step * np.maximum(np.arange(self.horizon) - 1, 0)
         self._damping = self.settings.damping * np.eye(6)
+        self._busy = float(self.settings.busy_fraction) * self.speed_fraction
+        self._lag_every, self._lag_cheap = int(self.settings.lag_check_every), 0.5 * self.lag_ok
+        self._follower_side = "right" if leader_side == "left" else "left"
         x0 = np.zeros(_DEMAND + self._n_profile)
         x0[_SCALE], x0[_KEY:_P0], x0[_CLEAR] = 1.0, -2.0, -np.inf  # full speed, no profile yet
         self._state = self.DeclareDiscreteState(BasicVector(x0))
@@ -167,6 +192,8 @@ class SpeedGovernor(LeafSystem):
         # without a Python call on every tick (every adapter, sampler and the station reads them).
         self._out = {name: self.DeclareDiscreteState(BasicVector([v])) for name, v in (
             ("phase", 0.0), ("phase_ahead", 0.0 + 1.0 * self.period), ("speed_scale", 1.0))}
+        self._state_i = int(self._state)
+        self._out_i = [int(self._out[name]) for name in ("phase", "phase_ahead", "speed_scale")]
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # lets tests and tools step it by hand
         for name, group in self._out.items():
@@ -200,43 +227,44 @@ class SpeedGovernor(LeafSystem):
         under-estimates the demand a few ticks ahead).
         """
         n = self.horizon if n_ticks is None else int(n_ticks)
-        q = np.asarray(q, float)
         times = phase + self.period * np.arange(n + 1)
+        # (2, n, 6) as ARM_SIDES; zero past a trajectory's end.
+        V = twists(np.stack([trajectories[s].sample(times) for s in ARM_SIDES]), self.period)
         worst = np.zeros(n)
-        world = self.plant.world_frame()
-        full = np.zeros(self.plant.num_positions())
-        full[self._q_idx["left"]], full[self._q_idx["right"]] = q[:6], q[6:]
-        V = {}
-        for s in ARM_SIDES:
-            V[s] = twists(trajectories[s].sample(times), self.period)  # (n, 6); zero past the trajectory's end
-            if self.held_speed_limit is not None:
-                # While the object is held its speed is limited too (friction holds it, not a latch).
-                t_a, t_b = self.held_interval
-                held = (times[:-1] >= t_a) & (times[:-1] <= t_b)
-                worst = np.maximum(worst, np.where(held, np.linalg.norm(V[s][:, 3:], axis=1) /
-                                                   self.held_speed_limit, 0.0))
+        if self.held_speed_limit is not None:
+            # While the object is held its speed is limited too (friction holds it, not a latch).
+            t_a, t_b = self.held_interval
+            held = (times[:-1] >= t_a) & (times[:-1] <= t_b)
+            worst = np.where(held, np.linalg.norm(V[:, :, 3:], axis=2).max(axis=0) / self.held_speed_limit, 0.0)
         # Both arms advance together: their chains share no joint, so one arm's Jacobian does not
         # depend on the other's angles, one SetPositions (one kinematics pass) serves both, and the
-        # two damped least-squares solves are one batched call.
-        Vs = np.stack([V[s] for s in ARM_SIDES]).transpose(0, 2, 1)  # (2, 6, n)
-        every, zero, frames, v_idx = self.jacobian_every, np.zeros(3), self._frames, self._v_idx
-        q_l, q_r = self._q_idx["left"], self._q_idx["right"]
-        calc, kV = self.plant.CalcJacobianSpatialVelocity, JacobianWrtVariable.kV
-        J = np.empty((2, 6, 6))
+        # two damped least-squares solves are one batched call.  Only the joint angles carry from
+        # one Jacobian block to the next; the demand of every block is read off at the end.
+        Vs = V.transpose(0, 2, 1)  # (2, 6, n)
+        dq_all = np.empty((2, 6, n))
+        full = self._positions(q).copy()
+        every, period, plant, ctx = self.jacobian_every, self.period, self.plant, self._ctx
+        calc, kV, world, zero = plant.CalcJacobianSpatialVelocity, JacobianWrtVariable.kV, self._world, self._zero3
+        (f_l, f_r), (c_l, c_r) = self._frame_pair, self._v_cols
+        J, JJt, damping = self._J, self._JJt, self._damping
+        Jt = J.transpose(0, 2, 1)
+        direct, q_l, q_r = self._q_direct, self._q_idx["left"], self._q_idx["right"]
         for k0 in range(0, n, every):
-            self.plant.SetPositions(self._ctx, full)
-            for i, s in enumerate(ARM_SIDES):
-                J[i] = calc(self._ctx, kV, frames[s], zero, world, world)[:, v_idx[s]]
-            Jt = J.transpose(0, 2, 1)
-            block = Vs[:, :, k0:k0 + every]
+            plant.SetPositions(ctx, full)
+            J[0] = calc(ctx, kV, f_l, zero, world, world)[:, c_l]
+            J[1] = calc(ctx, kV, f_r, zero, world, world)[:, c_r]
+            np.matmul(J, Jt, out=JJt)
+            JJt += damping
             # Damped least squares: near a singularity the demand is large but finite.
-            dq = Jt @ np.linalg.solve(J @ Jt + self._damping, block)  # (2, 6, block)
-            k1 = k0 + block.shape[2]
-            worst[k0:k1] = np.maximum(worst[k0:k1], (np.abs(dq) / self._vmax_sides).max(axis=(0, 1)))
-            step = dq.sum(axis=2) * self.period
-            full[q_l] += step[0]
-            full[q_r] += step[1]
-        return worst
+            dq = Jt @ np.linalg.solve(JJt, Vs[:, :, k0:k0 + every])  # (2, 6, block)
+            dq_all[:, :, k0:k0 + every] = dq
+            step = dq.sum(axis=2) * period
+            if direct:
+                full += step.reshape(12)
+            else:
+                full[q_l] += step[0]
+                full[q_r] += step[1]
+        return np.maximum(worst, (np.abs(dq_all) / self._vmax_sides).max(axis=(0, 1)))
 
     def profile(self, q, trajectories: dict, phase: float):
         """(phases, demand): the demand along the trajectories from ``phase``, at full speed.
@@ -251,15 +279,21 @@ class SpeedGovernor(LeafSystem):
 
     def tracking_lag(self, q, trajectories: dict, phase: float) -> float:
         """How far (m) either tool-centre point at joint angles q is from its trajectory at ``phase``."""
-        q = np.asarray(q, float)
-        full = self._full
-        full[self._q_idx["left"]], full[self._q_idx["right"]] = q[:6], q[6:]
-        self.plant.SetPositions(self._ctx, full)
+        self.plant.SetPositions(self._ctx, self._positions(q))
         lag = 0.0
         for s in ARM_SIDES:
             d = self._frames[s].CalcPoseInWorld(self._ctx).translation() - trajectories[s].at(phase)[:3]
-            lag = max(lag, float(np.sqrt(d @ d)))
+            lag = max(lag, math.sqrt(d @ d))
         return lag
+
+    def _positions(self, q) -> np.ndarray:
+        """The control plant's positions for the arms' joint angles q (12,), left then right."""
+        q = np.asarray(q, float)
+        if self._q_direct:
+            return q
+        full = self._full
+        full[self._q_idx["left"]], full[self._q_idx["right"]] = q[:6], q[6:]
+        return full
 
     def scale_target(self, demand: np.ndarray) -> float:
         """The largest scale now from which every tick ahead can still be slowed to its own limit.
@@ -276,43 +310,46 @@ class SpeedGovernor(LeafSystem):
         return float(min(1.0, need[0], np.min(need + slack)))
 
     def _update(self, context, discrete_state):
-        old = context.get_discrete_state(self._state).get_value()
-        phase_now, scale_now, tick, last_lag, cheap = old[:_KEY].tolist()  # floats: cheaper scalar arithmetic
+        # Plain floats throughout: this runs every tick, and numpy's per-call overhead on a handful
+        # of values costs more than the arithmetic.
+        old = context.get_discrete_state(self._state_i).get_value()
+        phase_now, scale_now, tick, last_lag, cheap, *key_old, p0, n, clear_until = old[:_DEMAND].tolist()
         phase = phase_now + scale_now * self.period  # the next tick's phase, at the scale this one has
-        x = discrete_state.get_mutable_vector(self._state).get_mutable_value()
-        follower_side = "right" if self.leader_side == "left" else "left"
-        trajectories = {self.leader_side: self._traj["leader"].Eval(context),
-                        follower_side: self._traj["follower"].Eval(context)}
-        if min(tr.revision for tr in trajectories.values()) < 0:
+        x = discrete_state.get_mutable_value(self._state_i)
+        lead, follow = self._traj["leader"].Eval(context), self._traj["follower"].Eval(context)
+        if lead.revision < 0 or follow.revision < 0:
             self.log.append((context.get_time(), phase_now, scale_now, 0.0, 0.0))
             x[_PHASE], x[_SCALE] = phase, 1.0  # nothing adapted yet
             self._write_outputs(discrete_state, phase, 1.0)
             return
         tick += 1  # the ticks with adapted trajectories
-        # Plain floats: this comparison runs every tick, and numpy's per-call overhead on four
-        # values costs more than the comparison.
-        key = [k for tr in trajectories.values() for k in trajectory_key(tr)]
+        key = [*trajectory_key(lead), *trajectory_key(follow)]
+        trajectories = {self.leader_side: lead, self._follower_side: follow}
+        q = None
         # New trajectories, or a while since the last profile (its joint angles were predicted
         # open loop): profile the motion ahead from the joint angles of this tick.
-        if old[_KEY:_P0].tolist() != key or phase > old[_P0] + self.profile_every:
-            phases, table = self.profile(self._q.Eval(context), trajectories, phase)
+        if key_old != key or phase > p0 + self.profile_every:
+            q = self._q.Eval(context)
+            phases, table = self.profile(q, trajectories, phase)
             # Until this phase the horizon ahead asks for well under the fraction: a tick at full
             # speed there need not look at the profile.
-            busy = np.flatnonzero(table > self.settings.busy_fraction * self.speed_fraction)
+            busy = np.flatnonzero(table > self._busy)
             clear = phases[busy[0]] if busy.size else phases[-1]
             n = min(table.size, self._n_profile)
             x[_KEY:_P0], x[_P0], x[_N], x[_CLEAR] = key, phases[0], n, clear - self.horizon * self.period
             x[_DEMAND:] = 0.0
             x[_DEMAND:_DEMAND + n] = table[:n]
-        p0, n, clear_until = x[_P0:_CLEAR + 1].tolist()
+            p0, clear_until = x[_P0:_CLEAR + 1:2].tolist()
         n = int(n)
         clear = scale_now == 1.0 and phase < clear_until
-        if clear and last_lag < 0.5 * self.lag_ok and int(tick) % self.settings.lag_check_every:
+        if clear and last_lag < self._lag_cheap and int(tick) % self._lag_every:
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
-            # (checked every few ticks).
+            # (checked every few ticks); the scale stays 1, and so does its output.
             self.log.append((context.get_time(), phase_now, 1.0, float("nan"), last_lag))
-            x[_PHASE], x[_SCALE], x[_TICK], x[_CHEAP] = phase, 1.0, tick, cheap + 1
-            self._write_outputs(discrete_state, phase, 1.0)
+            x[_PHASE], x[_TICK], x[_CHEAP] = phase, tick, cheap + 1
+            out_phase, out_ahead, _ = self._out_i
+            discrete_state.get_mutable_value(out_phase)[0] = phase
+            discrete_state.get_mutable_value(out_ahead)[0] = phase + 1.0 * self.period
             return
         phases = p0 + self._profile_offsets[:n]
         if clear:
@@ -323,7 +360,7 @@ class SpeedGovernor(LeafSystem):
         else:
             demand = np.interp(phase + self._ahead, phases, x[_DEMAND:_DEMAND + n], right=0.0)
             target = self.scale_target(demand)
-        lag = self.tracking_lag(self._q.Eval(context), trajectories, phase_now)
+        lag = self.tracking_lag(self._q.Eval(context) if q is None else q, trajectories, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for
             # it, so that it is not caught up at full joint speed when it comes back into reach.
