@@ -77,8 +77,10 @@ def test_scene_collisions_between_keyframes_can_be_deferred_to_the_repair_but_no
     from drake_lfd.systems.adam import models_dir
 
     text = (models_dir() / "scenarios" / "box_shelf_beam_obstacle.yaml").read_text()
+    weld = "X_PC: {translation: [0.37, 0.13, 1.10], rotation: !Rpy {deg: [0, 0, 90]}}"
+    assert weld in text
     mid = tmp_path / "beam_mid_obstacle.yaml"
-    mid.write_text(text.replace("[0.285, 0.095, 1.43]", "[0.285, 0.0, 1.05]"))
+    mid.write_text(text.replace(weld, "X_PC: {translation: [0.285, 0.0, 1.05]}"))
     sc = load_scenario(mid)
     ik = DualArmIK(sc)
     keys = slot_keyframes(sc, "high_front")
@@ -87,7 +89,7 @@ def test_scene_collisions_between_keyframes_can_be_deferred_to_the_repair_but_no
     assert carry_clearance(ik, keys, defer=("beam",)).ok
     # The beam through the `lifted` keyframe's box: no repair can move a via-point, deferred or not.
     at_key = tmp_path / "beam_key_obstacle.yaml"
-    at_key.write_text(text.replace("[0.285, 0.095, 1.43]", "[0.29, -0.13, 0.81]"))
+    at_key.write_text(text.replace(weld, "X_PC: {translation: [0.29, -0.13, 0.81]}"))
     ik_key = DualArmIK(load_scenario(at_key))
     blocked = carry_clearance(ik_key, slot_keyframes(ik_key.scenario, "high_front"), defer=("beam",))
     assert not blocked.ok
