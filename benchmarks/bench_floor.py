@@ -99,19 +99,26 @@ from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
 _SQRT5 = np.sqrt(5.0)
 
 
-def alternate(fns: dict, repeat: int, number: int = 5) -> dict:
+def alternate(fns: dict, repeat: int, number: int = 5, cpu: dict | None = None) -> dict:
     """Seconds per call of each function: the best of ``repeat`` batches of ``number`` calls, timed in turn.
 
     The best batch, not the median: on a shared machine the other processes only ever add time, and
-    the least-disturbed batch of each side is the fairest pair to divide.
+    the least-disturbed batch of each side is the fairest pair to divide. ``cpu``, if given, receives
+    the same for this thread's CPU time (immune to being preempted, which a loaded machine does to
+    every batch longer than a time slice).
     """
     times = {k: [] for k in fns}
+    cpus = {k: [] for k in fns}
     for _ in range(repeat):
         for k, fn in fns.items():
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             for _ in range(number):
                 fn()
             times[k].append((time.perf_counter() - t0) / number)
+            cpus[k].append((time.thread_time() - c0) / number)
+    if cpu is not None:
+        cpu.update({k: float(np.min(v)) for k, v in cpus.items()})
     return {k: float(np.min(v)) for k, v in times.items()}
 
 
@@ -257,6 +264,137 @@ def promp_condition_fn(t, poses, pp, via, tq):
     return fn
 
 
+#: quat_multiply(a, b) == L(a) @ b == R(b) @ a, as index and sign tables over a quaternion's (x, y, z, w)
+_LEFT_IDX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_LEFT_SGN = np.array([[1, -1, 1, 1], [1, 1, -1, 1], [-1, 1, 1, 1], [-1, -1, -1, 1]], float)
+_RIGHT_IDX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_RIGHT_SGN = np.array([[1, 1, -1, 1], [-1, 1, 1, 1], [1, -1, 1, 1], [-1, -1, -1, 1]], float)
+#: R(q) = I + (q q^T) @ A, flattened: the rotation matrix of a unit quaternion as one product of its outer product
+_QQ_TO_R = np.zeros((16, 9))
+for (_i, _j), _terms in {(0, 0): ((1, 1, -2), (2, 2, -2)), (0, 1): ((0, 1, 2), (2, 3, -2)), (0, 2): ((0, 2, 2), (1, 3, 2)),
+                         (1, 0): ((0, 1, 2), (2, 3, 2)), (1, 1): ((0, 0, -2), (2, 2, -2)), (1, 2): ((1, 2, 2), (0, 3, -2)),
+                         (2, 0): ((0, 2, 2), (1, 3, -2)), (2, 1): ((1, 2, 2), (0, 3, 2)), (2, 2): ((0, 0, -2), (1, 1, -2))}.items():
+    for _a, _b, _c in _terms:
+        _QQ_TO_R[4 * _a + _b, 3 * _i + _j] = _c
+_EYE9 = np.eye(3).reshape(9)
+
+
+def _left(q):
+    """L(q) (..., 4, 4) with quat_multiply(q, b) == L(q) @ b."""
+    return q[..., _LEFT_IDX] * _LEFT_SGN
+
+
+def _rot(q):
+    """Rotation matrices (P, 3, 3) of unit quaternions (P, 4)."""
+    qq = (q[:, :, None] * q[:, None, :]).reshape(-1, 16)
+    return (qq @ _QQ_TO_R + _EYE9).reshape(-1, 3, 3)
+
+
+class FramesFloor(Floors):
+    """The least work of the frame-aware prior's adaptation (method step 5b; :class:`PoseAdapter` with
+    ``prior="frames"``, time phase, every via-pose a frame), on the adapter's own arrays.
+
+    On top of the additive floor on the pulled-back targets: the knots' rigid motions (one quaternion
+    product per via-pose with the mean's conjugate, their matrices, the translations), the segments'
+    rotation vectors (a log map of K - 1 relative rotations), the blend on the grid (an exp map of
+    ``w(t) omega``, its product with the segment's knot, its matrix, ``b(t)``), the same at the anchor's
+    three times and the pull-back of its pose and rate, and carrying the result (the exp map of the
+    corrected tangent rows, ``R(t) z + b(t)``, one quaternion product per row). The carried pivots
+    ``T_i h(t_i)`` are the via positions themselves (``T_i`` maps the mean's position there onto the
+    via-pose's): the floor uses that identity rather than computing them.
+    """
+
+    def __init__(self, pp, pad):
+        super().__init__(pp, pad)
+        if pad.prior_mode != "frames" or pad._frame_path is not None or pad._ad.velocity_times.size or \
+                not (pad._mask_pos.all() and pad._mask_rot.all()) or pad.via_times.size < 2:
+            raise SystemExit("the frames floor is written for the time phase, every via-pose a full frame")
+        o = pad._knot_order
+        self.o, self.kt = o, pad._ad.via_times[o]
+        mq = pad._mean_q[o]
+        self.Rconj = np.concatenate([-mq[:, :3], mq[:, 3:]], 1)[:, _RIGHT_IDX] * _RIGHT_SGN  # q -> q * conj(mean)
+        self.mean_p = pad._mean_p[o]
+        bl = pad._blend
+        self.seg, self.w, self.W, self.c = bl._seg, bl._w, bl._W, bl._c
+        self.mean_six_via = pad._mean_six_via
+        self.dt = 1e-4 * float(np.ptp(pad._ad.t_query))
+        self.out_q = np.empty((self.Q, 4))
+
+    def _exp(self, v, LT=None):
+        """Unit quaternions (P, 4) of exp(v) (P, 3), times the reference if its L^T is given."""
+        th = np.sqrt(np.einsum("ij,ij->i", v, v))
+        h = 0.5 * th
+        rel = np.empty((v.shape[0], 4))
+        np.multiply(v, (np.sin(h) / np.maximum(th, 1e-300))[:, None], out=rel[:, :3])
+        np.cos(h, out=rel[:, 3])
+        return rel if LT is None else rel @ LT
+
+    def _log(self, q, LT=None):
+        rel = q if LT is None else q @ LT
+        rel = np.where(rel[:, 3:] < 0.0, -rel, rel)
+        u = rel[:, :3]
+        s = np.sqrt(np.einsum("ij,ij->i", u, u))
+        return u * (2.0 * np.arctan2(s, rel[:, 3]) / np.maximum(s, 1e-300))[:, None]
+
+    def _blend_at(self, seg, w, Lk, omega):
+        q = np.einsum("pij,pj->pi", Lk[seg], self._exp(w[:, None] * omega[seg]))
+        return q, _rot(q)
+
+    def frames(self, via_poses, anchor=None):
+        """``anchor``: (ta, value (6,), rate (6,)) in the world's position + tangent coordinates, or None."""
+        vp = via_poses[self.o]
+        qT = np.einsum("vij,vj->vi", self.Rconj, vp[:, 3:])                       # T_i's rotations
+        Lk = _left(qT)
+        omega = self._log(np.einsum("vij,vj->vi", _left(qT[:-1] * [-1.0, -1.0, -1.0, 1.0]), qT[1:]))
+        piv = vp[:, :3]                                                               # T_i h(t_i)
+        q_t, R_t = self._blend_at(self.seg, self.w, Lk, omega)
+        b_t = self.W @ piv - np.einsum("pij,pj->pi", R_t, self.c)
+        resid = self.mean_six_via.T - self.base_rows
+        if anchor is None:
+            z = self.gain(resid)
+        else:
+            ta, value, rate = anchor
+            times = np.array([ta, ta - self.dt, ta + self.dt])
+            K = self.kt.size
+            sa = np.clip(np.searchsorted(self.kt, times, side="right") - 1, 0, K - 2)
+            s = np.clip((times - self.kt[sa]) / (self.kt[sa + 1] - self.kt[sa]), 0.0, 1.0)
+            wa = s**3 * (10.0 + s * (-15.0 + 6.0 * s))
+            qa, Ra = self._blend_at(sa, wa, Lk, omega)
+            ca = (1.0 - wa)[:, None] * self.mean_p[sa] + wa[:, None] * self.mean_p[sa + 1]
+            ba = (1.0 - wa)[:, None] * piv[sa] + wa[:, None] * piv[sa + 1] - np.einsum("pij,pj->pi", Ra, ca)
+            x = np.stack([value, value - self.dt * rate, value + self.dt * rate])
+            xq = self._exp(x[:, 3:], self.LrefT)
+            za = np.empty((3, 6))
+            za[:, :3] = np.einsum("pji,pj->pi", Ra, x[:, :3] - ba)
+            za[:, 3:] = self._log(np.einsum("pij,pj->pi", _left(qa * [-1.0, -1.0, -1.0, 1.0]), xq), self.LconjT)
+            z = self.anchor(ta, za[0], (za[2] - za[1]) / (2.0 * self.dt), resid)
+        out = self.out
+        np.einsum("qij,qj->qi", R_t, z[:, :3], out=out[:, :3])
+        out[:, :3] += b_t
+        np.einsum("qij,qj->qi", _left(q_t), self._exp(z[:, 3:], self.LrefT), out=out[:, 3:])
+        return out
+
+    def frames_six(self, via_six, anchor=None):
+        poses = np.empty((via_six.shape[0], 7))
+        poses[:, :3] = via_six[:, :3]
+        poses[:, 3:] = self._exp(via_six[:, 3:], self.LrefT)
+        return self.frames(poses, anchor)
+
+    def frames_poses(self, via_poses, anchor=None):
+        """``anchor``: (ta, pose (7,), rate (6,)) or None; validated as the contract asks."""
+        if anchor is None:
+            q = via_poses[:, 3:]
+            n = np.sqrt(np.einsum("ij,ij->i", q, q))
+            if not np.isfinite(via_poses).all() or np.abs(n - 1.0).max() > 0.1:
+                raise ValueError("refused")
+            return self.frames(via_poses)
+        ta, pose, rate = anchor
+        if not np.isfinite(rate).all():
+            raise ValueError("refused")
+        six = self.tangent_rows(np.concatenate([via_poses, pose[None]]))         # checks both, one log map
+        return self.frames(via_poses, (ta, six[-1], rate))
+
+
 def old_floor_fn(pad):
     """Last session's floor of condition (einsum + scipy's rotvec -> quat, no reference product), for reference."""
     ad = pad._ad
@@ -271,20 +409,29 @@ def old_floor_fn(pad):
 
 def math_table(repeat: int):
     t, poses, pp, pad, via, tq = setup()
+    padF = pp.adapter(tq, pad.via_times, prior="frames")
     six = pp.to_tangent(via)
     out = np.empty((tq.size, 7))
     ta, rate = 1.3, np.full(6, 0.05)
     a_pose = PoseAnchor(ta, via[1], rate)
     a_six = Anchor(ta, pp.to_tangent(via[1:2])[0], rate)  # the anchor pose as condition maps it
-    fl = Floors(pp, pad)
+    fl, ff = Floors(pp, pad), FramesFloor(pp, padF)
     # The two paths are one computation, and each floor computes the operation's result: check both on the
-    # timed inputs before timing them.
+    # timed inputs before timing them. (The frame-aware anchor's rate is a central difference over 1e-4 of
+    # the span, which turns rounding into ~1e-12.)
     assert np.array_equal(pad.condition(via), pad.condition_six_trusted(six))
     assert np.array_equal(pad.condition(via, anchor=a_pose), pad.condition_six_trusted(six, a_six))
-    for ours, floor in ((pad.condition(via), lambda: fl.poses(via)), (pad.condition(via), lambda: fl.six(six)),
-                        (pad.condition(via, anchor=a_pose), lambda: fl.poses_anchored(via, via[1], rate, ta)),
-                        (pad.condition(via, anchor=a_pose), lambda: fl.six_anchored(six, a_six.value, rate, ta))):
-        np.testing.assert_allclose(floor(), ours, rtol=0.0, atol=1e-12)
+    # (The frame-aware prior reads via-poses as poses, so its six path is bitwise condition on to_pose7(six).)
+    assert np.array_equal(padF.condition(pp.to_pose7(six)), padF.condition_six_trusted(six))
+    assert np.array_equal(padF.condition_six(six, a_six), padF.condition_six_trusted(six, a_six))
+    for ours, floor, tol in (
+            (pad.condition(via), lambda: fl.poses(via), 1e-12), (pad.condition(via), lambda: fl.six(six), 1e-12),
+            (pad.condition(via, anchor=a_pose), lambda: fl.poses_anchored(via, via[1], rate, ta), 1e-12),
+            (pad.condition(via, anchor=a_pose), lambda: fl.six_anchored(six, a_six.value, rate, ta), 1e-12),
+            (padF.condition(via), lambda: ff.frames_poses(via), 1e-12),
+            (padF.condition(via, anchor=a_pose), lambda: ff.frames_poses(via, (ta, via[1], rate)), 1e-11),
+            (padF.condition_six(six, a_six), lambda: ff.frames_six(six, (ta, a_six.value, rate)), 1e-11)):
+        np.testing.assert_allclose(floor(), ours, rtol=0.0, atol=tol)
     fns = {
         "condition": lambda: pad.condition(via),
         "trusted": lambda: pad.condition_six_trusted(six, None, out),
@@ -294,33 +441,44 @@ def math_table(repeat: int):
         "anchored trusted": lambda: pad.condition_six_trusted(six, a_six, out),
         "floor poses anchored": lambda: fl.poses_anchored(via, via[1], rate, ta),
         "floor six anchored": lambda: fl.six_anchored(six, a_six.value, rate, ta),
+        "frames": lambda: padF.condition(via),
+        "floor frames": lambda: ff.frames_poses(via),
+        "frames anchored": lambda: padF.condition(via, anchor=a_pose),
+        "floor frames anchored": lambda: ff.frames_poses(via, (ta, via[1], rate)),
+        "frames anchored trusted": lambda: padF.condition_six_trusted(six, a_six, out),
+        "floor frames six anchored": lambda: ff.frames_six(six, (ta, a_six.value, rate)),
         "old floor": old_floor_fn(pad),
     }
     promp = promp_condition_fn(t, poses, pp, via, tq)
     if promp is not None:
         fns["promp"] = promp
-    c0 = time.process_time()
-    med = alternate(fns, repeat)
-    cpu = time.process_time() - c0
+    load = os.getloadavg()[0]
+    cpu = {}
+    med = alternate(fns, repeat, cpu=cpu)
     pm = med.get("promp", float("nan"))
     rows = [
         ("PoseAdapter.condition (validating)", "condition", "floor poses", "floor six"),
         ("PoseAdapter.condition_six_trusted (the tick's path)", "trusted", "floor six", None),
         ("anchored update, PoseAdapter.condition (validating)", "anchored", "floor poses anchored", "floor six anchored"),
         ("anchored update, condition_six_trusted (the tick's path)", "anchored trusted", "floor six anchored", None),
+        ("frame-aware prior: PoseAdapter.condition (validating)", "frames", "floor frames", None),
+        ("frame-aware prior: anchored update, PoseAdapter.condition (validating)", "frames anchored",
+         "floor frames anchored", None),
+        ("frame-aware prior: anchored update, condition_six_trusted (the leader's tick path)",
+         "frames anchored trusted", "floor frames six anchored", None),
     ]
-    print(f"\n6-D pose primitive, {tq.size} samples, {via.shape[0]} via-poses; best of alternated batches "
-          f"(load average {os.getloadavg()[0]:.2f}; CPU {cpu:.1f} s over the batches' wall "
-          f"{sum(med.values()) * repeat * 5:.1f} s)\n")
-    print("| hot path | ours (us) | its floor (us) | ours / floor | target | ours / floor of the math alone | "
-          "ProMP (us) | ProMP / ours |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"\n6-D pose primitive, {tq.size} samples, {via.shape[0]} via-poses; best of {repeat} alternated batches "
+          f"(load average {load:.2f} before, {os.getloadavg()[0]:.2f} after)\n")
+    print("| hot path | ours (us) | its floor (us) | ours / floor | ours / floor, CPU time | target | "
+          "ours / floor of the math alone | ProMP (us) | ProMP / ours |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, key, fkey, mkey in rows:
         ours, floor = med[key], med[fkey]
-        ok = "met" if ours / floor <= 2.0 else "NOT met"
+        rc = cpu[key] / cpu[fkey]
+        ok = "met" if max(ours / floor, rc) <= 2.0 else ("met on CPU time" if rc <= 2.0 else "NOT met")
         alone = f"{ours / med[mkey]:.2f}" if mkey else "(same)"
-        print(f"| {name} | {ours * 1e6:.1f} | {floor * 1e6:.1f} | {ours / floor:.2f} | <= 2x: {ok} | {alone} | "
-              f"{pm * 1e6:.0f} | {pm / ours:.1f} |")
+        print(f"| {name} | {ours * 1e6:.1f} | {floor * 1e6:.1f} | {ours / floor:.2f} | {rc:.2f} | <= 2x: {ok} | "
+              f"{alone} | {pm * 1e6:.0f} | {pm / ours:.1f} |")
     print(f"\nfloors: the math of condition {med['floor six'] * 1e6:.1f} us, with the validating contract's least "
           f"checks and the via-poses' log map {med['floor poses'] * 1e6:.1f} us; the anchored update "
           f"{med['floor six anchored'] * 1e6:.1f} / {med['floor poses anchored'] * 1e6:.1f} us. Last session's "

@@ -115,11 +115,21 @@ def _hat(v):
 
 
 def _quat_to_matrix(q):
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4): each product formed once, written in place."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, xw, yw, zw = x * y, x * z, y * z, x * w, y * w, z * w
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (yy + zz)
+    R[..., 0, 1] = 2 * (xy - zw)
+    R[..., 0, 2] = 2 * (xz + yw)
+    R[..., 1, 0] = 2 * (xy + zw)
+    R[..., 1, 1] = 1 - 2 * (xx + zz)
+    R[..., 1, 2] = 2 * (yz - xw)
+    R[..., 2, 0] = 2 * (xz - yw)
+    R[..., 2, 1] = 2 * (yz + xw)
+    R[..., 2, 2] = 1 - 2 * (xx + yy)
+    return R
 
 
 def _matrix_to_quat(R):
@@ -354,6 +364,7 @@ class FrameBlend:
         self.knot_times, self.pivots, self.times = kt, piv, t
         self.d = piv.shape[1]
         self.phase = phase if path is not None else "time"
+        self._path, self._ramp = path, ramp
         K = kt.size
         if K == 1:
             self._seg = np.zeros(t.size, int)
@@ -419,11 +430,62 @@ class FrameBlend:
             w, wdot = frac, rate_t / safe
         return np.where(moving, w, w_time), np.where(moving, wdot, wdot_time)
 
-    def evaluate(self, transforms, quaternions=None) -> BlendedTransforms:
+    def knots(self, transforms, quaternions=None):
+        """In 3-D, what :meth:`evaluate` derives from the knot transforms alone, to share between evaluations
+        of one set of knots on several time arrays (:meth:`evaluate_at`): the knots' quaternions, the carried
+        pivots ``T_i h(t_i)`` and the segments' rotation vectors."""
+        T = np.asarray(transforms, dtype=float)
+        K = self.knot_times.size
+        Rk, bk = T[:, :3, :3], T[:, :3, 3]
+        new_piv = np.einsum("kij,kj->ki", Rk, self.pivots) + bk          # T_i h(t_i)
+        qk = _matrix_to_quat(Rk) if quaternions is None else np.asarray(quaternions, dtype=float)
+        omega = np.zeros((max(K - 1, 1), 3))
+        if K > 1:
+            rel = quat_multiply(np.concatenate([-qk[:-1, :3], qk[:-1, 3:]], 1), qk[1:])
+            omega = log_map(rel, _IDENTITY_Q)
+        return new_piv, qk, omega
+
+    def evaluate_at(self, times, transforms, quaternions=None, knots=None) -> BlendedTransforms:
+        """``T(t)`` without its rate (``Rdot``, ``bdot`` None) at a few other times, in 3-D: the numbers of
+        ``FrameBlend(knot_times, pivots, times, path, phase).evaluate(...)``, bitwise, without building the
+        blend (its weight matrices are two entries a row); ``knots`` from :meth:`knots` if the caller has them."""
+        t = np.asarray(times, dtype=float).reshape(-1)
+        if self.phase != "time" or self.d != 3:
+            return FrameBlend(self.knot_times, self.pivots, t, self._path, self.phase, self._ramp).evaluate(
+                transforms, quaternions)
+        kt, K = self.knot_times, self.knot_times.size
+        rows = np.arange(t.size)
+        W = np.zeros((t.size, K))
+        if K == 1:
+            seg, w = np.zeros(t.size, int), np.zeros(t.size)
+            W[rows, seg] += 1.0 - w
+            W[rows, seg] += w
+        else:
+            seg = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, K - 2)
+            span = kt[seg + 1] - kt[seg]
+            w = quintic((t - kt[seg]) / span)
+            W[rows, seg] += 1.0 - w
+            W[rows, seg + 1] += w
+        new_piv, qk, omega = self.knots(transforms, quaternions) if knots is None else knots
+        R, q, _ = self._rotations(qk, omega, seg, w)
+        b = W @ new_piv - np.einsum("pij,pj->pi", R, W @ self.pivots)
+        return BlendedTransforms(R, b, None, None, q)
+
+    @staticmethod
+    def _rotations(qk, omega, seg, w):
+        """``R(t)`` (P, 3, 3) and its quaternions (P, 4): the knot's rotation turned by ``w`` of its segment's."""
+        om = omega[np.minimum(seg, omega.shape[0] - 1)] * (qk.shape[0] > 1)
+        q = exp_map(w[:, None] * om, _IDENTITY_Q)
+        q = quat_multiply(qk[seg], q)
+        return _quat_to_matrix(q), q, om
+
+    def evaluate(self, transforms, quaternions=None, rates: bool = True, knots=None) -> BlendedTransforms:
         """``T(t)`` and its rate for knot transforms (K, d+1, d+1) (validated by the caller).
 
         ``quaternions`` (K, 4), in 3-D: the knots' rotations, when the caller has
-        them (they are then not recovered from the matrices).
+        them (they are then not recovered from the matrices). ``rates=False``:
+        ``Rdot`` and ``bdot`` are None (not computed). ``knots``: from
+        :meth:`knots`, when the caller shares them with :meth:`evaluate_at`.
         """
         d, K = self.d, self.knot_times.size
         T = np.asarray(transforms, dtype=float)
@@ -449,20 +511,13 @@ class FrameBlend:
             bc = self._Wc @ new_piv - e * self._cc
             bdotc = self._Wdc @ new_piv - e * (1j * rate * self._cc + self._cdotc)
             return _Planar(e, rate, bc, bdotc)
-        Rk, bk = T[:, :d, :d], T[:, :d, d]
-        new_piv = np.einsum("kij,kj->ki", Rk, self.pivots) + bk          # T_i h(t_i)
+        new_piv, qk, omega = self.knots(T, quaternions) if knots is None else knots
         seg, w, wdot = self._seg, self._w, self._wdot
-        qk = _matrix_to_quat(Rk) if quaternions is None else np.asarray(quaternions, dtype=float)
-        omega = np.zeros((max(K - 1, 1), 3))
-        if K > 1:
-            rel = quat_multiply(np.concatenate([-qk[:-1, :3], qk[:-1, 3:]], 1), qk[1:])
-            omega = log_map(rel, _IDENTITY_Q)
-        om = omega[np.minimum(seg, omega.shape[0] - 1)] * (K > 1)
-        q = exp_map(w[:, None] * om, _IDENTITY_Q)
-        q = quat_multiply(qk[seg], q)
-        R = _quat_to_matrix(q)
-        Rdot = R @ _hat(om * wdot[:, None])
+        R, q, om = self._rotations(qk, omega, seg, w)
         b = self._W @ new_piv - np.einsum("pij,pj->pi", R, self._c)
+        if not rates:
+            return BlendedTransforms(R, b, None, None, q)
+        Rdot = R @ _hat(om * wdot[:, None])
         bdot = self._Wd @ new_piv - np.einsum("pij,pj->pi", Rdot, self._c) - np.einsum("pij,pj->pi", R, self._cdot)
         return BlendedTransforms(R, b, Rdot, bdot, q)
 

@@ -10,7 +10,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend
@@ -18,6 +17,7 @@ from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take
 from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, check_anchor_time, check_times_in_span
 from drake_lfd.primitive import GaussianMovementPrimitive
 from drake_lfd.se3 import (
+    UNIT_TOL_SILENT,
     as_unit_quaternions,
     exp_map,
     hemisphere_continuous,
@@ -26,6 +26,26 @@ from drake_lfd.se3 import (
     quat_conjugate,
     quat_multiply,
 )
+
+
+def _scipy_matrix(q):
+    """``Rotation.from_quat(q).as_matrix()`` for quaternions (V, 4), bitwise (its normalization and its
+    products, in its order) without the Rotation object's per-call overhead on a handful of rows."""
+    n = np.sqrt(((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2]) + q[:, 3] * q[:, 3])
+    x, y, z, w = (q / n[:, None]).T
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    m = np.empty((q.shape[0], 3, 3))
+    m[:, 0, 0] = x2 - y2 - z2 + w2
+    m[:, 1, 0] = 2 * (xy + zw)
+    m[:, 2, 0] = 2 * (xz - yw)
+    m[:, 0, 1] = 2 * (xy - zw)
+    m[:, 1, 1] = -x2 + y2 - z2 + w2
+    m[:, 2, 1] = 2 * (yz + xw)
+    m[:, 0, 2] = 2 * (xz + yw)
+    m[:, 1, 2] = 2 * (yz - xw)
+    m[:, 2, 2] = -x2 - y2 + z2 + w2
+    return m
 
 
 class PosePrimitive:
@@ -116,6 +136,24 @@ class PosePrimitive:
         out = np.empty((poses.shape[0], 6))
         out[:, :3] = poses[:, :3]
         out[:, 3:] = log_map(as_unit_quaternions(poses[:, 3:], f"{name} quaternions"), self.q_ref)
+        return out
+
+    def _tangent_rows(self, rows, rate=None, first: int = 0):
+        """:meth:`to_tangent` of pose rows (n, 7) that pass one fast test -- every number finite (``rate``'s
+        too, if given), every quaternion unit to rounding -- or None (then the caller's named checks run).
+
+        The same numbers as :meth:`to_tangent` (its normalization and log map, bitwise, a row's
+        independent of the others); rows before ``first`` are only tested, and left unset in the result.
+        """
+        q = rows[:, 3:]
+        n = np.sqrt(np.einsum("...i,...i->...", q, q))
+        if not (np.isfinite(rows).all() and (rate is None or np.isfinite(rate).all())
+                and float(np.abs(n - 1.0).max()) <= UNIT_TOL_SILENT):
+            return None
+        out = np.empty((rows.shape[0], 6))
+        if first < rows.shape[0]:
+            out[first:, :3] = rows[first:, :3]
+            out[first:, 3:] = log_map(q[first:] / n[first:, None], self.q_ref)
         return out
 
     def predict(self, t_query, include_noise: bool = True):
@@ -229,7 +267,7 @@ class PoseAdapter:
         q_new = as_unit_quaternions(poses7[:, 3:], "via_poses quaternions")
         qT = quat_multiply(q_new, quat_conjugate(self._mean_q))
         qT = np.where(self._mask_rot[:, None], qT, [0.0, 0.0, 0.0, 1.0])
-        R = Rotation.from_quat(qT).as_matrix()
+        R = _scipy_matrix(qT)
         Rp = np.einsum("vij,vj->vi", R, self._mean_p)
         # A masked-out position keeps the mean's point fixed (the turn is about it).
         b = np.where(self._mask_pos[:, None], poses7[:, :3] - Rp, self._mean_p - Rp)
@@ -241,7 +279,11 @@ class PoseAdapter:
         """The frame-aware adaptation: via-poses (V, 7), linear velocities (W, 3) or None, an Anchor in six or None."""
         T, qT = self._frames_from_poses(via_poses7)
         o = self._knot_order
-        blended = self._blend.evaluate(T[o], qT[o])
+        To, qo = T[o], qT[o]
+        # The knots' pivots and rotation vectors once, for the grid and the anchor's times; the blend's
+        # rates are not needed to carry a trajectory.
+        knots = self._blend.knots(To, qo)
+        blended = self._blend.evaluate(To, qo, rates=False, knots=knots)
         vel6 = None
         if self._ad.velocity_times.size:
             vel6 = np.full((self._ad.velocity_times.size, 6), np.nan)
@@ -249,14 +291,15 @@ class PoseAdapter:
             vel6[:, :3] = np.einsum("wji,wj->wi", R, vel3)
         z_anchor = None
         if anchor6 is not None:
-            z_anchor = self._pull_back_anchor(anchor6, T[o], qT[o])
-        z6 = self._ad.condition(self._mean_six_via, vel6, z_anchor)
+            z_anchor = self._pull_back_anchor(anchor6, To, qo, knots)
+        # Every target is made here from validated inputs: the adapter's trusted path (bitwise its condition).
+        z6 = self._ad.condition_trusted(self._mean_six_via, vel6, z_anchor)
         z7 = self.pp.to_pose7(z6)
         pos = np.einsum("qij,qj->qi", blended.R, z7[:, :3]) + blended.b
         quat = quat_multiply(blended.q, z7[:, 3:])
         return np.concatenate([pos, quat / np.linalg.norm(quat, axis=1, keepdims=True)], axis=1)
 
-    def _pull_back_anchor(self, anchor6, T, qT):
+    def _pull_back_anchor(self, anchor6, T, qT, knots=None):
         """An anchor (time, six, rate6) in world coordinates, pulled back to the moving frame.
 
         The pose is pulled back by ``T(t_a)^-1``; its rate by differencing the
@@ -271,7 +314,7 @@ class PoseAdapter:
             rate = np.asarray(anchor6.velocity, float).reshape(1, 6)
             dt = 1e-4 * max(float(np.ptp(self._ad.t_query)), 1e-6)
             times, sixes = np.array([ta, ta - dt, ta + dt]), np.vstack([six, six - dt * rate, six + dt * rate])
-        bt = FrameBlend(*self._blend_knots, times, self._frame_path).evaluate(T, qT)
+        bt = self._blend.evaluate_at(times, T, qT, knots)
         x7 = self.pp.to_pose7(sixes)
         p = np.einsum("pji,pj->pi", bt.R, x7[:, :3] - bt.b)
         q = quat_multiply(quat_conjugate(bt.q), x7[:, 3:])
@@ -325,14 +368,25 @@ class PoseAdapter:
         position/tangent coordinates) at a run-time instant, see
         :meth:`PathwiseAdapter.condition`.
         """
-        six = self.pp.to_tangent(via_poses, "via_poses")
+        V = self._ad.via_times.size
+        P = np.asarray(via_poses, dtype=float)
+        A = None if anchor is None else np.asarray(anchor.pose, dtype=float)
+        rate = None if anchor is None or anchor.rate is None else np.asarray(anchor.rate, dtype=float)
+        # Validated once: one isfinite and one norm test over the via-poses and the anchor's pose and rate
+        # stacked; only a failure goes through the per-argument checks that word the error.
+        frames = self.prior_mode == "frames"
+        six = None
+        if P.shape == (V, 7) and (A is None or A.size == 7) and (rate is None or rate.shape == (6,)):
+            rows = P if A is None else np.concatenate([P, A.reshape(1, 7)])
+            # The frame-aware prior reads the via-poses as poses: only the anchor's row goes to the tangent space.
+            six = self.pp._tangent_rows(rows, rate, V if frames else 0)
+        if six is None:
+            six = self._checked_rows(P, A, anchor, rate, V)
         a6 = None
         if anchor is not None:
-            if anchor.rate is not None and (np.shape(anchor.rate) != (6,) or not np.all(np.isfinite(anchor.rate))):
-                raise DrakeLfdError(f"anchor.rate: expected 6 finite numbers, got {anchor.rate!r}")
-            ta = anchor.time if self.prior_mode == "frames" else check_anchor_time(self.pp.gmp, anchor.time)
-            a6 = Anchor(ta, self.pp.to_tangent(np.asarray(anchor.pose, float).reshape(1, 7), "anchor.pose")[0],
-                        None if anchor.rate is None else np.asarray(anchor.rate, float))
+            ta = anchor.time if frames else check_anchor_time(self.pp.gmp, anchor.time)
+            a6 = Anchor(ta, six[-1].copy(), rate)
+            six = six[:V]
         vel = None
         if velocity_values is not None or self._ad.velocity_times.size:
             vel = np.full((self._ad.velocity_times.size, 6), np.nan)
@@ -343,13 +397,26 @@ class PoseAdapter:
             vel[:, :3] = vv
             if not np.all(np.isfinite(vv)):
                 raise DrakeLfdError("velocity_values: contains NaN or inf")
-        if self.prior_mode == "frames":
-            return self._condition_frames(np.asarray(via_poses, float), None if vel is None else vel[:, :3], a6)
+        if frames:
+            return self._condition_frames(P, None if vel is None else vel[:, :3], a6)
         if vel is None and self._ad.simple:
             # Everything the adapter would check is checked above (finite rows, the anchor's time);
             # its trusted path is the same arithmetic.
             return self.pp.to_pose7(self._ad.condition_trusted(six, None, a6))
         return self.pp.to_pose7(self._ad.condition(six, vel, a6))
+
+    def _checked_rows(self, P, A, anchor, rate, V):
+        """The per-argument checks of :meth:`condition`, each naming its argument: raises, or returns the
+        tangent rows (the via-poses', then the anchor pose's) when only the fast test was too strict
+        (quaternions a little off unit, normalized with a warning)."""
+        six = self.pp.to_tangent(P, "via_poses")
+        if six.shape[0] != V:
+            raise DrakeLfdError(f"via_poses: expected {V} rows (one per via time), got shape {P.shape}")
+        if anchor is None:
+            return six
+        if rate is not None and (rate.shape != (6,) or not np.all(np.isfinite(rate))):
+            raise DrakeLfdError(f"anchor.rate: expected 6 finite numbers, got {anchor.rate!r}")
+        return np.concatenate([six, self.pp.to_tangent(A.reshape(1, 7), "anchor.pose")])
 
     def condition_six(self, via_six, anchor: "Anchor | None" = None) -> np.ndarray:
         """Adapted poses (Q, 7) from via-points already in position + tangent rows (V, 6).

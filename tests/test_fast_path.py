@@ -198,3 +198,72 @@ def test_tangent_maps_do_not_depend_on_the_batch():
     np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", e, q)), 1.0, atol=1e-14)
     np.testing.assert_allclose(quat_multiply(quat_conjugate(ref), e), quat_multiply(quat_conjugate(ref), q) *
                                np.sign(np.einsum("ij,ij->i", e, q))[:, None], atol=1e-14)
+
+
+@FAST
+@given(pose_case())
+def test_frame_aware_fast_path_is_bitwise_the_validating_one(pose_primitive, case):
+    """The leader's path (frame-aware prior): condition_six_trusted is condition_six bitwise, and
+    condition on the poses the six rows stand for."""
+    _, _, pp = pose_primitive
+    times, seed, ta, with_rate = case
+    if times.size < 2:
+        times = np.array([0.0, 3.0])
+    rng = np.random.default_rng(seed)
+    pad = pp.adapter(np.linspace(0.0, 3.0, 83), times, prior="frames")
+    six = pp.to_tangent(_poses(rng, times.size, pp, times))
+    assert np.array_equal(pad.condition(pp.to_pose7(six)), pad.condition_six_trusted(six))
+    rate = rng.normal(0.0, 0.2, 6) if with_rate else None
+    a6 = Anchor(ta, pp.to_tangent(_poses(rng, 1, pp, np.array([ta])))[0], rate)
+    out = np.full((83, 7), np.nan)
+    fast = pad.condition_six_trusted(six, a6, out)
+    assert fast is out and np.array_equal(pad.condition_six(six, a6), fast)
+    np.testing.assert_allclose(np.linalg.norm(fast[:, 3:], axis=1), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("phase", ["time", "path"])
+def test_blend_at_a_few_times_is_the_built_blends_bitwise(pose_primitive, phase):
+    """FrameBlend.evaluate_at (the anchor's three times, no blend built) gives the built blend's R, b and q."""
+    from drake_lfd.frame_prior import FrameBlend
+
+    _, _, pp = pose_primitive
+    rng = np.random.default_rng(7)
+    kt = np.array([0.0, 0.9, 2.2, 3.0])
+    piv = pp.predict(kt)[0][:, :3]
+    path = (np.linspace(0, 3, 64), pp.predict(np.linspace(0, 3, 64))[0][:, :3]) if phase == "path" else None
+    blend = FrameBlend(kt, piv, np.linspace(0, 3, 50), path, phase)
+    q = Rotation.random(4, random_state=3).as_quat()
+    T = np.tile(np.eye(4), (4, 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(q).as_matrix()
+    T[:, :3, 3] = rng.normal(0, 0.1, (4, 3))
+    knots = blend.knots(T, q)
+    for times in (np.array([0.0]), np.array([1.3, 1.3 - 1e-4, 1.3 + 1e-4]), np.array([3.0, 0.9, 2.2]), rng.uniform(0, 3, 5)):
+        ref = FrameBlend(kt, piv, times, path, phase).evaluate(T, q)
+        for got in (blend.evaluate_at(times, T, q), blend.evaluate_at(times, T, q, knots)):
+            assert np.array_equal(got.R, ref.R) and np.array_equal(got.b, ref.b) and np.array_equal(got.q, ref.q)
+    full, lean = blend.evaluate(T, q), blend.evaluate(T, q, rates=False, knots=knots)
+    assert lean.Rdot is None and np.array_equal(lean.R, full.R) and np.array_equal(lean.b, full.b)
+
+
+def test_validating_path_names_each_bad_argument(pose_primitive):
+    """One stacked test on the fast path; a failure is worded by argument, and near-unit quaternions still pass."""
+    from drake_lfd.errors import DrakeLfdError
+
+    _, _, pp = pose_primitive
+    for prior in ("additive", "frames"):
+        pad = pp.adapter(np.linspace(0.0, 3.0, 40), [0.0, 1.5, 3.0], prior=prior)
+        via = pp.predict([0.0, 1.5, 3.0])[0]
+        good = PoseAnchor(1.0, pp.predict([1.0])[0][0], np.zeros(6))
+        for bad_via, anchor, match in ((via[:2], None, r"via_poses: expected 3 rows"),
+                                       (np.where(np.arange(7) == 1, np.nan, via), None, r"via_poses: contains NaN"),
+                                       (via, PoseAnchor(1.0, good.pose, np.full(6, np.inf)), r"anchor.rate"),
+                                       (via, PoseAnchor(1.0, np.full(7, np.nan), None), r"anchor.pose: contains NaN"),
+                                       (via, PoseAnchor(1.0, good.pose, np.zeros(5)), r"anchor.rate")):
+            with pytest.raises(DrakeLfdError, match=match):
+                pad.condition(bad_via, anchor=anchor)
+        # Quaternions off unit by more than rounding take the worded path: normalized, with a warning.
+        off = via.copy()
+        off[:, 3:] *= 1.0 + 1e-4
+        with pytest.warns(UserWarning, match="via_poses quaternions"):
+            got = pad.condition(off, anchor=good)
+        np.testing.assert_allclose(got, pad.condition(via, anchor=good), atol=1e-12)
