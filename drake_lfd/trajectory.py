@@ -95,18 +95,22 @@ class CoupledPoseTrajectory(PoseTrajectory):
     def _held(self, time):
         return self.hold[0] - 1e-9 <= time <= self.hold[1] + 1e-9
 
-    def at(self, time: float) -> np.ndarray:
+    def at(self, time: float, leader_pose=None) -> np.ndarray:
+        """pose7 at ``time``; ``leader_pose``: ``leader.at(time)``, when the caller has it already."""
         if self.leader is not None and self._held(float(time)):
-            return _compose_one(self.leader.at(time), self.T_obj)
+            return _compose_one(self.leader.at(time) if leader_pose is None else leader_pose, self.T_obj)
         return super().at(time)
 
-    def sample(self, times) -> np.ndarray:
+    def sample(self, times, leader_poses=None) -> np.ndarray:
+        """pose7 rows at ``times``; ``leader_poses``: ``leader.sample(times)``, when the caller has it already
+        (its rows are the leader's own at each time, so only the held ones are read)."""
         out = super().sample(times)
         if self.leader is not None:
             times = np.asarray(times, float)
             held = (times >= self.hold[0] - 1e-9) & (times <= self.hold[1] + 1e-9)
             if held.any():
-                out[held] = couple(self.leader.sample(times[held]), self.T_obj)
+                lead = self.leader.sample(times[held]) if leader_poses is None else np.asarray(leader_poses)[held]
+                out[held] = couple(lead, self.T_obj)
         return out
 
 

@@ -86,3 +86,22 @@ def test_scalar_compose_matches_se3():
         a = np.r_[rng.normal(size=3), Rotation.random(random_state=rng).as_quat()]
         b = np.r_[rng.normal(size=3), Rotation.random(random_state=rng).as_quat()]
         assert np.abs(_compose_one(a, b) - compose_pose7(a, b)).max() < 1e-12
+
+
+def test_coupled_trajectory_given_the_leaders_samples_is_the_same_to_the_bit():
+    """A caller that has ``leader.at`` / ``leader.sample`` already (the speed governor) gets the same numbers."""
+    rng = np.random.default_rng(5)
+    for trial in range(20):
+        n = int(rng.integers(3, 60))
+        t = np.sort(rng.uniform(0.0, 4.0, n))
+        t[0] = 0.0
+        lead = PoseTrajectory(t, np.hstack([rng.normal(size=(n, 3)), Rotation.random(n, random_state=trial).as_quat()]))
+        T_obj = np.r_[rng.normal(size=3) * 0.2, Rotation.random(random_state=100 + trial).as_quat()]
+        follow = CoupledPoseTrajectory(t, compose_pose7(lead.poses, np.tile(T_obj, (n, 1))), leader=lead, T_obj=T_obj,
+                                       hold=(rng.uniform(0.5, 1.5), rng.uniform(2.5, 3.5)))
+        times = rng.uniform(-0.5, 4.5, 40)
+        held = (times >= follow.hold[0]) & (times <= follow.hold[1])
+        assert held.any() and not held.all()  # both branches compared
+        assert np.array_equal(follow.sample(times, leader_poses=lead.sample(times)), follow.sample(times))
+        for time in times[:10]:
+            assert np.array_equal(follow.at(time, leader_pose=lead.at(time)), follow.at(time))

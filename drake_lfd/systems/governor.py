@@ -39,6 +39,17 @@ from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import GovernorSettings, load_control_settings
 from drake_lfd.trajectory import PoseTrajectory
 
+try:
+    # numpy's batched LAPACK solve itself: np.linalg.solve is this call behind a wrapper (type checks,
+    # an errstate block) that costs more than the two 6x6 solves of a Jacobian block.  The same call,
+    # so the same bits; the wrapper's singular-matrix check cannot fire on a damped J J^T.
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a, b):
+        return _umath_linalg.solve(a, b, signature="dd->d")
+except ImportError:  # pragma: no cover - another numpy's layout
+    _solve = np.linalg.solve
+
 
 def twists(poses: np.ndarray, dt: float) -> np.ndarray:
     """World-frame spatial velocities [w, v] (..., K-1, 6) between consecutive pose7 rows (..., K, 7), over ``dt``.
@@ -65,8 +76,9 @@ def _as_slice(indices):
     return indices
 
 
-#: Layout of the governor's discrete state: the phase clock, then the demand profile.
-_PHASE, _SCALE, _TICK, _LAG, _CHEAP, _KEY, _P0, _N, _CLEAR, _DEMAND = 0, 1, 2, 3, 4, 5, 9, 10, 11, 12
+#: Layout of the head of the governor's discrete state: the phase clock, then the demand profile's
+#: bookkeeping; the profile's joint angles, twists and demand follow it (offsets set per plant).
+_PHASE, _SCALE, _TICK, _LAG, _CHEAP, _KEY, _P0, _N, _DONE, _BUSY, _HEAD = 0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13
 
 
 class SpeedGovernor(LeafSystem):
@@ -93,8 +105,17 @@ class SpeedGovernor(LeafSystem):
     ``phase, scale, tick, lag, cheap_ticks`` (the ticks with adapted
     trajectories, the last measured tracking lag in m, how many ticks took the
     cheap path), then the demand profile: the revisions it was computed for
-    (4), its first phase, its length n, the phase until which nothing ahead
-    nears the fraction, and the demand at n ticks (zero-padded).
+    (4), its first phase, its length n, how many of its ticks are computed,
+    the first of them that nears the fraction (-1: none yet), the joint angles
+    predicted at the last computed tick, the twists of both arms over the n
+    ticks, and the demand at the n ticks (zero-padded).
+
+    The profile is computed lazily: its twists at once when it is renewed,
+    its Jacobian blocks only as far as the ticks ahead of the phase need them
+    (``horizon`` ticks and a block); a profile renewed a second later, or
+    replaced by the follower's adaptation on the next tick, is never computed
+    to its end.  Every tick reads exactly the values the whole profile would
+    give (``lazy_profile=False`` computes it whole, for comparison).
     :attr:`log` is telemetry only (one row per tick, for summaries).
 
     Args:
@@ -109,13 +130,15 @@ class SpeedGovernor(LeafSystem):
         plant: the run's ADAM-only control plant, for the Jacobians (loaded if omitted).
         settings: a :class:`~drake_lfd.systems.settings.GovernorSettings`
             (default: ``models/scenarios/control.yaml``'s).
+        lazy_profile: compute the demand profile only as far ahead as the ticks read it (the
+            default; False: whole, when it is renewed -- the same scales, at more cost).
     """
 
     def __init__(self, velocity_limits, leader_side: str = "left", speed_fraction: float = 0.85,
                  horizon: int | None = None, max_scale_step: float | None = None,
                  max_scale_rise: float | None = None, min_scale: float | None = None, held_interval=None,
                  held_speed_limit: float | None = None, period: float = 1.0 / TICK_HZ, plant=None,
-                 settings: GovernorSettings | None = None):
+                 settings: GovernorSettings | None = None, lazy_profile: bool = True):
         super().__init__()
         settings = load_control_settings().speed_governor if settings is None else settings
         overrides = {k: v for k, v in (("horizon", horizon), ("max_scale_step", max_scale_step),
@@ -182,11 +205,17 @@ class SpeedGovernor(LeafSystem):
         self._profile_offsets = self.period * np.arange(self._n_profile)
         self._slack_steps = self.max_scale_step * np.maximum(np.arange(self.horizon) - 1, 0)
         self._damping = self.settings.damping * np.eye(6)
+        self._offsets = self._profile_offsets.tolist()
         self._busy = float(self.settings.busy_fraction) * self.speed_fraction
         self._lag_every, self._lag_cheap = int(self.settings.lag_check_every), 0.5 * self.lag_ok
+        self._ahead_span = self.horizon * self.period
         self._follower_side = "right" if leader_side == "left" else "left"
-        x0 = np.zeros(_DEMAND + self._n_profile)
-        x0[_SCALE], x0[_KEY:_P0], x0[_CLEAR] = 1.0, -2.0, -np.inf  # full speed, no profile yet
+        self.lazy_profile = bool(lazy_profile)
+        nq = self.plant.num_positions()
+        self._iq, self._itw = slice(_HEAD, _HEAD + nq), _HEAD + nq
+        self._idem = self._itw + 12 * self._n_profile
+        x0 = np.zeros(self._idem + self._n_profile)
+        x0[_SCALE], x0[_KEY:_P0], x0[_BUSY] = 1.0, -2.0, -1.0  # full speed, no profile yet
         self._state = self.DeclareDiscreteState(BasicVector(x0))
         # The three outputs are copies of the state, each its own group so that Drake serves them
         # without a Python call on every tick (every adapter, sampler and the station reads them).
@@ -227,44 +256,60 @@ class SpeedGovernor(LeafSystem):
         under-estimates the demand a few ticks ahead).
         """
         n = self.horizon if n_ticks is None else int(n_ticks)
+        V, worst = self._twists_ahead(trajectories, phase, n)
+        self._advance(self._positions(q).copy(), V.transpose(0, 2, 1), worst, 0, n)
+        return worst
+
+    def _twists_ahead(self, trajectories: dict, phase: float, n: int):
+        """Both arms' twists (2, n, 6) (as ARM_SIDES) over the n ticks from ``phase``, and the demand the
+        held-speed limit alone makes of them (n,)."""
         times = phase + self.period * np.arange(n + 1)
-        # (2, n, 6) as ARM_SIDES; zero past a trajectory's end.
-        V = twists(np.stack([trajectories[s].sample(times) for s in ARM_SIDES]), self.period)
-        worst = np.zeros(n)
-        if self.held_speed_limit is not None:
-            # While the object is held its speed is limited too (friction holds it, not a latch).
-            t_a, t_b = self.held_interval
-            held = (times[:-1] >= t_a) & (times[:-1] <= t_b)
-            worst = np.where(held, np.linalg.norm(V[:, :, 3:], axis=2).max(axis=0) / self.held_speed_limit, 0.0)
-        # Both arms advance together: their chains share no joint, so one arm's Jacobian does not
-        # depend on the other's angles, one SetPositions (one kinematics pass) serves both, and the
-        # two damped least-squares solves are one batched call.  Only the joint angles carry from
-        # one Jacobian block to the next; the demand of every block is read off at the end.
-        Vs = V.transpose(0, 2, 1)  # (2, 6, n)
-        dq_all = np.empty((2, 6, n))
-        full = self._positions(q).copy()
+        lead, follow = trajectories[self.leader_side], trajectories[self._follower_side]
+        poses = {self.leader_side: lead.sample(times)}
+        # A follower on the leader * T_obj composes the leader's own samples: the leader is not sampled twice.
+        poses[self._follower_side] = (follow.sample(times, leader_poses=poses[self.leader_side])
+                                      if getattr(follow, "leader", None) is lead else follow.sample(times))
+        V = twists(np.stack([poses[s] for s in ARM_SIDES]), self.period)  # zero past the end
+        if self.held_speed_limit is None:
+            return V, np.zeros(n)
+        # While the object is held its speed is limited too (friction holds it, not a latch).
+        t_a, t_b = self.held_interval
+        held = (times[:-1] >= t_a) & (times[:-1] <= t_b)
+        return V, np.where(held, np.linalg.norm(V[:, :, 3:], axis=2).max(axis=0) / self.held_speed_limit, 0.0)
+
+    def _advance(self, full: np.ndarray, Vs: np.ndarray, worst: np.ndarray, k0: int, k1: int) -> None:
+        """The Jacobian blocks of ticks ``k0`` to ``k1`` (``k0`` on a block's start): each tick's joint
+        demand maxed into ``worst``, the joint angles ``full`` carried forward in place.
+
+        ``Vs``: both arms' twists (2, 6, >= k1).  Both arms advance together: their chains share
+        no joint, so one arm's Jacobian does not depend on the other's angles, one SetPositions (one
+        kinematics pass) serves both, and the two damped least-squares solves are one batched call.
+        Only the joint angles carry from one block to the next; the demand is read off at the end.
+        """
+        dq_all = np.empty((2, 6, k1 - k0))
         every, period, plant, ctx = self.jacobian_every, self.period, self.plant, self._ctx
         calc, kV, world, zero = plant.CalcJacobianSpatialVelocity, JacobianWrtVariable.kV, self._world, self._zero3
         (f_l, f_r), (c_l, c_r) = self._frame_pair, self._v_cols
         J, JJt, damping = self._J, self._JJt, self._damping
         Jt = J.transpose(0, 2, 1)
         direct, q_l, q_r = self._q_direct, self._q_idx["left"], self._q_idx["right"]
-        for k0 in range(0, n, every):
+        for b0 in range(k0, k1, every):
+            b1 = min(b0 + every, k1)
             plant.SetPositions(ctx, full)
             J[0] = calc(ctx, kV, f_l, zero, world, world)[:, c_l]
             J[1] = calc(ctx, kV, f_r, zero, world, world)[:, c_r]
             np.matmul(J, Jt, out=JJt)
             JJt += damping
             # Damped least squares: near a singularity the demand is large but finite.
-            dq = Jt @ np.linalg.solve(JJt, Vs[:, :, k0:k0 + every])  # (2, 6, block)
-            dq_all[:, :, k0:k0 + every] = dq
+            dq = Jt @ _solve(JJt, Vs[:, :, b0:b1])  # (2, 6, block)
+            dq_all[:, :, b0 - k0:b1 - k0] = dq
             step = dq.sum(axis=2) * period
             if direct:
                 full += step.reshape(12)
             else:
                 full[q_l] += step[0]
                 full[q_r] += step[1]
-        return np.maximum(worst, (np.abs(dq_all) / self._vmax_sides).max(axis=(0, 1)))
+        worst[k0:k1] = np.maximum(worst[k0:k1], (np.abs(dq_all) / self._vmax_sides).max(axis=(0, 1)))
 
     def profile(self, q, trajectories: dict, phase: float):
         """(phases, demand): the demand along the trajectories from ``phase``, at full speed.
@@ -273,16 +318,23 @@ class SpeedGovernor(LeafSystem):
         revisions (a goal change) and again every ``profile_every`` s, from the
         joint angles at that tick; a tick in between only reads it.
         """
-        end = min(max(tr.t[-1] for tr in trajectories.values()), phase + self.profile_window)
-        n = max(int(np.ceil((end - phase) / self.period)), 1)
+        n = self._profile_length(trajectories, phase)
         return phase + self.period * np.arange(n), self.demand(q, trajectories, phase, n)
+
+    def _profile_length(self, trajectories: dict, phase: float) -> int:
+        end = min(max(tr.t[-1] for tr in trajectories.values()), phase + self.profile_window)
+        return min(max(int(np.ceil((end - phase) / self.period)), 1), self._n_profile)
 
     def tracking_lag(self, q, trajectories: dict, phase: float) -> float:
         """How far (m) either tool-centre point at joint angles q is from its trajectory at ``phase``."""
         self.plant.SetPositions(self._ctx, self._positions(q))
+        lead, follow = trajectories[self.leader_side], trajectories[self._follower_side]
+        at = {self.leader_side: lead.at(phase)}
+        at[self._follower_side] = (follow.at(phase, leader_pose=at[self.leader_side])
+                                   if getattr(follow, "leader", None) is lead else follow.at(phase))
         lag = 0.0
         for s in ARM_SIDES:
-            d = self._frames[s].CalcPoseInWorld(self._ctx).translation() - trajectories[s].at(phase)[:3]
+            d = self._frames[s].CalcPoseInWorld(self._ctx).translation() - at[s][:3]
             lag = max(lag, math.sqrt(d @ d))
         return lag
 
@@ -309,13 +361,44 @@ class SpeedGovernor(LeafSystem):
             self.max_scale_step * np.maximum(np.arange(demand.size) - 1, 0)
         return float(min(1.0, need[0], np.min(need + slack)))
 
+    def _renew_profile(self, x, key, q, trajectories: dict, phase: float) -> int:
+        """Start a new demand profile from ``phase`` and the joint angles ``q`` in the state ``x``: its
+        twists and held-speed demand now, no Jacobian block yet.  Returns its length in ticks."""
+        n = self._profile_length(trajectories, phase)
+        V, held = self._twists_ahead(trajectories, phase, n)
+        x[_KEY:_P0], x[_P0], x[_N], x[_DONE], x[_BUSY] = key, phase, n, 0, -1
+        x[self._iq] = self._positions(q)
+        self._profile_twists(x)[:, :, :n] = V.transpose(0, 2, 1)
+        demand = x[self._idem:]
+        demand[:n], demand[n:] = held, 0.0
+        return n
+
+    def _profile_twists(self, x) -> np.ndarray:
+        return x[self._itw:self._idem].reshape(2, 6, self._n_profile)
+
+    def _extend_profile(self, x, p0: float, n: int, done: int, busy: int, phase: float):
+        """Compute the profile's blocks until its last computed tick is ``horizon`` ticks past ``phase``
+        (or it is whole); returns (done, busy): its computed ticks and the first that nears the fraction."""
+        off, span, every = self._offsets, self._ahead_span, self.jacobian_every
+        target = done
+        while target < n and (target == 0 or p0 + off[target - 1] - span <= phase or not self.lazy_profile):
+            target = min(target + every, n)
+        if target == done:
+            return done, busy
+        demand = x[self._idem:self._idem + n]
+        self._advance(x[self._iq], self._profile_twists(x), demand, done, target)
+        if busy < 0:
+            hit = np.flatnonzero(demand[done:target] > self._busy)
+            busy = done + int(hit[0]) if hit.size else -1
+        x[_DONE], x[_BUSY] = target, busy
+        return target, busy
+
     def _update(self, context, discrete_state):
         # Plain floats throughout: this runs every tick, and numpy's per-call overhead on a handful
-        # of values costs more than the arithmetic.
-        old = context.get_discrete_state(self._state_i).get_value()
-        phase_now, scale_now, tick, last_lag, cheap, *key_old, p0, n, clear_until = old[:_DEMAND].tolist()
-        phase = phase_now + scale_now * self.period  # the next tick's phase, at the scale this one has
+        # of values costs more than the arithmetic.  ``x`` starts as a copy of the current state.
         x = discrete_state.get_mutable_value(self._state_i)
+        phase_now, scale_now, tick, last_lag, cheap, *key_old, p0, n, done, busy = x[:_HEAD].tolist()
+        phase = phase_now + scale_now * self.period  # the next tick's phase, at the scale this one has
         lead, follow = self._traj["leader"].Eval(context), self._traj["follower"].Eval(context)
         if lead.revision < 0 or follow.revision < 0:
             self.log.append((context.get_time(), phase_now, scale_now, 0.0, 0.0))
@@ -326,21 +409,18 @@ class SpeedGovernor(LeafSystem):
         key = [*trajectory_key(lead), *trajectory_key(follow)]
         trajectories = {self.leader_side: lead, self._follower_side: follow}
         q = None
+        n, done, busy = int(n), int(done), int(busy)
         # New trajectories, or a while since the last profile (its joint angles were predicted
         # open loop): profile the motion ahead from the joint angles of this tick.
         if key_old != key or phase > p0 + self.profile_every:
             q = self._q.Eval(context)
-            phases, table = self.profile(q, trajectories, phase)
-            # Until this phase the horizon ahead asks for well under the fraction: a tick at full
-            # speed there need not look at the profile.
-            busy = np.flatnonzero(table > self._busy)
-            clear = phases[busy[0]] if busy.size else phases[-1]
-            n = min(table.size, self._n_profile)
-            x[_KEY:_P0], x[_P0], x[_N], x[_CLEAR] = key, phases[0], n, clear - self.horizon * self.period
-            x[_DEMAND:] = 0.0
-            x[_DEMAND:_DEMAND + n] = table[:n]
-            p0, clear_until = x[_P0:_CLEAR + 1:2].tolist()
-        n = int(n)
+            p0, n, done, busy = phase, self._renew_profile(x, key, q, trajectories, phase), 0, -1
+        if done < n and (done == 0 or p0 + self._offsets[done - 1] - self._ahead_span <= phase):
+            done, busy = self._extend_profile(x, p0, n, done, busy, phase)
+        # Until this phase the horizon ahead asks for well under the fraction: a tick at full speed
+        # there need not look at the profile.  Not all of it computed (and none of it near the
+        # fraction), the profile is clear at least until its last computed tick, which is past this one.
+        clear_until = p0 + self._offsets[busy if busy >= 0 else done - 1] - self._ahead_span
         clear = scale_now == 1.0 and phase < clear_until
         if clear and last_lag < self._lag_cheap and int(tick) % self._lag_every:
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
@@ -352,14 +432,14 @@ class SpeedGovernor(LeafSystem):
             discrete_state.get_mutable_value(out_ahead)[0] = phase + 1.0 * self.period
             return
         phases = p0 + self._profile_offsets[:n]
+        profile = x[self._idem:self._idem + n]
         if clear:
             # Nothing ahead nears the fraction (every tick's need is above 1 / busy_fraction), so the
             # demand's target is 1 exactly: only the lag is checked, the demand read at this tick alone.
-            demand = np.interp(phase + self._ahead[:1], phases, x[_DEMAND:_DEMAND + n], right=0.0)
-            target = 1.0
+            demand_now, target = float(np.interp(phase, phases, profile, right=0.0)), 1.0
         else:
-            demand = np.interp(phase + self._ahead, phases, x[_DEMAND:_DEMAND + n], right=0.0)
-            target = self.scale_target(demand)
+            demand = np.interp(phase + self._ahead, phases, profile, right=0.0)
+            demand_now, target = float(demand[0]), self.scale_target(demand)
         lag = self.tracking_lag(self._q.Eval(context) if q is None else q, trajectories, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for
@@ -367,6 +447,9 @@ class SpeedGovernor(LeafSystem):
             target = min(target, max(0.0, (self.lag_stop - lag) / (self.lag_stop - self.lag_ok)))
         new = min(max(target, scale_now - self.max_scale_step), scale_now + self.max_scale_rise)
         new = min(max(new, self.min_scale), 1.0)
-        self.log.append((context.get_time(), phase_now, scale_now, float(demand[0]), float(lag)))
+        self.log.append((context.get_time(), phase_now, scale_now, demand_now, lag))
         x[_PHASE], x[_SCALE], x[_TICK], x[_LAG] = phase, new, tick, lag
-        self._write_outputs(discrete_state, phase, new)
+        out_phase, out_ahead, out_scale = self._out_i
+        discrete_state.get_mutable_value(out_phase)[0] = phase
+        discrete_state.get_mutable_value(out_ahead)[0] = phase + new * self.period
+        discrete_state.get_mutable_value(out_scale)[0] = new
