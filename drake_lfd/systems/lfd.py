@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_lfd.coupling import couple
@@ -117,7 +117,9 @@ def pose7_to_rigid_transform(p) -> RigidTransform:
         qx, qy, qz, qw = as_unit_quaternions(np.array([qx, qy, qz, qw]), "pose").tolist()
     else:
         qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
-    return RigidTransform(Quaternion(qw, qx, qy, qz), [x, y, z])
+    # Through a RotationMatrix and a numpy translation: the same conversion as RigidTransform(Quaternion,
+    # list), bitwise, without the binding's overload search on a Python list (about 7 us of 11).
+    return RigidTransform(RotationMatrix(Quaternion(qw, qx, qy, qz)), np.array([x, y, z]))
 
 
 def rigid_transform_to_pose7(X: RigidTransform) -> np.ndarray:
