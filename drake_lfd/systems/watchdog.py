@@ -30,7 +30,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, EventStatus, InputPortIndex, LeafSystem
+from pydrake.systems.primitives import PortSwitch
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, control_plant_instance, tcp_frame_name
@@ -38,6 +39,8 @@ from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import load_control_settings
 
 _DID_NOTHING = EventStatus.DidNothing()
+#: the input ports of the watchdog's switches (port 0 is the selector)
+RUNNING, STOPPED = 1, 2
 _SUCCEEDED = EventStatus.Succeeded()
 
 
@@ -114,22 +117,16 @@ class WatchState:
         return self
 
 
-class Watchdog(LeafSystem):
-    """Checks the physical run every tick and latches a safe stop at the first departure from the plan.
+class WatchdogChecks(LeafSystem):
+    """The :class:`Watchdog`'s checks and state: every tick's checks, the latched stop, the held values.
 
-    Input ports
-    -----------
-    phase : BasicVector (1), the skill's time (the governor's phase, or the clock).
-    adam_position_command : BasicVector (12), the IK's joint angles (left then right).
-    adam_state_estimated : BasicVector (24), the plant's measured joint angles and velocities.
-    box_pose : BasicVector (7), the box's pose7 in the world.
-    box_max_contact_force : BasicVector (1), N, the largest contact force on the box (the physical station's,
-        :class:`~drake_lfd.systems.physical_station.SqueezeMonitor`; may be left unconnected: no force check).
+    Input ports: as :class:`Watchdog`'s.
 
     Output ports
     ------------
-    adam_position_command : BasicVector (12), the command passed through, or the held joints after a stop.
-    phase : BasicVector (1), the phase passed through, or frozen at the stop.
+    port_selector : InputPortIndex, which of a ``PortSwitch``'s inputs ("running" = 1, "stopped" = 2) to pass.
+    held_command : BasicVector (12), the joints held after a stop (a state output: no Python on its tick).
+    held_phase : BasicVector (1), the phase the station reads after a stop.
     stopped : BasicVector (1), 1 after a stop.
 
     Args:
@@ -175,15 +172,23 @@ class Watchdog(LeafSystem):
         # diagram's, which every unrestricted update that changes something copies back -- is written
         # only when the watchdog latches a stop or takes the grasp's reference.
         self._prev = self.DeclareDiscreteState(BasicVector(np.r_[0.0, np.nan, np.zeros(19)]))
+        # What the station is given after a stop, written once, when it latches (numeric, so the switches
+        # read them from C++ state output ports).
+        self._q_hold = self.DeclareDiscreteState(12)
+        self._phase_hold = self.DeclareDiscreteState(1)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._store)
         state_ticket = {self.abstract_state_ticket(self._state)}
-        self.DeclareVectorOutputPort("adam_position_command", 12, self._calc_command,
-                                     prerequisites_of_calc=state_ticket | {self.input_port_ticket(self._cmd.get_index())})
-        self.DeclareVectorOutputPort("phase", 1, self._calc_phase,
-                                     prerequisites_of_calc=state_ticket | {self.input_port_ticket(self._phase.get_index())})
-        self.DeclareVectorOutputPort("stopped", 1, lambda c, o: o.SetAtIndex(0, float(self.state(c).stopped)),
+        self.DeclareAbstractOutputPort("port_selector", lambda: AbstractValue.Make(InputPortIndex(RUNNING)),
+                                       lambda c, o: o.set_value(InputPortIndex(STOPPED if self._stopped(c) else RUNNING)),
+                                       prerequisites_of_calc=state_ticket)
+        self.DeclareStateOutputPort("held_command", self._q_hold)
+        self.DeclareStateOutputPort("held_phase", self._phase_hold)
+        self.DeclareVectorOutputPort("stopped", 1, lambda c, o: o.SetAtIndex(0, float(self._stopped(c))),
                                      prerequisites_of_calc=state_ticket)
+
+    def _stopped(self, context) -> bool:
+        return context.get_abstract_state(int(self._state)).get_value().stopped
 
     # -- reading the state ---------------------------------------------------------------------------------
 
@@ -308,6 +313,8 @@ class Watchdog(LeafSystem):
             hold = q if np.all(np.isfinite(q)) else (prev.q_prev if prev.q_prev is not None else q_cmd)
             new = replace(s, stopped=True, stop_time=t, stop_phase=phase, reason=reason, q_hold=hold.copy(),
                           phase_hold=phase, X_1O_ref=ref)
+            state.get_mutable_discrete_state(self._q_hold).set_value(hold)
+            state.get_mutable_discrete_state(self._phase_hold).set_value([phase])
         elif ref is not s.X_1O_ref:
             new = replace(s, X_1O_ref=ref)  # the grasp's reference, taken at the first held tick
         else:
@@ -323,13 +330,86 @@ class Watchdog(LeafSystem):
         discrete_state.get_mutable_vector(self._prev).SetFromVector(
             np.concatenate([[1.0, context.get_time()], x[:12], self._box_measured(context)]))
 
-    def _calc_command(self, context, out):
-        s = context.get_abstract_state(int(self._state)).get_value()
-        out.SetFromVector(s.q_hold if s.stopped else self._cmd.Eval(context))
 
-    def _calc_phase(self, context, out):
-        s = context.get_abstract_state(int(self._state)).get_value()
-        out.SetAtIndex(0, s.phase_hold if s.stopped else float(self._phase.Eval(context)[0]))
+class Watchdog(Diagram):
+    """Checks the physical run every tick and latches a safe stop at the first departure from the plan.
+
+    A sub-diagram: the checks and the latched state are a :class:`WatchdogChecks`; the command and
+    the phase reach the station through two of Drake's ``PortSwitch`` systems that it selects
+    ("running": the inputs passed through; "stopped": the values held since the stop), so the
+    pass-through runs in C++ on every plant step and Python only at the tick's checks.
+
+    Input ports
+    -----------
+    phase : BasicVector (1), the skill's time (the governor's phase, or the clock).
+    adam_position_command : BasicVector (12), the IK's joint angles (left then right).
+    adam_state_estimated : BasicVector (24), the plant's measured joint angles and velocities.
+    box_pose : BasicVector (7), the box's pose7 in the world.
+    box_max_contact_force : BasicVector (1), N, the largest contact force on the box (the physical station's,
+        :class:`~drake_lfd.systems.physical_station.SqueezeMonitor`; may be left unconnected: no force check).
+
+    Output ports
+    ------------
+    adam_position_command : BasicVector (12), the command passed through, or the held joints after a stop.
+    phase : BasicVector (1), the phase passed through, or frozen at the stop.
+    stopped : BasicVector (1), 1 after a stop.
+
+    Args:
+        As :class:`WatchdogChecks`.
+    """
+
+    def __init__(self, position_lower, position_upper, velocity_limits, held_interval, leader_side: str = "left",
+                 limits: WatchdogLimits | None = None, period: float = 1.0 / TICK_HZ, plant=None):
+        super().__init__()
+        builder = DiagramBuilder()
+        checks = builder.AddNamedSystem("checks", WatchdogChecks(
+            position_lower, position_upper, velocity_limits, held_interval, leader_side, limits, period, plant))
+        #: the checks and the state (:class:`WatchdogChecks`); the methods below read it
+        self.checks = checks
+        for name in ("adam_state_estimated", "box_pose", "box_max_contact_force"):
+            builder.ExportInput(checks.GetInputPort(name), name)
+        for name, size, held in (("adam_position_command", 12, "held_command"), ("phase", 1, "held_phase")):
+            switch = builder.AddNamedSystem(f"{name}_switch", PortSwitch(size))
+            running, stopped = switch.DeclareInputPort("running"), switch.DeclareInputPort("stopped")
+            if (running.get_index(), stopped.get_index()) != (RUNNING, STOPPED):
+                raise DrakeLfdError("PortSwitch: its input ports are not numbered as the watchdog's selector assumes")
+            builder.ExportInput(checks.GetInputPort(name), name)
+            builder.ConnectInput(name, running)
+            builder.Connect(checks.GetOutputPort(held), stopped)
+            builder.Connect(checks.GetOutputPort("port_selector"), switch.get_input_port(0))
+            builder.ExportOutput(switch.get_output_port(), name)
+        builder.ExportOutput(checks.GetOutputPort("stopped"), "stopped")
+        builder.BuildInto(self)
+
+    def __getattr__(self, name):
+        # The checks' settings and pure functions (limits, lo, hi, vmax, held_interval, check,
+        # tcp_positions_and_leader, ...) are the watchdog's.
+        if name.startswith("_") or name == "checks":
+            raise AttributeError(name)
+        return getattr(self.checks, name)
+
+    def _checks_context(self, context, mutable: bool = False):
+        """The checks' context from the root's, this diagram's own, or the checks' own."""
+        for get in ((self.checks.GetMyMutableContextFromRoot if mutable else self.checks.GetMyContextFromRoot),
+                    lambda c: (self.GetMutableSubsystemContext if mutable else self.GetSubsystemContext)(
+                        self.checks, c)):
+            try:
+                return get(context)
+            except RuntimeError:
+                pass
+        return context
+
+    def state(self, context) -> WatchState:
+        """The watchdog's :class:`WatchState` in ``context`` (the root's, this system's or the checks')."""
+        return self.checks.state(self._checks_context(context))
+
+    def stop_record(self, context) -> dict:
+        """``{"stopped", "stop_time_s", "stop_phase_s", "stop_reason"}`` for the summary (times None if running)."""
+        return self.checks.stop_record(self._checks_context(context))
+
+    def rearm(self, context) -> None:
+        """:meth:`WatchdogChecks.rearm` in ``context`` (the root's, this system's or the checks')."""
+        self.checks.rearm(self._checks_context(context, mutable=True))
 
 
 def _distance(a, b) -> float:
