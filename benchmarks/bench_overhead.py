@@ -21,6 +21,13 @@ fraction of Drake's own speed the LfD stages leave (1 = free).  The replay's
 box must end where the diagram's did (the column "box diff"), so that it is
 the same motion.  Targets: physical >= 0.8, kinematic with recording >= 0.5.
 
+The diagram runs Drake's C++ differential IK every tick, which the replay
+does not: its CPU time on the run's own targets (the two desired poses the
+diagram fed it at every tick, recorded in a run of their own and stepped
+through the same ``DualArmDiffIKIntegrators``, which must reproduce the run's
+joint angles bit for bit) bounds the ratio any LfD stages could reach: at
+most replay / (replay + IK), the "cap" column.
+
     python benchmarks/bench_overhead.py [--repeat 3]
 """
 
@@ -32,6 +39,7 @@ import gc
 import io
 import os
 import sys
+import time
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
@@ -39,12 +47,12 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 from pydrake.common.value import AbstractValue  # noqa: E402
 from pydrake.math import RigidTransform  # noqa: E402
-from pydrake.systems.framework import DiagramBuilder  # noqa: E402
-from pydrake.systems.primitives import ConstantValueSource, TrajectorySource  # noqa: E402
+from pydrake.systems.framework import DiagramBuilder, LeafSystem  # noqa: E402
+from pydrake.systems.primitives import TrajectorySource  # noqa: E402
 from pydrake.trajectories import PiecewisePolynomial  # noqa: E402
 
 from drake_lfd.systems.adam import load_adam_plant  # noqa: E402
-from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators  # noqa: E402
+from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIKIntegrators  # noqa: E402
 from drake_lfd.systems.lfd import TICK_HZ  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay  # noqa: E402
 from drake_lfd.systems.physical_station import initialize_physical_station  # noqa: E402
@@ -56,6 +64,7 @@ from drake_lfd.systems.pick_and_place import (  # noqa: E402
     default_cache_dir,
     prepare_task,
 )
+from drake_lfd.systems.settings import load_control_settings  # noqa: E402
 from drake_lfd.systems.simulation import make_simulator, simulate  # noqa: E402
 from drake_lfd.systems.wiring import add_station  # noqa: E402
 
@@ -106,19 +115,72 @@ def run_replay(task, record, t, q, phase, duration):
     return (result.duration / result.wall, result.duration / result.cpu), np.asarray(box)
 
 
-def run_ik_alone(task, duration):
-    """The C++ dual-arm differential IK on its own, held on fixed targets 5 cm above the start: its RTF (wall, CPU)."""
-    control_plant, _ = load_adam_plant()
-    X0 = DualArmDiffIK(task.q0, plant=control_plant).tcp_poses(task.q0)
+class _TargetRecorder(LeafSystem):
+    """Records both desired tcp poses at every tick as the IK reads them (a discrete update at the tick,
+    like the IK's own, so it sees the same values); a bench-only probe, never part of a timed run."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows = []  # (t, {side: RigidTransform}); a probe's list, read after the run
+        self._ports = {s: self.DeclareAbstractInputPort(f"{s}_pose_desired", AbstractValue.Make(RigidTransform()))
+                       for s in ("left", "right")}
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / TICK_HZ, 0.0, self._record)
+
+    def _record(self, context, discrete_state):
+        self.rows.append((context.get_time(), {s: RigidTransform(p.Eval(context)) for s, p in self._ports.items()}))
+
+
+def record_ik_targets(task):
+    """The diagram run once more with a probe on the IK's inputs: its per-tick targets and commanded angles."""
     builder = DiagramBuilder()
-    ik = builder.AddSystem(DualArmDiffIKIntegrators(task.q0, plant=control_plant))
-    for side in ("left", "right"):
-        target = RigidTransform(X0[side].rotation(), X0[side].translation() + [0.0, 0.0, 0.05])
-        source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(target)))
-        builder.Connect(source.get_output_port(), ik.GetInputPort(f"{side}_pose_desired"))
+    carry = add_pick_and_place(builder, task)
+    probe = builder.AddSystem(_TargetRecorder())
+    lead = task.skill.leader_side
+    follow = "right" if lead == "left" else "left"
+    builder.Connect(carry.stages.leader_sampler.GetOutputPort("pose"), probe.GetInputPort(f"{lead}_pose_desired"))
+    builder.Connect(carry.stages.follower_sampler.GetOutputPort("pose"), probe.GetInputPort(f"{follow}_pose_desired"))
     diagram = builder.Build()
-    result = simulate(make_simulator(diagram, [lambda ctx: ik.initialize(ctx, diagram)]), duration)
-    return result.duration / result.wall, result.duration / result.cpu
+    simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
+    result = simulate(simulator, task.duration, unfinished=carry.unfinished(task.duration))
+    _, q = carry.telemetry.arm_positions(result.context)
+    return probe.rows, q
+
+
+def run_ik_on_targets(task, rows, q_run, repeat=3):
+    """CPU seconds of the diagram's C++ dual-arm IK stepped through the run's own targets (best of ``repeat``),
+    less the loop's own Python; and whether it reproduced the run's joint angles exactly."""
+    control_plant, _ = load_adam_plant()
+    mode = getattr(load_control_settings().execution, "physical" if task.physical else "kinematic")
+    ik = DualArmDiffIKIntegrators(task.q0, velocity_scale=mode.ik_velocity_scale, plant=control_plant)
+    out = ik.GetOutputPort("arm_positions")
+    ports = {s: ik.GetInputPort(f"{s}_pose_desired") for s in ("left", "right")}
+
+    def loop(step):
+        ctx = ik.CreateDefaultContext()
+        ik.initialize(ctx)
+        held = ctx.get_discrete_state().Clone()
+        q = []
+        c0 = time.thread_time()
+        for _, X in rows:
+            for s, port in ports.items():
+                port.FixValue(ctx, X[s])
+            if step:
+                ctx.get_mutable_discrete_state().SetFrom(ik.EvalUniquePeriodicDiscreteUpdate(ctx))
+            else:
+                ctx.get_mutable_discrete_state().SetFrom(held)
+            q.append(out.Eval(ctx).copy())
+        return time.thread_time() - c0, np.array(q)
+
+    best, null = float("inf"), float("inf")
+    for _ in range(repeat):
+        gc.collect()
+        cpu, q = loop(True)
+        best = min(best, cpu)
+        null = min(null, loop(False)[0])
+    # The logger samples the IK's output after each tick's update: row k of the run is q after k + 1 steps.
+    n = min(len(q), len(q_run) - 1)
+    same = bool(np.array_equal(q[:n], q_run[1:n + 1]))
+    return max(best - null, 0.0), len(rows), same
 
 
 def main(argv=None) -> int:
@@ -128,9 +190,14 @@ def main(argv=None) -> int:
     with contextlib.redirect_stderr(io.StringIO()):
         tasks = {mode: prepare_task(PickAndPlaceOptions(kinematic=mode == "kinematic", cache_dir=default_cache_dir()))
                  for mode in ("kinematic", "physical")}
+    # The IK's work on each mode's own targets (recording does not change them).
+    ik = {}
+    for mode, task in tasks.items():
+        gc.collect()
+        targets, q_run = record_ik_targets(task)
+        ik[mode] = run_ik_on_targets(task, targets, q_run)
     configs = [(mode, record) for mode in ("kinematic", "physical") for record in (False, True)]
     rows = {c: [] for c in configs}
-    ik_alone = []
     for i in range(args.repeat):
         # Round robin, and the diagram and its replay back to back: a busy spell of a shared machine
         # then slows a pair alike rather than one side of it.
@@ -140,36 +207,46 @@ def main(argv=None) -> int:
             rtf_d, t, q, phase, box_d = run_diagram(task, record)
             gc.collect()
             rtf_r, box_r = run_replay(task, record, t, q, phase, float(t[-1]) + 1e-9)
-            rows[(mode, record)].append((*rtf_d, *rtf_r, float(np.linalg.norm(box_d[:3] - box_r[:3]))))
-        gc.collect()
-        ik_alone.append(run_ik_alone(tasks["kinematic"], tasks["kinematic"].duration))
+            rows[(mode, record)].append((*rtf_d, *rtf_r, float(np.linalg.norm(box_d[:3] - box_r[:3])), len(t)))
         print(f"  round {i + 1}/{args.repeat}", file=sys.stderr, flush=True)
     print(f"\n{args.repeat} pairs per row, default goal schedule of each mode; medians over the pairs\n")
     print("| station | recording | RTF diagram | RTF replay (Drake alone) | ratio | ratios of the pairs | "
-          "same on CPU time: diagram, replay, ratio | box diff mm | target |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "same on CPU time: diagram, replay, ratio | cap (CPU) | box diff mm | target |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    per_tick = {}
     for mode, record in configs:
-        r = np.array(rows[(mode, record)])  # wall diagram, CPU diagram, wall replay, CPU replay, box diff
+        r = np.array(rows[(mode, record)])  # wall diagram, CPU diagram, wall replay, CPU replay, box diff, ticks
         ratios, cpu_ratios = r[:, 0] / r[:, 2], r[:, 1] / r[:, 3]
+        ik_cpu, n_ik, _ = ik[mode]
+        # CPU seconds per simulated second: 1 / RTF.  The cap: the replay plus the IK and nothing else.
+        replay_cpu, diagram_cpu, ik_rate = 1.0 / np.median(r[:, 3]), 1.0 / np.median(r[:, 1]), ik_cpu / (n_ik / TICK_HZ)
+        cap = replay_cpu / (replay_cpu + ik_rate)
+        per_tick[(mode, record)] = (diagram_cpu - replay_cpu - ik_rate) / TICK_HZ
         target = TARGETS.get((mode, record))
         verdict = "" if target is None else f">= {target}: {'met' if np.median(ratios) >= target else 'NOT met'}"
         print(f"| {mode} | {'on' if record else 'off'} | {np.median(r[:, 0]):.1f} | {np.median(r[:, 2]):.1f} | "
               f"{np.median(ratios):.2f} | {', '.join(f'{x:.2f}' for x in ratios)} | {np.median(r[:, 1]):.1f}, "
-              f"{np.median(r[:, 3]):.1f}, {np.median(cpu_ratios):.2f} | {r[:, 4].max() * 1e3:.2f} | {verdict} |")
+              f"{np.median(r[:, 3]):.1f}, {np.median(cpu_ratios):.2f} | {cap:.2f} | {r[:, 4].max() * 1e3:.2f} | "
+              f"{verdict} |")
     print("\nCPU time (the process's, all threads) is what the runs did; on a shared machine the wall time adds "
           "the waits for a core, so the CPU-time ratio is the steadier one.")
-    ik = np.array(ik_alone)  # wall, CPU
-    print(f"\nFor scale, in the same run: the C++ dual-arm differential IK alone (two QPs a tick, fixed targets) "
-          f"runs at RTF {np.median(ik[:, 0]):.0f} (CPU time: {np.median(ik[:, 1]):.0f}; median of {len(ik)}); the "
-          f"diagram runs it every tick.")
-    # The diagram does at least the replay's work plus the IK's, so its ratio cannot pass
-    # 1 / (1 + RTF_replay / RTF_IK) even if every LfD stage cost nothing.
-    for record in (False, True):
-        r = np.array(rows[("kinematic", record)])
-        cap_wall = 1.0 / (1.0 + np.median(r[:, 2]) / np.median(ik[:, 0]))
-        cap_cpu = 1.0 / (1.0 + np.median(r[:, 3]) / np.median(ik[:, 1]))
-        print(f"Kinematic, recording {'on' if record else 'off'}: with the IK alone in the loop and zero-cost LfD "
-              f"stages the ratio could reach at most {cap_wall:.2f} (CPU time: {cap_cpu:.2f}).")
+    for mode in ("kinematic", "physical"):
+        ik_cpu, n_ik, same = ik[mode]
+        print(f"\n{mode}: Drake's C++ dual-arm differential IK alone, stepped through the run's own {n_ik} ticks of "
+              f"targets, takes {ik_cpu * 1e3:.0f} ms of CPU ({ik_cpu / n_ik * 1e6:.0f} us a tick, two LPs); it "
+              f"{'reproduced' if same else 'did NOT reproduce'} the run's joint angles bit for bit.  The cap is the "
+              "ratio with the replay plus this IK and LfD stages that cost nothing.")
+        for record in (False, True):
+            r = np.array(rows[(mode, record)])
+            replay_cpu, ik_rate = 1.0 / np.median(r[:, 3]), ik_cpu / (n_ik / TICK_HZ)
+            line = (f"  recording {'on' if record else 'off'}: the rest of the diagram (LfD stages, governor, "
+                    f"watchdog, loggers, the framework's events) {per_tick[(mode, record)] * 1e6:.0f} us of CPU a tick")
+            target = TARGETS.get((mode, record))
+            if target is not None:
+                room = (replay_cpu / target - replay_cpu - ik_rate) / TICK_HZ
+                line += (f"; the target {target} leaves it {room * 1e6:.0f} us" if room > 0 else
+                         f"; the target {target} is out of reach even at zero cost (the IK alone exceeds it)")
+            print(line)
     return 0
 
 
