@@ -86,7 +86,7 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 
 from drake_lfd.gp import Anchor, PosePrimitive  # noqa: E402
 from drake_lfd.poses import PoseAnchor  # noqa: E402
-from drake_lfd.se3 import compose_pose7  # noqa: E402
+from drake_lfd.skill import CARRY_KEYS  # noqa: E402
 from drake_lfd.systems.lfd import TICK_HZ, ViaPoses  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     PickAndPlaceOptions,
@@ -488,113 +488,311 @@ def math_table(repeat: int):
     return med["floor six anchored"]
 
 
-def tick_table(runs: int, anchored_floor_s: float):
-    """The pick-and-place's LfD stages per tick against the floor of each tick (module docstring)."""
-    task = prepare_task(PickAndPlaceOptions(kinematic=True, cache_dir=default_cache_dir()))
-    measured, floors_ms, rtfs, goal_ticks = [], [], [], []
-    for _ in range(runs):
+def _lerp_rows(t, poses, times):
+    """The least trajectory lookup: bracket, lerp, the short way round for the quaternion, normalize."""
+    k = np.clip(np.searchsorted(t, times, side="right") - 1, 0, t.size - 2)
+    s = ((times - t[k]) / (t[k + 1] - t[k]))[:, None]
+    a, b = poses[k], poses[k + 1]
+    sign = np.where(np.einsum("ij,ij->i", a[:, 3:], b[:, 3:]) < 0.0, -1.0, 1.0)[:, None]
+    out = (1.0 - s) * a + s * b
+    out[:, 3:] = (1.0 - s) * a[:, 3:] + (s * sign) * b[:, 3:]
+    out[:, 3:] /= np.sqrt(np.einsum("ij,ij->i", out[:, 3:], out[:, 3:]))[:, None]
+    return out
+
+
+class TickFloors:
+    """The least work of the pick-and-place's LfD stages on one tick (module docstring), on one run's arrays.
+
+    * every tick, the two samplers: a trajectory lookup each and its ``RigidTransform`` (the port's type);
+    * a goal tick (an adaptation in the leader's history), on top:
+      - the leader's anchored frame-aware adaptation (:class:`FramesFloor`), its targets made as the tick
+        must: the via-poses already passed replaced by the plan in effect there, and the anchor's pose and
+        rate (a chord over a tick either side) looked up on it and mapped to the tangent space;
+      - the scene check of the new plan, when the run has one: for every probe, every group of its
+        points at every sample after the anchor in its window, transformed by the sample's pose and read
+        once from the signed-distance grid (a bound no certificate of clearance can skip: the field
+        is read at least once per group and sample), and the member points of groups whose bound comes
+        within the check's cutoff read exactly;
+      - the coupling's follower via-poses (the new plan looked up at the held via times, composed with
+        ``T_obj``), the follower's anchored additive adaptation (:class:`Floors`: the via-poses' log map,
+        its own anchor looked up the same way), and the follower command (the held samples composed
+        with ``T_obj``);
+    * the task's via-poses: the schedule is planned before the run, so its tick is a lookup (0).
+
+    Every floor is timed on the run's own inputs (best of alternated batches, CPU time beside wall).
+    """
+
+    def __init__(self, task, stages):
+        self.stages, self.skill = stages, task.skill
+        self.lead = FramesFloor(stages.leader.primitive, stages.leader.adapter)
+        self.foll = Floors(stages.follower.primitive, stages.follower.adapter)
+        self.vt = stages.leader.adapter.via_times
+        self.held = np.asarray(self.skill.held_mask if hasattr(self.skill, "held_mask") else
+                               [n in ("grasp",) + CARRY_KEYS for n in self.skill.via_names])
+        T_obj = np.asarray(stages.coupling.T_obj, float)
+        self.RT = T_obj[3:][_RIGHT_IDX] * _RIGHT_SGN                                # q -> q * q_obj
+        self.p_obj = T_obj[:3]
+        self.step = 1.0 / TICK_HZ
+        self.repair = getattr(stages.leader, "_repair", None)
+
+    def compose(self, poses):
+        """pose7 rows ``X @ T_obj``: the offset rotated by each quaternion, one product with T_obj's."""
+        q, v = poses[:, 3:], self.p_obj
+        u, w = q[:, :3], q[:, 3:]
+        c = np.cross(u, v)
+        out = np.empty_like(poses)
+        out[:, :3] = poses[:, :3] + v + 2.0 * (w * c + np.cross(u, c))
+        out[:, 3:] = q @ self.RT.T
+        return out
+
+    def anchor_six(self, fl, traj, now):
+        t = traj.t
+        lo, hi = max(now - self.step, t[0]), min(now + self.step, t[-1])
+        rows = _lerp_rows(t, traj.poses, np.array([now, lo, hi]))
+        six = np.empty((3, 6))
+        six[:, :3] = rows[:, :3]
+        six[:, 3:] = fl._log(rows[:, 3:], fl.LconjT) if isinstance(fl, FramesFloor) else \
+            FramesFloor._log(fl, rows[:, 3:], fl.LconjT)
+        return six[0], (six[2] - six[1]) / (hi - lo)
+
+    def leader_fn(self, via, before, now):
+        if before is None:                                                              # the run's first plan
+            return lambda: self.lead.frames(via)
+
+        def fn():
+            poses = via
+            past = self.vt < now - 1e-9
+            if past.any():
+                poses = via.copy()
+                poses[past] = _lerp_rows(before.t, before.poses, self.vt[past])
+            value, rate = self.anchor_six(self.lead, before, now)
+            return self.lead.frames(poses, (now, value, rate))
+        return fn
+
+    def clearance_fn(self, poses, now):
+        rep = self.repair
+        grid, cutoff = rep.grid, rep.settings.required + 0.02
+        t = self.stages.leader.adapter.t_query
+        jobs = []
+        for probe in rep.probes:
+            idx = np.flatnonzero((t >= probe.window[0] - 1e-9) & (t <= probe.window[1] + 1e-9) & (t >= now))
+            if idx.size:
+                cl = probe.clusters
+                jobs.append((idx, np.array([c for _, c, _ in cl]), np.array([r for _, _, r in cl]),
+                             [probe.points[m] for m, _, _ in cl], [probe.radii[m] for m, _, _ in cl]))
+
+        def fn():
+            best = np.inf
+            for idx, centres, reach, pts, radii in jobs:
+                R = _rot(poses[idx, 3:])
+                Rt, x = np.swapaxes(R, 1, 2), poses[idx, :3]
+                bound = grid.distance((np.matmul(centres[None], Rt) + x[:, None]).reshape(-1, 3)).reshape(
+                    idx.size, -1) - reach
+                best = min(best, float(bound.min()))
+                near = bound < cutoff
+                if near.any():
+                    qs, gs = np.nonzero(near)
+                    for g in np.unique(gs):
+                        q = qs[gs == g]
+                        w = np.matmul(pts[g][None], Rt[q]) + x[q][:, None]
+                        best = min(best, float((grid.distance(w.reshape(-1, 3)).reshape(q.size, -1) - radii[g]).min()))
+            return best
+        return fn
+
+    def follower_fn(self, leader_after, before_f, now, plan):
+        vt_h = self.vt[self.held]
+
+        def fn():
+            poses = plan.follower.copy()                                               # coupling_via
+            poses[self.held] = self.compose(_lerp_rows(leader_after.t, leader_after.poses, vt_h))
+            six = np.empty((poses.shape[0], 6))                                        # the follower's adaptation
+            six[:, :3] = poses[:, :3]
+            six[:, 3:] = FramesFloor._log(self.foll, poses[:, 3:], self.foll.LconjT)
+            resid = six.T - self.foll.base_rows
+            if before_f is None:
+                return self.foll.exp_into(self.foll.gain(resid))
+            value, rate = self.anchor_six(self.foll, before_f, now)
+            return self.foll.exp_into(self.foll.anchor(now, value, rate, resid))
+        return fn
+
+    def command_fn(self, leader_after):
+        t_a, t_b = self.skill.hold_interval
+        held = (leader_after.t >= t_a - 1e-9) & (leader_after.t <= t_b + 1e-9)
+        return lambda: self.compose(leader_after.poses[held])
+
+    def sample_fn(self, traj):
+        k, s = traj.t.size // 2, 0.37
+        a, b = traj.poses[k], traj.poses[k + 1]
+
+        def fn():
+            p = (1.0 - s) * a + s * b
+            q = p[3:] / np.sqrt(p[3:] @ p[3:])
+            return RigidTransform(Quaternion(wxyz=[q[3], q[0], q[1], q[2]]), p[:3])
+        return lambda: (fn(), fn())
+
+
+class _CpuClock:
+    """``time`` with ``perf_counter`` reading this thread's CPU time: the stages' latency log then holds the
+    CPU each stage used, which a loaded machine's preemption does not inflate."""
+
+    perf_counter = staticmethod(time.thread_time)
+
+    def __getattr__(self, name):
+        return getattr(time, name)
+
+
+def _run(task, cpu_clock: bool):
+    import drake_lfd.systems.lfd as lfd_module
+
+    saved = lfd_module._time
+    if cpu_clock:
+        lfd_module._time = _CpuClock()
+    try:
         builder = DiagramBuilder()
         carry = add_pick_and_place(builder, task)
         diagram = builder.Build()
         simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
         result = simulate(simulator, task.duration, unfinished=carry.unfinished(task.duration))
-        rtfs.append(result.duration / result.wall)
-        stages, ctx = carry.stages, result.context
-        leader = stages.leader.get_history(stages.leader.GetMyContextFromRoot(ctx))
-        follower = stages.follower.get_history(stages.follower.GetMyContextFromRoot(ctx))
-        traj = leader[-1][1]
-        held = np.flatnonzero((traj.t >= task.skill.hold_interval[0]) & (traj.t <= task.skill.hold_interval[1]))
-        k, s = int(held[0]), 0.37
-        a, b = traj.poses[k], traj.poses[k + 1]
-
-        def sample_floor():
-            p = (1.0 - s) * a + s * b
-            q = p[3:] / np.sqrt(p[3:] @ p[3:])
-            return RigidTransform(Quaternion(wxyz=[q[3], q[0], q[1], q[2]]), p[:3])
-
-        poses_held, T_obj = traj.poses[held], np.asarray(carry.stages.coupling.T_obj)
-        rep = alternate({"sample": sample_floor, "couple": lambda: compose_pose7(poses_held, T_obj, validate=False)},
-                        200)
-        # Each stage's floor where it logged work: an adaptation where the history has one at that tick.
-        adapted = {"leader_adapter": {int(round(e[1].meta["anchor_time"] * TICK_HZ)) for e in leader},
-                   "follower_adapter": {int(round(e[1].meta["anchor_time"] * TICK_HZ)) for e in follower}}
-        per_tick, floor_tick = {}, {}
-        for stage, ticks in stages.latency.per_stage.items():
-            for tick, sec in ticks.items():
-                per_tick[tick] = per_tick.get(tick, 0.0) + sec
-                if stage == "samplers":
-                    f = 2 * rep["sample"]
-                elif stage in adapted:
-                    f = anchored_floor_s if tick in adapted[stage] else 0.0
-                elif stage.startswith("coupling"):
-                    f = rep["couple"]
-                else:  # the task's via-points: the schedule is planned before the run, its tick looks it up
-                    f = 0.0
-                floor_tick[tick] = floor_tick.get(tick, 0.0) + f
-        ticks = sorted(per_tick)
-        measured.append(np.array([per_tick[t] for t in ticks]) * 1e3)
-        floors_ms.append(np.array([floor_tick[t] for t in ticks]) * 1e3)
-        if len(leader) > 1:
-            goal_ticks.append(replay_goal_ticks(stages, leader, task.skill.leader.gmp.n_training))
-    m, f = np.concatenate(measured), np.concatenate(floors_ms)
-    print(f"\npick-and-place LfD stages per tick (kinematic, default schedule, no Meshcat), {runs} runs, "
-          f"{m.size} ticks; RTF median {np.median(rtfs):.1f}\n")
-    print("| per-tick LfD stages | measured (ms) | floor (ms) | measured / floor | target |")
-    print("|---|---|---|---|---|")
-    for q in (50, 99):
-        mq, fq = np.percentile(m, q), np.percentile(f, q)
-        target = f"<= 2x: {'met' if mq <= 2 * fq else 'NOT met'}" if q == 99 else ""
-        print(f"| p{q} | {mq:.3f} | {fq:.3f} | {mq / fq:.2f} | {target} |")
-    print(f"| max | {m.max():.3f} | {f.max():.3f} | {m.max() / f.max():.2f} | |")
-    if goal_ticks:
-        g = np.array(goal_ticks[-1])  # per goal change: adapt, its clearance repair, the rest, the anchored floor
-        print("\nthe leader's adaptation on each goal change, replayed outside the simulation on the run's own "
-              "inputs (best of 20; a wall time immune to the machine's load):\n")
-        print("| goal change | adapt (ms) | its clearance repair (ms) | adapt without the repair (ms) | "
-              "anchored floor (ms) | without the repair / floor |")
-        print("|---|---|---|---|---|---|")
-        for i, (tot, rep, rest, fl) in enumerate(g):
-            print(f"| {i + 1} | {tot * 1e3:.3f} | {rep * 1e3:.3f} | {rest * 1e3:.3f} | {fl * 1e3:.3f} | "
-                  f"{rest / fl:.2f} |")
+    finally:
+        lfd_module._time = saved
+    return carry, result
 
 
-def replay_goal_ticks(stages, leader_history, n_train: int, repeat: int = 20) -> list:
-    """``(adapt s, clearance repair s, the rest s, floor s)`` (each the best of ``repeat``) per goal change: the leader adapter's ``adapt`` on the goal's
-    via-poses, anchored where the run anchored it, to the trajectory then in effect; the floor on the
-    skill adapter's own shapes."""
-    pp, pad = stages.leader.primitive, stages.leader.adapter
-    fl = Floors(pp, pad)
-    six = pp.gmp.predict(pad.via_times)[0]
-    ta = float(0.5 * (pad.t_query[0] + pad.t_query[-1]))
-    a_six, a_rate = pp.gmp.predict([ta])[0][0], np.full(6, 0.01)
-    anchored_floor_s = alternate({"floor": lambda: fl.six_anchored(six, a_six, a_rate, ta)}, repeat)["floor"]
-    out = []
-    for (_, before), (_, after) in zip(leader_history[:-1], leader_history[1:]):
-        goal = next(g for _, g in stages.goals.events if g.revision == after.revision)
-        plan = stages.task.plan(goal)
-        via = ViaPoses(after.revision, plan.times, plan.leader)
+def tick_events(task, stages, ctx, repeat):
+    """{tick: {floor name: (wall s, CPU s)}}: each goal change's work on the tick it runs (:class:`TickFloors`)."""
+    leader = stages.leader.get_history(stages.leader.GetMyContextFromRoot(ctx))
+    follower = stages.follower.get_history(stages.follower.GetMyContextFromRoot(ctx))
+    tf = TickFloors(task, stages)
+    tick = lambda c: int(round(c * TICK_HZ))  # noqa: E731
+    events = {}
+
+    def add(k, fns):
+        cpu = {}
+        wall = alternate(fns, repeat, cpu=cpu)
+        events.setdefault(k, {}).update({n: (wall[n], cpu[n]) for n in fns})
+
+    goal_of = {g.revision: g for _, g in stages.goals.events}
+    replay = {}
+    for i, (clock, after) in enumerate(leader):
+        before = leader[i - 1][1] if i else None
         now = float(after.meta["anchor_time"])
-        best, best_rest, best_rep = np.inf, np.inf, np.inf
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            traj = stages.leader.adapt(via, now, before)
-            dt = time.perf_counter() - t0
-            rep = float(traj.meta.get("repair_seconds", 0.0))
-            best, best_rest, best_rep = min(best, dt), min(best_rest, dt - rep), min(best_rep, rep)
-        out.append((best, best_rep, best_rest, anchored_floor_s))
-    return out
+        plan = stages.task.plan(goal_of[after.revision]) if i else stages.task.plan(stages.goals.events[0][1])
+        fns = {"leader adaptation": tf.leader_fn(plan.leader, before, now),
+               "coupling_command": tf.command_fn(after)}
+        if tf.repair is not None:
+            fns["scene check"] = tf.clearance_fn(after.poses, now if i else -np.inf)
+        add(tick(clock), fns)
+        if i:
+            # Ours on the same inputs, outside the simulation: the leader's adaptation without its scene check
+            # (the repair hook is another stage's work), against the floor of the same work.
+            via = ViaPoses(after.revision, plan.times, plan.leader)
+            repair, stages.leader._repair = stages.leader._repair, None
+            try:
+                cpu = {}
+                w = alternate({"ours": lambda: stages.leader.adapt(via, now, before),
+                               "floor": fns["leader adaptation"]}, repeat, cpu=cpu)
+            finally:
+                stages.leader._repair = repair
+            replay[tick(clock)] = ("leader", w, cpu)
+        # The follower adapts when the coupling sees the new leader plan: its own history says when.
+        f_i = next((j for j, (c, tr) in enumerate(follower) if tr.revision == after.revision), None)
+        if f_i is not None:
+            f_clock, f_after = follower[f_i]
+            fns = {"coupling_via + follower adaptation": tf.follower_fn(
+                after, follower[f_i - 1][1] if f_i else None, float(f_after.meta["anchor_time"]), plan)}
+            if tick(f_clock) != tick(clock):
+                fns["coupling_command (follower)"] = tf.command_fn(after)
+            add(tick(f_clock), fns)
+            if f_i:
+                f_before, f_now = follower[f_i - 1][1], float(f_after.meta["anchor_time"])
+                f_via = stages.coupling.follower_via(after, goal_of[after.revision])
+                cpu = {}
+                w = alternate({"ours": lambda: (stages.coupling.follower_via(after, goal_of[after.revision]),
+                                                stages.follower.adapt(f_via, f_now, f_before)),
+                               "floor": fns["coupling_via + follower adaptation"]}, repeat, cpu=cpu)
+                replay[tick(f_clock)] = ("coupling_via + follower", w, cpu)
+    cpu = {}
+    wall = alternate({"samplers": tf.sample_fn(leader[-1][1])}, 200, cpu=cpu)
+    return events, (wall["samplers"], cpu["samplers"]), replay
+
+
+def tick_table(runs: int, repeat: int = 30):
+    """The pick-and-place's LfD stages per tick against the floor of each tick (:class:`TickFloors`).
+
+    Each run is made twice, its stages' latency log on the wall clock and on this thread's CPU time.
+    """
+    task = prepare_task(PickAndPlaceOptions(kinematic=True, cache_dir=default_cache_dir()))
+    out = {True: [], False: []}
+    load0 = os.getloadavg()[0]
+    last = None
+    for _ in range(runs):
+        for cpu_clock in (False, True):
+            carry, result = _run(task, cpu_clock)
+            stages = carry.stages
+            events, samplers, replay = tick_events(task, stages, result.context, repeat)
+            per_tick, stage_tick = {}, {}
+            for stage, ticks in stages.latency.per_stage.items():
+                for k, sec in ticks.items():
+                    per_tick[k] = per_tick.get(k, 0.0) + sec
+                    stage_tick.setdefault(k, {})[stage] = sec
+            c = int(cpu_clock)
+            rows = []
+            for k in sorted(per_tick):
+                floor = (samplers[c] if "samplers" in stage_tick[k] else 0.0) + \
+                    sum(v[c] for v in events.get(k, {}).values())
+                rows.append((k, per_tick[k], floor))
+            out[cpu_clock].append(np.array(rows))
+            last = (events, stage_tick, samplers, replay) if cpu_clock else last
+    print(f"\npick-and-place LfD stages per tick (kinematic, default schedule, no Meshcat), {runs} runs x 2 clocks; "
+          f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after\n")
+    print("| per-tick LfD stages | clock | measured (ms) | floor (ms) | measured / floor | target |")
+    print("|---|---|---|---|---|---|")
+    for cpu_clock in (False, True):
+        a = np.concatenate(out[cpu_clock])
+        m, f = a[:, 1] * 1e3, a[:, 2] * 1e3
+        name = "CPU" if cpu_clock else "wall"
+        for q in (50, 99):
+            mq, fq = np.percentile(m, q), np.percentile(f, q)
+            target = f"<= 2x: {'met' if mq <= 2 * fq else 'NOT met'}" if q == 99 else ""
+            print(f"| p{q} | {name} | {mq:.3f} | {fq:.3f} | {mq / fq:.2f} | {target} |")
+        print(f"| max | {name} | {m.max():.3f} | {f.max():.3f} | {m.max() / f.max():.2f} | |")
+        heavy = a[:, 2] > 0.05e-3 + np.median(a[:, 2])
+        print(f"| the {int(heavy.sum())} ticks with a goal's work (sum) | {name} | {m[heavy].sum():.3f} | "
+              f"{f[heavy].sum():.3f} | {m[heavy].sum() / f[heavy].sum():.2f} | |")
+    events, stage_tick, samplers, replay = last
+    print("\nour adaptations on the goal ticks' own inputs, replayed outside the simulation (the leader's without "
+          "its scene check), against their floors: best of alternated batches (ms)\n")
+    print("| tick | what | ours, wall | floor, wall | ratio | ours, CPU | floor, CPU | ratio on CPU | target |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for k, (what, w, c) in sorted(replay.items()):
+        r = c["ours"] / c["floor"]
+        print(f"| {k} | {what} | {w['ours'] * 1e3:.3f} | {w['floor'] * 1e3:.3f} | {w['ours'] / w['floor']:.2f} | "
+              f"{c['ours'] * 1e3:.3f} | {c['floor'] * 1e3:.3f} | {r:.2f} | <= 2x: {'met' if r <= 2 else 'NOT met'} |")
+    print("\nthe ticks with a goal's work (last run, CPU clock): each stage measured in the simulation, and each "
+          "floor on that tick's own inputs (ms)\n")
+    print("| tick | stages measured | floors | measured / floor |")
+    print("|---|---|---|---|")
+    for k in sorted(events):
+        st = stage_tick.get(k, {})
+        fl = {n: v[1] for n, v in events[k].items()}
+        fl["samplers"] = samplers[1]
+        meas = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in sorted(st.items()))
+        flo = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in fl.items())
+        print(f"| {k} | {meas} | {flo} | {sum(st.values()) / sum(fl.values()):.2f} |")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=300, help="alternated batches per row")
     ap.add_argument("--ticks", action="store_true", help="also the pick-and-place LfD stages per tick")
+    ap.add_argument("--ticks-only", action="store_true", help="only the per-tick table")
     ap.add_argument("--runs", type=int, default=3, help="with --ticks: runs of the diagram")
     args = ap.parse_args(argv)
     with contextlib.redirect_stderr(io.StringIO()):
-        anchored_floor_s = math_table(args.repeat)
-        if args.ticks:
-            tick_table(args.runs, anchored_floor_s)
+        if not args.ticks_only:
+            math_table(args.repeat)
+        if args.ticks or args.ticks_only:
+            tick_table(args.runs)
     return 0
 
 
