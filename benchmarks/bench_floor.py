@@ -51,14 +51,31 @@ timing. Not deflated: a floor leaves out only what a new target does not
 change or what the contract does not ask (renormalizing unit quaternions,
 warnings, error messages, the adapter's general gathering of masked rows).
 
-With ``--ticks``: the pick-and-place's LfD stages per 30 Hz tick (kinematic
-station, default schedule, no Meshcat) against the floor of each tick: the
-same math-layer calls on the same inputs, made directly (no Drake ports or
-events, no validation, no logging) -- on an ordinary tick the two trajectory
-samples and their ``RigidTransform``, on a goal tick also the two anchored
-adaptations and the coupling.
+With ``--ticks`` (``--ticks-only``): the pick-and-place's LfD stages per 30 Hz
+tick -- everything but the plant and the visualizer: the task's via-poses, both
+adapters (the leader's with its scene check), the coupling, the two samplers --
+on the kinematic station, default schedule, no Meshcat, against the floor of
+each tick (:class:`TickFloors`):
 
-    python benchmarks/bench_floor.py [--repeat 300] [--ticks]
+* an ordinary tick: the two samplers' trajectory lookups and ``RigidTransform``
+  (the port's type); the adapters and the coupling only compare revisions;
+* the first tick and each goal change's ticks: also the floors of the work
+  that tick must do -- on the leader's tick its anchored frame-aware
+  adaptation (targets made as the tick must: passed via-poses from the plan in
+  effect, the anchor's pose and rate looked up on it), the scene check of the
+  new plan (one read of the distance field per probe group and sample after
+  the anchor, exact reads where that bound comes within the check's cutoff:
+  no certificate of clearance reads less) and the follower command; on the
+  follower's tick (one later: it sees the new leader plan then) the
+  coupling's via-poses, its anchored adaptation and the command again.
+
+Each run is made twice, the stages' latency log once on the wall clock and
+once on this thread's CPU time (a loaded machine preempts a tick's Python
+for milliseconds; CPU time is what the stages cost). Beside the table, our
+adaptations on each goal tick's own inputs, replayed outside the simulation,
+against their floors.
+
+    python benchmarks/bench_floor.py [--repeat 300] [--ticks | --ticks-only] [--runs 3]
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ import numpy as np
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend
 from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take, write_model
-from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, check_anchor_time, check_times_in_span
+from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, check_anchor_time
 from drake_lfd.primitive import GaussianMovementPrimitive
 from drake_lfd.se3 import (
     UNIT_TOL_SILENT,
@@ -295,9 +295,12 @@ class PoseAdapter:
         # Every target is made here from validated inputs: the adapter's trusted path (bitwise its condition).
         z6 = self._ad.condition_trusted(self._mean_six_via, vel6, z_anchor)
         z7 = self.pp.to_pose7(z6)
-        pos = np.einsum("qij,qj->qi", blended.R, z7[:, :3]) + blended.b
+        out = np.empty_like(z7)
+        np.add(np.einsum("qij,qj->qi", blended.R, z7[:, :3]), blended.b, out=out[:, :3])
         quat = quat_multiply(blended.q, z7[:, 3:])
-        return np.concatenate([pos, quat / np.linalg.norm(quat, axis=1, keepdims=True)], axis=1)
+        # np.linalg.norm(quat, axis=1)'s own arithmetic (the square, the reduction, the root) without its overhead
+        np.divide(quat, np.sqrt(np.add.reduce(quat * quat, axis=1, keepdims=True)), out=out[:, 3:])
+        return out
 
     def _pull_back_anchor(self, anchor6, T, qT, knots=None):
         """An anchor (time, six, rate6) in world coordinates, pulled back to the moving frame.
@@ -306,7 +309,7 @@ class PoseAdapter:
         poses a short time either side, each pulled back by the transform at its
         own time (second-order accurate).
         """
-        ta = float(check_times_in_span(self.pp.gmp, [anchor6.time], "anchor.time")[0])
+        ta = check_anchor_time(self.pp.gmp, anchor6.time)
         six = np.asarray(anchor6.value, float).reshape(1, 6)
         if anchor6.velocity is None:
             times, sixes = np.array([ta]), six
@@ -318,7 +321,10 @@ class PoseAdapter:
         x7 = self.pp.to_pose7(sixes)
         p = np.einsum("pji,pj->pi", bt.R, x7[:, :3] - bt.b)
         q = quat_multiply(quat_conjugate(bt.q), x7[:, 3:])
-        z6 = self.pp.to_tangent(np.concatenate([p, q], axis=1), "anchor.pose")
+        rows = np.concatenate([p, q], axis=1)
+        z6 = self.pp._tangent_rows(rows)
+        if z6 is None:
+            z6 = self.pp.to_tangent(rows, "anchor.pose")                                # words the error
         if anchor6.velocity is None:
             return Anchor(ta, z6[0], None)
         return Anchor(ta, z6[0], (z6[2] - z6[1]) / (2.0 * dt))
