@@ -37,7 +37,6 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -48,8 +47,10 @@ from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.memory import bound_heap_growth, memory
 from drake_lfd.ring import TickRing
 from drake_lfd.se3 import rotation_angle_between, slerp
+from drake_lfd.systems.clearance import run_clearance
 from drake_lfd.systems.lfd import TICK_HZ, GoalCommand, rigid_transform_to_pose7, validate_goal
 from drake_lfd.systems.physical_station import SqueezeLog
 from drake_lfd.systems.pick_and_place_summary import summarize
@@ -71,7 +72,8 @@ RETURN_BOX_MOVED = 0.005
 #: the figures ``diagrams/pick_and_place.py`` prints of a run of many cycles, in this order
 CYCLE_KEYS = ("mode", "cycles_completed", "cycles_met_every_target", "cycles_missed", "cycles_stopped",
               "cycles_overran", "cycles_unfinished", "success_rate", "joint_limit_violations",
-              "cycles_with_nonfinite_joint_commands", "realtime_factor", "rss_mb_start", "rss_mb_end", "stopped")
+              "cycles_with_nonfinite_joint_commands", "realtime_factor", "rss_mb_start", "rss_mb_end", "rss_anon_mb_start", "rss_anon_mb_end",
+              "stopped")
 #: how long before the box is due in front of the rack (s) a soak's last goal change comes, per mode: the
 #: kinematic run takes any change the pre-run check allows (``pre_run.level_change_lead``); a physical
 #: carry asked to change board within a second or two of it can slip the box past the watchdog's bound
@@ -249,17 +251,6 @@ class CycleGoals(LeafSystem):
 
 
 # ------------------------------------------------------------------ measuring
-def rss_mb() -> float:
-    """The process's resident memory now, MB (Linux ``/proc``; elsewhere the peak from ``getrusage``)."""
-    try:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-    except (OSError, ValueError, IndexError):
-        import resource
-
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
 class TickTimer:
     """Wall time of the whole simulation per 30 Hz tick (plant, IK, LfD stages), in a ring buffer.
 
@@ -464,12 +455,6 @@ class CycleRunner:
         follower_via = stages.coupling.GetOutputPort("follower_via_poses").Eval(self._ctx(stages.coupling))
         stages.follower.restart(self._ctx(stages.follower), follower_via)
 
-    def _advance(self, t: float) -> None:
-        w0, c0 = time.perf_counter(), time.process_time()
-        self.simulator.AdvanceTo(t)
-        self._wall += time.perf_counter() - w0
-        self._cpu += time.process_time() - c0
-
     def _finish(self, index, start, events, wall, cpu, status: str) -> CycleRecord:
         """Summarize the cycle that started at ``start`` (:func:`~drake_lfd.systems.pick_and_place_summary.summarize`
         on its own records and goals) and add it to the totals."""
@@ -522,14 +507,18 @@ class CycleRunner:
         cycle, index = next(it, None), 0
         if cycle is None:
             raise DrakeLfdError("cycles: expected at least one cycle")
+        # Before anything of the run is allocated: large transient arrays are mapped and returned, so
+        # the heap does not keep the largest cycle's peak (drake_lfd.memory).
+        self.heap_bounded = bound_heap_growth()
         # The first cycle's goals are in the Context before the initialization adapts to them.
         start = 0.0
         events = self.goal_events(cycle, start)
         self.begin(events, True)
         self.simulator.Initialize()
+        self._warm_up_clearance()
         gc.collect()
         gc.freeze()  # the set-up's objects: a collection in the loop walks only what the ticks allocate
-        self.rss_start = rss_mb()  # the run's memory from its first tick on
+        self.memory_start = memory()  # set up, the simulator initialized; before the first tick
         try:
             while True:
                 w0, c0 = self._wall, self._cpu
@@ -550,6 +539,8 @@ class CycleRunner:
                     break
                 if self.return_to_start(events[-1][1], end) != "done":
                     break
+                if self.root.get_time() >= end - 1e-9:
+                    break  # back at the start posture just as the run ends: no tick is left for a cycle
                 start = self.root.get_time()
                 events = self.goal_events(cycle, start)
                 self.begin(events, False)
@@ -559,8 +550,25 @@ class CycleRunner:
             self.not_started = len(cycles) - index
         if self._report_every and self.root.get_time() > self._last_report[0] + 1e-6:
             self._report(self.root.get_time())
-        self.rss_end = rss_mb()
+        self.memory_end = memory()  # after the last tick and the last cycle's summary
         return self.summary()
+
+    def _warm_up_clearance(self) -> None:
+        """Run the summary's clearance check (:func:`~drake_lfd.systems.clearance.run_clearance`) once, on
+        the arms and the box as they start, and discard it.
+
+        The check's scene is built on its first call and SceneGraph allocates its
+        distance queries' structures on the first query: about 2 MB that the
+        run needs from its first cycle's summary on, whatever its length.  Done
+        here, it is part of the set-up, not of the first cycle.
+        """
+        if getattr(self.carry, "clearance", None) is None:
+            return
+        station = self.carry.station
+        sc = station.diagram.GetMyContextFromRoot(self.root)
+        q = np.asarray(station.arm_positions_output.Eval(sc), float)[:12]
+        box = np.asarray(station.box_pose_output.Eval(sc), float)
+        run_clearance(self.task.scenario, np.zeros(1), q[None], box[None], np.ones(1, bool))
 
     def _box_pose(self) -> np.ndarray:
         station = self.carry.station
@@ -710,13 +718,14 @@ class CycleRunner:
         lfd = self.carry.stages.latency.percentiles_ms((50, 99), since=t0 + 1e-9, until=now)
         tick = self.timer.percentiles_ms((50, 99), t0, now)
         totals = self.totals
-        row = {"minute_end_s": round(now, 3), "rss_mb": round(rss_mb(), 2),
+        row = {"minute_end_s": round(now, 3), **memory().as_dict(suffix="_mb"),
                "tick_ms_p50": tick[50], "tick_ms_p99": tick[99], "lfd_ms_p50": lfd[50], "lfd_ms_p99": lfd[99],
                "realtime_factor": (now - t0) / max(self._wall - wall0, 1e-9),
                "cycles_completed": totals.completed, "cycles_met": totals.outcomes.get("met", 0),
                "cycles_missed": totals.outcomes.get("missed", 0), "cycles_stopped": totals.outcomes.get("stopped", 0)}
         self.minutes.append(row)
-        print(f"[{now / 60:5.1f} min] rss {row['rss_mb']:.1f} MB | tick p50 {tick[50]:.2f} ms p99 {tick[99]:.2f} ms "
+        print(f"[{now / 60:5.1f} min] rss {row['rss_mb']:.1f} MB (anon {_mb(row['rss_anon_mb'])}, file "
+              f"{_mb(row['rss_file_mb'])}, heap in use {_mb(row['heap_in_use_mb'])}) | tick p50 {tick[50]:.2f} ms p99 {tick[99]:.2f} ms "
               f"(lfd {lfd[50]:.3f}/{lfd[99]:.3f}) | x{row['realtime_factor']:.1f} realtime | cycles "
               f"{row['cycles_completed']} done, {row['cycles_met']} met every target, {row['cycles_missed']} missed, "
               f"{row['cycles_stopped']} stopped", file=self.log, flush=True)
@@ -728,7 +737,9 @@ class CycleRunner:
                **self.totals.as_dict(),
                "realtime_factor": now / self._wall if self._wall > 0 else None,
                "realtime_factor_cpu": now / self._cpu if self._cpu > 0 else None,
-               "rss_mb_start": self.rss_start, "rss_mb_end": getattr(self, "rss_end", rss_mb())}
+               **self.memory_start.as_dict(suffix="_mb_start"),
+               **getattr(self, "memory_end", memory()).as_dict(suffix="_mb_end"),
+               "heap_bounded": self.heap_bounded}
         if self.minutes:
             out["minutes"] = self.minutes
         if self.keep_summaries:
@@ -749,10 +760,14 @@ class CycleRunner:
         return out
 
 
+def _mb(v) -> str:
+    return "n/a" if v is None else f"{v:.1f}"
+
+
 def _tick_ceil(t: float) -> float:
     """The first tick at or after ``t``."""
     return math.ceil(t * TICK_HZ - 1e-6) / TICK_HZ
 
 
-__all__ = ["CYCLE_KEYS", "Cycle", "CycleGoals", "CycleRunner", "CycleTotals", "TickTimer", "repeat_cycles", "return_trajectory", "return_waypoints", "rss_mb",
+__all__ = ["CYCLE_KEYS", "Cycle", "CycleGoals", "CycleRunner", "CycleTotals", "TickTimer", "repeat_cycles", "return_trajectory", "return_waypoints",
            "soak_cycles", "soak_goal_specs", "split_cycles"]
