@@ -33,21 +33,29 @@ def report(summary: dict) -> str:
                                                   f"({summary.get('returns_to_start_failed', 0)})"),
         ("cycles with a non-finite joint command", summary["cycles_with_nonfinite_joint_commands"]),
         ("joint-limit violations", summary["joint_limit_violations"]),
-        ("RSS at the first tick / after the first minute / at the end, MB",
-         f"{_f(summary['rss_mb_start'], '{:.1f}')} / {_f(minutes[0]['rss_mb'] if minutes else None, '{:.1f}')} / "
-         f"{_f(summary['rss_mb_end'], '{:.1f}')}"),
-        ("RSS growth over the run, MB", _f(summary["rss_mb_end"] - summary["rss_mb_start"])),
         ("real-time factor (wall / CPU)", f"{_f(summary.get('realtime_factor'), '{:.1f}')} / "
                                           f"{_f(summary.get('realtime_factor_cpu'), '{:.1f}')}"),
     ]
     lines += [f"| {k} | {v} |" for k, v in rows]
+    # Start: the set-up done (diagram, fit, Initialize, the clearance check's warm-up), before the first
+    # tick; end: after the last tick and the last cycle's summary.
+    lines += ["", "| memory, MB | start (before the first tick) | after the first minute | end | growth |",
+              "|---|---|---|---|---|"]
+    for key, name in (("rss", "RSS"), ("rss_anon", "anonymous (RssAnon)"), ("rss_file", "file-backed (RssFile)"),
+                      ("heap_in_use", "C heap in use (mallinfo2)")):
+        a, b = summary.get(f"{key}_mb_start"), summary.get(f"{key}_mb_end")
+        m1 = minutes[0].get(f"{key}_mb") if minutes else None
+        growth = None if a is None or b is None else b - a
+        lines.append(f"| {name} | {_f(a, '{:.1f}')} | {_f(m1, '{:.1f}')} | {_f(b, '{:.1f}')} | "
+                     f"{_f(growth, '{:+.2f}')} |")
     lines += ["", "| target | met | of | rate | worst |", "|---|---|---|---|---|"]
     for key, t in summary.get("per_target", {}).items():
         lines.append(f"| {key} | {t['met']} | {t['of']} | {100 * t['rate']:.1f} % | {_f(t.get('worst'), '{:.4g}')} |")
-    lines += ["", "| minute | RSS MB | tick p50 / p99 ms | LfD stages p50 / p99 ms | x real time | cycles done | "
-              "within every target | missed | stopped |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| minute | RSS (anon / file) MB | tick p50 / p99 ms | LfD stages p50 / p99 ms | x real time | "
+              "cycles done | within every target | missed | stopped |", "|---|---|---|---|---|---|---|---|---|"]
     for m in minutes:
-        lines.append(f"| {m['minute_end_s'] / 60:.1f} | {m['rss_mb']:.1f} | {_f(m['tick_ms_p50'])} / {_f(m['tick_ms_p99'])} | "
+        mem = f"{m['rss_mb']:.1f} ({_f(m.get('rss_anon_mb'), '{:.1f}')} / {_f(m.get('rss_file_mb'), '{:.1f}')})"
+        lines.append(f"| {m['minute_end_s'] / 60:.1f} | {mem} | {_f(m['tick_ms_p50'])} / {_f(m['tick_ms_p99'])} | "
                      f"{_f(m['lfd_ms_p50'], '{:.3f}')} / {_f(m['lfd_ms_p99'])} | {_f(m['realtime_factor'], '{:.1f}')} | "
                      f"{m['cycles_completed']} | {m['cycles_met']} | {m['cycles_missed']} | {m['cycles_stopped']} |")
     return "\n".join(lines)

@@ -72,14 +72,15 @@ TRIM_THRESHOLD = 1024 * 1024
 @dataclass(frozen=True)
 class Memory:
     """One reading, MB: ``rss`` (resident), ``rss_anon`` and ``rss_file`` (its anonymous and file-backed
-    parts), ``heap_in_use`` and ``heap_free`` (the C heap's allocated and freed-but-kept bytes, mapped
-    blocks included in ``heap_in_use``)."""
+    parts), ``heap_in_use`` and ``heap_free`` (the C heap's allocated and freed-but-kept bytes),
+    ``heap_mapped`` (the part of ``heap_in_use`` in blocks mapped on their own)."""
 
     rss: float
     rss_anon: float | None
     rss_file: float | None
     heap_in_use: float | None
     heap_free: float | None
+    heap_mapped: float | None
 
     def as_dict(self, prefix: str = "", suffix: str = "") -> dict:
         """``{prefix + name + suffix: value rounded to 0.01 MB}``: ``as_dict(suffix="_mb_start")`` has
@@ -114,11 +115,11 @@ def rss_mb() -> float:
 def memory() -> Memory:
     """The process's memory now (see the module docstring); ``None`` for a figure the platform lacks."""
     status = _status_mb()
-    in_use = free = None
+    in_use = free = mapped = None
     if _MALLINFO2 is not None:
         m = _MALLINFO2()
-        in_use, free = (m.uordblks + m.hblkhd) / _MB, m.fordblks / _MB
-    return Memory(status.get("VmRSS", rss_mb()), status.get("RssAnon"), status.get("RssFile"), in_use, free)
+        in_use, free, mapped = (m.uordblks + m.hblkhd) / _MB, m.fordblks / _MB, m.hblkhd / _MB
+    return Memory(status.get("VmRSS", rss_mb()), status.get("RssAnon"), status.get("RssFile"), in_use, free, mapped)
 
 
 def bound_heap_growth(mmap_threshold: int = MMAP_THRESHOLD, trim_threshold: int = TRIM_THRESHOLD) -> bool:

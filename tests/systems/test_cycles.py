@@ -5,6 +5,7 @@ import pytest
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.memory import memory
 from drake_lfd.ring import TickRing
 from drake_lfd.se3 import rotation_angle_between
 from drake_lfd.systems import pick_and_place as pp
@@ -159,6 +160,13 @@ def test_two_cycles_each_pick_the_next_box_and_place_it_with_bounded_records(reu
         assert n_q <= ticks_per_cycle and n_gov <= ticks_per_cycle and n_hist <= 3
         assert nbytes == sizes[0][3]
     assert t_box[0] >= two["cycle_start_s"] - 1e-9
+    # The run ends just as the arms are back at the start posture: the second cycle has no tick left and
+    # is not started (it was summarized on zero ticks, a traceback), the first is as it was.
+    carry, simulator = _built(task)
+    cut = CycleRunner(task, carry, simulator).run(task.cycles, two["cycle_start_s"])
+    assert cut["duration_s"] == pytest.approx(two["cycle_start_s"]) and cut["returns_to_start"] == 1
+    assert cut["cycles_completed"] == 1 and cut["cycles_not_started"] == 1 and cut["cycles_unfinished"] == 0
+    assert cut["cycle_summaries"][0]["box_final_position_error_m"] == one["box_final_position_error_m"]
 
 
 def test_a_cycle_repeated_starts_from_the_same_posture_and_does_the_same(reuse_fit):
@@ -201,6 +209,10 @@ def test_a_short_soak_reports_its_minutes_and_keeps_only_totals(reuse_fit, capsy
     assert "cycle_summaries" not in summary  # a soak keeps totals, not every cycle
     (row,) = summary["minutes"]  # the half minute's row, at its end
     assert row["minute_end_s"] == pytest.approx(30.0) and row["rss_mb"] > 0
+    # Memory from the end of the set-up (before the first tick) to the end, split so growth can be told apart.
+    for key in ("rss", "rss_anon", "rss_file", "heap_in_use"):
+        assert summary[f"{key}_mb_start"] > 0 and summary[f"{key}_mb_end"] > 0 and row[f"{key}_mb"] > 0
+    assert summary["heap_bounded"] is (memory().heap_in_use is not None)  # glibc's allocator
     assert 0 < row["tick_ms_p50"] <= row["tick_ms_p99"] and 0 < row["lfd_ms_p50"] <= row["lfd_ms_p99"]
     assert set(summary["per_target"]) >= {"box_final_position_error_m", "closed_chain_position_error_max_m"}
     assert "rss" in capsys.readouterr().err
