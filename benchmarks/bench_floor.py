@@ -211,7 +211,8 @@ class Floors:
         return out
 
     def gain(self, resid):
-        return self.base_q + np.einsum("mqr,mr->qm", self.G, resid)
+        # (a batched matrix-vector product: half the time of the einsum ours keeps for its rounding)
+        return self.base_q + (self.G @ resid[:, :, None])[:, :, 0].T
 
     def anchor(self, ta, value, rate, resid):
         """The anchor's bordered update: (Q, M) correction, on top of the gain product of ``resid - K(T, A) c``."""
@@ -244,8 +245,10 @@ class Floors:
         S = KAA - np.swapaxes(KTA, 1, 2) @ B
         rhs = np.stack([value, rate], 1) - hA - np.einsum("mrk,mr->mk", B, resid)
         coef = np.linalg.solve(S, rhs[..., None])                                    # (M, 2, 1)
-        return self.base_q + np.einsum("mqr,mr->qm", self.G, resid - (KTA @ coef)[..., 0]) + \
-            np.einsum("kmq,mk->qm", C[:, :, :Q], coef[..., 0])
+        out = self.gain(resid - (KTA @ coef)[..., 0])
+        out += C[0, :, :Q].T * coef[:, 0, 0]
+        out += C[1, :, :Q].T * coef[:, 1, 0]
+        return out
 
     # -- the four operations
     def six(self, via_six):

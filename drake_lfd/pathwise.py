@@ -309,6 +309,9 @@ class PathwiseAdapter:
         self._vel_order = np.array([g[0] for g in self._vel_groups], int)
         self._simple = all(len(gr) == 1 for gr in self._pos_groups + self._vel_groups) and \
             self.via_mask.all() and self.velocity_mask.all()
+        # Every row a via-point of its own, in the caller's order, no velocity rows: the targets are the values.
+        self._rows_direct = self._simple and not wt.size and np.array_equal(self._pos_order, np.arange(vt.size)) \
+            and self._G.shape[2] == vt.size
         self._pred_var = None
         # The amplitudes a run-time anchor's blocks need on the fixed rows, evaluated once here.
         self._zq = zq
@@ -634,7 +637,9 @@ class PathwiseAdapter:
         """
         if self.prior_mode == "frames":
             return self.condition(via_values, velocity_values, anchor)
-        if self._simple:
+        if self._rows_direct:
+            y = np.asarray(via_values, float).T                                  # the rows as given: no copy
+        elif self._simple:
             y = self._rows_simple(np.asarray(via_values, float),
                                   None if velocity_values is None else np.asarray(velocity_values, float))
         else:
