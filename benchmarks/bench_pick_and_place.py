@@ -13,7 +13,11 @@ Prints, per configuration, the median real-time factor (simulated time / wall
 time of ``Simulator.AdvanceTo``), the median of the runs' LfD tick latency p50
 and p99, and the closed-chain error, so the targets (real-time factor >= 50
 with recording; LfD p99 <= 2 ms) are read off next to what they are compared
-with.  Run: ``python benchmarks/bench_pick_and_place.py [--runs 5]``.
+with.  The speed governor's cost is printed as the governed run's real-time
+factor over the ungoverned one's of the same round (wall and CPU time; target
+>= 0.9), beside the governor's own CPU time per run (its tick update, timed in
+the run) and the load average.  Run:
+``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only]``.
 """
 
 from __future__ import annotations
@@ -28,9 +32,27 @@ import sys
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import time  # noqa: E402
+
 import numpy as np  # noqa: E402
 
+from drake_lfd.systems.governor import SpeedGovernor  # noqa: E402
+from drake_lfd.systems.lfd import TICK_HZ  # noqa: E402
 from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, fit_skill, prepare_task, run_pick_and_place  # noqa: E402
+
+
+def time_governor_updates(cpu: list):
+    """Add the CPU time of every speed-governor tick update to ``cpu[0]`` (seconds, this thread's)."""
+    update = SpeedGovernor._update
+
+    def timed(self, context, discrete_state):
+        t0 = time.thread_time()
+        try:
+            return update(self, context, discrete_state)
+        finally:
+            cpu[0] += time.thread_time() - t0
+
+    SpeedGovernor._update = timed
 
 
 def main(argv=None):
@@ -57,6 +79,9 @@ def main(argv=None):
         configs += [("recording, Python IK", True, {"python_ik": True}),
                     ("no visualization, Python IK", False, {"python_ik": True})]
     runs = {name: [] for name, _, _ in configs}
+    governor_cpu = [0.0]
+    time_governor_updates(governor_cpu)
+    loads = [os.getloadavg()[0]]
     # Round robin over the configurations, so that a busy spell of a shared machine
     # slows them all alike rather than one of them.
     for i in range(args.runs):
@@ -64,30 +89,41 @@ def main(argv=None):
             gc.collect()  # the last run's garbage, collected outside this run's timing
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                 task = prepare_task(PickAndPlaceOptions(kinematic=True, **options), fit=fit_once)
+                governor_cpu[0] = 0.0
                 summary = run_pick_and_place(task, record=record)[0]
+            summary["governor_cpu_ms"] = governor_cpu[0] * 1e3
             runs[name].append(summary)
+        loads.append(os.getloadavg()[0])
         print(f"  round {i + 1}/{args.runs}", file=sys.stderr, flush=True)
     rows = []
     for name, _, _ in configs:
         med = lambda k: float(np.median([r[k] for r in runs[name]]))  # noqa: E731
         rows.append((name, med("realtime_factor"), med("realtime_factor_cpu"), med("tick_latency_ms_p50"),
                      med("tick_latency_ms_p99"), max(r["closed_chain_position_error_max_m"] for r in runs[name]),
-                     runs[name][0]["ticks"]))
-    print(f"\n{args.runs} runs per configuration, default goal schedule, kinematic mode; medians over runs\n")
-    print("| configuration | real-time factor | RTF (CPU time) | LfD p50 ms | LfD p99 ms | executed chain max mm | ticks |")
-    print("|---|---|---|---|---|---|---|")
-    for name, rtf, rtf_cpu, p50, p99, chain, ticks in rows:
-        print(f"| {name} | {rtf:.1f} | {rtf_cpu:.1f} | {p50:.3f} | {p99:.3f} | {chain * 1e3:.3f} | {ticks} |")
+                     runs[name][0]["ticks"], med("governor_cpu_ms")))
+    print(f"\n{args.runs} runs per configuration, default goal schedule, kinematic mode; medians over runs; "
+          f"load average {min(loads):.1f}-{max(loads):.1f}\n")
+    print("| configuration | real-time factor | RTF (CPU time) | LfD p50 ms | LfD p99 ms | executed chain max mm | ticks "
+          "| governor CPU ms per run |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, rtf, rtf_cpu, p50, p99, chain, ticks, gov_ms in rows:
+        print(f"| {name} | {rtf:.1f} | {rtf_cpu:.1f} | {p50:.3f} | {p99:.3f} | {chain * 1e3:.3f} | {ticks} "
+              f"| {gov_ms:.1f} |")
     # What the governor costs: per round, the governed run's real-time factor over the ungoverned one's
     # of the same round (a busy spell of the machine slows both), then the median over rounds.
-    print("\n| speed governor's cost | RTF governed / ungoverned, median of rounds (range) | same, CPU time |")
-    print("|---|---|---|")
+    # Beside it, the governor's own CPU time per run over the ungoverned run's CPU time per simulated
+    # second times the governed run's simulated time: what the governor alone would take off the ratio.
+    print("\n| speed governor's cost | RTF governed / ungoverned, median of rounds (range) | same, CPU time "
+          "| governor's own CPU / the run's |")
+    print("|---|---|---|---|")
     for label, gov, free in (("recording", configs[0][0], configs[1][0]),
                              ("no visualization", configs[2][0], configs[3][0])):
         r = [a["realtime_factor"] / b["realtime_factor"] for a, b in zip(runs[gov], runs[free])]
         c = [a["realtime_factor_cpu"] / b["realtime_factor_cpu"] for a, b in zip(runs[gov], runs[free])]
+        own = [a["governor_cpu_ms"] * 1e-3 / (a["ticks"] / TICK_HZ / b["realtime_factor_cpu"])
+               for a, b in zip(runs[gov], runs[free])]
         print(f"| {label} | {np.median(r):.2f} ({min(r):.2f}-{max(r):.2f}) | {np.median(c):.2f} "
-              f"({min(c):.2f}-{max(c):.2f}) |")
+              f"({min(c):.2f}-{max(c):.2f}) | {100 * np.median(own):.1f} % |")
 
 
 if __name__ == "__main__":
