@@ -339,6 +339,9 @@ class FramesFloor(Floors):
         self.mean_six_via = pad._mean_six_via
         self.dt = 1e-4 * float(np.ptp(pad._ad.t_query))
         self.out_q = np.empty((self.Q, 4))
+        # Without an anchor the pulled-back targets are the mean's own: that residual trajectory is precomputed.
+        self.plain_z = self.gain(self.mean_six_via.T - self.base_rows)
+        self.plain_zq = self._exp(self.plain_z[:, 3:], self.LrefT)
 
     def _exp(self, v, LT=None):
         """Unit quaternions (P, 4) of exp(v) (P, 3), times the reference if its L^T is given."""
@@ -371,7 +374,7 @@ class FramesFloor(Floors):
         b_t = self.W @ piv - np.einsum("pij,pj->pi", R_t, self.c)
         resid = self.mean_six_via.T - self.base_rows
         if anchor is None:
-            z = self.gain(resid)
+            z = self.plain_z                                                          # target-independent
         else:
             ta, value, rate = anchor
             times = np.array([ta, ta - self.dt, ta + self.dt])
@@ -391,7 +394,8 @@ class FramesFloor(Floors):
         out = self.out
         np.einsum("qij,qj->qi", R_t, z[:, :3], out=out[:, :3])
         out[:, :3] += b_t
-        np.einsum("qij,qj->qi", _left(q_t), self._exp(z[:, 3:], self.LrefT), out=out[:, 3:])
+        zq = self.plain_zq if anchor is None else self._exp(z[:, 3:], self.LrefT)
+        np.einsum("qij,qj->qi", _left(q_t), zq, out=out[:, 3:])
         return out
 
     def frames_six(self, via_six, anchor=None):

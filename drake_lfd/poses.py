@@ -251,6 +251,7 @@ class PoseAdapter:
         self._mask_pos, self._mask_rot = mask6[:, 0], mask6[:, 3]
         mean_six = gmp.predict(vt)[0]
         self._mean_six_via = mean_six                      # what every via-pose pulls back to
+        self._plain_z7 = None
         mean7 = self.pp.to_pose7(mean_six)
         self._mean_p, self._mean_q = mean7[:, :3], mean7[:, 3:]
         path = None
@@ -292,9 +293,16 @@ class PoseAdapter:
         z_anchor = None
         if anchor6 is not None:
             z_anchor = self._pull_back_anchor(anchor6, To, qo, knots)
-        # Every target is made here from validated inputs: the adapter's trusted path (bitwise its condition).
-        z6 = self._ad.condition_trusted(self._mean_six_via, vel6, z_anchor)
-        z7 = self.pp.to_pose7(z6)
+        if z_anchor is None and vel6 is None:
+            # Without an anchor or rates the pulled-back targets are the mean's own, whatever the frames:
+            # the residual trajectory is the same for every adaptation, made once.
+            if self._plain_z7 is None:
+                self._plain_z7 = self.pp.to_pose7(self._ad.condition_trusted(self._mean_six_via, None, None))
+                self._plain_z7.flags.writeable = False
+            z7 = self._plain_z7
+        else:
+            # Every target is made here from validated inputs: the adapter's trusted path (bitwise its condition).
+            z7 = self.pp.to_pose7(self._ad.condition_trusted(self._mean_six_via, vel6, z_anchor))
         out = np.empty_like(z7)
         np.add(np.einsum("qij,qj->qi", blended.R, z7[:, :3]), blended.b, out=out[:, :3])
         quat = quat_multiply(blended.q, z7[:, 3:])
