@@ -162,7 +162,7 @@ class Floors:
 
     def __init__(self, pp, pad):
         ad, mp = pad._ad, pp.gmp
-        if mp.kernel != "matern52" or not ad.simple or ad._anchor_fixed is None:
+        if mp.kernel != "matern52" or not ad.simple or not mp._mean_is_kernel_sum() or ad._velocity_rows:
             raise SystemExit("the floors are written for the plain Matern 5/2 primitive with every via row shared")
         self.pp, self.ad, self.mp = pp, ad, mp
         self.M, self.Q, self.r = ad._G.shape
@@ -175,9 +175,12 @@ class Floors:
         self.LconjT = np.array([[w, -z, y, x], [z, w, -x, y], [-y, x, w, z], [-x, -y, -z, w]]).T.copy()
         self.out, self.rel = np.empty((self.Q, 7)), np.empty((self.Q, 4))
         # the anchor: every fixed time its kernel row runs against, their amplitudes, the splines' coefficients
-        t_fixed, a_ext, _, z2, n_obs = ad._anchor_fixed
-        self.t_fixed, self.a_fixed, self.kb2_0, self.nT = t_fixed, a_ext[:, :t_fixed.size].copy(), z2, t_fixed.size - n_obs
         hp = mp.hyperparameters
+        x_obs, rows_t = mp._obs[0].t, ad._rows[0][0]
+        self.t_fixed = np.concatenate([ad.t_query, rows_t, x_obs])
+        self.a_fixed = mp._amp(self.t_fixed)[0].T.copy()
+        self.kb2_0 = -5.0 / (3.0 * hp.length_scale**2)                                # kb''(0) of Matern 5/2
+        self.nT = ad.t_query.size + rows_t.size
         self.ell, self.sv, self.alpha = hp.length_scale[:, None], hp.signal_variance[:, None], mp._alpha_all
         self.knots = mp._mean_spline.x.tolist()
         self.coef = np.concatenate([mp._mean_spline.c, mp._amp_spline.c], axis=2)       # (4, n, 2M)
@@ -478,7 +481,8 @@ def math_table(repeat: int):
         fns["promp"] = promp
     load = os.getloadavg()[0]
     cpu = {}
-    med = alternate(fns, repeat, cpu=cpu)
+    # One call per batch: a batch longer than the scheduler's slice is preempted on a loaded machine.
+    med = alternate(fns, 5 * repeat, number=1, cpu=cpu)
     pm = med.get("promp", float("nan"))
     rows = [
         ("PoseAdapter.condition (validating)", "condition", "floor poses", "floor six"),
@@ -491,7 +495,7 @@ def math_table(repeat: int):
         ("frame-aware prior: anchored update, condition_six_trusted (the leader's tick path)",
          "frames anchored trusted", "floor frames six anchored", None),
     ]
-    print(f"\n6-D pose primitive, {tq.size} samples, {via.shape[0]} via-poses; best of {repeat} alternated batches "
+    print(f"\n6-D pose primitive, {tq.size} samples, {via.shape[0]} via-poses; best of {5 * repeat} alternated calls "
           f"(load average {load:.2f} before, {os.getloadavg()[0]:.2f} after)\n")
     print("| hot path | ours (us) | its floor (us) | ours / floor | ours / floor, CPU time | target | "
           "ours / floor of the math alone | ProMP (us) | ProMP / ours |")

@@ -435,8 +435,12 @@ class FrameBlend:
         of one set of knots on several time arrays (:meth:`evaluate_at`): the knots' quaternions, the carried
         pivots ``T_i h(t_i)`` and the segments' rotation vectors."""
         T = np.asarray(transforms, dtype=float)
+        return self.knots_of(T[:, :3, :3], T[:, :3, 3], quaternions)
+
+    def knots_of(self, rotations, translations, quaternions=None):
+        """:meth:`knots` from the knot transforms' rotations (K, 3, 3) and translations (K, 3)."""
         K = self.knot_times.size
-        Rk, bk = T[:, :3, :3], T[:, :3, 3]
+        Rk, bk = rotations, translations
         new_piv = np.einsum("kij,kj->ki", Rk, self.pivots) + bk          # T_i h(t_i)
         qk = _matrix_to_quat(Rk) if quaternions is None else np.asarray(quaternions, dtype=float)
         omega = np.zeros((max(K - 1, 1), 3))

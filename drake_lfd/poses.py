@@ -138,12 +138,13 @@ class PosePrimitive:
         out[:, 3:] = log_map(as_unit_quaternions(poses[:, 3:], f"{name} quaternions"), self.q_ref)
         return out
 
-    def _tangent_rows(self, rows, rate=None, first: int = 0):
+    def _tangent_rows(self, rows, rate=None, first: int = 0, with_norms: bool = False):
         """:meth:`to_tangent` of pose rows (n, 7) that pass one fast test -- every number finite (``rate``'s
         too, if given), every quaternion unit to rounding -- or None (then the caller's named checks run).
 
         The same numbers as :meth:`to_tangent` (its normalization and log map, bitwise, a row's
         independent of the others); rows before ``first`` are only tested, and left unset in the result.
+        ``with_norms``: ``(norms (n,), rows)``, the quaternions' norms the test computed beside them.
         """
         q = rows[:, 3:]
         n = np.sqrt(np.einsum("...i,...i->...", q, q))
@@ -154,7 +155,7 @@ class PosePrimitive:
         if first < rows.shape[0]:
             out[first:, :3] = rows[first:, :3]
             out[first:, 3:] = log_map(q[first:] / n[first:, None], self.q_ref)
-        return out
+        return (n, out) if with_norms else out
 
     def predict(self, t_query, include_noise: bool = True):
         """Mean pose (Q, 7) and variance (Q, 6) of position and tangent coordinates."""
@@ -248,12 +249,15 @@ class PoseAdapter:
                 raise DrakeLfdError(f"prior='frames': velocity time {tw:.6g} is not a via time")
             self._vel_knot[j] = hit[0]
         self._knot_order = order
+        self._knots_sorted = bool(np.array_equal(order, np.arange(order.size)))
         self._mask_pos, self._mask_rot = mask6[:, 0], mask6[:, 3]
+        self._all_pos, self._all_rot = bool(self._mask_pos.all()), bool(self._mask_rot.all())
         mean_six = gmp.predict(vt)[0]
         self._mean_six_via = mean_six                      # what every via-pose pulls back to
         self._plain_z7 = None
         mean7 = self.pp.to_pose7(mean_six)
         self._mean_p, self._mean_q = mean7[:, :3], mean7[:, 3:]
+        self._mean_q_conj = quat_conjugate(self._mean_q)
         path = None
         if phase == "path":
             t0, t1 = gmp.t_span
@@ -263,33 +267,43 @@ class PoseAdapter:
         self._blend_knots = (vt[order], self._mean_p[order])
         self._blend = FrameBlend(*self._blend_knots, ad.t_query, path)
 
-    def _frames_from_poses(self, poses7):
-        """Knot transforms (V, 4, 4) and their quaternions (V, 4) from validated via-poses."""
-        q_new = as_unit_quaternions(poses7[:, 3:], "via_poses quaternions")
-        qT = quat_multiply(q_new, quat_conjugate(self._mean_q))
-        qT = np.where(self._mask_rot[:, None], qT, [0.0, 0.0, 0.0, 1.0])
+    def _frames_from_poses(self, poses7, norms=None):
+        """Knot rotations (V, 3, 3), translations (V, 3) and quaternions (V, 4) from validated via-poses.
+
+        ``norms`` (V,): the quaternions' norms when the caller's test found them unit to rounding
+        (:func:`~drake_lfd.se3.as_unit_quaternions` would then only divide by them).
+        """
+        q_new = as_unit_quaternions(poses7[:, 3:], "via_poses quaternions") if norms is None else \
+            poses7[:, 3:] / norms[:, None]
+        qT = quat_multiply(q_new, self._mean_q_conj)
+        if not self._all_rot:
+            qT = np.where(self._mask_rot[:, None], qT, [0.0, 0.0, 0.0, 1.0])
         R = _scipy_matrix(qT)
         Rp = np.einsum("vij,vj->vi", R, self._mean_p)
         # A masked-out position keeps the mean's point fixed (the turn is about it).
-        b = np.where(self._mask_pos[:, None], poses7[:, :3] - Rp, self._mean_p - Rp)
-        T = np.zeros((poses7.shape[0], 4, 4))
-        T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = R, b, 1.0
-        return T, qT
+        b = poses7[:, :3] - Rp if self._all_pos else \
+            np.where(self._mask_pos[:, None], poses7[:, :3] - Rp, self._mean_p - Rp)
+        return R, b, qT
 
-    def _condition_frames(self, via_poses7, vel3, anchor6):
-        """The frame-aware adaptation: via-poses (V, 7), linear velocities (W, 3) or None, an Anchor in six or None."""
-        T, qT = self._frames_from_poses(via_poses7)
+    def _condition_frames(self, via_poses7, vel3, anchor6, norms=None):
+        """The frame-aware adaptation: via-poses (V, 7), linear velocities (W, 3) or None, an Anchor in six or
+        None; ``norms`` as for :meth:`_frames_from_poses`."""
+        R, b, qT = self._frames_from_poses(via_poses7, norms)
         o = self._knot_order
-        To, qo = T[o], qT[o]
+        Ro, bo, qo = (R, b, qT) if self._knots_sorted else (R[o], b[o], qT[o])
         # The knots' pivots and rotation vectors once, for the grid and the anchor's times; the blend's
         # rates are not needed to carry a trajectory.
-        knots = self._blend.knots(To, qo)
+        knots = self._blend.knots_of(Ro, bo, qo)
+        To = None
+        if self._blend.phase != "time":
+            # (a path phase evaluates the anchor's times on a blend of their own, from the transforms)
+            To = np.zeros((Ro.shape[0], 4, 4))
+            To[:, :3, :3], To[:, :3, 3], To[:, 3, 3] = Ro, bo, 1.0
         blended = self._blend.evaluate(To, qo, rates=False, knots=knots)
         vel6 = None
         if self._ad.velocity_times.size:
             vel6 = np.full((self._ad.velocity_times.size, 6), np.nan)
-            R = T[self._vel_knot, :3, :3]
-            vel6[:, :3] = np.einsum("wji,wj->wi", R, vel3)
+            vel6[:, :3] = np.einsum("wji,wj->wi", R[self._vel_knot], vel3)
         z_anchor = None
         if anchor6 is not None:
             z_anchor = self._pull_back_anchor(anchor6, To, qo, knots)
@@ -389,13 +403,12 @@ class PoseAdapter:
         # Validated once: one isfinite and one norm test over the via-poses and the anchor's pose and rate
         # stacked; only a failure goes through the per-argument checks that word the error.
         frames = self.prior_mode == "frames"
-        six = None
+        fast = None
         if P.shape == (V, 7) and (A is None or A.size == 7) and (rate is None or rate.shape == (6,)):
             rows = P if A is None else np.concatenate([P, A.reshape(1, 7)])
             # The frame-aware prior reads the via-poses as poses: only the anchor's row goes to the tangent space.
-            six = self.pp._tangent_rows(rows, rate, V if frames else 0)
-        if six is None:
-            six = self._checked_rows(P, A, anchor, rate, V)
+            fast = self.pp._tangent_rows(rows, rate, V if frames else 0, with_norms=True)
+        six = fast[1] if fast is not None else self._checked_rows(P, A, anchor, rate, V)
         a6 = None
         if anchor is not None:
             ta = anchor.time if frames else check_anchor_time(self.pp.gmp, anchor.time)
@@ -412,7 +425,8 @@ class PoseAdapter:
             if not np.all(np.isfinite(vv)):
                 raise DrakeLfdError("velocity_values: contains NaN or inf")
         if frames:
-            return self._condition_frames(P, None if vel is None else vel[:, :3], a6)
+            norms = fast[0][:V] if fast is not None else None
+            return self._condition_frames(P, None if vel is None else vel[:, :3], a6, norms)
         if vel is None and self._ad.simple:
             # Everything the adapter would check is checked above (finite rows, the anchor's time);
             # its trusted path is the same arithmetic.
