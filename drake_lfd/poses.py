@@ -472,10 +472,12 @@ class PoseAdapter:
         (:meth:`PathwiseAdapter.condition_trusted`).
         """
         if self.prior_mode == "frames":
-            six = self.condition_six(via_six, anchor)
+            if self._ad.velocity_times.size:
+                raise DrakeLfdError("condition_six: this adapter has velocity via-points; use condition")
+            poses = self._condition_frames(self.pp.to_pose7(np.asarray(via_six, float)), None, anchor)
             if out is None:
-                return six
-            out[...] = six
+                return poses
+            out[...] = poses
             return out
         return self.pp.to_pose7(self._ad.condition_trusted(via_six, None, anchor), out)
 

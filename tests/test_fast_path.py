@@ -107,14 +107,15 @@ def test_general_adapter_fast_path_is_bitwise_the_validating_one(pose_primitive,
 def test_fast_path_accepts_what_the_validating_path_accepts(pose_primitive):
     """Edge inputs the validating path takes: a time a rounding error past the span, lists, scalars of numpy."""
     _, _, pp = pose_primitive
-    pad = pp.adapter(np.linspace(0.0, 3.0, 50), [0.0, 1.5, 3.0])
     via = pp.predict([0.0, 1.5, 3.0])[0]
     six = pp.to_tangent(via)
     t1 = pp.t_span[1]
-    for ta, value, rate in ((t1 + 1e-10, six[2].tolist(), None), (np.float32(0.7), six[1], [0.0] * 6),
-                            (np.int64(1), tuple(six[1]), np.zeros(6)), (-1e-12, six[0], None)):
-        validating = pad.condition_six(six.tolist(), Anchor(ta, value, rate))
-        assert np.array_equal(validating, pad.condition_six_trusted(six.tolist(), Anchor(ta, value, rate)))
+    for prior in ("additive", "frames"):
+        pad = pp.adapter(np.linspace(0.0, 3.0, 50), [0.0, 1.5, 3.0], prior=prior)
+        for ta, value, rate in ((t1 + 1e-10, six[2].tolist(), None), (np.float32(0.7), six[1], [0.0] * 6),
+                                (np.int64(1), tuple(six[1]), np.zeros(6)), (-1e-12, six[0], None)):
+            validating = pad.condition_six(six.tolist(), Anchor(ta, value, rate))
+            assert np.array_equal(validating, pad.condition_six_trusted(six.tolist(), Anchor(ta, value, rate)))
 
 
 def test_anchor_blocks_are_the_primitives_covariances_bitwise(pose_primitive):
