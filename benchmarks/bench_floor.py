@@ -63,9 +63,10 @@ each tick (:class:`TickFloors`):
   that tick must do -- on the leader's tick its anchored frame-aware
   adaptation (targets made as the tick must: passed via-poses from the plan in
   effect, the anchor's pose and rate looked up on it), the scene check of the
-  new plan (one read of the distance field per probe group and sample after
-  the anchor, exact reads where that bound comes within the check's cutoff:
-  no certificate of clearance reads less) and the follower command; on the
+  new plan once on the samples after the anchor (the lesser of a read of the
+  distance field per probe group and sample with exact reads where that
+  bound comes within the check's cutoff, and one pass of the library's own
+  broad-phase sweep) and the follower command; on the
   follower's tick (one later: it sees the new leader plan then) the
   coupling's via-poses, its anchored adaptation and the command again.
 
@@ -536,11 +537,12 @@ class TickFloors:
       - the leader's anchored frame-aware adaptation (:class:`FramesFloor`), its targets made as the tick
         must: the via-poses already passed replaced by the plan in effect there, and the anchor's pose and
         rate (a chord over a tick either side) looked up on it and mapped to the tangent space;
-      - the scene check of the new plan, when the run has one: for every probe, every group of its
-        points at every sample after the anchor in its window, transformed by the sample's pose and read
-        once from the signed-distance grid (a bound no certificate of clearance can skip: the field
-        is read at least once per group and sample), and the member points of groups whose bound comes
-        within the check's cutoff read exactly;
+      - the scene check of the new plan, when the run has one, done once on the samples after the
+        anchor: the lesser of (a) for every probe, every group of its points at every such sample in its
+        window transformed by the sample's pose and read once from the signed-distance grid (the
+        field's Lipschitz bound certifies far groups), the member points of groups whose bound comes
+        within the check's cutoff read exactly (a probe of 16 points or fewer read directly), and (b) one
+        pass of the library's own broad-phase sweep (:func:`~drake_lfd.repair.sweep`) on those samples;
       - the coupling's follower via-poses (the new plan looked up at the held via times, composed with
         ``T_obj``), the follower's anchored additive adaptation (:class:`Floors`: the via-poses' log map,
         its own anchor looked up the same way), and the follower command (the held samples composed
@@ -601,31 +603,55 @@ class TickFloors:
         rep = self.repair
         grid, cutoff = rep.grid, rep.settings.required + 0.02
         t = self.stages.leader.adapter.t_query
+        swept = np.flatnonzero(t >= now)
         jobs = []
         for probe in rep.probes:
-            idx = np.flatnonzero((t >= probe.window[0] - 1e-9) & (t <= probe.window[1] + 1e-9) & (t >= now))
-            if idx.size:
-                cl = probe.clusters
-                jobs.append((idx, np.array([c for _, c, _ in cl]), np.array([r for _, _, r in cl]),
-                             [probe.points[m] for m, _, _ in cl], [probe.radii[m] for m, _, _ in cl]))
+            idx = np.flatnonzero((t[swept] >= probe.window[0] - 1e-9) & (t[swept] <= probe.window[1] + 1e-9))
+            if not idx.size:
+                continue
+            if probe.points.shape[0] <= 16:
+                # A handful of points: reading them all once is less than a bound and then the points.
+                jobs.append((idx, None, None, probe.points, probe.radii))
+                continue
+            cl = probe.clusters
+            members = [m for m, _, _ in cl]
+            pmax = max(len(m) for m in members)
+            # every group's members padded with its first (a repeated point changes no minimum)
+            pad = np.array([np.r_[m, np.full(pmax - len(m), m[0])] for m in members])
+            jobs.append((idx, np.array([c for _, c, _ in cl]), np.array([r for _, _, r in cl]),
+                         probe.points[pad], probe.radii[pad]))
 
         def fn():
+            R = _rot(poses[swept, 3:])                                                 # once for every probe
+            Rt, x = np.swapaxes(R, 1, 2), poses[swept, :3]
             best = np.inf
             for idx, centres, reach, pts, radii in jobs:
-                R = _rot(poses[idx, 3:])
-                Rt, x = np.swapaxes(R, 1, 2), poses[idx, :3]
-                bound = grid.distance((np.matmul(centres[None], Rt) + x[:, None]).reshape(-1, 3)).reshape(
+                if centres is None:
+                    w = np.matmul(pts[None], Rt[idx]) + x[idx][:, None]
+                    best = min(best, float((grid.distance(w.reshape(-1, 3)).reshape(idx.size, -1) - radii).min()))
+                    continue
+                bound = grid.distance((np.matmul(centres[None], Rt[idx]) + x[idx][:, None]).reshape(-1, 3)).reshape(
                     idx.size, -1) - reach
-                best = min(best, float(bound.min()))
                 near = bound < cutoff
-                if near.any():
-                    qs, gs = np.nonzero(near)
-                    for g in np.unique(gs):
-                        q = qs[gs == g]
-                        w = np.matmul(pts[g][None], Rt[q]) + x[q][:, None]
-                        best = min(best, float((grid.distance(w.reshape(-1, 3)).reshape(q.size, -1) - radii[g]).min()))
+                best = min(best, float(np.where(near, np.inf, bound).min()))            # far groups: their bound
+                qs, gs = np.nonzero(near)
+                if qs.size:
+                    # the near groups' points, all samples at once: one more read of the field
+                    w = np.matmul(pts[gs], Rt[idx[qs]]) + x[idx[qs]][:, None]
+                    best = min(best, float((grid.distance(w.reshape(-1, 3)).reshape(qs.size, -1) - radii[gs]).min()))
             return best
         return fn
+
+    def sweep_fn(self, poses, now):
+        """The check once by the library's own broad-phase sweep (:func:`~drake_lfd.repair.sweep`), on the
+        samples after the anchor only."""
+        from drake_lfd.repair import sweep
+
+        rep = self.repair
+        t = self.stages.leader.adapter.t_query
+        swept = t >= now
+        ts, ps = t[swept], np.ascontiguousarray(poses[swept])
+        return lambda: sweep(rep.grid, ts, ps, rep.probes, rep.settings.required + 0.02).minimum
 
     def follower_fn(self, leader_after, before_f, now, plan):
         vt_h = self.vt[self.held]
@@ -696,8 +722,13 @@ def tick_events(task, stages, ctx, repeat):
 
     def add(k, fns):
         cpu = {}
-        wall = alternate(fns, repeat, cpu=cpu)
-        events.setdefault(k, {}).update({n: (wall[n], cpu[n]) for n in fns})
+        wall = alternate(fns, repeat, number=1, cpu=cpu)
+        got = {n: (wall[n], cpu[n]) for n in fns}
+        if "scene check, groups" in got:
+            # The scene check's floor is the lesser of the two ways to certify the plan's clearance once.
+            a, b = got.pop("scene check, groups"), got.pop("scene check, one library sweep")
+            got["scene check"] = (min(a[0], b[0]), min(a[1], b[1]))
+        events.setdefault(k, {}).update(got)
 
     goal_of = {g.revision: g for _, g in stages.goals.events}
     replay = {}
@@ -708,7 +739,8 @@ def tick_events(task, stages, ctx, repeat):
         fns = {"leader adaptation": tf.leader_fn(plan.leader, before, now),
                "coupling_command": tf.command_fn(after)}
         if tf.repair is not None:
-            fns["scene check"] = tf.clearance_fn(after.poses, now if i else -np.inf)
+            fns["scene check, groups"] = tf.clearance_fn(after.poses, now if i else -np.inf)
+            fns["scene check, one library sweep"] = tf.sweep_fn(after.poses, now if i else -np.inf)
         add(tick(clock), fns)
         if i:
             # Ours on the same inputs, outside the simulation: the leader's adaptation without its scene check
@@ -718,7 +750,7 @@ def tick_events(task, stages, ctx, repeat):
             try:
                 cpu = {}
                 w = alternate({"ours": lambda: stages.leader.adapt(via, now, before),
-                               "floor": fns["leader adaptation"]}, repeat, cpu=cpu)
+                               "floor": fns["leader adaptation"]}, repeat, number=1, cpu=cpu)
             finally:
                 stages.leader._repair = repair
             replay[tick(clock)] = ("leader", w, cpu)
@@ -737,7 +769,7 @@ def tick_events(task, stages, ctx, repeat):
                 cpu = {}
                 w = alternate({"ours": lambda: (stages.coupling.follower_via(after, goal_of[after.revision]),
                                                 stages.follower.adapt(f_via, f_now, f_before)),
-                               "floor": fns["coupling_via + follower adaptation"]}, repeat, cpu=cpu)
+                               "floor": fns["coupling_via + follower adaptation"]}, repeat, number=1, cpu=cpu)
                 replay[tick(f_clock)] = ("coupling_via + follower", w, cpu)
     cpu = {}
     wall = alternate({"samplers": tf.sample_fn(leader[-1][1])}, 200, cpu=cpu)
