@@ -177,18 +177,18 @@ def weighted_mean_pose7(poses, w_position, w_rotation, iterations: int = 4) -> n
         raise DrakeLfdError("w_position, w_rotation: expected finite non-negative weights, positions' sum positive")
     p = (wp[:, None] * P[:, :3]).sum(axis=0) / wp.sum()
     if not wr.sum() > 0:
-        return np.r_[p, P[int(np.argmax(wp)), 3:]]
+        return np.concatenate([p, P[int(np.argmax(wp)), 3:]])
     wn = wr / wr.sum()
     if P.shape[0] == 2:
         # Two rotations: their weighted Karcher mean is the point at the weight's share along the geodesic.
-        return np.r_[p, _exp(wn[1] * _rotvec(P[1, 3:], P[0, 3:]), P[0, 3:])]
+        return np.concatenate([p, _exp(wn[1] * _rotvec(P[1, 3:], P[0, 3:]), P[0, 3:])])
     q = P[int(np.argmax(wr)), 3:].copy()
     for _ in range(iterations):
         v = (wn[:, None] * _rotvec(P[:, 3:], q)).sum(axis=0)
         q = _exp(v, q)
         if np.linalg.norm(v) < 1e-15:
             break
-    return np.r_[p, q]
+    return np.concatenate([p, q])
 
 
 def _swing(a, b):
@@ -345,6 +345,7 @@ class BoxPoseFusion:
         self._pos = _CV(self.settings.acceleration_sigma)
         self._rot = _CV(self.settings.angular_acceleration_sigma)
         self._disagree_since = None
+        self._prediction = None  # (key of the estimate and time it was made from, the prediction (7,))
         self.history = []
 
     # ---- measurements
@@ -398,7 +399,7 @@ class BoxPoseFusion:
         else:
             q = q_ref
         for k in np.flatnonzero(valid):
-            poses[k] = np.r_[obs.poses[k, :3] - quat_rotate(q, self.X_B_hands[k, :3]), q]
+            poses[k] = np.concatenate([obs.poses[k, :3] - quat_rotate(q, self.X_B_hands[k, :3]), q])
         # The rotation's error moves the implied centre by the lever; with a held rotation it is not counted
         # (it is the prediction's, and it moves both hands' implied centres alike).
         sp_box = np.where(measured, np.sqrt(sp ** 2 + (self.lever * np.where(measured, sr_box, 0.0)) ** 2), sp)
@@ -410,8 +411,19 @@ class BoxPoseFusion:
         """The constant-velocity prediction (7,) at ``t``, or None (no fix yet, or beyond the horizon)."""
         if self.pose is None or self.last_update is None or not self._within_horizon(t):
             return None
-        dt = t - self.time
-        return np.r_[self.pose[:3] + self.twist[:3] * dt, _world_turn(self.twist[3:] * dt, self.pose[3:])]
+        return self._constant_velocity(t).copy()
+
+    def _constant_velocity(self, t: float) -> np.ndarray:
+        """The estimate moved to ``t`` at its velocity (7,); a tick asks twice (the gate, then the update), so
+        the one made last for this estimate and time is reused (a read-only array)."""
+        key = (t, self.time, self.pose.tobytes(), self.twist.tobytes())
+        if self._prediction is None or self._prediction[0] != key:
+            dt = t - self.time
+            pose = np.concatenate([self.pose[:3] + self.twist[:3] * dt,
+                                   _world_turn(self.twist[3:] * dt, self.pose[3:])])
+            pose.flags.writeable = False
+            self._prediction = (key, pose)
+        return self._prediction[1]
 
     def _within_horizon(self, t: float) -> bool:
         # The older of the last update and the last one that measured the rotation: a keypoint source's one
@@ -530,7 +542,7 @@ class BoxPoseFusion:
         if self.pose is not None and self.time is not None:
             dt = t - self.time
             if self.last_update is not None and self._within_horizon(t) and dt > 0:
-                self.pose = np.r_[self.pose[:3] + self.twist[:3] * dt, _world_turn(self.twist[3:] * dt, self.pose[3:])]
+                self.pose = self._constant_velocity(t).copy()
                 self._pos.predict(dt)
                 self._rot.predict(dt)
             elif self.last_update is not None and not self._within_horizon(t):
