@@ -87,8 +87,9 @@ def build_parser():
     ap.add_argument("--perception", default=None,
                     help="fusion settings YAML (default: models/perception/hand_fusion.yaml)")
     ap.add_argument("--cv-threads", type=int, default=1,
-                    help="OpenCV worker threads (default: %(default)s; on 2 cores its worker threads made the tick "
-                         "wait: p99 21 ms with OpenCV's default against 10 ms with one)")
+                    help="OpenCV worker threads (default: %(default)s: the tracking runs on the tick's own thread, "
+                         "so a tick's CPU time is all its work and no worker competes with the tick for the "
+                         "second core; docs/human_robot_transport.md has the measurement)")
     return ap
 
 
