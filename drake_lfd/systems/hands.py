@@ -688,7 +688,8 @@ class GraspTriggeredBox(KinematicBox):
         super().__init__(plant, adam, box_body, X_WO0, (np.inf, np.inf), holder)
         self._grasped = self.DeclareVectorInputPort("grasped", 1)
 
-    def _update(self, context, state):
+    def _update(self, context, discrete_state):
+        # KinematicBox's discrete update (its state starts as the current values: returning keeps them).
         s = context.get_discrete_state(self._state).get_value().copy()
         held = self._grasped.Eval(context)[0] > 0.5
         if not held and s[0] < 0.5:
@@ -701,7 +702,7 @@ class GraspTriggeredBox(KinematicBox):
             s[8:15] = rigid_transform_to_pose7(X_W1 @ pose7_to_rigid_transform(s[1:8]))
             if not held:
                 s[0] = 0.0
-        state.get_mutable_discrete_state(self._state).set_value(s)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(s)
 
 
 class HandMarkers(LeafSystem):
