@@ -131,8 +131,9 @@ def bound_heap_growth(mmap_threshold: int = MMAP_THRESHOLD, trim_threshold: int 
     ``trim_threshold`` is given back, instead of both thresholds following
     the largest block freed so far (see the module docstring).  The heap then
     holds what is in use plus bounded slack, however long the run.  The cost
-    is a map and an unmap per large block: a few per cycle of the task (its
-    re-plan and summary), none in a tick.
+    is a map and an unmap per large block not served from free heap space:
+    a handful per cycle of the task, far fewer than its ticks (measured in
+    ``docs/cycles.md``).
     """
     for name, value in (("mmap_threshold", mmap_threshold), ("trim_threshold", trim_threshold)):
         if not isinstance(value, int) or isinstance(value, bool) or not 0 < value <= 2**30:
