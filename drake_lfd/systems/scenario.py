@@ -222,7 +222,8 @@ class ClearanceSpec:
         Check and repair each adaptation (the run's ``--no-repair`` turns the
         repair off; the check and the summary keys stay).
     margin : float
-        Clearance the repair keeps, m.
+        Clearance the run must keep, m (the plans are repaired to it plus
+        ``tracking_allowance``).
     window : list of str
         The skill's via-points between which the box and both palms are checked
         (the carry: between the support the box leaves and the rack it enters;
@@ -239,6 +240,9 @@ class ClearanceSpec:
         the plans, not the run, to the margin.
     max_rounds, per_round, min_separation, via_gap, overshoot, max_detour
         :class:`~drake_lfd.repair.RepairSettings`.
+
+    Unset, the repair's fields (and ``margin``, ``tracking_allowance``) are
+    :class:`~drake_lfd.repair.RepairSettings`' defaults: one set of numbers.
     """
 
     enabled: bool = True
