@@ -163,7 +163,11 @@ class KinematicBox(LeafSystem):
         self._phase = self.DeclareVectorInputPort("phase", 1)
         # state: [held flag, X_1O (7), X_WO (7)]
         self._state = self.DeclareDiscreteState(BasicVector(np.r_[0.0, np.zeros(6), 1.0, np.asarray(X_WO0, float)]))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
+        # A discrete update (its state is numeric): at the tick it reads the same command and phase an
+        # unrestricted one would (both are other systems' discrete states, updated in the same pass), and
+        # while the box rides along it does not make Drake write back every unrestricted state of the tick
+        # (the adapters' trajectories), which a changed unrestricted update does.
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
         self.DeclareVectorOutputPort("plant_positions", plant.num_positions(), self._calc_positions,
                                      prerequisites_of_calc={self.xd_ticket(),
                                                             self.input_port_ticket(self._q.get_index())})
@@ -188,7 +192,7 @@ class KinematicBox(LeafSystem):
         # The update keeps the box pose current every tick (held or not), so outputs only read it.
         return context.get_discrete_state(self._state).get_value()[8:15]
 
-    def _update(self, context, state):
+    def _update(self, context, discrete_state):
         s = context.get_discrete_state(self._state).get_value().copy()
         t = float(self._phase.Eval(context)[0])
         held = self.hold_interval[0] - 1e-9 <= t < self.hold_interval[1] - 1e-9
@@ -205,7 +209,7 @@ class KinematicBox(LeafSystem):
             s[8:15] = rigid_transform_to_pose7(X_W1 @ pose7_to_rigid_transform(s[1:8]))
             if not held:
                 s[0] = 0.0
-        state.get_mutable_discrete_state(self._state).set_value(s)
+        discrete_state.get_mutable_vector(self._state).SetFromVector(s)
 
     def _calc_box(self, context, out):
         out.SetFromVector(self._box(context))
