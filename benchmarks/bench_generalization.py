@@ -38,6 +38,7 @@ import csv
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -169,8 +170,12 @@ def judge(result: dict, kinematic: bool) -> dict:
 
 
 def _refusal(log: str) -> str:
-    lines = [ln.strip() for ln in log.splitlines() if ln.strip().startswith("error:")]
-    return lines[-1][len("error:"):].strip() if lines else ""
+    """The run's last ``error: ...`` line (``pick_and_place.py: error: ...`` as the script prints it), without the prefix."""
+    found = [m.group(1) for m in (_ERROR.match(ln.strip()) for ln in log.splitlines()) if m]
+    return found[-1].strip() if found else ""
+
+
+_ERROR = re.compile(r"^(?:\S+: )?error: (.*)$")
 
 
 # -- the batch ---------------------------------------------------------------------------------------------
