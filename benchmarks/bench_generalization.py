@@ -193,7 +193,7 @@ CSV_FIELDS = ("index", "goal", "box_width", "outcome", "exit", "causes", "box_fi
               "box_slip_max_m", "box_tilt_max_rad", "closed_chain_position_error_max_m",
               "closed_chain_rotation_error_max_rad", "joint_limit_violations", "box_dropped",
               "box_touched_while_held", "speed_scale_min", "time_scaling_extra_s", "stopped", "stop_time_s",
-              "stop_reason", "realtime_factor", "wall_s", "messages")
+              "stop_reason", "late_change_blends", "realtime_factor", "wall_s", "messages")
 
 
 def csv_row(r: dict) -> dict:
@@ -286,6 +286,11 @@ def main(argv=None) -> int:
           + f"; wall {time.perf_counter() - t0:.0f} s")
     thrown0 = sum(1 for r in results if r["exit"] == 0 and (r["thrown"] or r["violations"]))
     print(f"runs with a thrown box or a joint-limit violation that exited 0: {thrown0}")
+    # Late changes whose plan joined the demonstration's path by the next keyframe (systems/late_change.py).
+    blended = [r for r in results if int((r["summary"] or {}).get("late_change_blends", 0) or 0)]
+    print(f"runs with a late change joined to the demonstration's path: {len(blended)} "
+          f"({sum(r['outcome'] == 'success' for r in blended)} of them within every target)"
+          + (f": #{', #'.join(str(r['index']) for r in blended)}" if blended else ""))
     others = [r for r in results if r["outcome"] != "success"]
     if others:
         print("\n| # | outcome | exit | goal | box width m | causes | the run's messages |")

@@ -370,10 +370,13 @@ class PathwiseAdapter(LeafSystem):
             anchor_velocity, poses_in_effect) -> (poses, meta)`` (a
             :class:`~drake_lfd.systems.clearance.ClearanceRepair`): the poses it returns are
             the trajectory, ``meta`` goes into the trajectory's.
+        late_change: called after each anchored adaptation, before ``repair``, as
+            ``late_change(pose_adapter, poses, via_poses, anchor_time) -> (poses, meta)`` (a
+            :class:`~drake_lfd.systems.late_change.LateChangeBlend`).
     """
 
     def __init__(self, primitive, via_times, t_grid, label="", latency: LatencyLog | None = None,
-                 phase_input: bool = False, prior: str = "additive", repair=None):
+                 phase_input: bool = False, prior: str = "additive", repair=None, late_change=None):
         super().__init__()
         self.primitive = primitive
         self.label = label
@@ -382,6 +385,7 @@ class PathwiseAdapter(LeafSystem):
         self._adapter = primitive.adapter(self.t_grid, self.via_times, prior=prior)
         self._rate_step = 1.0 / TICK_HZ  # half the chord the anchor's rate is measured over
         self._repair = repair
+        self._late_change = late_change
         self._warm_up()
         self._latency = latency
         nominal = PoseTrajectory(self.t_grid, self._adapter.prior, -1, label=label)
@@ -477,12 +481,18 @@ class PathwiseAdapter(LeafSystem):
             rate = (six[V + 2] - six[V + 1]) / (hi - lo)
             # Validated above (the via-poses and the trajectory in effect, made by this package): the
             # adapter's trusted path, bitwise the validating one's arithmetic.
+            via_poses = poses
             poses = self._adapter.condition_six_trusted(six[:V], Anchor(now, six[V], rate))
             anchored = float(now)
         else:
             poses = self._adapter.condition(via.poses)
             anchored = None
         meta = {"anchor_time": float(now)}
+        if self._late_change is not None and anchored is not None:
+            # A late change joins the demonstration's path by the next keyframe
+            # (drake_lfd.systems.late_change); below its threshold the poses are the ones above.
+            poses, found = self._late_change(self._adapter, poses, via_poses, anchored)
+            meta.update(found)
         if self._repair is not None:
             in_effect = current.poses if anchored is not None and current.t.size == poses.shape[0] else None
             poses, found = self._repair(self._adapter, poses, anchored, anchored is not None, in_effect)

@@ -74,6 +74,15 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     summary["coupled"] = not task.options.uncoupled
     # The initial adaptation is not a re-adaptation: one per tick whose goal changed.
     summary["leader_readaptations"] = len(leader_history) - 1
+    # Late changes whose plan joins the demonstration's path by the next keyframe (systems/late_change.py).
+    blends = [(t, traj.meta) for t, traj in leader_history if "late_change_blend_until" in traj.meta]
+    summary["late_change_blends"] = len(blends)
+    for t, m in blends:
+        summary["messages"].append(
+            f"the goal change at {t:.2f} s (skill time {m['anchor_time']:.2f} s) came late: adapted alone it would "
+            f"pass a keyframe of the carry {m['late_change_keyframe_speed']:.2f} m/s off the demonstration's "
+            f"velocity and swing past it, so its plan joins the demonstration's path by "
+            f"{m['late_change_blend_until']!r}")
     if getattr(task, "goal_stream", None) is not None:
         summary["goal_stream"] = task.goal_stream.summary()
     if getattr(carry, "watchdog", None) is not None:

@@ -75,6 +75,14 @@ class PreRunSettings:
 
 
 @dataclasses.dataclass
+class LateChangeSettings:
+    """:class:`~drake_lfd.systems.keyframe_rates.KeyframeRates`: a late change's plan through the keyframes."""
+
+    keyframe_speed: float = 0.03
+    min_lead: float = 0.2
+
+
+@dataclasses.dataclass
 class WatchdogSettings:
     """:class:`~drake_lfd.systems.watchdog.Watchdog` bounds and what follows a stop (see control.yaml)."""
 
@@ -113,6 +121,7 @@ class ControlSettings:
     grasp_feedforward: GraspFeedforwardSettings = dataclasses.field(default_factory=GraspFeedforwardSettings)
     transport: TransportSettings = dataclasses.field(default_factory=TransportSettings)
     pre_run: PreRunSettings = dataclasses.field(default_factory=PreRunSettings)
+    late_change: LateChangeSettings = dataclasses.field(default_factory=LateChangeSettings)
     watchdog: WatchdogSettings = dataclasses.field(default_factory=WatchdogSettings)
     execution: ExecutionSettings = dataclasses.field(default_factory=ExecutionSettings)
 
@@ -173,6 +182,8 @@ def validate_control_settings(settings: ControlSettings, where: str = "control s
         ("pre_run.carry_clearance", settings.pre_run.carry_clearance >= 0.0, ">= 0 m"),
         ("pre_run.level_change_lead", settings.pre_run.level_change_lead >= 0.0, ">= 0 s"),
         ("pre_run.level_change_height", settings.pre_run.level_change_height > 0.0, "> 0 m"),
+        ("late_change.keyframe_speed", settings.late_change.keyframe_speed > 0.0, "> 0 m/s"),
+        ("late_change.min_lead", settings.late_change.min_lead >= 0.0, ">= 0 s"),
         ("watchdog.run_on_after_stop", settings.watchdog.run_on_after_stop >= 0.0, ">= 0 s"),
         ("grasp_feedforward.ramp", settings.grasp_feedforward.ramp > 0.0, "> 0 s"),
     ]

@@ -13,6 +13,7 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import DualArmSkill
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKIntegrators
 from drake_lfd.systems.governor import SpeedGovernor
+from drake_lfd.systems.late_change import LateChangeBlend
 from drake_lfd.systems.lfd import (
     TICK_HZ,
     GoalSchedule,
@@ -96,7 +97,8 @@ class LfdStages:
 
 def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
                    T_obj=None, coupling_cls=None, phased: bool = False,
-                   leader_prior: str = "frames", leader_repair=None, goal_source=None) -> LfdStages:
+                   leader_prior: str = "frames", leader_repair=None, goal_source=None,
+                   late_change: bool = True) -> LfdStages:
     """GP primitive, goal source, task via-points, two pathwise adapters, SE(3) coupling, samplers.
 
     Outputs to wire onward: ``leader_sampler`` / ``follower_sampler`` port ``pose``.
@@ -111,6 +113,9 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     leader's adaptations against the scene; the follower follows through the coupling.
     ``goal_source``: a system with a ``goal`` output in place of a :class:`GoalSchedule`
     of ``goal_events`` (e.g. :class:`~drake_lfd.systems.cycles.CycleGoals`).
+    ``late_change``: a late change's plan joins the demonstration's path by the next
+    keyframe (:class:`~drake_lfd.systems.late_change.LateChangeBlend`; False, for
+    comparison: the anchored adaptation alone).
     """
     t_grid = lfd_time_grid(skill, duration)
     latency = LatencyLog()
@@ -119,9 +124,11 @@ def add_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, foll
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     # A schedule's few goals are planned now; a stream's are planned on their tick, as a live one's would be.
     task.prepare([g for _, g in (goal_events[:1] if getattr(goal_source, "plans_on_tick", False) else goal_events)])
+    blend = LateChangeBlend(skill.leader, skill.via_times, skill.via_names, t_grid) if late_change else None
     leader = builder.AddNamedSystem("leader_adapter", PathwiseAdapter(skill.leader, skill.via_times, t_grid,
                                                                       "leader", latency, phased, prior=leader_prior,
-                                                                      repair=leader_repair))
+                                                                      repair=leader_repair,
+                                                                      late_change=blend))
     follower = builder.AddNamedSystem("follower_adapter", PathwiseAdapter(skill.follower, skill.via_times, t_grid,
                                                                           "follower", latency, phased))
     coupling = builder.AddNamedSystem("se3_coupling", (coupling_cls or Se3Coupling)(

@@ -79,6 +79,18 @@ pre_run:
   # Goals further apart in height than this are on different boards, m.
   level_change_height: 0.05
 
+late_change:
+  # A re-adaptation that would pass one of the carry's keyframes ahead (lifted, in
+  # front of the rack, above the slot, the slot) more than this far off the
+  # demonstration's velocity there, m/s, is joined to the demonstration's carried
+  # path by the first of them (drake_lfd/systems/late_change.py): a late change of
+  # board otherwise passes the in-front keyframe at 0.08-0.5 m/s and the plan
+  # swings past the slide-in.  The default schedule's changes pass within 0.007 m/s.
+  keyframe_speed: 0.03
+  # A keyframe closer than this after the anchor, s, is not the one joined at (the
+  # plan could not turn its velocity round in less): the next one is.
+  min_lead: 0.2
+
 watchdog:
   # Bounds whose first excess latches the physical run's safe stop (the
   # targets are tighter: a miss below these is reported, not stopped).
