@@ -73,7 +73,9 @@ def run(args) -> tuple[dict, Outputs]:
         summary, series = run_cycles(task, carry, simulator, replay), None
     else:
         print(f"simulating {task.duration:.1f} s at 30 Hz ...", file=sys.stderr, flush=True)
-        result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration))
+        # A live run says how far the simulation is (a busy machine keeps it behind the wall clock).
+        result = simulate(simulator, task.duration, replay=replay, unfinished=carry.unfinished(task.duration),
+                          progress=sys.stderr if args.realtime else None)
         summary, series = summarize(task, carry, result)
 
     # Each output on its own: one that fails is reported, the others are still written.

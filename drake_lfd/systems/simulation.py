@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -40,30 +41,44 @@ def make_simulator(diagram, initialize=(), realtime: bool = False) -> Simulator:
 
 
 def simulate(simulator: Simulator, duration: float, *, replay=None, unfinished=None, extend_step: float = 0.5,
-             extend_max: float = 10.0, time_steps: bool = False) -> SimulationResult:
+             extend_max: float = 10.0, time_steps: bool = False, progress=None,
+             progress_every: float = 0.25) -> SimulationResult:
     """Initialize and advance to ``duration``, recording into ``replay`` (a MeshcatReplay) if given.
 
     ``unfinished(t)``: while it is true at the end, run on by ``extend_step``
     (at most ``extend_max`` s more), e.g. where a speed governor slowed the
     motion.  ``time_steps``: also time every simulator step (wall and CPU ms).
+    ``progress``: a text stream that gets a line ``simulated time <t> s`` every
+    ``progress_every`` simulated seconds (a live run says how far it is; a
+    machine too busy to keep to the wall clock falls behind it, and the line
+    says by how much the simulation, not the wall, has advanced).
     """
+    if progress is not None and not progress_every > 0:
+        raise ValueError(f"progress_every: expected a period > 0 s, got {progress_every!r}")
     steps_wall, steps_cpu = [], []
     last = [time.perf_counter(), time.process_time()]
+    next_report = [0.0]
 
     def monitor(context):
         # The simulator thread's CPU time, not the process's: reading the whole process's sums every
         # thread's, which takes the other CPUs' locks -- on a loaded VM a wait of tens of ms in the
         # very tick it measures.
-        now, cpu = time.perf_counter(), time.thread_time()
-        steps_wall.append((now - last[0]) * 1e3)
-        steps_cpu.append((cpu - last[1]) * 1e3)
-        last[0], last[1] = now, cpu
+        if time_steps:
+            now, cpu = time.perf_counter(), time.thread_time()
+            steps_wall.append((now - last[0]) * 1e3)
+            steps_cpu.append((cpu - last[1]) * 1e3)
+            last[0], last[1] = now, cpu
+        if progress is not None:
+            t = context.get_time()
+            if t >= next_report[0]:
+                print(f"simulated time {t:.3f} s", file=progress, flush=True)
+                next_report[0] = (math.floor(t / progress_every + 1e-9) + 1) * progress_every
         return EventStatus.Succeeded()
 
     if replay is not None:
         replay.start()
     simulator.Initialize()
-    if time_steps:
+    if time_steps or progress is not None:
         simulator.set_monitor(monitor)
     # The set-up's objects are collected and frozen now: a collection in the loop then walks only
     # what the ticks allocate, not the whole heap (a pause of tens of ms in some tick).

@@ -44,3 +44,25 @@ def test_simulate_runs_on_while_unfinished_and_times_every_step():
     # Never past duration + extend_max, however long the run stays unfinished.
     capped = simulate(make_simulator(diagram), 1.0, unfinished=lambda t: True, extend_step=0.5, extend_max=1.2)
     assert capped.duration == 2.2
+
+
+def test_a_live_run_reports_its_simulated_time_every_quarter_second():
+    import io
+    import re
+
+    import pytest
+    from pydrake.systems.primitives import ZeroOrderHold
+
+    builder = DiagramBuilder()
+    src = builder.AddSystem(ConstantVectorSource(np.zeros(1)))
+    hold = builder.AddSystem(ZeroOrderHold(1.0 / 30, 1))  # a 30 Hz tick, as the diagrams have
+    builder.Connect(src.get_output_port(), hold.get_input_port())
+    diagram = builder.Build()
+    out = io.StringIO()
+    simulate(make_simulator(diagram), 1.0, progress=out)
+    times = [float(m.group(1)) for m in re.finditer(r"simulated time (\S+) s", out.getvalue())]
+    # One line at the first step and one at the first step at or past each quarter second, none twice.
+    assert len(times) == 5 and times[0] == pytest.approx(1.0 / 30, abs=1e-3) and times[-1] == pytest.approx(1.0)
+    assert all(k * 0.25 - 1e-9 <= t <= k * 0.25 + 1.0 / 30 + 1e-3 for k, t in enumerate(times))
+    with pytest.raises(ValueError, match="progress_every"):
+        simulate(make_simulator(diagram), 1.0, progress=out, progress_every=0.0)
