@@ -1,10 +1,16 @@
-"""Writing output files so that nothing half-written is ever left under the real name."""
+"""Files: the project's ``models/`` directory, and writing outputs so that nothing half-written is ever left
+under the real name."""
 
 from __future__ import annotations
 
 import os
 import tempfile
 from pathlib import Path
+
+from drake_lfd.errors import DrakeLfdError
+
+#: the environment variable that points at another ``models/`` directory
+MODELS_ENV_VAR = "DRAKE_LFD_MODELS"
 
 
 def _umask() -> int:
@@ -35,4 +41,36 @@ def write_atomic(path, data: str | bytes) -> Path:
         except FileNotFoundError:
             pass
         raise
+    return path
+
+
+def models_dir():
+    """The directory that holds ``package.xml`` of ``drake_lfd_models``.
+
+    The environment variable ``DRAKE_LFD_MODELS`` wins if set; otherwise the
+    ``models/`` directory at the top of the source tree, next to the
+    ``drake_lfd`` package (the package is installed editable).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    DrakeLfdError
+        If the directory or its ``package.xml`` is missing; the message names
+        the path that was looked at and how it was chosen.
+    """
+    override = os.environ.get(MODELS_ENV_VAR)
+    if override:
+        path, origin = Path(override).expanduser(), f"${MODELS_ENV_VAR}"
+    else:
+        path = Path(__file__).resolve().parents[1] / "models"
+        origin = "the source tree next to the drake_lfd package"
+    manifest = path / "package.xml"
+    if not manifest.is_file():
+        raise DrakeLfdError(
+            f"models directory {str(path)!r} (from {origin}) has no "
+            f"package.xml; set {MODELS_ENV_VAR} to the drake_lfd models/ "
+            "directory")
     return path

@@ -33,6 +33,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.files import models_dir
 from drake_lfd.se3 import invert, matrix_to_pose7, pose7_to_matrix
 
 #: Rotation from a body frame (x forward, y left, z up) to the optical frame
@@ -45,11 +46,6 @@ R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0],
 ADAM_HEAD_ORIGIN = (0.007, 0.0, 1.254)
 ADAM_HEAD_TILT = np.pi / 4
 ADAM_HEAD_OPTICAL_OFFSET = (0.115, 0.0, 0.03)
-
-
-def models_dir() -> Path:
-    """The repository's ``models/`` directory (data, found beside the package)."""
-    return Path(__file__).resolve().parents[2] / "models"
 
 
 def default_camera_path() -> Path:

@@ -2,7 +2,8 @@
 
 ADAM (UC3M) is an RB-1 base with a fixed torso and two identical right-handed
 UR3 (CB3) arms ending in flat palms. Its URDF, ``models/adam/adam.urdf``, is
-generated from primitive shapes by ``models/adam/generate_adam_urdf.py``.
+generated from primitive shapes by :mod:`drake_lfd.authoring.adam_urdf`
+(``models/adam/generate_adam_urdf.py`` runs it).
 Models are found through ``package://drake_lfd_models/...`` URIs; this module
 registers that package with a :class:`pydrake.multibody.parsing.PackageMap`.
 
@@ -19,7 +20,6 @@ Names other code relies on:
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree
@@ -30,11 +30,11 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.files import MODELS_ENV_VAR, models_dir
 
 #: Name of the models package (``package://drake_lfd_models/...``).
 MODELS_PACKAGE = "drake_lfd_models"
 #: Environment variable that, if set, points at the models directory.
-MODELS_ENV_VAR = "DRAKE_LFD_MODELS"
 #: URL of the robot model.
 ADAM_URL = f"package://{MODELS_PACKAGE}/adam/adam.urdf"
 #: Root link of the robot; welded to the world by :func:`add_adam`.
@@ -103,38 +103,6 @@ def check_side(side):
     """Raise DrakeLfdError unless ``side`` is ``"left"`` or ``"right"``."""
     if side not in ARM_SIDES:
         raise DrakeLfdError(f"side must be one of {ARM_SIDES}, got {side!r}")
-
-
-def models_dir():
-    """The directory that holds ``package.xml`` of ``drake_lfd_models``.
-
-    The environment variable ``DRAKE_LFD_MODELS`` wins if set; otherwise the
-    ``models/`` directory at the top of the source tree, next to the
-    ``drake_lfd`` package (the package is installed editable).
-
-    Returns
-    -------
-    pathlib.Path
-
-    Raises
-    ------
-    DrakeLfdError
-        If the directory or its ``package.xml`` is missing; the message names
-        the path that was looked at and how it was chosen.
-    """
-    override = os.environ.get(MODELS_ENV_VAR)
-    if override:
-        path, origin = Path(override).expanduser(), f"${MODELS_ENV_VAR}"
-    else:
-        path = Path(__file__).resolve().parents[2] / "models"
-        origin = "the source tree next to the drake_lfd package"
-    manifest = path / "package.xml"
-    if not manifest.is_file():
-        raise DrakeLfdError(
-            f"models directory {str(path)!r} (from {origin}) has no "
-            f"package.xml; set {MODELS_ENV_VAR} to the drake_lfd models/ "
-            "directory")
-    return path
 
 
 def register_models_package(package_map):

@@ -1,7 +1,8 @@
 """The ADAM model: loading, actuation, UR3 DH kinematics, mounts, palms."""
 
-import importlib.util
 import logging
+import os
+import subprocess
 import sys
 import warnings
 from pathlib import Path
@@ -15,6 +16,8 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_lfd.authoring import adam_urdf as generator
+from drake_lfd.authoring import shelf_sdf
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.systems import adam
 from drake_lfd.systems.adam import (
@@ -56,14 +59,6 @@ def dh_fk(q):
                           [0.0, sa, ca, d],
                           [0.0, 0.0, 0.0, 1.0]])
     return T
-
-
-def load_module(path):
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[path.stem] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
@@ -256,7 +251,6 @@ def test_palm_plate_and_pad_grid_geometry():
 
 
 def test_link_inertias_match_drake_solid_shapes():
-    generator = load_module(MODELS / "adam" / "generate_adam_urdf.py")
     plant, _ = load_adam_plant()
     for suffix, mass, shapes in generator.arm_link_shapes():
         if len(shapes) != 1:
@@ -279,7 +273,6 @@ def test_link_inertias_match_drake_solid_shapes():
 
 
 def test_composite_inertia_parallel_axis():
-    generator = load_module(MODELS / "adam" / "generate_adam_urdf.py")
     a = generator.Shape("box", (0.1, 0.2, 0.3), (0.5, 0.0, 0.0))
     b = generator.Shape("box", (0.1, 0.2, 0.3), (-0.5, 0.0, 0.0))
     com, inertia = generator.composite_inertia([a, b], 2.0)
@@ -290,12 +283,20 @@ def test_composite_inertia_parallel_axis():
     np.testing.assert_allclose(inertia, expected, atol=1e-12)
 
 
-@pytest.mark.parametrize("script, output", [
-    ("adam/generate_adam_urdf.py", "adam/adam.urdf"),
-    ("scene/generate_shelf_sdf.py", "scene/shelf.sdf")])
-def test_generated_model_files_are_up_to_date(script, output):
-    module = load_module(MODELS / script)
+@pytest.mark.parametrize("module, output", [(generator, "adam/adam.urdf"), (shelf_sdf, "scene/shelf.sdf")])
+def test_generated_model_files_are_up_to_date(module, output):
     assert module.main(["--check", "--output", str(MODELS / output)]) == 0
+
+
+@pytest.mark.parametrize("script, module", [("adam/generate_adam_urdf.py", generator),
+                                            ("scene/generate_shelf_sdf.py", shelf_sdf)])
+def test_the_models_scripts_run_the_librarys_generators(script, module, tmp_path):
+    # The scripts in models/ are the command a user runs; they write what the library's generator does.
+    out = tmp_path / Path(script).name.replace(".py", ".out")
+    run = subprocess.run([sys.executable, str(MODELS / script), "--output", str(out)], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(MODELS.parent)))
+    assert run.returncode == 0, run.stderr
+    assert out.read_text() == (MODELS / ("adam/adam.urdf" if module is generator else "scene/shelf.sdf")).read_text()
 
 
 def test_nominal_posture_is_within_limits_and_collision_free_of_body():

@@ -2,9 +2,7 @@
 
 import copy
 import csv
-import importlib.util
 import itertools
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +11,7 @@ import yaml
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform
 
+from drake_lfd.systems import demo_recording
 from drake_lfd.systems.adam import ARM_SIDES
 from drake_lfd.systems.dual_arm_ik import DualArmIK
 from drake_lfd.systems.scenario import load_scenario
@@ -148,17 +147,12 @@ def test_repetitions_differ_in_timing_and_jitter(demos):
 
 
 def test_recording_is_reproducible_from_its_seed(tmp_path, ik):
-    path = DEMOS / "record_box_demo.py"
-    spec = importlib.util.spec_from_file_location("record_box_demo", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["record_box_demo"] = module
-    spec.loader.exec_module(module)
     # Recorded with the press depth the shipped demo was recorded with.
     meta = yaml.safe_load((DEMOS / "box_demo_2.yaml").read_text())
     scenario = copy.deepcopy(ik.scenario)
     scenario.grasp.press_depth = meta["press_depth"]
-    recording = module.record(scenario, "low_front", seed=1, ik=ik)
-    module.write_csvs(recording, tmp_path, "_2")
+    recording = demo_recording.record(scenario, "low_front", seed=1, ik=ik)
+    demo_recording.write_csvs(recording, tmp_path, "_2")
     for side in ARM_SIDES:
         fresh, _ = read_demo_from(tmp_path / f"box_demo_2_{side}.csv")
         shipped, _ = read_demo("_2", side)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_lfd.authoring import goal_streams
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.goal_stream import format_goal_stream, load_goal_stream
 from drake_lfd.systems import pick_and_place as pp
@@ -130,8 +131,4 @@ def test_a_stream_starting_out_of_reach_and_a_stream_with_goal_are_refused(box_s
 def test_shipped_streams_load_and_are_up_to_date(name):
     s = load_goal_stream(models_dir() / "goal_streams" / name)
     assert len(s) > 300 and not any(s.slots)
-    from importlib import util
-    spec = util.spec_from_file_location("mk", models_dir() / "goal_streams" / "make_goal_streams.py")
-    mk = util.module_from_spec(spec)
-    spec.loader.exec_module(mk)
-    assert mk.main(["--check"]) == 0
+    assert goal_streams.main(["--check"]) == 0
