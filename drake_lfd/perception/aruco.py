@@ -10,6 +10,7 @@ previous pose of that hand (the classic planar-pose flip of small markers).
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -21,6 +22,60 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.perception.camera import CameraModel
 from drake_lfd.perception.observation import IDENTITY_POSE7, HandObservation, TrackingReport
 from drake_lfd.se3 import matrix_to_pose7
+
+_EYE3 = np.eye(3)
+
+
+def _quaternion_of_rotation(m) -> list | None:
+    """The unit quaternion (x, y, z, w) of an orthogonal rotation matrix (3, 3): scipy's ``from_matrix``.
+
+    Markley's method as scipy's own code runs it (the largest of the trace and
+    the diagonal picks the case, then one normalization), in scalar arithmetic:
+    bitwise scipy's result (tested), without its per-call overhead, which was
+    most of the tracker's own time beside OpenCV's.  None for a matrix that is not right-handed.
+    """
+    m00, m01, m02 = float(m[0, 0]), float(m[0, 1]), float(m[0, 2])
+    m10, m11, m12 = float(m[1, 0]), float(m[1, 1]), float(m[1, 2])
+    m20, m21, m22 = float(m[2, 0]), float(m[2, 1]), float(m[2, 2])
+    if m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20) <= 0:
+        return None  # not right-handed: scipy's own error
+    tr = m00 + m11 + m22
+    d = (m00, m11, m22, tr)
+    c = 0
+    for i in (1, 2, 3):  # the first maximum, as argmax
+        if d[i] > d[c]:
+            c = i
+    if c == 0:
+        q = (1 - tr + 2 * m00, m10 + m01, m20 + m02, m21 - m12)
+    elif c == 1:
+        q = (m10 + m01, 1 - tr + 2 * m11, m21 + m12, m02 - m20)
+    elif c == 2:
+        q = (m20 + m02, m21 + m12, 1 - tr + 2 * m22, m10 - m01)
+    else:
+        q = (m21 - m12, m02 - m20, m10 - m01, 1 + tr)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+
+
+def transforms_to_pose7(X) -> np.ndarray:
+    """pose7 rows (N, 7) of rigid transforms (N, 4, 4): :func:`drake_lfd.se3.matrix_to_pose7`, bitwise.
+
+    A rotation block that is not orthogonal to scipy's own tolerance (or not
+    right-handed) goes through scipy itself (which orthogonalizes it, or refuses it).
+    """
+    X = np.asarray(X, float)
+    R = X[:, :3, :3]
+    if not np.all(np.abs(R @ np.swapaxes(R, 1, 2) - _EYE3) <= 1e-12 + 1e-5 * _EYE3):
+        return matrix_to_pose7(X)
+    out = np.empty((X.shape[0], 7))
+    out[:, :3] = X[:, :3, 3]
+    for k in range(X.shape[0]):
+        q = _quaternion_of_rotation(R[k])
+        if q is None:
+            return matrix_to_pose7(X)
+        out[k, 3:] = q
+    return out
+
 
 ARUCO_DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 
@@ -123,8 +178,7 @@ class ArucoHandTracker:
             valid[k] = True
             reason[k] = ""
         if world:
-            # Both hands' rotations in one call (scipy's per-call overhead is most of it; each row's the same).
-            poses[valid] = matrix_to_pose7(np.stack(world))
+            poses[valid] = transforms_to_pose7(np.stack(world))
         return HandObservation(float(time), poses, valid, True, int(frame), tuple(reason), reprojection_px=reproj)
 
 

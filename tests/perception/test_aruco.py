@@ -87,3 +87,34 @@ def test_video_of_the_wrong_size_is_refused_before_reading(tmp_path, camera):
     with pytest.raises(DrakeLfdError, match="320x240, the camera file says 640x480") as e:
         VideoHandSource(path, ArucoHandTracker(camera))
     assert "small.avi" in str(e.value)
+
+
+def test_transforms_to_pose7_is_scipys_conversion_bitwise():
+    """The tracker's own matrix -> quaternion gives scipy's result to the bit (random rotations of every size,
+    every branch of Markley's method, proper and slightly non-orthogonal matrices) and refuses what scipy
+    refuses."""
+    import cv2
+
+    from drake_lfd.perception.aruco import transforms_to_pose7
+    from drake_lfd.se3 import matrix_to_pose7
+
+    rng = np.random.default_rng(7)
+    X = np.tile(np.eye(4), (4000, 1, 1))
+    for i in range(X.shape[0]):
+        r = rng.normal(size=3)
+        r *= rng.choice([1e-9, 1e-3, 0.5, 3.0, np.pi]) / np.linalg.norm(r)
+        X[i, :3, :3] = cv2.Rodrigues(r)[0]
+        X[i, :3, 3] = rng.normal(size=3)
+    for pair in X.reshape(-1, 2, 4, 4):
+        assert np.array_equal(transforms_to_pose7(pair), matrix_to_pose7(pair))
+    # Each of the four branches (largest of the diagonal and the trace) is among them.
+    R = X[:, :3, :3]
+    branch = np.argmax(np.stack([R[:, 0, 0], R[:, 1, 1], R[:, 2, 2], np.trace(R, axis1=1, axis2=2)], 1), 1)
+    assert set(branch) == {0, 1, 2, 3}
+    skew = X[:2].copy()
+    skew[0, :3, :3] *= 1.001  # not orthogonal: scipy orthogonalizes it, and so does this
+    assert np.array_equal(transforms_to_pose7(skew), matrix_to_pose7(skew))
+    mirror = X[:1].copy()
+    mirror[0, :3, 0] *= -1.0
+    with pytest.raises(ValueError):
+        transforms_to_pose7(mirror)
