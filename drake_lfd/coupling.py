@@ -14,13 +14,103 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.se3 import compose_pose7, matrix_to_pose7, pose7_to_matrix, relative_pose7, rotation_angle_between
+from drake_lfd.se3 import (
+    as_unit_quaternions,
+    compose_pose7,
+    exp_map,
+    log_map,
+    matrix_to_pose7,
+    pose7_to_matrix,
+    relative_pose7,
+    rotation_angle_between,
+)
 
 
 def couple(leader_poses, T_obj) -> np.ndarray:
     """Follower poses (..., 7) from leader poses (..., 7) and T_obj (7,) (eq. 9)."""
     leader_poses = np.asarray(leader_poses, dtype=float)
     return compose_pose7(leader_poses, np.broadcast_to(np.asarray(T_obj, float), leader_poses.shape))
+
+
+class GraspCompose:
+    """:func:`couple` for one fixed ``T_obj``, bitwise, with ``T_obj``'s half of the product made once.
+
+    ``compose(poses)`` equals ``couple(poses, T_obj)`` to the last bit for
+    rows (N, 7): the same leader-quaternion validation and normalization
+    (the same call on the same layout), the same IEEE operations in the same
+    order for the rotation of ``T_obj``'s offset and the quaternion product,
+    written with ``T_obj``'s constants folded in, and the same final
+    normalization.  What :func:`couple` spends per call -- validating and
+    normalizing ``T_obj`` again, broadcasting it, stacking each product
+    component by component -- is made once (the follower command's hot path:
+    a few hundred rows on every goal change).  Other shapes go to
+    :func:`couple`.
+
+    Args:
+        T_obj: (7,) the grasp-to-grasp transform.
+    """
+
+    def __init__(self, T_obj):
+        self.T_obj = np.array(T_obj, dtype=float)
+        if self.T_obj.shape != (7,) or not np.all(np.isfinite(self.T_obj)):
+            raise DrakeLfdError(f"T_obj: expected a finite pose7 (7,), got shape {self.T_obj.shape}")
+        as_unit_quaternions(self.T_obj[3:], "T_obj quaternion")  # refuses a non-rotation now, with its name
+        v = self.T_obj[:3]
+        # u x v for the fixed v, as _cross writes it: u[(1, 2, 0)] * v[(2, 0, 1)] - u[(2, 0, 1)] * v[(1, 2, 0)]
+        self._va, self._vb = v[[2, 0, 1]].copy(), v[[1, 2, 0]].copy()
+        self._by_rows = {}
+
+    def _product_rows(self, n: int):
+        """T_obj's normalized quaternion as compose_pose7 makes it for ``n`` rows, folded into the Hamilton
+        product's four coefficient rows (None when the broadcast rows would differ: then :func:`couple`)."""
+        got = self._by_rows.get(n)
+        if got is None:
+            qb = as_unit_quaternions(np.broadcast_to(self.T_obj, (n, 7))[..., 3:], "pose quaternion")
+            if not np.all(qb == qb[:1]):
+                got = False
+            else:
+                bx, by, bz, bw = qb[0]
+                # q_a q_b = aw B1 + ax B2 + ay B3 + az B4, each component summed in quat_multiply's order
+                # (a - c is a + (-c) exactly, and x (-y) is -(x y)).
+                got = (np.array([bx, by, bz, bw]), np.array([bw, -bz, by, -bx]),
+                       np.array([bz, bw, -bx, -by]), np.array([-by, bx, bw, -bz]))
+            if len(self._by_rows) > 64:
+                self._by_rows.clear()
+            self._by_rows[n] = got
+        return got
+
+    def __call__(self, poses) -> np.ndarray:
+        a = np.asarray(poses, dtype=float)
+        rows = self._product_rows(a.shape[0]) if a.ndim == 2 and a.shape[1] == 7 and a.shape[0] else False
+        if rows is False:
+            return couple(a, self.T_obj)
+        qa = as_unit_quaternions(a[..., 3:], "pose quaternion")
+        u, w = qa[:, :3], qa[:, 3:]
+        u1, u2 = u[:, [1, 2, 0]], u[:, [2, 0, 1]]
+        t = 2.0 * (u1 * self._va - u2 * self._vb)
+        p = a[:, :3] + ((self.T_obj[:3] + w * t) + (u1 * t[:, [2, 0, 1]] - u2 * t[:, [1, 2, 0]]))
+        b1, b2, b3, b4 = rows
+        q = w * b1 + qa[:, 0:1] * b2 + qa[:, 1:2] * b3 + qa[:, 2:3] * b4
+        return np.concatenate([p, q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))], axis=-1)
+
+
+def turn_from_identity(q_off, fractions) -> np.ndarray:
+    """``slerp(identity, q_off, fractions)`` (rows (F, 4)), equal to it, without its products by the identity.
+
+    The release's offset rotation is applied a decaying fraction at a time
+    (:meth:`~drake_lfd.systems.lfd.Se3Coupling.chain_command`).  With the
+    identity as a (F, 4) reference :func:`~drake_lfd.se3.slerp` multiplies
+    by it twice, component by component; with it as one (4,) reference the
+    log and exp maps apply it as one matrix product, which gives the same
+    values (``1 x + 0 y`` is ``x``; only the sign of a zero can differ).
+    """
+    f = np.asarray(fractions, dtype=float)
+    rows = np.broadcast_to(np.asarray(q_off, float), f.shape + (4,))
+    return exp_map(f[..., None] * log_map(rows, _IDENTITY_Q), _IDENTITY_Q)
+
+
+_IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
+_IDENTITY_Q.flags.writeable = False
 
 
 SIDES = ("left", "right")

@@ -27,11 +27,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from drake_lfd.coupling import couple
+from drake_lfd.coupling import GraspCompose, turn_from_identity
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
-from drake_lfd.se3 import as_unit_quaternions, quat_conjugate, quat_multiply, slerp
+from drake_lfd.se3 import as_unit_quaternions, quat_conjugate, quat_multiply
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
@@ -516,6 +516,17 @@ class PathwiseAdapter(LeafSystem):
         return status
 
 
+@dataclass(frozen=True)
+class _ChainGrid:
+    """A grid's samples for :meth:`Se3Coupling.chain_command`: held (indices), after the release (indices)
+    and the fraction of the release's offset kept at each of those."""
+
+    t: np.ndarray
+    held: np.ndarray
+    after: np.ndarray
+    keep: np.ndarray
+
+
 class Se3Coupling(LeafSystem):
     """Keeps the follower on the closed chain through the carried object (eq. 9-10).
 
@@ -534,7 +545,7 @@ class Se3Coupling(LeafSystem):
     Output ports
     ------------
     follower_via_poses : ViaPoses
-        Depends on the leader's trajectory and the goal only.
+        Made once per leader trajectory (revision), from it and the goal in effect then.
     follower_command : PoseTrajectory
         The follower's trajectory to execute.
 
@@ -575,7 +586,7 @@ class Se3Coupling(LeafSystem):
         poses = plan.follower.copy()
         # eq. 9 on the leader's *adapted* trajectory at the held via times.
         leader_at = np.array([leader.at(t) for t in plan.times[self._held]])
-        poses[self._held] = couple(leader_at, self.T_obj)
+        poses[self._held] = self.composer(self.T_obj)(leader_at)
         return ViaPoses(leader.revision, plan.times, poses)
 
     def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
@@ -585,36 +596,82 @@ class Se3Coupling(LeafSystem):
         """``follower``'s command: ``leader * T_obj`` while held, its own trajectory after (the step spread out)."""
         T_obj = np.asarray(T_obj, float)
         t_a, t_b = self.skill.hold_interval
-        held = (leader.t >= t_a - 1e-9) & (leader.t <= t_b + 1e-9)
+        grid = self._grid_parts(leader.t)
+        held_rows, at_b = self._leader_parts(leader, T_obj, grid)
         poses = follower.poses.copy()
-        poses[held] = couple(leader.poses[held], T_obj)
+        poses[grid.held] = held_rows
         # After the release the command is the follower's own trajectory, and the step where the chain
         # ends (between the last held via-point and the released one the two differ by millimetres,
         # which in one tick asks a joint for most of its speed) is spread out: the offset at the
         # release decays smoothly to zero by the released via-pose.  (Not a blend towards the chain:
         # that would make the free palm follow the leader's retreat, back into the box.)
-        t_r = float(self.skill.t_released)
-        after = (leader.t > t_b + 1e-9) & (leader.t < t_r - 1e-9)
-        if after.any() and t_r > t_b:
-            at_b = couple(leader.at(t_b)[None, :], T_obj)[0]
+        if grid.after.size:
             own_b = follower.at(t_b)
-            u = (leader.t[after] - t_b) / (t_r - t_b)
-            keep = 1.0 - u * u * (3.0 - 2.0 * u)
+            after, keep = grid.after, grid.keep
             poses[after, :3] += keep[:, None] * (at_b[:3] - own_b[:3])
             # The rotation offset in the world frame, a decaying fraction of it applied on the left.
             q_off = quat_multiply(at_b[3:], quat_conjugate(own_b[3:]))
-            q_id = np.array([0.0, 0.0, 0.0, 1.0])
-            part = slerp(np.broadcast_to(q_id, (keep.size, 4)), np.broadcast_to(q_off, (keep.size, 4)), keep)
-            poses[after, 3:] = quat_multiply(part, poses[after, 3:])
+            poses[after, 3:] = quat_multiply(turn_from_identity(q_off, keep), poses[after, 3:])
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
                                      meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
                                      hold=(float(t_a), float(t_b)))
 
+    # Memos of pure functions of their keys (set up on first use: a subclass may not run this __init__).
+    _grid_cache = _lead_cache = _composers = None
+
+    def composer(self, T_obj) -> GraspCompose:
+        """:func:`~drake_lfd.coupling.couple` with ``T_obj`` (7,) as a :class:`~drake_lfd.coupling.GraspCompose`
+        (bitwise the same), made once per transform."""
+        T_obj = np.asarray(T_obj, float)
+        key = T_obj.tobytes()
+        if self._composers is None:
+            self._composers = {}
+        compose = self._composers.get(key)
+        if compose is None:
+            compose = self._composers[key] = GraspCompose(T_obj)
+        return compose
+
+    def _grid_parts(self, t) -> "_ChainGrid":
+        """Which samples of the grid ``t`` are held and which spread the release's step, and by how much.
+
+        The same for every trajectory on one grid (the run's tick grid): made once per grid array.
+        """
+        got = self._grid_cache
+        if got is not None and got.t is t:
+            return got
+        t_a, t_b = self.skill.hold_interval
+        t_r = float(self.skill.t_released)
+        after = (t > t_b + 1e-9) & (t < t_r - 1e-9)
+        if not (after.any() and t_r > t_b):
+            after = np.zeros_like(after)
+        u = (t[after] - t_b) / (t_r - t_b)
+        got = self._grid_cache = _ChainGrid(t, np.flatnonzero((t >= t_a - 1e-9) & (t <= t_b + 1e-9)),
+                                            np.flatnonzero(after), 1.0 - u * u * (3.0 - 2.0 * u))
+        return got
+
+    def _leader_parts(self, leader: PoseTrajectory, T_obj: np.ndarray, grid: "_ChainGrid"):
+        """The held samples composed with ``T_obj`` and the chain's pose at the release: the leader's part of
+        the command, made once per leader trajectory (the follower's re-adaptation a tick later reuses it)."""
+        key = T_obj.tobytes()
+        got = self._lead_cache
+        if got is not None and got[0] is leader and got[1] == key and got[2] is grid:
+            return got[3], got[4]
+        compose = self.composer(T_obj)
+        held_rows = compose(leader.poses[grid.held])
+        at_b = compose(leader.at(self.skill.hold_interval[1])[None, :])[0] if grid.after.size else None
+        self._lead_cache = (leader, key, grid, held_rows, at_b)
+        return held_rows, at_b
+
     # Both outputs are recomputed only when an input's revision changed, not on every tick.
     def _calc_via(self, context, out):
-        leader, goal = self._leader.Eval(context), self._goal.Eval(context)
-        key = (leader.revision, goal.revision)
+        # Made once per leader plan: the follower's via-poses carry the leader's revision, and its adapter
+        # re-adapts only when that changes.  On a goal's tick the goal is new but the leader plan is still
+        # the old one (it adapts on that tick): via-poses made then, of the old plan, would go unused and be
+        # made again a tick later, from the new plan, with the goal the coupling sees then.
+        leader = self._leader.Eval(context)
+        key = leader.revision
         if self._via_cache is None or self._via_cache[0] != key:
+            goal = self._goal.Eval(context)
             t0 = _time.perf_counter()
             self._via_cache = (key, self.follower_via(leader, validate_goal(goal)), leader, goal)
             if self._latency is not None:
