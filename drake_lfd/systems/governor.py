@@ -32,12 +32,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from drake_lfd.coupling import couple
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.se3 import world_rotation_vector
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import GovernorSettings, load_control_settings
-from drake_lfd.trajectory import PoseTrajectory
+from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
 try:
     # numpy's batched LAPACK solve itself: np.linalg.solve is this call behind a wrapper (type checks,
@@ -74,6 +75,16 @@ def _as_slice(indices):
     if indices.size and np.array_equal(indices, np.arange(indices[0], indices[0] + indices.size)):
         return slice(int(indices[0]), int(indices[0]) + indices.size)
     return indices
+
+
+def _composed_position(pose, T_obj) -> list:
+    """The position of ``pose * T_obj`` (pose7 floats, a unit quaternion): ``trajectory._compose_one``'s
+    translation, the same expression."""
+    ax, ay, az, qx, qy, qz, qw = pose
+    bx, by, bz = (float(v) for v in T_obj[:3])
+    tx, ty, tz = 2 * (qy * bz - qz * by), 2 * (qz * bx - qx * bz), 2 * (qx * by - qy * bx)
+    return [ax + bx + qw * tx + (qy * tz - qz * ty), ay + by + qw * ty + (qz * tx - qx * tz),
+            az + bz + qw * tz + (qx * ty - qy * tx)]
 
 
 #: Layout of the head of the governor's discrete state: the phase clock, then the demand profile's
@@ -199,14 +210,24 @@ class SpeedGovernor(LeafSystem):
         self._traj = {r: self.DeclareAbstractInputPort(f"{r}_trajectory", AbstractValue.Make(empty))
                       for r in ("leader", "follower")}
         self._q = self.DeclareVectorInputPort("arm_positions", 12)
+        self._lead_in, self._follow_in = self._traj["leader"], self._traj["follower"]
         self._n_profile = int(np.ceil(self.profile_window / self.period)) + 2
         # The tick's fixed grids, made once: the horizon's phase offsets, the profile's, the slack.
         self._ahead = self.period * np.arange(self.horizon)
         self._profile_offsets = self.period * np.arange(self._n_profile)
         self._slack_steps = self.max_scale_step * np.maximum(np.arange(self.horizon) - 1, 0)
+        self._slack_list = self._slack_steps.tolist()
+        self._sample_offsets = self.period * np.arange(self._n_profile + 1)
         self._damping = self.settings.damping * np.eye(6)
         self._offsets = self._profile_offsets.tolist()
         self._busy = float(self.settings.busy_fraction) * self.speed_fraction
+        # A whole profile with nothing above busy_fraction asks for a scale of exactly 1 anywhere along
+        # it (every tick's need is above 1 / busy_fraction > 1), when that is clearly above 1.
+        self._quiet_is_full = self._busy * (1.0 + 1e-9) < self.speed_fraction
+        # Pure functions of immutable trajectories, remembered per trajectory object (never state): the
+        # revision keys of the last pair, and the pose rows as Python floats for the lag's positions.
+        self._key_memo = (None, None, None)
+        self._rows_memo = {}
         self._lag_every, self._lag_cheap = int(self.settings.lag_check_every), 0.5 * self.lag_ok
         self._ahead_span = self.horizon * self.period
         self._follower_side = "right" if leader_side == "left" else "left"
@@ -263,11 +284,11 @@ class SpeedGovernor(LeafSystem):
     def _twists_ahead(self, trajectories: dict, phase: float, n: int):
         """Both arms' twists (2, n, 6) (as ARM_SIDES) over the n ticks from ``phase``, and the demand the
         held-speed limit alone makes of them (n,)."""
-        times = phase + self.period * np.arange(n + 1)
+        times = phase + self._sample_offsets[:n + 1]
         lead, follow = trajectories[self.leader_side], trajectories[self._follower_side]
         poses = {self.leader_side: lead.sample(times)}
         # A follower on the leader * T_obj composes the leader's own samples: the leader is not sampled twice.
-        poses[self._follower_side] = (follow.sample(times, leader_poses=poses[self.leader_side])
+        poses[self._follower_side] = (self._follower_samples(follow, times, poses[self.leader_side])
                                       if getattr(follow, "leader", None) is lead else follow.sample(times))
         V = twists(np.stack([poses[s] for s in ARM_SIDES]), self.period)  # zero past the end
         if self.held_speed_limit is None:
@@ -276,6 +297,15 @@ class SpeedGovernor(LeafSystem):
         t_a, t_b = self.held_interval
         held = (times[:-1] >= t_a) & (times[:-1] <= t_b)
         return V, np.where(held, np.linalg.norm(V[:, :, 3:], axis=2).max(axis=0) / self.held_speed_limit, 0.0)
+
+    @staticmethod
+    def _follower_samples(follow, times: np.ndarray, leader_poses: np.ndarray) -> np.ndarray:
+        """``follow.sample(times, leader_poses=leader_poses)`` for a coupled follower: when every time is in
+        its hold, each row is the composition alone, and its own grid's samples (overwritten) are skipped."""
+        t_a, t_b = follow.hold
+        if times[0] >= t_a - 1e-9 and times[-1] <= t_b + 1e-9:  # times ascend: all of them held
+            return couple(leader_poses, follow.T_obj)
+        return follow.sample(times, leader_poses=leader_poses)
 
     def _advance(self, full: np.ndarray, Vs: np.ndarray, worst: np.ndarray, k0: int, k1: int) -> None:
         """The Jacobian blocks of ticks ``k0`` to ``k1`` (``k0`` on a block's start): each tick's joint
@@ -327,16 +357,57 @@ class SpeedGovernor(LeafSystem):
 
     def tracking_lag(self, q, trajectories: dict, phase: float) -> float:
         """How far (m) either tool-centre point at joint angles q is from its trajectory at ``phase``."""
-        self.plant.SetPositions(self._ctx, self._positions(q))
-        lead, follow = trajectories[self.leader_side], trajectories[self._follower_side]
-        at = {self.leader_side: lead.at(phase)}
-        at[self._follower_side] = (follow.at(phase, leader_pose=at[self.leader_side])
-                                   if getattr(follow, "leader", None) is lead else follow.at(phase))
+        return self._lag(q, trajectories[self.leader_side], trajectories[self._follower_side], phase)
+
+    def _lag(self, q, lead, follow, phase: float) -> float:
+        """:meth:`tracking_lag` of the leader's and the follower's trajectories, in plain floats: the
+        trajectories' own arithmetic (``at``'s lerp and normalization, the held follower's composition),
+        only the positions formed, and no numpy call on three or four values."""
+        plant, ctx = self.plant, self._ctx
+        plant.SetPositions(ctx, self._positions(q))
+        f_l, f_r = self._frame_pair
+        fk = {"left": f_l.CalcPoseInWorld(ctx).translation().tolist(),
+              "right": f_r.CalcPoseInWorld(ctx).translation().tolist()}
+        coupled = getattr(follow, "leader", None)
+        if coupled is lead and follow._held(float(phase)):
+            pose = self._pose_at(lead, phase)
+            at = {self.leader_side: pose[:3], self._follower_side: _composed_position(pose, follow.T_obj)}
+        elif coupled is not None and follow._held(float(phase)):  # held on a leader of its own
+            at = {self.leader_side: self._pose_at(lead, phase)[:3], self._follower_side: follow.at(phase)[:3].tolist()}
+        else:
+            at = {self.leader_side: self._pose_at(lead, phase)[:3], self._follower_side: self._pose_at(follow, phase)[:3]}
         lag = 0.0
         for s in ARM_SIDES:
-            d = self._frames[s].CalcPoseInWorld(self._ctx).translation() - at[s][:3]
-            lag = max(lag, math.sqrt(d @ d))
+            (x, y, z), (px, py, pz) = fk[s], at[s]
+            dx, dy, dz = x - px, y - py, z - pz
+            lag = max(lag, math.sqrt(dx * dx + dy * dy + dz * dz))
         return lag
+
+    def _pose_at(self, trajectory, phase: float) -> list:
+        """``trajectory.at(phase)`` as 7 floats: for a trajectory read on its own grid, ``PoseTrajectory.at``'s
+        lerp and normalization written out (the same roundings), else its own ``at``."""
+        if type(trajectory) not in (PoseTrajectory, CoupledPoseTrajectory) or (
+                getattr(trajectory, "leader", None) is not None and trajectory._held(float(phase))):
+            return trajectory.at(phase).tolist()
+        memo = self._rows_memo.get(id(trajectory))
+        if memo is None or memo[0] is not trajectory:
+            if len(self._rows_memo) > 8:
+                self._rows_memo.clear()
+            memo = self._rows_memo[id(trajectory)] = (trajectory, trajectory.poses.tolist())
+        k, s = trajectory._bracket(phase)
+        a, b = memo[1][k], memo[1][k + 1]
+        u = 1.0 - s
+        ax, ay, az, aqx, aqy, aqz, aqw = a
+        bx, by, bz, bqx, bqy, bqz, bqw = b
+        dot = aqx * bqx + aqy * bqy + aqz * bqz + aqw * bqw
+        if abs(dot) < 1e-6:  # (never, on a trajectory's grid) the short way's sign left to at() itself
+            return trajectory.at(phase).tolist()
+        if dot < 0:  # the shorter way round
+            qx, qy, qz, qw = u * aqx - s * bqx, u * aqy - s * bqy, u * aqz - s * bqz, u * aqw - s * bqw
+        else:
+            qx, qy, qz, qw = u * aqx + s * bqx, u * aqy + s * bqy, u * aqz + s * bqz, u * aqw + s * bqw
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        return [u * ax + s * bx, u * ay + s * by, u * az + s * bz, qx / n, qy / n, qz / n, qw / n]
 
     def _positions(self, q) -> np.ndarray:
         """The control plant's positions for the arms' joint angles q (12,), left then right."""
@@ -360,6 +431,12 @@ class SpeedGovernor(LeafSystem):
         slack = self._slack_steps if demand.size == self.horizon else \
             self.max_scale_step * np.maximum(np.arange(demand.size) - 1, 0)
         return float(min(1.0, need[0], np.min(need + slack)))
+
+    def _scale_target_list(self, demand: list) -> float:
+        """:meth:`scale_target` of the horizon's demand as Python floats (the same roundings, no numpy)."""
+        f = self.speed_fraction
+        need = [f / max(d, 1e-12) for d in demand]
+        return float(min(1.0, need[0], min([a + b for a, b in zip(need, self._slack_list)])))
 
     def _renew_profile(self, x, key, q, trajectories: dict, phase: float) -> int:
         """Start a new demand profile from ``phase`` and the joint angles ``q`` in the state ``x``: its
@@ -393,34 +470,44 @@ class SpeedGovernor(LeafSystem):
         x[_DONE], x[_BUSY] = target, busy
         return target, busy
 
+    def _key(self, lead, follow) -> tuple:
+        """The revision keys of a trajectory pair (:func:`trajectory_key` of each), remembered for the last pair."""
+        m_lead, m_follow, key = self._key_memo
+        if lead is not m_lead or follow is not m_follow:
+            key = (*trajectory_key(lead), *trajectory_key(follow))
+            self._key_memo = (lead, follow, key)
+        return key
+
     def _update(self, context, discrete_state):
-        # Plain floats throughout: this runs every tick, and numpy's per-call overhead on a handful
-        # of values costs more than the arithmetic.  ``x`` starts as a copy of the current state.
+        # Plain floats throughout: this runs every tick, and numpy's per-call overhead on a handful of
+        # values costs more than the arithmetic.  ``x`` starts as a copy of the current state.
         x = discrete_state.get_mutable_value(self._state_i)
-        phase_now, scale_now, tick, last_lag, cheap, *key_old, p0, n, done, busy = x[:_HEAD].tolist()
-        phase = phase_now + scale_now * self.period  # the next tick's phase, at the scale this one has
-        lead, follow = self._traj["leader"].Eval(context), self._traj["follower"].Eval(context)
+        phase_now, scale_now, tick, last_lag, cheap, k0, k1, k2, k3, p0, n, done, busy = x[:_HEAD].tolist()
+        period = self.period
+        phase = phase_now + scale_now * period  # the next tick's phase, at the scale this one has
+        lead, follow = self._lead_in.Eval(context), self._follow_in.Eval(context)
         if lead.revision < 0 or follow.revision < 0:
             self.log.append((context.get_time(), phase_now, scale_now, 0.0, 0.0))
             x[_PHASE], x[_SCALE] = phase, 1.0  # nothing adapted yet
             self._write_outputs(discrete_state, phase, 1.0)
             return
         tick += 1  # the ticks with adapted trajectories
-        key = [*trajectory_key(lead), *trajectory_key(follow)]
-        trajectories = {self.leader_side: lead, self._follower_side: follow}
+        key = self._key(lead, follow)
         q = None
         n, done, busy = int(n), int(done), int(busy)
+        offsets, span = self._offsets, self._ahead_span
         # New trajectories, or a while since the last profile (its joint angles were predicted
         # open loop): profile the motion ahead from the joint angles of this tick.
-        if key_old != key or phase > p0 + self.profile_every:
+        if key != (k0, k1, k2, k3) or phase > p0 + self.profile_every:
             q = self._q.Eval(context)
+            trajectories = {self.leader_side: lead, self._follower_side: follow}
             p0, n, done, busy = phase, self._renew_profile(x, key, q, trajectories, phase), 0, -1
-        if done < n and (done == 0 or p0 + self._offsets[done - 1] - self._ahead_span <= phase):
+        if done < n and (done == 0 or p0 + offsets[done - 1] - span <= phase):
             done, busy = self._extend_profile(x, p0, n, done, busy, phase)
         # Until this phase the horizon ahead asks for well under the fraction: a tick at full speed
         # there need not look at the profile.  Not all of it computed (and none of it near the
         # fraction), the profile is clear at least until its last computed tick, which is past this one.
-        clear_until = p0 + self._offsets[busy if busy >= 0 else done - 1] - self._ahead_span
+        clear_until = p0 + offsets[busy if busy >= 0 else done - 1] - span
         clear = scale_now == 1.0 and phase < clear_until
         if clear and last_lag < self._lag_cheap and int(tick) % self._lag_every:
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
@@ -429,18 +516,19 @@ class SpeedGovernor(LeafSystem):
             x[_PHASE], x[_TICK], x[_CHEAP] = phase, tick, cheap + 1
             out_phase, out_ahead, _ = self._out_i
             discrete_state.get_mutable_value(out_phase)[0] = phase
-            discrete_state.get_mutable_value(out_ahead)[0] = phase + 1.0 * self.period
+            discrete_state.get_mutable_value(out_ahead)[0] = phase + 1.0 * period
             return
         phases = p0 + self._profile_offsets[:n]
         profile = x[self._idem:self._idem + n]
-        if clear:
+        if clear or (busy < 0 and done == n and self._quiet_is_full):
             # Nothing ahead nears the fraction (every tick's need is above 1 / busy_fraction), so the
             # demand's target is 1 exactly: only the lag is checked, the demand read at this tick alone.
+            # So too past the clear part of a whole profile none of which nears it (the motion's end).
             demand_now, target = float(np.interp(phase, phases, profile, right=0.0)), 1.0
         else:
-            demand = np.interp(phase + self._ahead, phases, profile, right=0.0)
-            demand_now, target = float(demand[0]), self.scale_target(demand)
-        lag = self.tracking_lag(self._q.Eval(context) if q is None else q, trajectories, phase_now)
+            demand = np.interp(phase + self._ahead, phases, profile, right=0.0).tolist()
+            demand_now, target = demand[0], self._scale_target_list(demand)
+        lag = self._lag(self._q.Eval(context) if q is None else q, lead, follow, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for
             # it, so that it is not caught up at full joint speed when it comes back into reach.
@@ -451,5 +539,5 @@ class SpeedGovernor(LeafSystem):
         x[_PHASE], x[_SCALE], x[_TICK], x[_LAG] = phase, new, tick, lag
         out_phase, out_ahead, out_scale = self._out_i
         discrete_state.get_mutable_value(out_phase)[0] = phase
-        discrete_state.get_mutable_value(out_ahead)[0] = phase + new * self.period
+        discrete_state.get_mutable_value(out_ahead)[0] = phase + new * period
         discrete_state.get_mutable_value(out_scale)[0] = new
