@@ -47,6 +47,7 @@ import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor, PosePrimitive
+from drake_lfd.perception import scalar_se3 as ss
 from drake_lfd.primitive import ZeroMeanStationaryGP
 from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply
 from drake_lfd.trajectory import PoseTrajectory
@@ -171,15 +172,17 @@ def rate_limit_pose7(prev, cmd, max_step_m: float, max_step_rad: float) -> tuple
     Returns the limited pose and whether the limit bound.
     """
     prev, cmd = np.asarray(prev, float), np.asarray(cmd, float)
-    dp = float(np.linalg.norm(cmd[:3] - prev[:3]))
-    v = log_map(cmd[3:], prev[3:])
-    da = float(np.linalg.norm(v))
+    # One pose pair, on floats (drake_lfd.perception.scalar_se3: the numpy path's arithmetic, bitwise).
+    p, c = prev.tolist(), cmd.tolist()
+    dp = ss.norm3((c[0] - p[0], c[1] - p[1], c[2] - p[2]))
+    v = ss.log_map(c[3:], p[3:])
+    da = ss.norm3(v)
     # A via-point that moves at exactly the filter's limit must pass: rounding is not a violation.
     fp = 1.0 if dp <= max_step_m * (1.0 + 1e-9) else max_step_m / dp
     fr = 1.0 if da <= max_step_rad * (1.0 + 1e-9) else max_step_rad / da
     if fp == 1.0 and fr == 1.0:
         return cmd, False
-    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), exp_map(fr * v, prev[3:])]), True
+    return np.concatenate([prev[:3] + fp * (cmd[:3] - prev[:3]), exp_map(fr * np.array(v), prev[3:])]), True
 
 
 class CarryWindow:

@@ -64,11 +64,13 @@ import numpy as np
 import yaml
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.perception import scalar_se3 as ss
 from drake_lfd.perception.observation import HandObservation
-from drake_lfd.se3 import compose_pose7, exp_map, log_map, quat_conjugate, quat_multiply, quat_rotate
+from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply, quat_rotate
 
 IDENTITY_POSE7 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 _Q_IDENTITY = IDENTITY_POSE7[3:]
+_Q_ID_T = (0.0, 0.0, 0.0, 1.0)
 HANDS = ("left", "right")
 
 #: modes of a :class:`FusedBox`
@@ -157,7 +159,8 @@ def _exp(v, q_ref) -> np.ndarray:
 
 
 def _angle(q_a, q_b) -> float:
-    return float(np.linalg.norm(_rotvec(q_b, q_a)))
+    # One pair, on floats (bitwise the numpy path's, see drake_lfd.perception.scalar_se3).
+    return ss.norm3(ss.log_map(np.asarray(q_b, float).tolist(), np.asarray(q_a, float).tolist()))
 
 
 def weighted_mean_pose7(poses, w_position, w_rotation, iterations: int = 4) -> np.ndarray:
@@ -181,7 +184,10 @@ def weighted_mean_pose7(poses, w_position, w_rotation, iterations: int = 4) -> n
     wn = wr / wr.sum()
     if P.shape[0] == 2:
         # Two rotations: their weighted Karcher mean is the point at the weight's share along the geodesic.
-        return np.concatenate([p, _exp(wn[1] * _rotvec(P[1, 3:], P[0, 3:]), P[0, 3:])])
+        q0, q1 = P[0, 3:].tolist(), P[1, 3:].tolist()
+        w1 = float(wn[1])
+        v = ss.log_map(q1, q0)
+        return np.concatenate([p, ss.exp_map((w1 * v[0], w1 * v[1], w1 * v[2]), q0)])
     q = P[int(np.argmax(wr)), 3:].copy()
     for _ in range(iterations):
         v = (wn[:, None] * _rotvec(P[:, 3:], q)).sum(axis=0)
@@ -324,6 +330,7 @@ class BoxPoseFusion:
         self.X_B_hands = X
         self._X_hands_B = np.concatenate([-quat_rotate(quat_conjugate(X[:, 3:]), X[:, :3]), quat_conjugate(X[:, 3:])], axis=1)
         self.lever = np.linalg.norm(X[:, :3], axis=1)  # hand -> box centre, m
+        self._X_hands_B_t = [tuple(r) for r in self._X_hands_B.tolist()]
         self.settings = settings or FusionSettings()
         if not isinstance(self.settings, FusionSettings):
             raise DrakeLfdError(f"settings: expected FusionSettings, got {type(settings).__name__}")
@@ -383,8 +390,8 @@ class BoxPoseFusion:
         poses = np.tile(IDENTITY_POSE7, (2, 1))
         measured = np.zeros(2, bool)
         if obs.has_orientation:
-            est = compose_pose7(obs.poses, self._X_hands_B, validate=False)
-            poses[valid] = est[valid]
+            for k in np.flatnonzero(valid).tolist():  # each hand's box, on floats (compose_pose7's arithmetic)
+                poses[k] = ss.compose_pose7(obs.poses[k].tolist(), self._X_hands_B_t[k])
             measured[:] = valid
             sp_box = np.sqrt(sp ** 2 + (self.lever * sr) ** 2)
             return HandBoxMeasurements(poses, valid, np.where(valid, sp_box, np.inf), np.where(valid, sr, np.inf),
@@ -581,10 +588,12 @@ class BoxPoseFusion:
             self.twist[:3] += k[1] * r
             if np.isfinite(var_r):
                 k = self._rot.gain(var_r, s.max_gain)
-                r = _rotvec(z[3:], self.pose[3:])  # body frame of the estimate ...
-                r = quat_rotate(self.pose[3:], r)              # ... turned into the world frame
-                self.pose[3:] = _world_turn(k[0] * r, self.pose[3:])
-                self.twist[3:] += k[1] * r
+                q = self.pose[3:].tolist()
+                r = ss.log_map(z[3:].tolist(), q)  # body frame of the estimate ...
+                r = ss.quat_rotate(q, r)           # ... turned into the world frame
+                k0 = float(k[0])
+                self.pose[3:] = _world_turn((k0 * r[0], k0 * r[1], k0 * r[2]), q)
+                self.twist[3:] += k[1] * np.array(r)
         self.time = t
         self.last_update = t
         if np.isfinite(var_r):
@@ -593,12 +602,10 @@ class BoxPoseFusion:
 
 
 def _world_turn(rotvec_world, q):
-    """``exp(rotvec_world) * q``: q turned about a world-frame rotation vector."""
-    return _unit(quat_multiply(_exp(rotvec_world, _Q_IDENTITY), q))
-
-
-def _unit(q):
-    return q / np.linalg.norm(q)
+    """``exp(rotvec_world) * q``: q turned about a world-frame rotation vector (4,), on floats."""
+    v = rotvec_world.tolist() if isinstance(rotvec_world, np.ndarray) else rotvec_world
+    q = q.tolist() if isinstance(q, np.ndarray) else q
+    return np.array(ss.unit4(ss.quat_multiply(ss.exp_map(v, _Q_ID_T), q)))
 
 
 def _one_hand(obs: HandObservation, k: int) -> HandObservation:
@@ -614,4 +621,7 @@ def velocity_at(pose, twist, point_pose) -> np.ndarray:
     ``v_point = v + w x (p_point - p_body)``, ``w`` the same (world frame).
     """
     pose, twist, point_pose = (np.asarray(a, float) for a in (pose, twist, point_pose))
-    return np.r_[twist[:3] + np.cross(twist[3:], point_pose[:3] - pose[:3]), twist[3:]]
+    w, r = twist[3:].tolist(), (point_pose[:3] - pose[:3]).tolist()
+    # np.cross's arithmetic, written out (one vector: its call costs more than the product)
+    return np.r_[twist[:3] + np.array([w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]]),
+                 twist[3:]]

@@ -40,11 +40,12 @@ import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.pathwise import Anchor, PathwiseAdapter
+from drake_lfd.perception import scalar_se3 as ss
 from drake_lfd.perception.follower import ApproachReplanner, increment_pose7
-from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply, quat_rotate
 from drake_lfd.trajectory import PoseTrajectory
 
 _Q_ID = np.array([0.0, 0.0, 0.0, 1.0])
+_Q_ID_T = (0.0, 0.0, 0.0, 1.0)
 
 
 def _skew(v):
@@ -78,14 +79,17 @@ class MovingGraspReplanner(ApproachReplanner):
         self.lead = float(lead)
         # The base-kernel process with a derivative row at the grasp, all six coordinates.
         self._vad = PathwiseAdapter(self.primitive.gmp, self.t_grid, self.via_times, [self.t_grasp])
+        self._q_ref = tuple(np.asarray(self.primitive.q_ref, float).tolist())
 
     def tangent_velocity(self, pose, velocity) -> np.ndarray:
         """Rates (6,) of the position + tangent coordinates of a pose (7,) moving with ``velocity`` (6,)."""
         pose, velocity = np.asarray(pose, float), np.asarray(velocity, float)
         if velocity.shape != (6,) or not np.all(np.isfinite(velocity)):
             raise DrakeLfdError(f"velocity: expected a finite (6,) linear + angular velocity, got {velocity!r}")
-        phi = log_map(pose[3:], self.primitive.q_ref)
-        w_body = quat_rotate(quat_conjugate(pose[3:]), velocity[3:])
+        # One pose, on floats (drake_lfd.perception.scalar_se3: the numpy path's arithmetic, bitwise).
+        q = pose[3:].tolist()
+        phi = np.array(ss.log_map(q, self._q_ref))
+        w_body = np.array(ss.quat_rotate((-q[0], -q[1], -q[2], q[3]), velocity[3:].tolist()))
         return np.r_[velocity[:3], inverse_right_jacobian(phi) @ w_body]
 
     def condition_moving(self, via_poses, grasp_velocity, anchor_phase=None, anchor_pose=None) -> np.ndarray:
@@ -93,12 +97,15 @@ class MovingGraspReplanner(ApproachReplanner):
         via_poses = np.asarray(via_poses, float)
         if via_poses.shape != (self.via_times.size, 7):
             raise DrakeLfdError(f"via_poses: expected shape ({self.via_times.size}, 7), got {via_poses.shape}")
-        six = self._tangent(via_poses)
         vel = self.tangent_velocity(via_poses[-1], grasp_velocity)[None]
         anchor = None
         if anchor_phase is not None and self.anchored(anchor_phase):
             ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
-            anchor = Anchor(ta, self._tangent(np.asarray(anchor_pose, float)[None])[0])
+            # The anchor's tangent with the via-poses' (one call; each row's arithmetic is its own).
+            six = self._tangent(np.vstack([via_poses, np.asarray(anchor_pose, float)[None]]))
+            six, anchor = six[:-1], Anchor(ta, six[-1])
+        else:
+            six = self._tangent(via_poses)
         # The library's bordered update (the anchor's row batched over dimensions), on its trusted path: the
         # rows were checked here (finite poses, a finite velocity, the anchor clipped into the span) and the
         # arithmetic is the validating path's, bitwise.
@@ -114,11 +121,15 @@ class MovingGraspReplanner(ApproachReplanner):
         dt[0] = 0.0
         k = np.flatnonzero(dt != 0.0)
         if k.size:
-            # All the moved rows at once, each row's arithmetic as for one (the same elementwise operations).
-            d = dt[k, None]
-            turn = exp_map(w * d, _Q_ID)
-            vias[k, :3] = g[:3] + v * d + quat_rotate(turn, vias[k, :3] - g[:3])
-            vias[k, 3:] = quat_multiply(turn, vias[k, 3:])
+            # Row by row on floats (drake_lfd.perception.scalar_se3: the numpy path's arithmetic, bitwise).
+            gl, vl, wl = g.tolist(), v.tolist(), w.tolist()
+            for i in k.tolist():
+                d = float(dt[i])
+                row = vias[i].tolist()
+                turn = ss.exp_map((wl[0] * d, wl[1] * d, wl[2] * d), _Q_ID_T)
+                r = ss.quat_rotate(turn, (row[0] - gl[0], row[1] - gl[1], row[2] - gl[2]))
+                vias[i, :3] = (gl[0] + vl[0] * d + r[0], gl[1] + vl[1] * d + r[1], gl[2] + vl[2] * d + r[2])
+                vias[i, 3:] = ss.quat_multiply(turn, row[3:])
         return vias
 
     def step_moving(self, live_vias, used_vias, live_velocity, used_velocity, anchor_phase: float, anchor_pose,

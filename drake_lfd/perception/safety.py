@@ -28,12 +28,13 @@ of a rigid box is about kept while catching up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.se3 import slerp
+from drake_lfd.perception import scalar_se3 as ss
 
 TRACKING, HOLDING, STOPPING, STOPPED, WAITING = "tracking", "holding", "stopping", "stopped", "waiting"
 
@@ -44,14 +45,27 @@ def _smoothstep(s):
 
 
 def _angle(q_a, q_b):
-    """Angles (K,) between unit quaternions (K, 4), in [0, pi]."""
-    d = np.abs(np.sum(q_a * q_b, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    """Angles (K,) between unit quaternions (K, 4) (or (..., 4)), in [0, pi]."""
+    q_a, q_b = np.asarray(q_a, float), np.asarray(q_b, float)
+    if q_a.ndim != 2 or q_b.shape != q_a.shape:
+        return 2.0 * np.arccos(np.clip(np.abs(np.sum(q_a * q_b, axis=-1)), 0.0, 1.0))
+    # The tick's row or two: on floats, the same arithmetic in the same order.
+    out = []
+    for a, b in zip(np.asarray(q_a, float).tolist(), np.asarray(q_b, float).tolist()):
+        d = abs(((a[0] * b[0] + a[1] * b[1]) + a[2] * b[2]) + a[3] * b[3])
+        out.append(2.0 * math.acos(min(max(d, 0.0), 1.0)))
+    return np.array(out)
 
 
 def _slerp(q_a, q_b, f):
-    """Per-row slerp from q_a to q_b by fractions f (K,), the short way."""
-    return slerp(q_a, q_b, np.asarray(f, float))
+    """Per-row slerp from q_a to q_b by fractions f (K,), the short way (:func:`drake_lfd.se3.slerp`, row by row
+    on floats)."""
+    out = []
+    for a, b, fk in zip(np.asarray(q_a, float).tolist(), np.asarray(q_b, float).tolist(),
+                        np.broadcast_to(np.asarray(f, float), (len(q_a),)).tolist()):
+        v = ss.log_map_rows(b, a)
+        out.append(ss.exp_map_rows((fk * v[0], fk * v[1], fk * v[2]), a))
+    return np.array(out).reshape(-1, 4)
 
 
 @dataclass
