@@ -46,6 +46,7 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_lfd.coupling import RoleChain
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.perception import scalar_se3 as ss
 from drake_lfd.perception.follower import rate_limit_pose7
 from drake_lfd.perception.fusion import FusedBox, velocity_at
 from drake_lfd.perception.moving_grasp import MovingGraspReplanner
@@ -187,7 +188,9 @@ class HandSafetyFilterSystem(LeafSystem):
         fresh = obs.valid & (abs(t - obs.time) <= 1.5 / TICK_HZ)
         if self.fusion is not None:
             t0 = _time.perf_counter()
-            fused = self.fusion.step_at(t, dataclasses.replace(obs, valid=fresh))
+            fused = self.fusion.step_at(t, HandObservation(obs.time, obs.poses, fresh, obs.has_orientation, obs.frame,
+                                                           obs.reason, obs.reprojection_px, obs.keypoint_confidence,
+                                                           obs.depth_m))
             self.fusion_ms.append((_time.perf_counter() - t0) * 1e3)
             self.fused_history.append(fused)
             state.get_mutable_abstract_state(self._fused).set_value(fused)
@@ -263,10 +266,12 @@ class HumanLedGraspTargets(LeafSystem):
         self.starts = np.asarray(starts, float)
         self.via_rel = np.asarray(via_rel, float)
         self._X_B_palms = np.array([self.X_B_leader, self.chain.follower_poses(self.X_B_leader, "left")])
+        self._X_B_palms_t = [tuple(r) for r in self._X_B_palms.tolist()]
         V = self.via_times.size
         if self.via_rel.shape != (2, V - 1, 7) or self.starts.shape != (2, 7):
             raise DrakeLfdError(f"via_rel, starts: expected shapes (2, {V - 1}, 7) and (2, 7), got "
                                 f"{self.via_rel.shape} and {self.starts.shape}")
+        self._via_rel_t = [[tuple(r) for r in palm] for palm in self.via_rel.tolist()]
         # (filtered poses bytes, (box, leader, follower), revision); the via-poses and the grasp velocities
         # of that revision are made when first asked for (the carry asks for neither).
         self._memo = (None, None, 0)
@@ -290,13 +295,15 @@ class HumanLedGraspTargets(LeafSystem):
     def compute(self, hands: np.ndarray):
         """(box, leader, follower) pose7 rows for the filtered poses: the box (1, 7), or hand poses (2, 7)."""
         box = np.asarray(hands, float)[0] if self.from_box else box_from_hands(hands, self.X_B_hands)
-        leader, follower = compose_pose7(box, self._X_B_palms, validate=False)  # eq. 9: X_W2 = X_WB X_B1 T_obj
+        # eq. 9: X_W2 = X_WB X_B1 T_obj; one pose each, on floats (bitwise compose_pose7's arithmetic)
+        b = box.tolist()
+        leader, follower = (np.array(ss.compose_pose7(b, palm)) for palm in self._X_B_palms_t)
         return box, leader, follower
 
     def via_poses(self, k: int, target: np.ndarray) -> np.ndarray:
         """World via-poses (V, 7) of palm k (0 leader, 1 follower) for its grasp target."""
-        later = compose_pose7(target, self.via_rel[k], validate=False)
-        return np.vstack([self.starts[k], later])
+        t = np.asarray(target, float).tolist()
+        return np.array([self.starts[k].tolist()] + [ss.compose_pose7(t, rel) for rel in self._via_rel_t[k]])
 
     def grasp_velocities(self, context) -> tuple[np.ndarray, np.ndarray]:
         """The leader's and follower's grasp-target velocities (6,) each (zero unless tracking the fused box)."""
@@ -498,6 +505,7 @@ class PalmFollower(LeafSystem):
         self._grasp_vel = self.DeclareVectorInputPort("grasp_velocity", 6) if self.moving else None
         V = replanner.via_times.size
         self._state = self.DeclareDiscreteState(FollowerState(0.0, start, start, np.tile(start, (V, 1))).vector())
+        self._state_memo = (None, None)
         nominal = PoseTrajectory(replanner.t_grid, replanner.prior, -1, label=label)
         self._traj_port = self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(nominal),
                                                          self._calc_traj)
@@ -507,6 +515,14 @@ class PalmFollower(LeafSystem):
                                        lambda c, o: o.set_value(pose7_to_rigid_transform(
                                            self._traj_port.Eval(c).meta["command"])))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / TICK_HZ, 0.0, self._latch)
+
+    def _follower_state(self, context) -> FollowerState:
+        """The state now, parsed once per value (a tick's output and latch read the same one)."""
+        x = context.get_discrete_state(self._state).value()
+        key = x.tobytes()
+        if self._state_memo[0] != key:
+            self._state_memo = (key, FollowerState.from_vector(x))
+        return self._state_memo[1]
 
     def plan(self, st: FollowerState, via: np.ndarray, target: np.ndarray, phase: float, tick: int,
              grasp_velocity=None) -> Adaptation:
@@ -532,7 +548,7 @@ class PalmFollower(LeafSystem):
 
     def _calc_traj(self, context, out):
         tick = int(round(context.get_time() * TICK_HZ))
-        st = FollowerState.from_vector(context.get_discrete_state(self._state).value())
+        st = self._follower_state(context)
         # Evaluating the inputs runs the upstream stages (targets from the hands); only this one is timed.
         # Each mode reads only what it conditions on: the approach its via-poses (and the grasp's velocity),
         # the carry its coupled target.
@@ -557,13 +573,15 @@ class PalmFollower(LeafSystem):
         if self.keep_history and (not self.history or self.history[-1].tick != tick):
             # Kept at the via times only (a live run is long): enough to check they were met.
             idx = self._via_rows[a.mode]
-            self.history.append(dataclasses.replace(a, times=a.times[idx], trajectory=a.trajectory[idx]))
+            self.history.append(Adaptation(a.tick, a.mode, a.limited, a.anchored, a.anchor_phase, a.anchor,
+                                           a.via_times, a.via_poses, a.times[idx], a.trajectory[idx], a.command,
+                                           a.grasp_velocity))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, f"{self.label}_adapter")
 
     def _latch(self, context, state):
         traj = self._traj_port.Eval(context)
-        st = FollowerState.from_vector(context.get_discrete_state(self._state).value())
+        st = self._follower_state(context)
         used = traj.meta.get("used_vias", st.used_vias)
         used_v = traj.meta.get("used_velocity", st.used_velocity)
         state.get_mutable_vector(self._state).SetFromVector(FollowerState(
@@ -674,6 +692,12 @@ class LatchEvery(LeafSystem):
 class GraspTriggeredBox(KinematicBox):
     """The kinematic box of :class:`~drake_lfd.systems.station.KinematicBox`, held from the grasp signal on.
 
+    While the box rides with the holder's palm, its pose is a function of the
+    arm positions: the tick keeps the arm positions (a copy of 12 numbers) and
+    the box pose is computed from them when an output asks (the replay does;
+    a run without one never needs it), by the same forward kinematics and
+    products an eager update makes, so every value read is bitwise the same.
+
     Input ports
     -----------
     arm_positions : BasicVector (12)
@@ -687,6 +711,9 @@ class GraspTriggeredBox(KinematicBox):
     def __init__(self, plant, adam, box_body, X_WO0, holder="left"):
         super().__init__(plant, adam, box_body, X_WO0, (np.inf, np.inf), holder)
         self._grasped = self.DeclareVectorInputPort("grasped", 1)
+        # [riding (1 once the box has ridden a tick), the arm positions of that tick (12)]
+        self._ride = self.DeclareDiscreteState(13)
+        self._ride_memo = (None, None)  # (the riding state's bytes and X_1O's, the box pose7 they give)
 
     def _update(self, context, discrete_state):
         # KinematicBox's discrete update (its state starts as the current values: returning keeps them).
@@ -694,15 +721,34 @@ class GraspTriggeredBox(KinematicBox):
         held = self._grasped.Eval(context)[0] > 0.5
         if not held and s[0] < 0.5:
             return
-        X_W1 = self._tcp(self._q.Eval(context))
+        q = self._q.Eval(context)
         if held and s[0] < 0.5:
+            X_W1 = self._tcp(q)
             s[1:8] = rigid_transform_to_pose7(X_W1.inverse() @ pose7_to_rigid_transform(s[8:15]))
             s[0] = 1.0
+            discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+        elif held:
+            # Riding with the holder: the pose follows from these arm positions, when asked for.
+            discrete_state.get_mutable_vector(self._ride).SetFromVector(np.r_[1.0, q])
         else:
-            s[8:15] = rigid_transform_to_pose7(X_W1 @ pose7_to_rigid_transform(s[1:8]))
-            if not held:
-                s[0] = 0.0
-        discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+            # Released: it stays where it was let go.
+            s[8:15] = self._riding_pose(q, s[1:8])
+            s[0] = 0.0
+            discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+            discrete_state.get_mutable_vector(self._ride).SetFromVector(np.zeros(13))
+
+    def _riding_pose(self, q, X_1O) -> np.ndarray:
+        return rigid_transform_to_pose7(self._tcp(q) @ pose7_to_rigid_transform(X_1O))
+
+    def _box(self, context):
+        ride = context.get_discrete_state(self._ride).get_value()
+        s = context.get_discrete_state(self._state).get_value()
+        if ride[0] < 0.5:
+            return s[8:15]
+        key = ride.tobytes() + s[1:8].tobytes()
+        if self._ride_memo[0] != key:
+            self._ride_memo = (key, self._riding_pose(ride[1:], s[1:8]))
+        return self._ride_memo[1]
 
 
 class HandMarkers(LeafSystem):
