@@ -24,6 +24,8 @@ from drake_lfd.perception.observation import IDENTITY_POSE7, HandObservation, Tr
 from drake_lfd.se3 import matrix_to_pose7
 
 _EYE3 = np.eye(3)
+_EYE4 = np.eye(4)
+_IDENTITY2 = np.tile(IDENTITY_POSE7, (2, 1))
 
 
 def _quaternion_of_rotation(m) -> list | None:
@@ -142,7 +144,7 @@ class ArucoHandTracker:
         if n > 1 and self._prev_R[k] is not None and errs.max() < self.ambiguity_ratio * max(errs.min(), 0.05):
             angles = [Rotation.from_matrix(self._prev_R[k].T @ cv2.Rodrigues(r)[0]).magnitude() for r in rvecs]
             best = int(np.argmin(angles))
-        X_CM = np.eye(4)
+        X_CM = _EYE4.copy()
         X_CM[:3, :3] = cv2.Rodrigues(rvecs[best])[0]
         X_CM[:3, 3] = np.asarray(tvecs[best]).reshape(3)
         return X_CM, float(errs[best])
@@ -156,17 +158,17 @@ class ArucoHandTracker:
                                 f"{self.camera.width}x{self.camera.height}")
         grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         corners, ids, _ = self._detector.detectMarkers(grey)
-        poses = np.tile(IDENTITY_POSE7, (2, 1))
+        poses = _IDENTITY2.copy()
         valid = np.zeros(2, bool)
         reason = ["not detected", "not detected"]
-        reproj = np.full(2, np.nan)
+        reproj = np.array([np.nan, np.nan])
         found = {} if ids is None else {int(i): c for i, c in zip(ids.reshape(-1), corners)}
         world = []
         for k, mid in enumerate(self.marker_ids):
             if mid not in found:
                 continue
             X_CM, err = self._pose(found[mid], k)
-            if X_CM is None or not np.all(np.isfinite(X_CM)) or X_CM[2, 3] <= 0:
+            if X_CM is None or not np.isfinite(X_CM).all() or X_CM[2, 3] <= 0:
                 reason[k] = "no PnP solution"
                 continue
             reproj[k] = err
