@@ -59,11 +59,13 @@ STAGES = [
     (hands.PalmFollower, "plan", "palm follower: plan"),
     (hands.PalmFollower, "_calc_traj", "palm follower: output"),
     (hands.PalmFollower, "_latch", "palm follower: latch"),
-    (coupling.RoleChain, "follower_poses", "coupled target (eq. 9)"),
+    (coupling.RoleChain, "follower_poses", "coupled target (eq. 9), older code"),
+    (hands.CoupledTarget, "_calc_target", "coupled target (eq. 9)"),
     (hands.CarryCommand, "desired", "carry command"),
     (hands, "pose7_to_rigid_transform", "pose7 -> RigidTransform"),
-    (hands.GraspTriggeredBox, "_update", "kinematic box (FK)"),
+    (hands.GraspTriggeredBox, "_update", "kinematic box (update)"),
     (station.KinematicBox, "_calc_positions", "kinematic box: positions"),
+    (hands.GraspTriggeredBox, "_box", "kinematic box: pose when asked"),
 ]
 
 

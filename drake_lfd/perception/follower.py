@@ -49,7 +49,7 @@ from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor, PosePrimitive
 from drake_lfd.perception import scalar_se3 as ss
 from drake_lfd.primitive import ZeroMeanStationaryGP
-from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply
+from drake_lfd.se3 import exp_map, log_map
 from drake_lfd.trajectory import PoseTrajectory
 
 
@@ -96,6 +96,7 @@ class ApproachReplanner:
         if missing:
             raise DrakeLfdError(f"t_grid: must contain the via times, missing {missing}")
         self.t_grasp = float(self.via_times[-1])
+        self._via_times_list = self.via_times.tolist()
         #: one tick of the grid: via-points closer than this ahead of the anchor are frozen
         self.min_gap = float(np.median(np.diff(self.t_grid)))
         self._pad = self.primitive.adapter(self.t_grid, self.via_times)  # factored once
@@ -108,7 +109,8 @@ class ApproachReplanner:
 
     def anchored(self, anchor_phase: float) -> bool:
         """Whether the anchor is far enough (a tick) from every via time to be conditioned on."""
-        return bool(np.min(np.abs(self.via_times - anchor_phase)) >= self.min_gap)
+        a = float(anchor_phase)
+        return min(abs(v - a) for v in self._via_times_list) >= self.min_gap
 
     def condition(self, via_poses, anchor_phase=None, anchor_pose=None) -> np.ndarray:
         """Adapted poses (Q, 7) through the via-poses (V, 7), and ``anchor_pose`` at ``anchor_phase`` if given.
@@ -162,8 +164,10 @@ class ApproachReplanner:
 
 def increment_pose7(anchor, a_at, b_at) -> np.ndarray:
     """``anchor`` moved by the increment from ``a_at`` to ``b_at`` (pose7 each; rotation applied in the world)."""
-    q = quat_multiply(quat_multiply(b_at[3:], quat_conjugate(a_at[3:])), anchor[3:])
-    return np.concatenate([anchor[:3] + (b_at[:3] - a_at[:3]), q / np.linalg.norm(q)])
+    # One pose, on floats (drake_lfd.perception.scalar_se3: the numpy path's arithmetic, bitwise).
+    c, a, b = (np.asarray(x, float).tolist() for x in (anchor, a_at, b_at))
+    q = ss.unit4(ss.quat_multiply(ss.quat_multiply(b[3:], (-a[3], -a[4], -a[5], a[6])), c[3:]))
+    return np.array([c[0] + (b[0] - a[0]), c[1] + (b[1] - a[1]), c[2] + (b[2] - a[2]), *q])
 
 
 def rate_limit_pose7(prev, cmd, max_step_m: float, max_step_rad: float) -> tuple[np.ndarray, bool]:

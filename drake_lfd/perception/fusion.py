@@ -57,6 +57,7 @@ Pure numpy (no Drake).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -71,6 +72,7 @@ from drake_lfd.se3 import exp_map, log_map, quat_conjugate, quat_multiply, quat_
 IDENTITY_POSE7 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 _Q_IDENTITY = IDENTITY_POSE7[3:]
 _Q_ID_T = (0.0, 0.0, 0.0, 1.0)
+_IDENTITY2 = np.tile(IDENTITY_POSE7, (2, 1))
 HANDS = ("left", "right")
 
 #: modes of a :class:`FusedBox`
@@ -178,6 +180,11 @@ def weighted_mean_pose7(poses, w_position, w_rotation, iterations: int = 4) -> n
         raise DrakeLfdError(f"w_position, w_rotation: expected {P.shape[0]} weights each, got {wp.size} and {wr.size}")
     if np.any(wp < 0) or np.any(wr < 0) or not wp.sum() > 0 or not np.all(np.isfinite(np.r_[wp, wr])):
         raise DrakeLfdError("w_position, w_rotation: expected finite non-negative weights, positions' sum positive")
+    return _weighted_mean_pose7(P, wp, wr, iterations)
+
+
+def _weighted_mean_pose7(P, wp, wr, iterations: int = 4) -> np.ndarray:
+    """:func:`weighted_mean_pose7` on checked arrays (the fusion's own weights: finite, non-negative)."""
     p = (wp[:, None] * P[:, :3]).sum(axis=0) / wp.sum()
     if not wr.sum() > 0:
         return np.concatenate([p, P[int(np.argmax(wp)), 3:]])
@@ -360,19 +367,19 @@ class BoxPoseFusion:
     def hand_sigmas(self, obs: HandObservation) -> tuple[np.ndarray, np.ndarray]:
         """Per-hand position and rotation standard deviations of the *hand* (2,) each, inf for invalid hands."""
         s = self.settings
-        sp, sr = np.full(2, np.inf), np.full(2, np.inf)
+        sp, sr = np.array([np.inf, np.inf]), np.array([np.inf, np.inf])
         for k in range(2):
             if not obs.valid[k]:
                 continue
             if obs.has_orientation:
                 e = obs.reprojection_px[k] if obs.reprojection_px is not None else 0.0
-                e = 0.0 if not np.isfinite(e) else max(float(e), 0.0)
+                e = 0.0 if not math.isfinite(e) else max(float(e), 0.0)
                 f = 1.0 + e / s.aruco_reprojection_scale_px
                 sp[k], sr[k] = s.aruco_position_sigma * f, s.aruco_rotation_sigma * f
             else:
                 c = obs.keypoint_confidence[k] if obs.keypoint_confidence is not None else 1.0
                 z = obs.depth_m[k] if obs.depth_m is not None else 1.0
-                if not (np.isfinite(c) and c > 0 and np.isfinite(z) and z > 0):
+                if not (math.isfinite(c) and c > 0 and math.isfinite(z) and z > 0):
                     continue  # a keypoint without a confidence or a depth is no measurement
                 lateral = s.keypoint_pixel_sigma_px * z / self.focal_px
                 sp[k] = np.hypot(lateral, s.keypoint_depth_sigma_at_1m * z * z) / c
@@ -387,7 +394,7 @@ class BoxPoseFusion:
         """
         sp, sr = self.hand_sigmas(obs)
         valid = np.isfinite(sp)
-        poses = np.tile(IDENTITY_POSE7, (2, 1))
+        poses = _IDENTITY2.copy()
         measured = np.zeros(2, bool)
         if obs.has_orientation:
             for k in np.flatnonzero(valid).tolist():  # each hand's box, on floats (compose_pose7's arithmetic)
@@ -397,7 +404,7 @@ class BoxPoseFusion:
             return HandBoxMeasurements(poses, valid, np.where(valid, sp_box, np.inf), np.where(valid, sr, np.inf),
                                        measured)
         q_ref = self.q_nominal if q_reference is None else np.asarray(q_reference, float)
-        sr_box = np.full(2, np.inf)
+        sr_box = np.array([np.inf, np.inf])
         if valid.all():
             q = box_rotation_from_wrists(obs.poses[0, :3], obs.poses[1, :3], self.X_B_hands, self.q_nominal)
             base = np.linalg.norm(obs.poses[1, :3] - obs.poses[0, :3])
@@ -443,7 +450,7 @@ class BoxPoseFusion:
     def _gated(self, m: HandBoxMeasurements, k: int, pred) -> tuple[bool, str]:
         """Whether hand k's implied pose agrees with the prediction, and if not why."""
         s = self.settings
-        d = float(np.linalg.norm(m.poses[k, :3] - pred[:3]))
+        d = ss.norm3((m.poses[k, :3] - pred[:3]).tolist())
         a = (_angle(m.poses[k, 3:], pred[3:])) if m.rotation_measured[k] else 0.0
         if d <= s.gate_distance and a <= s.gate_angle:
             return True, ""
@@ -457,7 +464,7 @@ class BoxPoseFusion:
     def step_at(self, t: float, obs: HandObservation) -> FusedBox:
         """Advance to time ``t`` (the tick) with the observation ``obs`` (its hands count if valid)."""
         t = float(t)
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise DrakeLfdError("t: time must be finite")
         if self.time is not None and t < self.time - 1e-12:
             raise DrakeLfdError(f"t: time went backwards ({t} after {self.time})")
@@ -468,12 +475,12 @@ class BoxPoseFusion:
         m = self.implied(obs, None if pred is None else pred[3:])
         if pred is None and self.pose is not None and not obs.has_orientation and m.valid.sum() == 1:
             m = self.implied(obs, self.pose[3:])
-        disagreement = np.full(2, np.nan)
+        disagreement = np.array([np.nan, np.nan])
         use = m.valid.copy()
         reasons = [f"{HANDS[k]} hand {obs.reason[k] or 'not seen'}" for k in range(2) if not m.valid[k]]
         stop_reason = ""
         if m.valid.all():
-            d = float(np.linalg.norm(m.poses[0, :3] - m.poses[1, :3]))
+            d = ss.norm3((m.poses[0, :3] - m.poses[1, :3]).tolist())
             a = (_angle(m.poses[0, 3:], m.poses[1, 3:]))
             disagreement[:] = d, a
             if d <= s.gate_distance and a <= s.gate_angle:
@@ -528,7 +535,7 @@ class BoxPoseFusion:
             valid = True
         else:
             self._advance(t)
-            out = (np.full(2, np.nan),)
+            out = (np.array([np.nan, np.nan]),)
             if stop_reason:
                 mode, valid = DISAGREE, False
                 reasons = [stop_reason]
@@ -560,7 +567,10 @@ class BoxPoseFusion:
         wp = np.where(use, 1.0 / m.sigma_position ** 2, 0.0)
         rot_ok = use & m.rotation_measured & np.isfinite(m.sigma_rotation)
         wr = np.where(rot_ok, 1.0 / np.where(rot_ok, m.sigma_rotation, 1.0) ** 2, 0.0)
-        z = weighted_mean_pose7(m.poses, wp, wr)
+        # The weights are made here (non-negative, the positions' sum positive); finite unless a confidence is
+        # absurd, which the validating mean then refuses.
+        mean = _weighted_mean_pose7 if math.isfinite(float(wp.sum()) + float(wr.sum())) else weighted_mean_pose7
+        z = mean(m.poses, wp, wr)
         var_p = 1.0 / wp.sum()
         var_r = 1.0 / wr.sum() if wr.sum() > 0 else np.inf
         s = self.settings
@@ -623,5 +633,5 @@ def velocity_at(pose, twist, point_pose) -> np.ndarray:
     pose, twist, point_pose = (np.asarray(a, float) for a in (pose, twist, point_pose))
     w, r = twist[3:].tolist(), (point_pose[:3] - pose[:3]).tolist()
     # np.cross's arithmetic, written out (one vector: its call costs more than the product)
-    return np.r_[twist[:3] + np.array([w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]]),
-                 twist[3:]]
+    return np.concatenate([twist[:3] + np.array([w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2],
+                                                  w[0] * r[1] - w[1] * r[0]]), twist[3:]])

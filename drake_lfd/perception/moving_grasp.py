@@ -90,7 +90,7 @@ class MovingGraspReplanner(ApproachReplanner):
         q = pose[3:].tolist()
         phi = np.array(ss.log_map(q, self._q_ref))
         w_body = np.array(ss.quat_rotate((-q[0], -q[1], -q[2], q[3]), velocity[3:].tolist()))
-        return np.r_[velocity[:3], inverse_right_jacobian(phi) @ w_body]
+        return np.concatenate([velocity[:3], inverse_right_jacobian(phi) @ w_body])
 
     def condition_moving(self, via_poses, grasp_velocity, anchor_phase=None, anchor_pose=None) -> np.ndarray:
         """Adapted poses (Q, 7) through the via-poses (V, 7), the grasp velocity (6,) and the anchor if given."""
@@ -100,7 +100,7 @@ class MovingGraspReplanner(ApproachReplanner):
         vel = self.tangent_velocity(via_poses[-1], grasp_velocity)[None]
         anchor = None
         if anchor_phase is not None and self.anchored(anchor_phase):
-            ta = float(np.clip(anchor_phase, 0.0, self.t_grasp))
+            ta = min(max(float(anchor_phase), 0.0), self.t_grasp)  # np.clip's value
             # The anchor's tangent with the via-poses' (one call; each row's arithmetic is its own).
             six = self._tangent(np.vstack([via_poses, np.asarray(anchor_pose, float)[None]]))
             six, anchor = six[:-1], Anchor(ta, six[-1])

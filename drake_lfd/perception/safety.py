@@ -40,7 +40,7 @@ TRACKING, HOLDING, STOPPING, STOPPED, WAITING = "tracking", "holding", "stopping
 
 
 def _smoothstep(s):
-    s = np.clip(s, 0.0, 1.0)
+    s = min(max(s, 0.0), 1.0) if isinstance(s, float) else np.clip(s, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
 
 

@@ -371,7 +371,7 @@ class PhaseClock(LeafSystem):
         self.DeclareStateOutputPort("phase", self._phase)
 
     def _update(self, context, state):
-        s = float(np.clip(self._scale.Eval(context)[0], 0.0, 1.0))
+        s = min(max(float(self._scale.Eval(context)[0]), 0.0), 1.0)  # np.clip's value, without its call
         state.get_mutable_vector(self._phase).SetAtIndex(0, context.get_discrete_state(self._phase)[0]
                                                           + s * self.period)
 
@@ -618,10 +618,14 @@ class CoupledTarget(LeafSystem):
         self.chain = chain if isinstance(chain, RoleChain) else RoleChain(chain, "left")
         self.leader = leader
         self.T_obj = self.chain.transform(leader)  # names a bad side now, not on the first tick
+        self._T_t = tuple(np.asarray(self.T_obj, float).tolist())
         self._cmd = self.DeclareAbstractInputPort("leader_command", AbstractValue.Make(_IDENTITY.copy()))
-        self.DeclareAbstractOutputPort("target", lambda: AbstractValue.Make(_IDENTITY.copy()),
-                                       lambda c, o: o.set_value(self.chain.follower_poses(
-                                           self._cmd.Eval(c), self.leader, validate=False)))
+        self.DeclareAbstractOutputPort("target", lambda: AbstractValue.Make(_IDENTITY.copy()), self._calc_target)
+
+    def _calc_target(self, context, out):
+        # RoleChain.follower_poses (compose_pose7 by T_obj or its inverse) for the one command, on floats
+        # (drake_lfd.perception.scalar_se3: bitwise its arithmetic).
+        out.set_value(np.array(ss.compose_pose7(np.asarray(self._cmd.Eval(context), float).tolist(), self._T_t)))
 
 
 class CarryCommand(LeafSystem):
@@ -729,7 +733,7 @@ class GraspTriggeredBox(KinematicBox):
             discrete_state.get_mutable_vector(self._state).SetFromVector(s)
         elif held:
             # Riding with the holder: the pose follows from these arm positions, when asked for.
-            discrete_state.get_mutable_vector(self._ride).SetFromVector(np.r_[1.0, q])
+            discrete_state.get_mutable_vector(self._ride).SetFromVector(np.concatenate(([1.0], q)))
         else:
             # Released: it stays where it was let go.
             s[8:15] = self._riding_pose(q, s[1:8])

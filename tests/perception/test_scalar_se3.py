@@ -92,3 +92,15 @@ def test_rate_limit_matches_the_numpy_formula_and_cuts_back_only_beyond_the_limi
         else:
             assert np.linalg.norm(out[:3] - prev[:3]) <= 0.01 * (1 + 1e-9)
             assert np.linalg.norm(se3.log_map(out[3:], prev[3:])) <= 0.02 * (1 + 1e-9)
+
+
+def test_the_commands_increment_matches_the_numpy_formula():
+    from drake_lfd.perception.follower import increment_pose7
+
+    rng = np.random.default_rng(4)
+    pairs = []
+    for _ in range(N):
+        c, a, b = (np.r_[rng.normal(size=3), q] for q in _quats(rng, 3))
+        q = se3.quat_multiply(se3.quat_multiply(b[3:], se3.quat_conjugate(a[3:])), c[3:])
+        pairs.append((increment_pose7(c, a, b), np.concatenate([c[:3] + (b[:3] - a[:3]), q / np.linalg.norm(q)])))
+    _check(pairs)
