@@ -100,6 +100,8 @@ class PickAndPlaceOptions:
     box_width: float | None = None
     press_depth: float | None = None
     uncoupled: bool = False
+    #: kinematic only: run a schedule the pre-run check finds out of reach (the IK saturates; to study that)
+    allow_unreachable: bool = False
     follower_goal_yaw: float = 0.0
     demo: str = "box_demo"
     duration: float | None = None
@@ -225,6 +227,21 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
         elif clear is not None and not clear.ok:
             msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
+
+
+def _refuse_unreachable(reach: list, physical: bool, allowed: bool) -> None:
+    """Refuse, before the run, a schedule whose goal or carry :func:`reachability_report` found out of reach.
+
+    A physical run would drop or crush the box; a kinematic one would saturate its IK and open the closed
+    chain through the box by centimetres. ``allowed`` (``--allow-unreachable``, kinematic only) runs it anyway.
+    """
+    if not reach:
+        return
+    if physical:
+        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
+    if not allowed:
+        raise DrakeLfdError("--goal: refused before the run: " + "; ".join(reach)
+                            + " (--allow-unreachable runs it anyway: the IK saturates and the chain opens)")
 
 
 def late_change_report(goal_events, via_names, via_times) -> list:
@@ -399,9 +416,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     checked = scenario.clearance.enabled
     reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
                                 defer=scenario.fixed_model_names if checked else ())
-    if physical and reach:
-        # A physical run with an unreachable hold would drop or crush the box: refuse it.
-        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
+    _refuse_unreachable(reach, physical, o.allow_unreachable)
     keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
 
     def learn(*args):
@@ -424,8 +439,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         goal_events = swap_events(goal_events, swaps, skill, skill.leader_side)
         shifted = [g for _, g in goal_events if not any(np.array_equal(g.keyframes, h.keyframes) for h in goals)]
         moved = reachability_report(scenario, shifted, q_start=q0) if shifted else []
-        if physical and moved:
-            raise PhysicalSetupError("physical run refused: " + "; ".join(moved))
+        _refuse_unreachable(moved, physical, o.allow_unreachable)
         reach = reach + moved
         messages.append("roles swap: " + ", ".join(f"{side} leads from {t:g} s" for t, side, _ in swaps))
     # A stream, a swap or the browser: one carry (a long --duration only runs on).

@@ -44,6 +44,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                     help="override the scenario box's width (m); T_obj and the grasp offsets follow from it")
     ap.add_argument("--press-depth", type=float, default=None,
                     help="override the scenario's grasp.press_depth (m): how far the palm targets lie inside the faces")
+    ap.add_argument("--allow-unreachable", action="store_true",
+                    help="kinematic mode: run a schedule the pre-run check finds out of reach instead of refusing it "
+                         "(the IK saturates and the closed chain opens; to study that)")
     ap.add_argument("--uncoupled", action="store_true",
                     help="for comparison: the follower adapted on its own to its own goal, without T_obj")
     ap.add_argument("--leader-prior", choices=("frames", "additive"), default="frames",
@@ -111,3 +114,6 @@ def check_run_modes(args) -> None:
         raise DrakeLfdError("--interactive: needs --realtime (the goal is moved by hand while the robot moves)")
     if args.interactive and args.no_meshcat:
         raise DrakeLfdError("--interactive: the controls are on the Meshcat page; not with --no-meshcat")
+    if args.allow_unreachable and not args.kinematic:
+        raise DrakeLfdError("--allow-unreachable: kinematic mode only (a physical run with an unreachable hold "
+                            "would drop or crush the box); add --kinematic")

@@ -38,12 +38,37 @@ def test_default_run_meets_the_kinematic_targets(run_pick_and_place):
 
 
 def test_unreachable_goal_is_reported_and_the_arms_stay_within_limits(run_pick_and_place):
-    # The slot moved 0.6 m beyond the rack: out of both arms' reach.
-    s = _run(run_pick_and_place, goal="high_front@0,high_back+dx0.6@4.5")
+    # The slot moved 0.6 m beyond the rack: out of both arms' reach. Run anyway (it is refused by default).
+    s = _run(run_pick_and_place, goal="high_front@0,high_back+dx0.6@4.5", allow_unreachable=True)
     assert s["joint_limit_violations"] == 0 and not s["nonfinite_joint_commands"]
     assert s["box_final_position_error_m"] > 0.02
     assert any("unreachable" in m or "saturated" in m for m in s["messages"])
     assert any("not reached" in m for m in s["messages"])
+
+
+@pytest.mark.parametrize("goal, width, reason", [
+    # 0.6 m beyond the rack.
+    ("high_front@0,high_back+dx0.6@4.5", None, "looks unreachable"),
+    # Drawn by bench_generalization (seed 1, #8): deeper, turned, a wide box -- the left elbow would have to
+    # straighten past the IK's margin on the way in.
+    ("low_front@0,high_back@4.60,high_back+yaw-11.8+dy0.009+dx0.007@5.39", "0.2301", "would not be clear"),
+])
+def test_an_out_of_reach_schedule_is_refused_before_the_fit_in_kinematic_mode_too(goal, width, reason):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    cmd = [sys.executable, str(ROOT / "diagrams" / "pick_and_place.py"), "--kinematic", "--no-meshcat",
+           "--goal", goal] + (["--box-width", width] if width else [])
+    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert "refused before the run" in run.stderr and reason in run.stderr and "--allow-unreachable" in run.stderr
+    assert "simulating" not in run.stderr
+
+
+def test_allow_unreachable_is_refused_on_a_physical_run():
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    run = subprocess.run([sys.executable, str(ROOT / "diagrams" / "pick_and_place.py"), "--allow-unreachable",
+                          "--no-meshcat"], cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 2 and "--allow-unreachable: kinematic mode only" in run.stderr, run.stderr[-2000:]
+    assert "learning" not in run.stderr
 
 
 def test_bad_goal_name_is_a_clear_error_before_the_fit():
