@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_lfd.authoring import write_or_check
 from drake_lfd.files import models_dir
 
 PI = math.pi
@@ -570,15 +571,7 @@ def main(argv=None):
     parser.add_argument("--check", action="store_true",
                         help="fail if the output file differs from the model")
     args = parser.parse_args(argv)
-    text = build_urdf()
-    if args.check:
-        current = args.output.read_text() if args.output.exists() else ""
-        if current != text:
-            print(f"{args.output} is stale: rerun models/adam/generate_adam_urdf.py")
-            return 1
-        return 0
-    args.output.write_text(text)
-    return 0
+    return write_or_check(args.output, build_urdf(), args.check, "models/adam/generate_adam_urdf.py")
 
 
 if __name__ == "__main__":

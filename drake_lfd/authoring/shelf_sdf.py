@@ -17,6 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from drake_lfd.authoring import write_or_check
 from drake_lfd.files import models_dir
 
 #: Board depth (x), width (y) and thickness, m.
@@ -93,15 +94,7 @@ def main(argv=None):
                         default=models_dir() / "scene" / "shelf.sdf")
     parser.add_argument("--check", action="store_true")
     args = parser.parse_args(argv)
-    text = build_sdf()
-    if args.check:
-        current = args.output.read_text() if args.output.exists() else ""
-        if current != text:
-            print(f"{args.output} is stale: rerun models/scene/generate_shelf_sdf.py")
-            return 1
-        return 0
-    args.output.write_text(text)
-    return 0
+    return write_or_check(args.output, build_sdf(), args.check, "models/scene/generate_shelf_sdf.py")
 
 
 if __name__ == "__main__":
