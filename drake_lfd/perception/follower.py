@@ -217,9 +217,14 @@ class CarryWindow:
 
     def condition(self, before, last, target) -> np.ndarray:
         """Window poses (len(tau), 7) through ``before`` (-dt), ``last`` (0) and ``target`` (dt)."""
-        P = np.vstack([before, last, target]).astype(float)
-        q0 = last[3:] / np.linalg.norm(last[3:])
-        rel = np.concatenate([P[:, :3] - last[:3], log_map(P[:, 3:], q0)], axis=1)
+        # Three poses relative to the last command, on floats (drake_lfd.perception.scalar_se3: the numpy
+        # path's arithmetic, bitwise); the window's rows after them are mapped back in one numpy call.
+        last = np.asarray(last, float)
+        lt = last.tolist()
+        q0t = ss.unit4(lt[3:])
+        rel = np.array([[p[0] - lt[0], p[1] - lt[1], p[2] - lt[2], *ss.log_map(p[3:], q0t)]
+                        for p in (np.asarray(before, float).tolist(), lt, np.asarray(target, float).tolist())])
+        q0 = np.array(q0t)
         if not np.isfinite(rel).all():  # checked once here: the adapter's trusted path does not check
             raise DrakeLfdError("carry window: the poses it is conditioned on contain NaN or inf")
         six = self._ad.condition_trusted(rel)
