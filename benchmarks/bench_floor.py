@@ -669,20 +669,54 @@ class TickFloors:
             return self.foll.exp_into(self.foll.anchor(now, value, rate, resid))
         return fn
 
-    def command_fn(self, leader_after):
+    def command_fn(self, leader, follower, leader_done: bool = False):
+        """The follower command: the follower plan's rows with the held ones ``leader * T_obj``, and the
+        release's step spread out (the offset at the release, ``X_leader(t_b) T_obj`` against the follower's
+        own pose there, decaying by a fixed smoothstep over the samples between the release and the released
+        via-pose: the offset's position part scaled, its rotation's log once and the exp of each fraction,
+        one quaternion product per such sample).  What depends on the grid only (which samples are held,
+        the smoothstep's weights) is precomputed.  ``leader_done``: the leader's part (its held samples and
+        its pose at the release composed with ``T_obj``) was made on the leader plan's own tick, and a
+        follower's re-adaptation a tick later does not make it again."""
         t_a, t_b = self.skill.hold_interval
-        held = (leader_after.t >= t_a - 1e-9) & (leader_after.t <= t_b + 1e-9)
-        return lambda: self.compose(leader_after.poses[held])
+        t_r = float(self.skill.t_released)
+        t = leader.t
+        held = np.flatnonzero((t >= t_a - 1e-9) & (t <= t_b + 1e-9))
+        after = np.flatnonzero((t > t_b + 1e-9) & (t < t_r - 1e-9))
+        u = (t[after] - t_b) / (t_r - t_b)
+        keep = (1.0 - u * u * (3.0 - 2.0 * u))[:, None]
+        tb = np.array([t_b])
+        conj = np.array([-1.0, -1.0, -1.0, 1.0])
+        done = (self.compose(leader.poses[held]), self.compose(_lerp_rows(t, leader.poses, tb))[0])
 
-    def sample_fn(self, traj):
+        def fn():
+            poses = follower.poses.copy()
+            rows, at_b = done if leader_done else (self.compose(leader.poses[held]),
+                                                   self.compose(_lerp_rows(t, leader.poses, tb))[0])
+            poses[held] = rows
+            own_b = _lerp_rows(follower.t, follower.poses, tb)[0]
+            poses[after, :3] += keep * (at_b[:3] - own_b[:3])
+            v = FramesFloor._log(self.lead, (_left(at_b[3:]) @ (own_b[3:] * conj))[None, :])
+            part = FramesFloor._exp(self.lead, keep * v)
+            poses[after, 3:] = np.einsum("fij,fj->fi", _left(part), poses[after, 3:])
+            return poses
+        return fn
+
+    def sample_fn(self, traj, T_obj=None):
+        """Both samplers' lookups: a lerp of the trajectory and its ``RigidTransform`` each; with ``T_obj`` (a
+        tick in the hold), the follower's command is the leader's pose at the read time composed with it (the
+        chain exact between samples too), one ``RigidTransform`` product more."""
         k, s = traj.t.size // 2, 0.37
         a, b = traj.poses[k], traj.poses[k + 1]
+        X_T = None if T_obj is None else RigidTransform(Quaternion(wxyz=np.r_[T_obj[6], T_obj[3:6]]), T_obj[:3])
 
         def fn():
             p = (1.0 - s) * a + s * b
             q = p[3:] / np.sqrt(p[3:] @ p[3:])
             return RigidTransform(Quaternion(wxyz=[q[3], q[0], q[1], q[2]]), p[:3])
-        return lambda: (fn(), fn())
+        if X_T is None:
+            return lambda: (fn(), fn())
+        return lambda: (fn(), fn().multiply(X_T))
 
 
 class _CpuClock:
@@ -736,8 +770,13 @@ def tick_events(task, stages, ctx, repeat):
         before = leader[i - 1][1] if i else None
         now = float(after.meta["anchor_time"])
         plan = stages.task.plan(goal_of[after.revision]) if i else stages.task.plan(stages.goals.events[0][1])
+        # The follower adapts when the coupling sees the new leader plan: its own history says when.
+        f_i = next((j for j, (c, tr) in enumerate(follower) if tr.revision == after.revision), None)
+        # the command on the leader's tick: the new leader plan with the follower plan in effect then
+        f_then = follower[f_i - 1][1] if f_i else follower[0][1]
         fns = {"leader adaptation": tf.leader_fn(plan.leader, before, now),
-               "coupling_command": tf.command_fn(after)}
+               "coupling_command": _checked(tf.command_fn(after, f_then),
+                                            stages.coupling.command(after, f_then).poses, "coupling_command")}
         if tf.repair is not None:
             fns["scene check, groups"] = tf.clearance_fn(after.poses, now if i else -np.inf)
             fns["scene check, one library sweep"] = tf.sweep_fn(after.poses, now if i else -np.inf)
@@ -754,14 +793,14 @@ def tick_events(task, stages, ctx, repeat):
             finally:
                 stages.leader._repair = repair
             replay[tick(clock)] = ("leader", w, cpu)
-        # The follower adapts when the coupling sees the new leader plan: its own history says when.
-        f_i = next((j for j, (c, tr) in enumerate(follower) if tr.revision == after.revision), None)
         if f_i is not None:
             f_clock, f_after = follower[f_i]
             fns = {"coupling_via + follower adaptation": tf.follower_fn(
                 after, follower[f_i - 1][1] if f_i else None, float(f_after.meta["anchor_time"]), plan)}
             if tick(f_clock) != tick(clock):
-                fns["coupling_command (follower)"] = tf.command_fn(after)
+                fns["coupling_command (follower)"] = _checked(
+                    tf.command_fn(after, f_after, leader_done=True), stages.coupling.command(after, f_after).poses,
+                    "coupling_command (follower)")
             add(tick(f_clock), fns)
             if f_i:
                 f_before, f_now = follower[f_i - 1][1], float(f_after.meta["anchor_time"])
@@ -772,8 +811,18 @@ def tick_events(task, stages, ctx, repeat):
                                "floor": fns["coupling_via + follower adaptation"]}, repeat, number=1, cpu=cpu)
                 replay[tick(f_clock)] = ("coupling_via + follower", w, cpu)
     cpu = {}
-    wall = alternate({"samplers": tf.sample_fn(leader[-1][1])}, 200, cpu=cpu)
-    return events, (wall["samplers"], cpu["samplers"]), replay
+    wall = alternate({"samplers": tf.sample_fn(leader[-1][1]),
+                      "samplers, in the hold": tf.sample_fn(leader[-1][1], stages.coupling.T_obj)}, 200, cpu=cpu)
+    return events, {k: (wall[k], cpu[k]) for k in wall}, replay
+
+
+def _checked(fn, ours, what):
+    """``fn`` after checking that it computes ``ours`` (to 1e-12): a floor must do the stage's work."""
+    got = fn()
+    if got.shape != ours.shape or not np.allclose(got, ours, rtol=0.0, atol=1e-12):
+        raise AssertionError(f"the floor of {what} does not compute its result "
+                             f"(worst {np.max(np.abs(got - ours)):.2e})")
+    return fn
 
 
 def tick_table(runs: int, repeat: int = 30):
@@ -797,12 +846,15 @@ def tick_table(runs: int, repeat: int = 30):
                     stage_tick.setdefault(k, {})[stage] = sec
             c = int(cpu_clock)
             rows = []
+            t_a, t_b = task.skill.hold_interval
+            phase = carry.telemetry.phase_at(np.array(sorted(per_tick), float) / TICK_HZ + 1.0 / TICK_HZ)
+            in_hold = dict(zip(sorted(per_tick), (phase >= t_a - 1e-9) & (phase <= t_b + 1e-9)))
             for k in sorted(per_tick):
-                floor = (samplers[c] if "samplers" in stage_tick[k] else 0.0) + \
-                    sum(v[c] for v in events.get(k, {}).values())
+                sam = samplers["samplers, in the hold" if in_hold[k] else "samplers"][c]
+                floor = (sam if "samplers" in stage_tick[k] else 0.0) + sum(v[c] for v in events.get(k, {}).values())
                 rows.append((k, per_tick[k], floor))
             out[cpu_clock].append(np.array(rows))
-            last = (events, stage_tick, samplers, replay) if cpu_clock else last
+            last = (events, stage_tick, samplers, replay, in_hold) if cpu_clock else last
     print(f"\npick-and-place LfD stages per tick (kinematic, default schedule, no Meshcat), {runs} runs x 2 clocks; "
           f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after\n")
     print("| per-tick LfD stages | clock | measured (ms) | floor (ms) | measured / floor | target |")
@@ -819,7 +871,7 @@ def tick_table(runs: int, repeat: int = 30):
         heavy = a[:, 2] > 0.05e-3 + np.median(a[:, 2])
         print(f"| the {int(heavy.sum())} ticks with a goal's work (sum) | {name} | {m[heavy].sum():.3f} | "
               f"{f[heavy].sum():.3f} | {m[heavy].sum() / f[heavy].sum():.2f} | |")
-    events, stage_tick, samplers, replay = last
+    events, stage_tick, samplers, replay, in_hold = last
     print("\nour adaptations on the goal ticks' own inputs, replayed outside the simulation (the leader's without "
           "its scene check), against their floors: best of alternated batches (ms)\n")
     print("| tick | what | ours, wall | floor, wall | ratio | ours, CPU | floor, CPU | ratio on CPU | target |")
@@ -835,7 +887,7 @@ def tick_table(runs: int, repeat: int = 30):
     for k in sorted(events):
         st = stage_tick.get(k, {})
         fl = {n: v[1] for n, v in events[k].items()}
-        fl["samplers"] = samplers[1]
+        fl["samplers"] = samplers["samplers, in the hold" if in_hold.get(k) else "samplers"][1]
         meas = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in sorted(st.items()))
         flo = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in fl.items())
         print(f"| {k} | {meas} | {flo} | {sum(st.values()) / sum(fl.values()):.2f} |")

@@ -32,6 +32,10 @@ def couple(leader_poses, T_obj) -> np.ndarray:
     return compose_pose7(leader_poses, np.broadcast_to(np.asarray(T_obj, float), leader_poses.shape))
 
 
+#: rows up to which :class:`GraspCompose` composes in scalar arithmetic
+_SCALAR_ROWS = 8
+
+
 class GraspCompose:
     """:func:`couple` for one fixed ``T_obj``, bitwise, with ``T_obj``'s half of the product made once.
 
@@ -85,13 +89,29 @@ class GraspCompose:
         if rows is False:
             return couple(a, self.T_obj)
         qa = as_unit_quaternions(a[..., 3:], "pose quaternion")
-        u, w = qa[:, :3], qa[:, 3:]
-        u1, u2 = u[:, [1, 2, 0]], u[:, [2, 0, 1]]
-        t = 2.0 * (u1 * self._va - u2 * self._vb)
-        p = a[:, :3] + ((self.T_obj[:3] + w * t) + (u1 * t[:, [2, 0, 1]] - u2 * t[:, [1, 2, 0]]))
-        b1, b2, b3, b4 = rows
-        q = w * b1 + qa[:, 0:1] * b2 + qa[:, 1:2] * b3 + qa[:, 2:3] * b4
+        if a.shape[0] <= _SCALAR_ROWS:
+            p, q = self._scalar_rows(a, qa, rows)
+        else:
+            u, w = qa[:, :3], qa[:, 3:]
+            u1, u2 = u[:, [1, 2, 0]], u[:, [2, 0, 1]]
+            t = 2.0 * (u1 * self._va - u2 * self._vb)
+            p = a[:, :3] + ((self.T_obj[:3] + w * t) + (u1 * t[:, [2, 0, 1]] - u2 * t[:, [1, 2, 0]]))
+            b1, b2, b3, b4 = rows
+            q = w * b1 + qa[:, 0:1] * b2 + qa[:, 1:2] * b3 + qa[:, 2:3] * b4
         return np.concatenate([p, q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))], axis=-1)
+
+    def _scalar_rows(self, a, qa, rows):
+        """The vectorized branch's positions and unnormalized quaternions for a few rows, in scalar arithmetic
+        (the same operations, in the same order: numpy's per-call cost on a handful of rows exceeds them)."""
+        v0, v1, v2 = self.T_obj[:3].tolist()
+        b1, b2, b3, b4 = (r.tolist() for r in rows)
+        ps, qs = [], []
+        for (px, py, pz), (ux, uy, uz, w) in zip(a[:, :3].tolist(), qa.tolist()):
+            t0, t1, t2 = 2.0 * (uy * v2 - uz * v1), 2.0 * (uz * v0 - ux * v2), 2.0 * (ux * v1 - uy * v0)
+            ps.append([px + ((v0 + w * t0) + (uy * t2 - uz * t1)), py + ((v1 + w * t1) + (uz * t0 - ux * t2)),
+                       pz + ((v2 + w * t2) + (ux * t1 - uy * t0))])
+            qs.append([w * b1[i] + ux * b2[i] + uy * b3[i] + uz * b4[i] for i in range(4)])
+        return np.array(ps), np.array(qs)
 
 
 def turn_from_identity(q_off, fractions) -> np.ndarray:

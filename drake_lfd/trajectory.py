@@ -53,25 +53,48 @@ class PoseTrajectory:
     def at(self, time: float) -> np.ndarray:
         """pose7 at ``time`` (clamped to the grid): lerp position, nlerp quaternion."""
         k, s = self._bracket(time)
-        a, b = self.poses[k], self.poses[k + 1]
-        out = (1.0 - s) * a + s * b
-        if a[3:] @ b[3:] < 0:  # the shorter way round
-            out[3:] = (1.0 - s) * a[3:] - s * b[3:]
+        # The lerp in scalar arithmetic (numpy's per-call overhead on seven values costs more than it), the
+        # same IEEE operations as ``(1 - s) a + s b`` elementwise; the two dot products stay numpy's own on the
+        # same layout (a row's quaternion, and the result's), so that their rounding is the one they had.
+        r = 1.0 - s
+        a, b = self.poses[k].tolist(), self.poses[k + 1].tolist()
+        if self._flipped(k):  # the shorter way round
+            out = np.array([r * a[0] + s * b[0], r * a[1] + s * b[1], r * a[2] + s * b[2],
+                            r * a[3] - s * b[3], r * a[4] - s * b[4], r * a[5] - s * b[5], r * a[6] - s * b[6]])
+        else:
+            out = np.array([r * a[0] + s * b[0], r * a[1] + s * b[1], r * a[2] + s * b[2],
+                            r * a[3] + s * b[3], r * a[4] + s * b[4], r * a[5] + s * b[5], r * a[6] + s * b[6]])
         out[3:] /= np.sqrt(out[3:] @ out[3:])
         return out
+
+    def _flipped(self, k: int) -> bool:
+        """Whether the quaternions of samples ``k`` and ``k + 1`` are on opposite sides (kept per segment)."""
+        got = self.meta.get("_flips")
+        if got is None or got[0] is not self.poses:  # (a meta dict handed on to another trajectory's poses)
+            got = self.meta["_flips"] = (self.poses, {})
+        flips = got[1]
+        f = flips.get(k)
+        if f is None:
+            f = flips[k] = bool(self.poses[k, 3:] @ self.poses[k + 1, 3:] < 0)
+        return f
 
     def positions(self) -> np.ndarray:
         return self.poses[:, :3]
 
     def sample(self, times) -> np.ndarray:
         """pose7 rows (N, 7) at ``times`` (N,): :meth:`at` for many times at once (vectorized)."""
-        times = np.clip(np.asarray(times, float), self.t[0], self.t[-1])
-        k = np.clip(np.searchsorted(self.t, times, side="right") - 1, 0, self.t.size - 2)
-        s = np.clip((times - self.t[k]) / (self.t[k + 1] - self.t[k]), 0.0, 1.0)[:, None]
+        # np.clip's values through minimum / maximum (a third of its call's cost), and the short way round
+        # as a sign on s (``x + (-s) y`` is ``x - s y`` exactly) rather than masked assignments.
+        t = self.t
+        times = np.minimum(np.maximum(np.asarray(times, float), t[0]), t[-1])
+        k = np.minimum(np.maximum(np.searchsorted(t, times, side="right") - 1, 0), t.size - 2)
+        s = np.minimum(np.maximum((times - t[k]) / (t[k + 1] - t[k]), 0.0), 1.0)[:, None]
         a, b = self.poses[k], self.poses[k + 1]
-        out = (1.0 - s) * a + s * b
+        r = 1.0 - s
+        out = r * a + s * b
         flip = np.einsum("ij,ij->i", a[:, 3:], b[:, 3:]) < 0  # the shorter way round
-        out[flip, 3:] = (1.0 - s[flip]) * a[flip, 3:] - s[flip] * b[flip, 3:]
+        if flip.any():
+            out[:, 3:] = r * a[:, 3:] + (s * np.where(flip, -1.0, 1.0)[:, None]) * b[:, 3:]
         out[:, 3:] /= np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
         return out
 

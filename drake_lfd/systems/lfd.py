@@ -31,7 +31,7 @@ from drake_lfd.coupling import GraspCompose, turn_from_identity
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
-from drake_lfd.se3 import as_unit_quaternions, quat_conjugate, quat_multiply
+from drake_lfd.se3 import as_unit_quaternions, quat_multiply
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
@@ -522,9 +522,28 @@ class _ChainGrid:
     and the fraction of the release's offset kept at each of those."""
 
     t: np.ndarray
-    held: np.ndarray
-    after: np.ndarray
+    held: "slice | np.ndarray"
+    after: "slice | np.ndarray"
     keep: np.ndarray
+    hold: tuple
+
+
+def _as_slice(mask: np.ndarray):
+    """The samples of ``mask`` as a slice when they are one run (a sorted grid's interval), else their indices:
+    the same rows either way, a slice copied without gathering."""
+    idx = np.flatnonzero(mask)
+    if idx.size and idx[-1] - idx[0] + 1 == idx.size:
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx if idx.size else slice(0, 0)
+
+
+def _offset_rotation(at_b, own_b) -> np.ndarray:
+    """``quat_multiply(at_b[3:], quat_conjugate(own_b[3:]))`` for two poses (7,), in scalar arithmetic
+    (the same operations in the same order)."""
+    ax, ay, az, aw = at_b[3:].tolist()
+    bx, by, bz, bw = (-own_b[3:6]).tolist() + [float(own_b[6])]
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
 
 
 class Se3Coupling(LeafSystem):
@@ -595,7 +614,6 @@ class Se3Coupling(LeafSystem):
     def chain_command(self, leader: PoseTrajectory, follower: PoseTrajectory, T_obj) -> PoseTrajectory:
         """``follower``'s command: ``leader * T_obj`` while held, its own trajectory after (the step spread out)."""
         T_obj = np.asarray(T_obj, float)
-        t_a, t_b = self.skill.hold_interval
         grid = self._grid_parts(leader.t)
         held_rows, at_b = self._leader_parts(leader, T_obj, grid)
         poses = follower.poses.copy()
@@ -605,16 +623,16 @@ class Se3Coupling(LeafSystem):
         # which in one tick asks a joint for most of its speed) is spread out: the offset at the
         # release decays smoothly to zero by the released via-pose.  (Not a blend towards the chain:
         # that would make the free palm follow the leader's retreat, back into the box.)
-        if grid.after.size:
-            own_b = follower.at(t_b)
-            after, keep = grid.after, grid.keep
-            poses[after, :3] += keep[:, None] * (at_b[:3] - own_b[:3])
+        if grid.keep.size:
+            own_b = follower.at(grid.hold[1])
+            after = grid.after
+            poses[after, :3] += grid.keep[:, None] * (at_b[:3] - own_b[:3])
             # The rotation offset in the world frame, a decaying fraction of it applied on the left.
-            q_off = quat_multiply(at_b[3:], quat_conjugate(own_b[3:]))
-            poses[after, 3:] = quat_multiply(turn_from_identity(q_off, keep), poses[after, 3:])
+            poses[after, 3:] = quat_multiply(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
+                                             poses[after, 3:])
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
                                      meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
-                                     hold=(float(t_a), float(t_b)))
+                                     hold=grid.hold)
 
     # Memos of pure functions of their keys (set up on first use: a subclass may not run this __init__).
     _grid_cache = _lead_cache = _composers = None
@@ -623,9 +641,9 @@ class Se3Coupling(LeafSystem):
         """:func:`~drake_lfd.coupling.couple` with ``T_obj`` (7,) as a :class:`~drake_lfd.coupling.GraspCompose`
         (bitwise the same), made once per transform."""
         T_obj = np.asarray(T_obj, float)
-        key = T_obj.tobytes()
         if self._composers is None:
             self._composers = {}
+        key = T_obj.tobytes()
         compose = self._composers.get(key)
         if compose is None:
             compose = self._composers[key] = GraspCompose(T_obj)
@@ -645,21 +663,21 @@ class Se3Coupling(LeafSystem):
         if not (after.any() and t_r > t_b):
             after = np.zeros_like(after)
         u = (t[after] - t_b) / (t_r - t_b)
-        got = self._grid_cache = _ChainGrid(t, np.flatnonzero((t >= t_a - 1e-9) & (t <= t_b + 1e-9)),
-                                            np.flatnonzero(after), 1.0 - u * u * (3.0 - 2.0 * u))
+        got = self._grid_cache = _ChainGrid(t, _as_slice((t >= t_a - 1e-9) & (t <= t_b + 1e-9)), _as_slice(after),
+                                            1.0 - u * u * (3.0 - 2.0 * u), (float(t_a), float(t_b)))
         return got
 
     def _leader_parts(self, leader: PoseTrajectory, T_obj: np.ndarray, grid: "_ChainGrid"):
         """The held samples composed with ``T_obj`` and the chain's pose at the release: the leader's part of
         the command, made once per leader trajectory (the follower's re-adaptation a tick later reuses it)."""
-        key = T_obj.tobytes()
         got = self._lead_cache
-        if got is not None and got[0] is leader and got[1] == key and got[2] is grid:
+        if got is not None and got[0] is leader and got[2] is grid and (got[1] is T_obj or
+                                                                       np.array_equal(got[1], T_obj)):
             return got[3], got[4]
         compose = self.composer(T_obj)
         held_rows = compose(leader.poses[grid.held])
-        at_b = compose(leader.at(self.skill.hold_interval[1])[None, :])[0] if grid.after.size else None
-        self._lead_cache = (leader, key, grid, held_rows, at_b)
+        at_b = compose(leader.at(grid.hold[1])[None, :])[0] if grid.keep.size else None
+        self._lead_cache = (leader, T_obj, grid, held_rows, at_b)
         return held_rows, at_b
 
     # Both outputs are recomputed only when an input's revision changed, not on every tick.
@@ -755,9 +773,11 @@ class PoseSampler(LeafSystem):
                                        prerequisites_of_calc=needs)
 
     def _calc(self, context, out):
+        # Evaluating the inputs runs what they depend on when it changed (the coupling's command, the
+        # governor's phase, which on a goal's tick renews its profile); those are their own stages, not this one.
         traj = self._traj.Eval(context)
-        t0 = _time.perf_counter()
         at = context.get_time() + self.lookahead if self._phase is None else float(self._phase.Eval(context)[0])
+        t0 = _time.perf_counter()
         out.set_value(pose7_to_rigid_transform(traj.at(at)))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, "samplers")

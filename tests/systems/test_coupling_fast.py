@@ -42,7 +42,7 @@ def reference_chain_command(skill, leader, follower, T_obj):
     return poses
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 5, 17, 183, 400])
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 9, 17, 183, 400])
 def test_grasp_compose_is_couple_bitwise(n):
     rng = np.random.default_rng(n)
     for trial in range(40):
