@@ -58,7 +58,9 @@ on the kinematic station, default schedule, no Meshcat, against the floor of
 each tick (:class:`TickFloors`):
 
 * an ordinary tick: the two samplers' trajectory lookups and ``RigidTransform``
-  (the port's type); the adapters and the coupling only compare revisions;
+  (the port's type) -- in the hold, the follower's pose composed with
+  ``T_obj`` (its command is the leader's pose at the read time on the chain);
+  the adapters and the coupling only compare revisions;
 * the first tick and each goal change's ticks: also the floors of the work
   that tick must do -- on the leader's tick its anchored frame-aware
   adaptation (targets made as the tick must: passed via-poses from the plan in
@@ -66,9 +68,14 @@ each tick (:class:`TickFloors`):
   new plan once on the samples after the anchor (the lesser of a read of the
   distance field per probe group and sample with exact reads where that
   bound comes within the check's cutoff, and one pass of the library's own
-  broad-phase sweep) and the follower command; on the
-  follower's tick (one later: it sees the new leader plan then) the
-  coupling's via-poses, its anchored adaptation and the command again.
+  broad-phase sweep), the follower command (the new plan's held samples
+  composed with ``T_obj`` into the follower plan's rows, and the release's
+  step spread out) and the new plan's part of the follower's via-poses (the
+  plan at the held via times, composed); on the follower's tick (one later:
+  it sees the new leader plan then) the rest of the coupling's via-poses
+  (the goal's), the follower's anchored adaptation and the command again
+  (the follower's rows and the release's step: the leader's part was made on
+  its own tick).
 
 Each run is made twice, the stages' latency log once on the wall clock and
 once on this thread's CPU time (a loaded machine preempts a tick's Python
@@ -85,6 +92,7 @@ import argparse
 import bisect
 import contextlib
 import io
+import math
 import os
 import sys
 import time
@@ -529,10 +537,15 @@ def _lerp_rows(t, poses, times):
     return out
 
 
+_P1, _P2 = np.array([1, 2, 0]), np.array([2, 0, 1])  # a x b = a[_P1] b[_P2] - a[_P2] b[_P1]
+
+
 class TickFloors:
     """The least work of the pick-and-place's LfD stages on one tick (module docstring), on one run's arrays.
 
-    * every tick, the two samplers: a trajectory lookup each and its ``RigidTransform`` (the port's type);
+    * every tick, the two samplers: a trajectory lookup each and its ``RigidTransform`` (the port's type); in
+      the hold, the follower's ``RigidTransform`` times ``T_obj``'s (the command composes the leader's pose at the
+      read time, so the chain holds between samples too);
     * a goal tick (an adaptation in the leader's history), on top:
       - the leader's anchored frame-aware adaptation (:class:`FramesFloor`), its targets made as the tick
         must: the via-poses already passed replaced by the plan in effect there, and the anchor's pose and
@@ -543,10 +556,13 @@ class TickFloors:
         field's Lipschitz bound certifies far groups), the member points of groups whose bound comes
         within the check's cutoff read exactly (a probe of 16 points or fewer read directly), and (b) one
         pass of the library's own broad-phase sweep (:func:`~drake_lfd.repair.sweep`) on those samples;
-      - the coupling's follower via-poses (the new plan looked up at the held via times, composed with
-        ``T_obj``), the follower's anchored additive adaptation (:class:`Floors`: the via-poses' log map,
-        its own anchor looked up the same way), and the follower command (the held samples composed
-        with ``T_obj``);
+      - the follower command (:meth:`command_fn`: the held samples composed with ``T_obj`` into the follower
+        plan's rows, and the release's step spread out) and the new plan's part of the follower's via-poses
+        (:meth:`held_via_fn`: the plan looked up at the held via times, composed with ``T_obj``) -- both on the
+        leader plan's tick, where the implementation makes them;
+      - on the follower's tick, the follower's via-poses (the goal's rows with the plan's part in them), its
+        anchored additive adaptation (:class:`Floors`: the via-poses' log map, its own anchor looked up the
+        same way), and the command again without the leader's part (made the tick before);
     * the task's via-poses: the schedule is planned before the run, so its tick is a lookup (0).
 
     Every floor is timed on the run's own inputs (best of alternated batches, CPU time beside wall).
@@ -566,12 +582,14 @@ class TickFloors:
         self.repair = getattr(stages.leader, "_repair", None)
 
     def compose(self, poses):
-        """pose7 rows ``X @ T_obj``: the offset rotated by each quaternion, one product with T_obj's."""
+        """pose7 rows ``X @ T_obj``: the offset rotated by each quaternion (``v + 2 w (u x v) + 2 u x (u x v)``,
+        the cross products with the fixed offset written out), one product with T_obj's quaternion."""
         q, v = poses[:, 3:], self.p_obj
         u, w = q[:, :3], q[:, 3:]
-        c = np.cross(u, v)
+        u1, u2 = u[:, _P1], u[:, _P2]
+        c = u1 * v[_P2] - u2 * v[_P1]
         out = np.empty_like(poses)
-        out[:, :3] = poses[:, :3] + v + 2.0 * (w * c + np.cross(u, c))
+        out[:, :3] = poses[:, :3] + v + 2.0 * (w * c + (u1 * c[:, _P2] - u2 * c[:, _P1]))
         out[:, 3:] = q @ self.RT.T
         return out
 
@@ -653,12 +671,19 @@ class TickFloors:
         ts, ps = t[swept], np.ascontiguousarray(poses[swept])
         return lambda: sweep(rep.grid, ts, ps, rep.probes, rep.settings.required + 0.02).minimum
 
-    def follower_fn(self, leader_after, before_f, now, plan):
+    def held_via_fn(self, leader_after):
+        """The leader plan's part of the follower's via-poses: the plan at the held via times, composed."""
         vt_h = self.vt[self.held]
+        return lambda: self.compose(_lerp_rows(leader_after.t, leader_after.poses, vt_h))
+
+    def follower_fn(self, leader_after, before_f, now, plan, held_rows=None):
+        """The follower's via-poses (``held_rows``: their leader part made on the leader plan's tick; None: made
+        here) and its anchored adaptation."""
+        held_fn = self.held_via_fn(leader_after)
 
         def fn():
             poses = plan.follower.copy()                                               # coupling_via
-            poses[self.held] = self.compose(_lerp_rows(leader_after.t, leader_after.poses, vt_h))
+            poses[self.held] = held_fn() if held_rows is None else held_rows
             six = np.empty((poses.shape[0], 6))                                        # the follower's adaptation
             six[:, :3] = poses[:, :3]
             six[:, 3:] = FramesFloor._log(self.foll, poses[:, 3:], self.foll.LconjT)
@@ -675,29 +700,54 @@ class TickFloors:
         own pose there, decaying by a fixed smoothstep over the samples between the release and the released
         via-pose: the offset's position part scaled, its rotation's log once and the exp of each fraction,
         one quaternion product per such sample).  What depends on the grid only (which samples are held,
-        the smoothstep's weights) is precomputed.  ``leader_done``: the leader's part (its held samples and
-        its pose at the release composed with ``T_obj``) was made on the leader plan's own tick, and a
+        the smoothstep's weights, the bracket of ``t_b``) is precomputed; the leader's pose at ``t_b`` is
+        composed in the same call as its held samples.  ``leader_done``: the leader's part (its held samples
+        and its pose at the release composed with ``T_obj``) was made on the leader plan's own tick, and a
         follower's re-adaptation a tick later does not make it again."""
         t_a, t_b = self.skill.hold_interval
         t_r = float(self.skill.t_released)
         t = leader.t
         held = np.flatnonzero((t >= t_a - 1e-9) & (t <= t_b + 1e-9))
+        held = slice(int(held[0]), int(held[-1]) + 1)
         after = np.flatnonzero((t > t_b + 1e-9) & (t < t_r - 1e-9))
+        after = slice(int(after[0]), int(after[-1]) + 1)
         u = (t[after] - t_b) / (t_r - t_b)
         keep = (1.0 - u * u * (3.0 - 2.0 * u))[:, None]
-        tb = np.array([t_b])
+        kb = min(max(int(np.searchsorted(t, t_b, side="right")) - 1, 0), t.size - 2)
+        sb = (t_b - t[kb]) / (t[kb + 1] - t[kb])
         conj = np.array([-1.0, -1.0, -1.0, 1.0])
-        done = (self.compose(leader.poses[held]), self.compose(_lerp_rows(t, leader.poses, tb))[0])
+
+        def at_b(P):
+            a, b = P[kb], P[kb + 1]
+            p = (1.0 - sb) * a + sb * b
+            if a[3:] @ b[3:] < 0.0:                                               # the short way round
+                p[3:] -= (2.0 * sb) * b[3:]
+            p[3:] /= np.sqrt(p[3:] @ p[3:])
+            return p
+
+        def leader_part():
+            rows = np.empty((held.stop - held.start + 1, 7))
+            rows[:-1] = leader.poses[held]
+            rows[-1] = at_b(leader.poses)
+            X = self.compose(rows)
+            return X[:-1], X[-1]
+
+        done = leader_part()
 
         def fn():
             poses = follower.poses.copy()
-            rows, at_b = done if leader_done else (self.compose(leader.poses[held]),
-                                                   self.compose(_lerp_rows(t, leader.poses, tb))[0])
+            rows, lead_b = done if leader_done else leader_part()
             poses[held] = rows
-            own_b = _lerp_rows(follower.t, follower.poses, tb)[0]
-            poses[after, :3] += keep * (at_b[:3] - own_b[:3])
-            v = FramesFloor._log(self.lead, (_left(at_b[3:]) @ (own_b[3:] * conj))[None, :])
-            part = FramesFloor._exp(self.lead, keep * v)
+            own_b = at_b(follower.poses)
+            poses[after, :3] += keep * (lead_b[:3] - own_b[:3])
+            q = _left(lead_b[3:]) @ (own_b[3:] * conj)
+            if q[3] < 0.0:
+                q = -q
+            s = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+            h = keep[:, 0] * math.atan2(s, q[3])                   # half the angle of each fraction of the turn
+            part = np.empty((h.size, 4))
+            np.multiply(np.sin(h)[:, None], q[:3] / max(s, 1e-300), out=part[:, :3])
+            np.cos(h, out=part[:, 3])
             poses[after, 3:] = np.einsum("fij,fj->fi", _left(part), poses[after, 3:])
             return poses
         return fn
@@ -795,9 +845,14 @@ def tick_events(task, stages, ctx, repeat):
             replay[tick(clock)] = ("leader", w, cpu)
         if f_i is not None:
             f_clock, f_after = follower[f_i]
+            later = tick(f_clock) != tick(clock)
+            if later:
+                # the leader plan's part of the follower's via-poses is made on the leader plan's own tick
+                events[tick(clock)]["coupling_via (the leader plan's part)"] = _timed(tf.held_via_fn(after), repeat)
             fns = {"coupling_via + follower adaptation": tf.follower_fn(
-                after, follower[f_i - 1][1] if f_i else None, float(f_after.meta["anchor_time"]), plan)}
-            if tick(f_clock) != tick(clock):
+                after, follower[f_i - 1][1] if f_i else None, float(f_after.meta["anchor_time"]), plan,
+                tf.held_via_fn(after)() if later else None)}
+            if later:
                 fns["coupling_command (follower)"] = _checked(
                     tf.command_fn(after, f_after, leader_done=True), stages.coupling.command(after, f_after).poses,
                     "coupling_command (follower)")
@@ -814,6 +869,13 @@ def tick_events(task, stages, ctx, repeat):
     wall = alternate({"samplers": tf.sample_fn(leader[-1][1]),
                       "samplers, in the hold": tf.sample_fn(leader[-1][1], stages.coupling.T_obj)}, 200, cpu=cpu)
     return events, {k: (wall[k], cpu[k]) for k in wall}, replay
+
+
+def _timed(fn, repeat):
+    """(wall s, CPU s) of ``fn``: best of alternated batches."""
+    cpu = {}
+    wall = alternate({"fn": fn}, repeat, number=1, cpu=cpu)
+    return wall["fn"], cpu["fn"]
 
 
 def _checked(fn, ours, what):

@@ -44,7 +44,7 @@ class PoseTrajectory:
         # overhead on 0-d values costs more than the arithmetic.
         ts = self.meta.get("_tlist")
         if ts is None:
-            ts = self.meta["_tlist"] = self.t.tolist()
+            ts = self.meta["_tlist"] = _time_list(self.t)
         time = min(max(float(time), ts[0]), ts[-1])
         k = min(max(bisect.bisect_right(ts, time) - 1, 0), len(ts) - 2)
         s = (time - ts[k]) / (ts[k + 1] - ts[k])
@@ -135,6 +135,22 @@ class CoupledPoseTrajectory(PoseTrajectory):
                 lead = self.leader.sample(times[held]) if leader_poses is None else np.asarray(leader_poses)[held]
                 out[held] = couple(lead, self.T_obj)
         return out
+
+
+_TIME_LISTS: dict = {}
+
+
+def _time_list(t: np.ndarray) -> list:
+    """``t.tolist()``, shared by the trajectories on one grid array (an adapter's every plan, the commands made
+    from them): a new plan's first lookup on the tick then does not convert the grid again."""
+    got = _TIME_LISTS.get(id(t))
+    if got is not None and got[0] is t:
+        return got[1]
+    if len(_TIME_LISTS) > 16:
+        _TIME_LISTS.clear()
+    ts = t.tolist()
+    _TIME_LISTS[id(t)] = (t, ts)
+    return ts
 
 
 def _compose_one(a, b) -> np.ndarray:

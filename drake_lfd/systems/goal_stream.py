@@ -165,12 +165,11 @@ class GoalStreamSource(GoalSchedule):
     plans_on_tick = True
 
     def __init__(self, events):
+        self._times = [float(t) - 1e-9 for t, _ in sorted(events, key=lambda e: e[0])]  # in effect at t (to 1e-9)
         super().__init__(events)
-        self._times = [t - 1e-9 for t, _ in self.events]  # as GoalSchedule: an event at t is in effect at t
 
-    def _calc(self, context, out):
-        k = bisect.bisect_right(self._times, context.get_time()) - 1
-        out.set_value(self.events[max(k, 0)][1])
+    def index_at(self, t: float) -> int:
+        return max(bisect.bisect_right(self._times, t) - 1, 0)
 
 
 @dataclass

@@ -259,13 +259,31 @@ class GpPrimitive(LeafSystem):
                 lambda context, out, role=role: out.set_value(self._out[role]))
 
 
+@dataclass(frozen=True)
+class _EventIndex:
+    """Which of a goal source's events is in effect (abstract state; immutable, so copies share it)."""
+
+    k: int
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 class GoalSchedule(LeafSystem):
     """A goal source whose goal changes at scheduled times.
 
     Output ports
     ------------
     goal : GoalCommand
-        The latest goal whose start time has passed.
+        The goal in effect at the tick: the latest whose start time has passed.
+
+    State: which event is in effect (abstract), moved on by the 30 Hz tick's update
+    before the tick the goal changes at.  Every stage reads the goal on its tick
+    (an update at a tick sees the state before that tick's updates), so the goal it
+    sees is the one whose start time has passed by then -- and between the few
+    changes the output is not recomputed, nor is anything downstream of it (a goal
+    that depended on time invalidated the task's via-points and the coupling's ports
+    on every tick).  Read after a tick's updates, the output is the next tick's goal.
 
     Args:
         events: list of (time, GoalCommand), the first at time 0.
@@ -277,16 +295,32 @@ class GoalSchedule(LeafSystem):
         if not events or events[0][0] > 0:
             raise DrakeLfdError("events: the first goal must start at time 0")
         self.events = [(float(t), validate_goal(g, f"events[{i}]")) for i, (t, g) in enumerate(events)]
+        self._index = self.DeclareAbstractState(AbstractValue.Make(_EventIndex(self.index_at(0.0))))
         self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(self.events[0][1]), self._calc,
-                                       prerequisites_of_calc={self.time_ticket()})
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._index)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
+
+    def index_at(self, t: float) -> int:
+        """The index of the event in effect at clock time ``t``: the latest whose start time has passed."""
+        k = 0
+        for i, (te, _) in enumerate(self.events):
+            if te <= t + 1e-9:
+                k = i
+        return k
+
+    def goal_at(self, t: float) -> GoalCommand:
+        """The goal in effect at clock time ``t``."""
+        return self.events[self.index_at(t)][1]
+
+    def _update(self, context, state):
+        k = self.index_at(context.get_time() + 1.0 / TICK_HZ)  # the goal of the next tick
+        if k == context.get_abstract_state(self._index).get_value().k:
+            return _DID_NOTHING
+        state.get_mutable_abstract_state(self._index).set_value(_EventIndex(k))
+        return _SUCCEEDED
 
     def _calc(self, context, out):
-        t = context.get_time()
-        current = self.events[0][1]
-        for te, g in self.events:
-            if te <= t + 1e-9:
-                current = g
-        out.set_value(current)
+        out.set_value(self.events[context.get_abstract_state(self._index).get_value().k][1])
 
 
 class TaskViaPoints(LeafSystem):
@@ -603,10 +637,20 @@ class Se3Coupling(LeafSystem):
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
         plan = self.skill.plan(goal.keyframes, *self._starts)
         poses = plan.follower.copy()
-        # eq. 9 on the leader's *adapted* trajectory at the held via times.
-        leader_at = np.array([leader.at(t) for t in plan.times[self._held]])
-        poses[self._held] = self.composer(self.T_obj)(leader_at)
+        poses[self._held] = self.held_via_poses(leader, plan.times)
         return ViaPoses(leader.revision, plan.times, poses)
+
+    def held_via_poses(self, leader: PoseTrajectory, times=None) -> np.ndarray:
+        """eq. 9 on the leader's *adapted* trajectory at the held via times (``times``: the skill's via
+        times): made once per leader trajectory, whichever needs it first -- the follower command on the
+        leader plan's own tick, or the follower's via-poses a tick later."""
+        times = self.skill.via_times if times is None else times
+        got = self._via_rows_cache
+        if got is not None and got[0] is leader and np.array_equal(got[1], times):
+            return got[2]
+        rows = self.composer(self.T_obj)(np.array([leader.at(t) for t in times[self._held]]))
+        self._via_rows_cache = (leader, times, rows)
+        return rows
 
     def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
         return self.chain_command(leader, follower, self.T_obj)
@@ -635,7 +679,9 @@ class Se3Coupling(LeafSystem):
                                      hold=grid.hold)
 
     # Memos of pure functions of their keys (set up on first use: a subclass may not run this __init__).
-    _grid_cache = _lead_cache = _composers = None
+    _grid_cache = _lead_cache = _composers = _via_rows_cache = None
+    #: the follower's via-poses and command come from the leader's plan (False: the follower's own)
+    couples = True
 
     def composer(self, T_obj) -> GraspCompose:
         """:func:`~drake_lfd.coupling.couple` with ``T_obj`` (7,) as a :class:`~drake_lfd.coupling.GraspCompose`
@@ -702,8 +748,16 @@ class Se3Coupling(LeafSystem):
         if self._cmd_cache is None or self._cmd_cache[0] != key:
             t0 = _time.perf_counter()
             self._cmd_cache = (key, self.command(leader, follower), leader, follower)
+            t1 = _time.perf_counter()
             if self._latency is not None:
-                self._latency.add(context.get_time(), _time.perf_counter() - t0, "coupling_command")
+                self._latency.add(context.get_time(), t1 - t0, "coupling_command")
+            if self.couples and leader.revision >= 0 and (self._via_cache is None or
+                                                          self._via_cache[0] != leader.revision):
+                # A new leader plan: its part of the follower's via-poses is made now, on its own tick,
+                # beside its part of the command (the follower's via-poses need the goal of the tick after).
+                self.held_via_poses(leader)
+                if self._latency is not None:
+                    self._latency.add(context.get_time(), _time.perf_counter() - t1, "coupling_via")
         out.set_value(self._cmd_cache[1])
 
 
@@ -724,6 +778,8 @@ class UncoupledFollower(Se3Coupling):
                  latency: LatencyLog | None = None, goal_yaw_deg: float = 0.0):
         super().__init__(skill, leader_start, follower_start, T_obj, latency)
         self.goal_yaw = float(np.deg2rad(goal_yaw_deg))
+
+    couples = False
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
         poses = self.skill.uncoupled_follower_via(goal.keyframes, *self._starts, self.goal_yaw, self.T_obj)

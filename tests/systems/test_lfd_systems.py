@@ -49,13 +49,24 @@ def test_gp_primitive_outputs_the_learned_mean_and_variance(box_skill):
 
 
 def test_goal_schedule_switches_at_the_given_times(goal_factory):
+    from pydrake.systems.analysis import Simulator
+
     g0, g1 = goal_factory("high_front", 0), goal_factory("low_back", 1)
     sched = GoalSchedule([(0.0, g0), (2.0, g1)])
+    assert sched.goal_at(1.99).name == "high_front" and sched.goal_at(2.0).name == "low_back"
     ctx = sched.CreateDefaultContext()
-    ctx.SetTime(1.99)
     assert sched.GetOutputPort("goal").Eval(ctx).name == "high_front"
-    ctx.SetTime(2.0)
-    assert sched.GetOutputPort("goal").Eval(ctx).name == "low_back"
+    # Stepped tick by tick, the goal a tick's stages read (the state before its updates: a simulator at a tick's
+    # time has not yet run that tick's events) is the goal of that tick.
+    sim = Simulator(sched)
+    sim.Initialize()
+    root = sim.get_context()
+    seen = []
+    for k in range(0, 75):
+        sim.AdvanceTo(k / 30.0)
+        seen.append(sched.GetOutputPort("goal").Eval(root).name)
+        assert seen[-1] == sched.goal_at(k / 30.0).name
+    assert seen.index("low_back") == 60  # tick 60, at 2.0 s
 
 
 def test_task_via_points_refuses_nan_and_non_unit_goals(box_skill, goal_factory):

@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
+import drake_lfd.repair as repair_module
+import drake_lfd.systems.clearance as clearance_module
+from drake_lfd.systems import lfd
 from drake_lfd.systems import pick_and_place as pp
 from drake_lfd.systems.simulation import make_simulator, simulate
 
@@ -17,11 +20,25 @@ from drake_lfd.systems.simulation import make_simulator, simulate
 @pytest.fixture(scope="module")
 def counted_run(box_skill):
     task = pp.prepare_task(pp.PickAndPlaceOptions(kinematic=True), fit=lambda *_: (box_skill[1], "fit reused"))
+    calls = {"follower_via": [], "command": [], "goal": [], "sweep": []}
+    goal_calc, sweep = lfd.GoalSchedule._calc, repair_module.sweep
+
+    def counted_goal(self, context, out):
+        calls["goal"].append(context.get_time())
+        goal_calc(self, context, out)
+
+    def counted_sweep(*args, **kwargs):
+        calls["sweep"].append(args[1].size)
+        return sweep(*args, **kwargs)
+
     builder = DiagramBuilder()
-    carry = pp.add_pick_and_place(builder, task)
+    lfd.GoalSchedule._calc = counted_goal  # the output port keeps the method it was declared with
+    try:
+        carry = pp.add_pick_and_place(builder, task)
+    finally:
+        lfd.GoalSchedule._calc = goal_calc
     diagram = builder.Build()
     coupling = carry.stages.coupling
-    calls = {"follower_via": [], "command": []}
     follower_via, command = coupling.follower_via, coupling.command
 
     def counted_via(leader, goal):
@@ -34,7 +51,11 @@ def counted_run(box_skill):
 
     coupling.follower_via, coupling.command = counted_via, counted_command
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
-    result = simulate(simulator, task.duration, unfinished=carry.unfinished(task.duration))
+    repair_module.sweep = clearance_module.sweep = counted_sweep
+    try:
+        result = simulate(simulator, task.duration, unfinished=carry.unfinished(task.duration))
+    finally:
+        repair_module.sweep = clearance_module.sweep = sweep
     coupling.follower_via, coupling.command = follower_via, command
     ctx = result.context
     stages = carry.stages
@@ -66,3 +87,17 @@ def test_the_follower_command_is_made_once_per_new_plan(counted_run):
         assert (lt.revision, ft.revision - 1) in pairs and (lt.revision, ft.revision) in pairs
     assert len([p for p in pairs if p[0] >= 0 and p[1] >= 0]) == 2 * len(leader) - 1
     assert np.all(np.isfinite(leader[-1][1].poses))
+
+
+def test_the_leader_adapts_on_each_goals_tick_and_its_scene_check_runs_once(counted_run):
+    task, carry, calls, leader, _ = counted_run
+    assert [round(c * 30) for c, _ in leader] == [round(t * 30) for t, _ in task.goal_events]
+    # one sweep of the scene per adaptation (the repair's; a clear plan is not swept again)
+    assert carry.clearance is not None and len(calls["sweep"]) == len(leader)
+
+
+def test_the_goal_is_not_recomputed_between_its_changes(counted_run):
+    task, _, calls, _, _ = counted_run
+    ticks = int(task.duration * 30)
+    # a goal that depended on time was recomputed on every tick (and everything downstream of it)
+    assert len(calls["goal"]) <= 3 * len(task.goal_events) < ticks
