@@ -57,6 +57,18 @@ def _angle(q_a, q_b):
     return np.array(out)
 
 
+def _angle_rows(q_a, q_b) -> list:
+    """:func:`_angle` of rows given as lists of 4 floats."""
+    return [2.0 * math.acos(min(max(abs(((a[0] * b[0] + a[1] * b[1]) + a[2] * b[2]) + a[3] * b[3]), 0.0), 1.0))
+            for a, b in zip(q_a, q_b)]
+
+
+def _slerp_row(a, b, f: float) -> tuple:
+    """:func:`_slerp` of one row (4 floats each) by the fraction f."""
+    v = ss.log_map_rows(b, a)
+    return ss.exp_map_rows((f * v[0], f * v[1], f * v[2]), a)
+
+
 def _slerp(q_a, q_b, f):
     """Per-row slerp from q_a to q_b by fractions f (K,), the short way (:func:`drake_lfd.se3.slerp`, row by row
     on floats)."""
@@ -174,6 +186,8 @@ class ViaPointSafetyFilter:
         if ref.shape != (p.shape[0], 4):
             raise DrakeLfdError(f"reference_orientations: expected shape ({p.shape[0]}, 4), got {ref.shape}")
         self.reference = ref / np.linalg.norm(ref, axis=1, keepdims=True)
+        self._reference_rows = self.reference.tolist()
+        self._workspace_rows = None if workspace is None else (workspace[0].tolist(), workspace[1].tolist())
         self.initial = p
         self.reset()
 
@@ -186,43 +200,54 @@ class ViaPointSafetyFilter:
         self.ramp = 0.0  # speed-scale phase in [0, 1]; the scale is smoothstep(ramp)
         self.mode = WAITING
 
+    # The filter acts on a pose or two per tick: its arithmetic runs on Python floats, row by row, in the
+    # numpy expressions' own order (rows' norms and dot products summed in order; slerp and angles as
+    # drake_lfd.perception.scalar_se3), bitwise the arrays' results at a fraction of their calls.
+
     def _clamp_target(self, meas):
-        target = meas.copy()
-        ang = _angle(self.reference, target[:, 3:])
-        over = ang > self.max_orientation_change
-        if np.any(over):
-            f = np.where(over, self.max_orientation_change / np.maximum(ang, 1e-12), 1.0)
-            target[:, 3:] = _slerp(self.reference, target[:, 3:], f)
+        """The accepted rows (lists of 7) clamped: orientation within the limit of the reference, the workspace."""
+        target = [list(r) for r in meas]
+        ref = self._reference_rows
+        ang = _angle_rows(ref, [r[3:] for r in target])
+        over = [a > self.max_orientation_change for a in ang]
+        if any(over):
+            f = [self.max_orientation_change / max(a, 1e-12) if o else 1.0 for a, o in zip(ang, over)]
+            for r, qr, fk in zip(target, ref, f):
+                r[3:] = _slerp_row(qr, r[3:], fk)
         if self.workspace is not None:
-            target[:, :3] = np.clip(target[:, :3], *self.workspace)
+            lo, hi = self._workspace_rows
+            for r in target:
+                r[:3] = [min(max(v, a), b) for v, a, b in zip(r[:3], lo, hi)]
         return target
 
     def _accept(self, t, meas, valid):
-        if not (np.all(valid) and np.all(np.isfinite(meas))):
+        """``(rows, rejected)``: the measurement's rows (lists of 7, quaternions normalized) if accepted, else None."""
+        if not (all(valid) and all(math.isfinite(v) for r in meas for v in r)):
             return None, False
-        n = np.linalg.norm(meas[:, 3:], axis=1)
-        if np.any(n < 0.5) or np.any(n > 1.5):
-            return None, False
-        meas = meas.copy()
-        meas[:, 3:] /= n[:, None]
+        out = []
+        for r in meas:
+            n = math.sqrt(((r[3] * r[3] + r[4] * r[4]) + r[5] * r[5]) + r[6] * r[6])
+            if n < 0.5 or n > 1.5:
+                return None, False
+            out.append([r[0], r[1], r[2], r[3] / n, r[4] / n, r[5] / n, r[6] / n])
         if self.last_accepted is not None:
             t_prev, m_prev = self.last_accepted
             dt = max(t - t_prev, 1e-6)
-            jump = np.linalg.norm(meas[:, :3] - m_prev[:, :3], axis=1).max()
+            jump = max(ss.norm3((a[0] - b[0], a[1] - b[1], a[2] - b[2])) for a, b in zip(out, m_prev))
             if jump > self.outlier_speed * dt and self.rejections < self.max_rejections:
                 self.rejections += 1
                 return None, True
         self.rejections = 0
-        self.last_accepted = (t, meas)
-        return meas, False
+        self.last_accepted = (t, out)
+        return out, False
 
     def step(self, t: float, measured_poses, valid) -> FilterOutput:
         """Advance to time ``t`` with this step's measurements (K, 7) and validity (K,)."""
         t = float(t)
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise DrakeLfdError("t: time must be finite")
-        meas = np.asarray(measured_poses, dtype=float).reshape(self.initial.shape)
-        valid = np.broadcast_to(np.asarray(valid, bool), (self.initial.shape[0],))
+        meas = np.asarray(measured_poses, dtype=float).reshape(self.initial.shape).tolist()
+        valid = np.broadcast_to(np.asarray(valid, bool), (self.initial.shape[0],)).tolist()
         dt = 0.0 if self.time is None else t - self.time
         if dt < 0:
             raise DrakeLfdError(f"t: time went backwards ({t} after {self.time})")
@@ -231,10 +256,12 @@ class ViaPointSafetyFilter:
         if accepted is not None:
             self.last_valid_time = t
             target = self._clamp_target(accepted)
-            flip = np.sum(self.poses[:, 3:] * target[:, 3:], axis=1) < 0
-            target[flip, 3:] *= -1.0  # q and -q are one rotation; take the short way
-            dp = np.linalg.norm(target[:, :3] - self.poses[:, :3], axis=1)
-            da = _angle(self.poses[:, 3:], target[:, 3:])
+            poses = self.poses.tolist()
+            for p, r in zip(poses, target):
+                if ((p[3] * r[3] + p[4] * r[4]) + p[5] * r[5]) + p[6] * r[6] < 0:
+                    r[3:] = [-r[3], -r[4], -r[5], -r[6]]  # q and -q are one rotation; take the short way
+            dp = [ss.norm3((r[0] - p[0], r[1] - p[1], r[2] - p[2])) for p, r in zip(poses, target)]
+            da = _angle_rows([p[3:] for p in poses], [r[3:] for r in target])
             # One fraction for all poses (they move together: rigid-box consistency),
             # separate ones for position and orientation, so that orientation noise
             # (a degree or two per frame from a small marker) does not slow the position.
@@ -242,12 +269,10 @@ class ViaPointSafetyFilter:
             # with it: the via-points catch up gently, not at full speed from a standstill.
             self.ramp = min(1.0, self.ramp + dt / self.resume_duration) if self.mode != WAITING else 0.0
             scale = max(float(_smoothstep(self.ramp)), self.resume_floor)
-            f_p = 1.0 if dp.max() == 0 else min(1.0, scale * self.max_speed * dt / dp.max())
-            f_r = 1.0 if da.max() == 0 else min(1.0, scale * self.max_angular_speed * dt / da.max())
-            new = self.poses.copy()
-            new[:, :3] += f_p * (target[:, :3] - self.poses[:, :3])
-            new[:, 3:] = _slerp(self.poses[:, 3:], target[:, 3:], np.full(len(new), f_r))
-            self.poses = new
+            f_p = 1.0 if max(dp) == 0 else min(1.0, scale * self.max_speed * dt / max(dp))
+            f_r = 1.0 if max(da) == 0 else min(1.0, scale * self.max_angular_speed * dt / max(da))
+            self.poses = np.array([[p[0] + f_p * (r[0] - p[0]), p[1] + f_p * (r[1] - p[1]), p[2] + f_p * (r[2] - p[2]),
+                                    *_slerp_row(p[3:], r[3:], f_r)] for p, r in zip(poses, target)])
             self.mode = TRACKING
         else:
             since = np.inf if self.last_valid_time is None else t - self.last_valid_time
