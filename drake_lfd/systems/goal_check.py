@@ -45,6 +45,8 @@ class CarryClearance:
     collisions: list = dataclasses.field(default_factory=list)
     position_error: float = 0.0
     q: np.ndarray | None = None
+    angle_error: float = 0.0
+    min_singular_value: float = float("inf")
 
     def describe(self) -> str:
         """One line for a refusal message."""
@@ -55,7 +57,20 @@ class CarryClearance:
             pairs = ", ".join(f"{a.split('::')[-1]} / {b.split('::')[-1]} at {d * 1e3:.1f} mm"
                               for a, b, d in self.collisions[:3])
             return f"{self.where}{at}: {pairs}"
-        return f"{self.where}{at}: the palms cannot reach their grasp poses ({self.position_error * 1e3:.1f} mm off)"
+        return f"{self.where}{at}: the palms cannot reach their grasp poses ({shortfall(self)})"
+
+
+#: smallest singular value of an arm's tcp Jacobian below which the IK's answer is a stretched (singular) arm
+SINGULAR = 1e-3
+
+
+def shortfall(res) -> str:
+    """How far an IK answer (a :class:`~drake_lfd.systems.dual_arm_ik.DualArmIKResult` or a
+    :class:`CarryClearance`) is from the palms' grasp poses, and whether an arm ended stretched straight."""
+    words = f"{res.position_error * 1e3:.1f} mm and {np.degrees(res.angle_error):.1f} deg off"
+    if res.min_singular_value < SINGULAR:
+        words += ", an arm stretched straight (a singular posture): out of its reach"
+    return words
 
 
 def carry_clearance(ik, keyframes, q_start=None, samples_per_leg: int = 5, first_leg: int = 0,
@@ -121,7 +136,7 @@ def _follow(ik, keys, q_start, samples_per_leg, first_leg, defer=()) -> CarryCle
     first = ik.solve_box(Xs[first_leg], q_seed=q_start)
     if not first.success:
         return CarryClearance(False, f"at the {names[first_leg]}", Xs[first_leg].translation(), first.collisions,
-                              first.position_error, first.q)
+                              first.position_error, first.q, first.angle_error, first.min_singular_value)
     q = first.q
     for leg in range(first_leg, len(Xs) - 1):
         A, B = Xs[leg], Xs[leg + 1]
@@ -134,6 +149,7 @@ def _follow(ik, keys, q_start, samples_per_leg, first_leg, defer=()) -> CarryCle
                 continue
             if not res.success:
                 return CarryClearance(False, f"from the {names[leg]} to the {names[leg + 1]} ({u:.0%} of the way)",
-                                      p, res.collisions, res.position_error, res.q)
+                                      p, res.collisions, res.position_error, res.q, res.angle_error,
+                                      res.min_singular_value)
             q = res.q
     return CarryClearance(True, q=q)

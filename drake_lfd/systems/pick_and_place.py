@@ -44,7 +44,7 @@ from drake_lfd.systems.cycles import (
 )
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
-from drake_lfd.systems.goal_check import carry_clearance
+from drake_lfd.systems.goal_check import carry_clearance, shortfall
 from drake_lfd.systems.goal_stream import GoalStreamSource, StreamGoals, prepare_stream_goals
 from drake_lfd.systems.interactive import MeshcatGoalControls
 from drake_lfd.systems.lfd import (
@@ -222,8 +222,10 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
         if not res.success:
+            why = res.collisions and "a collision: " + ", ".join(
+                f"{a.split('::')[-1]} / {b.split('::')[-1]} at {d * 1e3:.1f} mm" for a, b, d in res.collisions[:3])
             msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
-                        f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
+                        f"(IK: {why or shortfall(res)}); the IK would saturate and the closed chain open")
         elif clear is not None and not clear.ok:
             msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
@@ -241,7 +243,7 @@ def _refuse_unreachable(reach: list, physical: bool, allowed: bool) -> None:
         raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
     if not allowed:
         raise DrakeLfdError("--goal: refused before the run: " + "; ".join(reach)
-                            + " (--allow-unreachable runs it anyway: the IK saturates and the chain opens)")
+                            + " (--allow-unreachable runs it anyway, to study the IK's saturation)")
 
 
 def late_change_report(goal_events, via_names, via_times) -> list:
