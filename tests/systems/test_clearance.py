@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from drake_lfd.errors import DrakeLfdError
 from drake_lfd.repair import RepairSettings
 from drake_lfd.systems import pick_and_place as pp
 from drake_lfd.systems.adam import models_dir
@@ -114,10 +115,14 @@ def test_each_obstacle_scenario_is_repaired_before_the_run(box_skill, path):
 
 def test_a_goal_behind_the_beam_is_refused_with_the_reason(box_skill):
     """The beam closes the low slots: the keyframe in front of one is inside it, so no repair can free it."""
+    # Run anyway (kinematic, --allow-unreachable): the run's repair refuses the adaptation, naming the pin.
     with pytest.raises(ClearanceError, match="goal 'low_front'.*from a via-point.*pinned"):
-        task = _task(box_skill, scenario="box_shelf_beam_obstacle", goal="low_front", kinematic=True)
+        task = _task(box_skill, scenario="box_shelf_beam_obstacle", goal="low_front", kinematic=True,
+                     allow_unreachable=True)
         pp.run_pick_and_place(task)
-    # A physical run is refused before the fit, by the carry check at that keyframe.
+    # By default both modes refuse it before the fit, by the carry check at that keyframe.
+    with pytest.raises(DrakeLfdError, match="refused before the run.*low_front.*beam"):
+        _task(box_skill, scenario="box_shelf_beam_obstacle", goal="low_front", kinematic=True)
     with pytest.raises(pp.PhysicalSetupError, match="low_front.*beam"):
         _task(box_skill, scenario="box_shelf_beam_obstacle", goal="low_front")
 
