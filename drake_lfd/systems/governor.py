@@ -228,6 +228,7 @@ class SpeedGovernor(LeafSystem):
         # revision keys of the last pair, and the pose rows as Python floats for the lag's positions.
         self._key_memo = (None, None, None)
         self._rows_memo = {}
+        self._phases_memo = (None, None, None)
         self._lag_every, self._lag_cheap = int(self.settings.lag_check_every), 0.5 * self.lag_ok
         self._ahead_span = self.horizon * self.period
         self._follower_side = "right" if leader_side == "left" else "left"
@@ -323,6 +324,7 @@ class SpeedGovernor(LeafSystem):
         J, JJt, damping = self._J, self._JJt, self._damping
         Jt = J.transpose(0, 2, 1)
         direct, q_l, q_r = self._q_direct, self._q_idx["left"], self._q_idx["right"]
+        add_reduce = np.add.reduce
         for b0 in range(k0, k1, every):
             b1 = min(b0 + every, k1)
             plant.SetPositions(ctx, full)
@@ -333,7 +335,7 @@ class SpeedGovernor(LeafSystem):
             # Damped least squares: near a singularity the demand is large but finite.
             dq = Jt @ _solve(JJt, Vs[:, :, b0:b1])  # (2, 6, block)
             dq_all[:, :, b0 - k0:b1 - k0] = dq
-            step = dq.sum(axis=2) * period
+            step = add_reduce(dq, 2) * period  # ndarray.sum's own reduction, without its wrapper
             if direct:
                 full += step.reshape(12)
             else:
@@ -518,7 +520,10 @@ class SpeedGovernor(LeafSystem):
             discrete_state.get_mutable_value(out_phase)[0] = phase
             discrete_state.get_mutable_value(out_ahead)[0] = phase + 1.0 * period
             return
-        phases = p0 + self._profile_offsets[:n]
+        memo = self._phases_memo  # the profile's phases, a pure function of its start and length
+        if memo[0] != p0 or memo[1] != n:
+            memo = self._phases_memo = (p0, n, p0 + self._profile_offsets[:n])
+        phases = memo[2]
         profile = x[self._idem:self._idem + n]
         if clear or (busy < 0 and done == n and self._quiet_is_full):
             # Nothing ahead nears the fraction (every tick's need is above 1 / busy_fraction), so the
