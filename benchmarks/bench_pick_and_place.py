@@ -16,8 +16,10 @@ with recording; LfD p99 <= 2 ms) are read off next to what they are compared
 with.  The speed governor's cost is printed as the governed run's real-time
 factor over the ungoverned one's of the same round (wall and CPU time; target
 >= 0.9), beside the governor's own CPU time per run (its tick update, timed in
-the run) and the load average.  Run:
-``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only]``.
+the run) and the load average.  ``--clock-floor`` adds the governor's floor: the same diagram
+with a phase clock in the governor's place (its ports and log row, the phase at full speed, no
+profile and no lag check), what any Python phase source costs by itself.  Run:
+``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only] [--clock-floor]``.
 """
 
 from __future__ import annotations
@@ -36,14 +38,15 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from drake_lfd.systems import wiring  # noqa: E402
 from drake_lfd.systems.governor import SpeedGovernor  # noqa: E402
 from drake_lfd.systems.lfd import TICK_HZ  # noqa: E402
 from drake_lfd.systems.pick_and_place import PickAndPlaceOptions, fit_skill, prepare_task, run_pick_and_place  # noqa: E402
 
 
-def time_governor_updates(cpu: list):
-    """Add the CPU time of every speed-governor tick update to ``cpu[0]`` (seconds, this thread's)."""
-    update = SpeedGovernor._update
+def time_governor_updates(cpu: list, cls=SpeedGovernor):
+    """Add the CPU time of every tick update of ``cls`` to ``cpu[0]`` (seconds, this thread's)."""
+    update = cls._update
 
     def timed(self, context, discrete_state):
         t0 = time.thread_time()
@@ -52,7 +55,22 @@ def time_governor_updates(cpu: list):
         finally:
             cpu[0] += time.thread_time() - t0
 
-    SpeedGovernor._update = timed
+    cls._update = timed
+
+
+class PhaseClockOnly(SpeedGovernor):
+    """The governor's floor: its ports, state and log row, but a tick that only advances the phase at full
+    speed (no profile, no lag check).  What a Python phase source costs the diagram by itself."""
+
+    def _update(self, context, discrete_state):
+        x = discrete_state.get_mutable_value(self._state_i)
+        phase_now = float(x[0])
+        phase = phase_now + self.period
+        x[0] = phase
+        self.log.append((context.get_time(), phase_now, 1.0, float("nan"), 0.0))
+        out_phase, out_ahead, _ = self._out_i
+        discrete_state.get_mutable_value(out_phase)[0] = phase
+        discrete_state.get_mutable_value(out_ahead)[0] = phase + self.period
 
 
 def main(argv=None):
@@ -60,6 +78,8 @@ def main(argv=None):
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--governor-only", action="store_true",
                     help="only the C++ IK configurations with and without the speed governor (what it costs)")
+    ap.add_argument("--clock-floor", action="store_true",
+                    help="also run the governor's floor: a phase clock in its place (no visualization)")
     args = ap.parse_args(argv)
     # Fit once, then reuse it in every run: this benchmark is about the tick, not the learner.
     fitted = {}
@@ -75,22 +95,28 @@ def main(argv=None):
         ("no visualization, C++ IK", False, {}),
         ("no visualization, C++ IK, --no-governor", False, {"no_governor": True}),
     ]
+    if args.clock_floor:
+        configs.append(("no visualization, C++ IK, a phase clock in the governor's place", False, {"clock": True}))
     if not args.governor_only:
         configs += [("recording, Python IK", True, {"python_ik": True}),
                     ("no visualization, Python IK", False, {"python_ik": True})]
     runs = {name: [] for name, _, _ in configs}
     governor_cpu = [0.0]
     time_governor_updates(governor_cpu)
+    time_governor_updates(governor_cpu, PhaseClockOnly)
     loads = [os.getloadavg()[0]]
     # Round robin over the configurations, so that a busy spell of a shared machine
     # slows them all alike rather than one of them.
     for i in range(args.runs):
         for name, record, options in configs:
             gc.collect()  # the last run's garbage, collected outside this run's timing
+            options = dict(options)
+            wiring.SpeedGovernor = PhaseClockOnly if options.pop("clock", False) else SpeedGovernor
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                 task = prepare_task(PickAndPlaceOptions(kinematic=True, **options), fit=fit_once)
                 governor_cpu[0] = 0.0
                 summary = run_pick_and_place(task, record=record)[0]
+            wiring.SpeedGovernor = SpeedGovernor
             summary["governor_cpu_ms"] = governor_cpu[0] * 1e3
             runs[name].append(summary)
         loads.append(os.getloadavg()[0])
@@ -124,6 +150,13 @@ def main(argv=None):
                for a, b in zip(runs[gov], runs[free])]
         print(f"| {label} | {np.median(r):.2f} ({min(r):.2f}-{max(r):.2f}) | {np.median(c):.2f} "
               f"({min(c):.2f}-{max(c):.2f}) | {100 * np.median(own):.1f} % |")
+    if args.clock_floor:
+        clock, free = configs[4][0], configs[3][0]
+        r = [a["realtime_factor"] / b["realtime_factor"] for a, b in zip(runs[clock], runs[free])]
+        c = [a["realtime_factor_cpu"] / b["realtime_factor_cpu"] for a, b in zip(runs[clock], runs[free])]
+        print(f"| no visualization, a phase clock alone (the floor of any Python phase source) | {np.median(r):.2f} "
+              f"({min(r):.2f}-{max(r):.2f}) | {np.median(c):.2f} ({min(c):.2f}-{max(c):.2f}) | "
+              f"{np.median([a['governor_cpu_ms'] for a in runs[clock]]):.1f} ms per run |")
 
 
 if __name__ == "__main__":
