@@ -31,7 +31,7 @@ from drake_lfd.coupling import GraspCompose, turn_from_identity
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
-from drake_lfd.se3 import as_unit_quaternions, quat_conjugate, quat_multiply
+from drake_lfd.se3 import as_unit_quaternions, quat_multiply
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
@@ -259,13 +259,31 @@ class GpPrimitive(LeafSystem):
                 lambda context, out, role=role: out.set_value(self._out[role]))
 
 
+@dataclass(frozen=True)
+class _EventIndex:
+    """Which of a goal source's events is in effect (abstract state; immutable, so copies share it)."""
+
+    k: int
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 class GoalSchedule(LeafSystem):
     """A goal source whose goal changes at scheduled times.
 
     Output ports
     ------------
     goal : GoalCommand
-        The latest goal whose start time has passed.
+        The goal in effect at the tick: the latest whose start time has passed.
+
+    State: which event is in effect (abstract), moved on by the 30 Hz tick's update
+    before the tick the goal changes at.  Every stage reads the goal on its tick
+    (an update at a tick sees the state before that tick's updates), so the goal it
+    sees is the one whose start time has passed by then -- and between the few
+    changes the output is not recomputed, nor is anything downstream of it (a goal
+    that depended on time invalidated the task's via-points and the coupling's ports
+    on every tick).  Read after a tick's updates, the output is the next tick's goal.
 
     Args:
         events: list of (time, GoalCommand), the first at time 0.
@@ -277,16 +295,32 @@ class GoalSchedule(LeafSystem):
         if not events or events[0][0] > 0:
             raise DrakeLfdError("events: the first goal must start at time 0")
         self.events = [(float(t), validate_goal(g, f"events[{i}]")) for i, (t, g) in enumerate(events)]
+        self._index = self.DeclareAbstractState(AbstractValue.Make(_EventIndex(self.index_at(0.0))))
         self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(self.events[0][1]), self._calc,
-                                       prerequisites_of_calc={self.time_ticket()})
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._index)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
+
+    def index_at(self, t: float) -> int:
+        """The index of the event in effect at clock time ``t``: the latest whose start time has passed."""
+        k = 0
+        for i, (te, _) in enumerate(self.events):
+            if te <= t + 1e-9:
+                k = i
+        return k
+
+    def goal_at(self, t: float) -> GoalCommand:
+        """The goal in effect at clock time ``t``."""
+        return self.events[self.index_at(t)][1]
+
+    def _update(self, context, state):
+        k = self.index_at(context.get_time() + 1.0 / TICK_HZ)  # the goal of the next tick
+        if k == context.get_abstract_state(self._index).get_value().k:
+            return _DID_NOTHING
+        state.get_mutable_abstract_state(self._index).set_value(_EventIndex(k))
+        return _SUCCEEDED
 
     def _calc(self, context, out):
-        t = context.get_time()
-        current = self.events[0][1]
-        for te, g in self.events:
-            if te <= t + 1e-9:
-                current = g
-        out.set_value(current)
+        out.set_value(self.events[context.get_abstract_state(self._index).get_value().k][1])
 
 
 class TaskViaPoints(LeafSystem):
@@ -370,10 +404,13 @@ class PathwiseAdapter(LeafSystem):
             anchor_velocity, poses_in_effect) -> (poses, meta)`` (a
             :class:`~drake_lfd.systems.clearance.ClearanceRepair`): the poses it returns are
             the trajectory, ``meta`` goes into the trajectory's.
+        late_change: called after each anchored adaptation, before ``repair``, as
+            ``late_change(pose_adapter, poses, via_poses, anchor_time) -> (poses, meta)`` (a
+            :class:`~drake_lfd.systems.late_change.LateChangeBlend`).
     """
 
     def __init__(self, primitive, via_times, t_grid, label="", latency: LatencyLog | None = None,
-                 phase_input: bool = False, prior: str = "additive", repair=None):
+                 phase_input: bool = False, prior: str = "additive", repair=None, late_change=None):
         super().__init__()
         self.primitive = primitive
         self.label = label
@@ -382,6 +419,7 @@ class PathwiseAdapter(LeafSystem):
         self._adapter = primitive.adapter(self.t_grid, self.via_times, prior=prior)
         self._rate_step = 1.0 / TICK_HZ  # half the chord the anchor's rate is measured over
         self._repair = repair
+        self._late_change = late_change
         self._warm_up()
         self._latency = latency
         nominal = PoseTrajectory(self.t_grid, self._adapter.prior, -1, label=label)
@@ -477,12 +515,18 @@ class PathwiseAdapter(LeafSystem):
             rate = (six[V + 2] - six[V + 1]) / (hi - lo)
             # Validated above (the via-poses and the trajectory in effect, made by this package): the
             # adapter's trusted path, bitwise the validating one's arithmetic.
+            via_poses = poses
             poses = self._adapter.condition_six_trusted(six[:V], Anchor(now, six[V], rate))
             anchored = float(now)
         else:
             poses = self._adapter.condition(via.poses)
             anchored = None
         meta = {"anchor_time": float(now)}
+        if self._late_change is not None and anchored is not None:
+            # A late change joins the demonstration's path by the next keyframe
+            # (drake_lfd.systems.late_change); below its threshold the poses are the ones above.
+            poses, found = self._late_change(self._adapter, poses, via_poses, anchored)
+            meta.update(found)
         if self._repair is not None:
             in_effect = current.poses if anchored is not None and current.t.size == poses.shape[0] else None
             poses, found = self._repair(self._adapter, poses, anchored, anchored is not None, in_effect)
@@ -522,9 +566,28 @@ class _ChainGrid:
     and the fraction of the release's offset kept at each of those."""
 
     t: np.ndarray
-    held: np.ndarray
-    after: np.ndarray
+    held: "slice | np.ndarray"
+    after: "slice | np.ndarray"
     keep: np.ndarray
+    hold: tuple
+
+
+def _as_slice(mask: np.ndarray):
+    """The samples of ``mask`` as a slice when they are one run (a sorted grid's interval), else their indices:
+    the same rows either way, a slice copied without gathering."""
+    idx = np.flatnonzero(mask)
+    if idx.size and idx[-1] - idx[0] + 1 == idx.size:
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx if idx.size else slice(0, 0)
+
+
+def _offset_rotation(at_b, own_b) -> np.ndarray:
+    """``quat_multiply(at_b[3:], quat_conjugate(own_b[3:]))`` for two poses (7,), in scalar arithmetic
+    (the same operations in the same order)."""
+    ax, ay, az, aw = at_b[3:].tolist()
+    bx, by, bz, bw = (-own_b[3:6]).tolist() + [float(own_b[6])]
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
 
 
 class Se3Coupling(LeafSystem):
@@ -584,10 +647,20 @@ class Se3Coupling(LeafSystem):
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
         plan = self.skill.plan(goal.keyframes, *self._starts)
         poses = plan.follower.copy()
-        # eq. 9 on the leader's *adapted* trajectory at the held via times.
-        leader_at = np.array([leader.at(t) for t in plan.times[self._held]])
-        poses[self._held] = self.composer(self.T_obj)(leader_at)
+        poses[self._held] = self.held_via_poses(leader, plan.times)
         return ViaPoses(leader.revision, plan.times, poses)
+
+    def held_via_poses(self, leader: PoseTrajectory, times=None) -> np.ndarray:
+        """eq. 9 on the leader's *adapted* trajectory at the held via times (``times``: the skill's via
+        times): made once per leader trajectory, whichever needs it first -- the follower command on the
+        leader plan's own tick, or the follower's via-poses a tick later."""
+        times = self.skill.via_times if times is None else times
+        got = self._via_rows_cache
+        if got is not None and got[0] is leader and np.array_equal(got[1], times):
+            return got[2]
+        rows = self.composer(self.T_obj)(np.array([leader.at(t) for t in times[self._held]]))
+        self._via_rows_cache = (leader, times, rows)
+        return rows
 
     def command(self, leader: PoseTrajectory, follower: PoseTrajectory) -> PoseTrajectory:
         return self.chain_command(leader, follower, self.T_obj)
@@ -595,7 +668,6 @@ class Se3Coupling(LeafSystem):
     def chain_command(self, leader: PoseTrajectory, follower: PoseTrajectory, T_obj) -> PoseTrajectory:
         """``follower``'s command: ``leader * T_obj`` while held, its own trajectory after (the step spread out)."""
         T_obj = np.asarray(T_obj, float)
-        t_a, t_b = self.skill.hold_interval
         grid = self._grid_parts(leader.t)
         held_rows, at_b = self._leader_parts(leader, T_obj, grid)
         poses = follower.poses.copy()
@@ -605,27 +677,29 @@ class Se3Coupling(LeafSystem):
         # which in one tick asks a joint for most of its speed) is spread out: the offset at the
         # release decays smoothly to zero by the released via-pose.  (Not a blend towards the chain:
         # that would make the free palm follow the leader's retreat, back into the box.)
-        if grid.after.size:
-            own_b = follower.at(t_b)
-            after, keep = grid.after, grid.keep
-            poses[after, :3] += keep[:, None] * (at_b[:3] - own_b[:3])
+        if grid.keep.size:
+            own_b = follower.at(grid.hold[1])
+            after = grid.after
+            poses[after, :3] += grid.keep[:, None] * (at_b[:3] - own_b[:3])
             # The rotation offset in the world frame, a decaying fraction of it applied on the left.
-            q_off = quat_multiply(at_b[3:], quat_conjugate(own_b[3:]))
-            poses[after, 3:] = quat_multiply(turn_from_identity(q_off, keep), poses[after, 3:])
+            poses[after, 3:] = quat_multiply(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
+                                             poses[after, 3:])
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
                                      meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
-                                     hold=(float(t_a), float(t_b)))
+                                     hold=grid.hold)
 
     # Memos of pure functions of their keys (set up on first use: a subclass may not run this __init__).
-    _grid_cache = _lead_cache = _composers = None
+    _grid_cache = _lead_cache = _composers = _via_rows_cache = None
+    #: the follower's via-poses and command come from the leader's plan (False: the follower's own)
+    couples = True
 
     def composer(self, T_obj) -> GraspCompose:
         """:func:`~drake_lfd.coupling.couple` with ``T_obj`` (7,) as a :class:`~drake_lfd.coupling.GraspCompose`
         (bitwise the same), made once per transform."""
         T_obj = np.asarray(T_obj, float)
-        key = T_obj.tobytes()
         if self._composers is None:
             self._composers = {}
+        key = T_obj.tobytes()
         compose = self._composers.get(key)
         if compose is None:
             compose = self._composers[key] = GraspCompose(T_obj)
@@ -645,21 +719,21 @@ class Se3Coupling(LeafSystem):
         if not (after.any() and t_r > t_b):
             after = np.zeros_like(after)
         u = (t[after] - t_b) / (t_r - t_b)
-        got = self._grid_cache = _ChainGrid(t, np.flatnonzero((t >= t_a - 1e-9) & (t <= t_b + 1e-9)),
-                                            np.flatnonzero(after), 1.0 - u * u * (3.0 - 2.0 * u))
+        got = self._grid_cache = _ChainGrid(t, _as_slice((t >= t_a - 1e-9) & (t <= t_b + 1e-9)), _as_slice(after),
+                                            1.0 - u * u * (3.0 - 2.0 * u), (float(t_a), float(t_b)))
         return got
 
     def _leader_parts(self, leader: PoseTrajectory, T_obj: np.ndarray, grid: "_ChainGrid"):
         """The held samples composed with ``T_obj`` and the chain's pose at the release: the leader's part of
         the command, made once per leader trajectory (the follower's re-adaptation a tick later reuses it)."""
-        key = T_obj.tobytes()
         got = self._lead_cache
-        if got is not None and got[0] is leader and got[1] == key and got[2] is grid:
+        if got is not None and got[0] is leader and got[2] is grid and (got[1] is T_obj or
+                                                                       np.array_equal(got[1], T_obj)):
             return got[3], got[4]
         compose = self.composer(T_obj)
         held_rows = compose(leader.poses[grid.held])
-        at_b = compose(leader.at(self.skill.hold_interval[1])[None, :])[0] if grid.after.size else None
-        self._lead_cache = (leader, key, grid, held_rows, at_b)
+        at_b = compose(leader.at(grid.hold[1])[None, :])[0] if grid.keep.size else None
+        self._lead_cache = (leader, T_obj, grid, held_rows, at_b)
         return held_rows, at_b
 
     # Both outputs are recomputed only when an input's revision changed, not on every tick.
@@ -684,8 +758,16 @@ class Se3Coupling(LeafSystem):
         if self._cmd_cache is None or self._cmd_cache[0] != key:
             t0 = _time.perf_counter()
             self._cmd_cache = (key, self.command(leader, follower), leader, follower)
+            t1 = _time.perf_counter()
             if self._latency is not None:
-                self._latency.add(context.get_time(), _time.perf_counter() - t0, "coupling_command")
+                self._latency.add(context.get_time(), t1 - t0, "coupling_command")
+            if self.couples and leader.revision >= 0 and (self._via_cache is None or
+                                                          self._via_cache[0] != leader.revision):
+                # A new leader plan: its part of the follower's via-poses is made now, on its own tick,
+                # beside its part of the command (the follower's via-poses need the goal of the tick after).
+                self.held_via_poses(leader)
+                if self._latency is not None:
+                    self._latency.add(context.get_time(), _time.perf_counter() - t1, "coupling_via")
         out.set_value(self._cmd_cache[1])
 
 
@@ -706,6 +788,8 @@ class UncoupledFollower(Se3Coupling):
                  latency: LatencyLog | None = None, goal_yaw_deg: float = 0.0):
         super().__init__(skill, leader_start, follower_start, T_obj, latency)
         self.goal_yaw = float(np.deg2rad(goal_yaw_deg))
+
+    couples = False
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
         poses = self.skill.uncoupled_follower_via(goal.keyframes, *self._starts, self.goal_yaw, self.T_obj)
@@ -755,9 +839,11 @@ class PoseSampler(LeafSystem):
                                        prerequisites_of_calc=needs)
 
     def _calc(self, context, out):
+        # Evaluating the inputs runs what they depend on when it changed (the coupling's command, the
+        # governor's phase, which on a goal's tick renews its profile); those are their own stages, not this one.
         traj = self._traj.Eval(context)
-        t0 = _time.perf_counter()
         at = context.get_time() + self.lookahead if self._phase is None else float(self._phase.Eval(context)[0])
+        t0 = _time.perf_counter()
         out.set_value(pose7_to_rigid_transform(traj.at(at)))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, "samplers")

@@ -44,7 +44,7 @@ from drake_lfd.systems.cycles import (
 )
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
 from drake_lfd.systems.dual_arm_ik import DualArmIK
-from drake_lfd.systems.goal_check import carry_clearance
+from drake_lfd.systems.goal_check import carry_clearance, shortfall
 from drake_lfd.systems.goal_stream import GoalStreamSource, StreamGoals, prepare_stream_goals
 from drake_lfd.systems.interactive import MeshcatGoalControls
 from drake_lfd.systems.lfd import (
@@ -100,6 +100,8 @@ class PickAndPlaceOptions:
     box_width: float | None = None
     press_depth: float | None = None
     uncoupled: bool = False
+    #: kinematic only: run a schedule the pre-run check finds out of reach (the IK saturates; to study that)
+    allow_unreachable: bool = False
     follower_goal_yaw: float = 0.0
     demo: str = "box_demo"
     duration: float | None = None
@@ -220,11 +222,28 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
         if not res.success:
+            why = res.collisions and "a collision: " + ", ".join(
+                f"{a.split('::')[-1]} / {b.split('::')[-1]} at {d * 1e3:.1f} mm" for a, b, d in res.collisions[:3])
             msgs.append(f"goal {g.name!r} looks unreachable for both arms at once "
-                        f"(IK: {getattr(res, 'message', 'no solution')}); the IK will saturate and the summary reports it")
+                        f"(IK: {why or shortfall(res)}); the IK would saturate and the closed chain open")
         elif clear is not None and not clear.ok:
             msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
+
+
+def _refuse_unreachable(reach: list, physical: bool, allowed: bool) -> None:
+    """Refuse, before the run, a schedule whose goal or carry :func:`reachability_report` found out of reach.
+
+    A physical run would drop or crush the box; a kinematic one would saturate its IK and open the closed
+    chain through the box by centimetres. ``allowed`` (``--allow-unreachable``, kinematic only) runs it anyway.
+    """
+    if not reach:
+        return
+    if physical:
+        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
+    if not allowed:
+        raise DrakeLfdError("--goal: refused before the run: " + "; ".join(reach)
+                            + " (--allow-unreachable runs it anyway, to study the IK's saturation)")
 
 
 def late_change_report(goal_events, via_names, via_times) -> list:
@@ -399,9 +418,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     checked = scenario.clearance.enabled
     reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
                                 defer=scenario.fixed_model_names if checked else ())
-    if physical and reach:
-        # A physical run with an unreachable hold would drop or crush the box: refuse it.
-        raise PhysicalSetupError("physical run refused: " + "; ".join(reach))
+    _refuse_unreachable(reach, physical, o.allow_unreachable)
     keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
 
     def learn(*args):
@@ -424,8 +441,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         goal_events = swap_events(goal_events, swaps, skill, skill.leader_side)
         shifted = [g for _, g in goal_events if not any(np.array_equal(g.keyframes, h.keyframes) for h in goals)]
         moved = reachability_report(scenario, shifted, q_start=q0) if shifted else []
-        if physical and moved:
-            raise PhysicalSetupError("physical run refused: " + "; ".join(moved))
+        _refuse_unreachable(moved, physical, o.allow_unreachable)
         reach = reach + moved
         messages.append("roles swap: " + ", ".join(f"{side} leads from {t:g} s" for t, side, _ in swaps))
     # A stream, a swap or the browser: one carry (a long --duration only runs on).
