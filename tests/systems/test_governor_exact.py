@@ -121,3 +121,20 @@ def test_follower_samples_are_the_followers_own(setup, hold):
         leader_poses = lead.sample(times)
         expected = follow.sample(times, leader_poses=leader_poses)
         assert np.array_equal(gov._follower_samples(follow, times, leader_poses), expected)
+
+
+def test_a_whole_quiet_profile_asks_for_full_speed_anywhere_along_it(setup):
+    """The premise of the shortcut past a whole profile's clear part: when none of its ticks is above
+    ``busy_fraction`` of the fraction, the horizon's target is exactly 1 at any phase along or past it."""
+    gov = setup[0]
+    assert gov._quiet_is_full
+    rng = np.random.default_rng(3)
+    for _ in range(3000):
+        n = int(rng.integers(1, gov._n_profile + 1))
+        p0 = rng.uniform(0.0, 10.0)
+        profile = rng.uniform(0.0, 1.0, n) * gov._busy
+        profile[rng.random(n) < 0.3] = gov._busy  # at the threshold itself
+        phases = p0 + gov._profile_offsets[:n]
+        phase = p0 + rng.uniform(0.0, (n + gov.horizon) * gov.period)
+        demand = np.interp(phase + gov._ahead, phases, profile, right=0.0)
+        assert gov.scale_target(demand) == 1.0
