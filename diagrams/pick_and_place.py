@@ -32,6 +32,7 @@ from drake_lfd.files import write_atomic  # noqa: E402
 from drake_lfd.summary_json import dumps_strict  # noqa: E402
 from drake_lfd.systems.cli_checks import check_pick_and_place_args  # noqa: E402
 from drake_lfd.systems.cycles import CYCLE_KEYS  # noqa: E402
+from drake_lfd.systems.interactive import wait_for_page  # noqa: E402
 from drake_lfd.systems.meshcat_replay import add_meshcat_replay, make_meshcat  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     CAMERA,
@@ -67,6 +68,8 @@ def run(args) -> tuple[dict, Outputs]:
     diagram = builder.Build()
     diagram.set_name("pick_and_place")
     simulator = make_simulator(diagram, [carry.initialize(task, diagram)], realtime=args.realtime)
+    if args.interactive:
+        wait_for_page(meshcat, start_button=args.wait_for_start)  # the goals come from the page
     if task.cycles is not None:
         print(f"simulating cycle after cycle{f' for {task.duration:.1f} s' if task.duration else ''} at 30 Hz ...",
               file=sys.stderr, flush=True)

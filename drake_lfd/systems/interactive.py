@@ -21,6 +21,8 @@ and the span is recorded.  Everything that happened is in the Context
 
 from __future__ import annotations
 
+import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +38,37 @@ from drake_lfd.systems.wiring import slot_keyframes
 #: the sliders: (name, low, high, step), offsets from the slot in cm and degrees
 SLIDERS = (("goal x (cm)", -8.0, 8.0, 0.5), ("goal y (cm)", -6.0, 6.0, 0.5), ("goal z (cm)", 0.0, 3.0, 0.5),
            ("goal yaw (deg)", -15.0, 15.0, 1.0))
-STOP, SWAP = "stop", "swap leader"
+STOP, SWAP, START = "stop", "swap leader", "start"
+
+
+def wait_for_page(meshcat, start_button: bool = False, log=None, remind_every: float = 30.0,
+                  poll: float = 0.05) -> float:
+    """Block until a browser has the live page open (or, with ``start_button``, until its ``start`` button is
+    pressed), and return how long that took (s).
+
+    An interactive run's goals come from the page, so its simulation starts when someone can move them: on a
+    busy machine a browser can take longer to load the page than the run takes to end; the button lets the
+    operator (or a test) start it once the page's controls are ready.  ``log`` (default stderr) gets a line
+    now and every ``remind_every`` s of waiting; Ctrl-C ends it.
+    """
+    log = sys.stderr if log is None else log
+    if start_button:
+        meshcat.AddButton(START)
+        ready, what = (lambda: meshcat.GetButtonClicks(START) > 0), f"its '{START}' button (in the controls) pressed"
+    else:
+        ready, what = (lambda: meshcat.GetNumActiveConnections() > 0), "opened"
+    t0 = time.monotonic()
+    next_reminder = t0
+    while not ready():
+        now = time.monotonic()
+        if now >= next_reminder:
+            print(f"waiting for the live page at {meshcat.web_url()} to be {what}: the run starts then ...",
+                  file=log, flush=True)
+            next_reminder = now + remind_every
+        time.sleep(poll)
+    if start_button:
+        meshcat.DeleteButton(START)
+    return time.monotonic() - t0
 
 
 def slot_button(name: str) -> str:

@@ -44,6 +44,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                     help="override the scenario box's width (m); T_obj and the grasp offsets follow from it")
     ap.add_argument("--press-depth", type=float, default=None,
                     help="override the scenario's grasp.press_depth (m): how far the palm targets lie inside the faces")
+    ap.add_argument("--wait-for-start", action="store_true",
+                    help="with --interactive: the run starts when the page's 'start' button is pressed (default: "
+                         "when the page is opened)")
     ap.add_argument("--allow-unreachable", action="store_true",
                     help="kinematic mode: run a schedule the pre-run check finds out of reach instead of refusing it "
                          "(the IK saturates and the closed chain opens; to study that)")
@@ -114,6 +117,8 @@ def check_run_modes(args) -> None:
         raise DrakeLfdError("--interactive: needs --realtime (the goal is moved by hand while the robot moves)")
     if args.interactive and args.no_meshcat:
         raise DrakeLfdError("--interactive: the controls are on the Meshcat page; not with --no-meshcat")
+    if args.wait_for_start and not args.interactive:
+        raise DrakeLfdError("--wait-for-start: the start button is on an --interactive run's page; add --interactive")
     if args.allow_unreachable and not args.kinematic:
         raise DrakeLfdError("--allow-unreachable: kinematic mode only (a physical run with an unreachable hold "
                             "would drop or crush the box); add --kinematic")

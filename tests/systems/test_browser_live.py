@@ -80,7 +80,7 @@ class _RunOutput:
 def test_moving_the_goal_slider_in_the_browser_changes_the_runs_goal(tmp_path):
     summary, html = tmp_path / "summary.json", tmp_path / "replay.html"
     cmd = [sys.executable, str(REPO / "diagrams" / "pick_and_place.py"), "--kinematic", "--realtime", "--interactive",
-           "--goal", "low_back@0", "--summary", str(summary), "--html", str(html)]
+           "--goal", "low_back@0", "--wait-for-start", "--summary", str(summary), "--html", str(html)]
     env = dict(os.environ, PYTHONPATH=str(REPO))
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
     page_errors = []
@@ -93,10 +93,12 @@ def test_moving_the_goal_slider_in_the_browser_changes_the_runs_goal(tmp_path):
             page = browser.new_page()
             page.on("pageerror", lambda e: page_errors.append(str(e)))
             page.goto(url)
-            page.wait_for_function("() => window.viewer !== undefined", timeout=30000)
+            page.wait_for_function("() => window.viewer !== undefined", timeout=120000)
             page.locator(".dg.main .close-button").first.click()  # open the controls panel
             row = page.locator(".dg li.cr", has_text=SLIDER)
-            row.wait_for(timeout=15000)
+            row.wait_for(timeout=120000)
+            # The run starts when the page's controls are ready (a busy machine takes long to draw the page).
+            page.locator(".dg li.cr", has_text="start").click()
             # During the carry (the box is lifted at 4.3 s of the skill), well before it slides in. Paced by
             # the simulated time the run reports, not the wall's: a busy machine keeps the run behind the wall.
             box = row.locator("input")
@@ -132,7 +134,7 @@ def test_moving_the_goal_slider_in_the_browser_changes_the_runs_goal(tmp_path):
 def test_a_swap_after_the_release_is_refused_and_stop_ends_the_run(tmp_path):
     summary, html = tmp_path / "summary.json", tmp_path / "replay.html"
     cmd = [sys.executable, str(REPO / "diagrams" / "pick_and_place.py"), "--kinematic", "--realtime", "--interactive",
-           "--goal", "low_back@0", "--summary", str(summary), "--html", str(html)]
+           "--goal", "low_back@0", "--wait-for-start", "--summary", str(summary), "--html", str(html)]
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            env=dict(os.environ, PYTHONPATH=str(REPO)), cwd=tmp_path)
     err = _RunOutput(run.stderr)
@@ -143,10 +145,11 @@ def test_a_swap_after_the_release_is_refused_and_stop_ends_the_run(tmp_path):
             browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=flags)
             page = browser.new_page()
             page.goto(url)
-            page.wait_for_function("() => window.viewer !== undefined", timeout=30000)
+            page.wait_for_function("() => window.viewer !== undefined", timeout=120000)
             page.locator(".dg.main .close-button").first.click()
             swap = page.locator(".dg li.cr", has_text="swap leader")
-            swap.wait_for(timeout=15000)
+            swap.wait_for(timeout=120000)
+            page.locator(".dg li.cr", has_text="start").click()
             # After the release (9.0 s of the skill; the run's planned end is 11.8 s): a swap is refused.
             # Paced by the simulated time the run reports (see the first test).
             err.wait_sim_time(9.8)

@@ -27,6 +27,8 @@ def test_every_rule_is_a_flag():
 @pytest.mark.parametrize("argv, message", [
     (["--interactive"], "--interactive: needs --realtime"),
     (["--interactive", "--realtime", "--no-meshcat"], "--interactive: the controls are on the Meshcat page"),
+    (["--wait-for-start"], "--wait-for-start: the start button is on an --interactive run's page"),
+    (["--allow-unreachable"], "--allow-unreachable: kinematic mode only"),
 ])
 def test_modes_that_need_each_other(argv, message):
     with pytest.raises(DrakeLfdError, match=message):
