@@ -871,6 +871,17 @@ def tick_events(task, stages, ctx, repeat):
     return events, {k: (wall[k], cpu[k]) for k in wall}, replay
 
 
+def _best_of_runs(runs) -> np.ndarray:
+    """Rows (tick, measured, floor) with each tick's least measured time and least floor over the runs (the ticks
+    every run has)."""
+    common = set.intersection(*(set(r[:, 0].tolist()) for r in runs))
+    out = []
+    for k in sorted(common):
+        rows = [r[r[:, 0] == k][0] for r in runs]
+        out.append((k, min(x[1] for x in rows), min(x[2] for x in rows)))
+    return np.array(out)
+
+
 def _timed(fn, repeat):
     """(wall s, CPU s) of ``fn``: best of alternated batches."""
     cpu = {}
@@ -933,6 +944,13 @@ def tick_table(runs: int, repeat: int = 30):
         heavy = a[:, 2] > 0.05e-3 + np.median(a[:, 2])
         print(f"| the {int(heavy.sum())} ticks with a goal's work (sum) | {name} | {m[heavy].sum():.3f} | "
               f"{f[heavy].sum():.3f} | {m[heavy].sum() / f[heavy].sum():.2f} | |")
+        if runs > 1:
+            # The floors are each the best of alternated batches; the same for ours: each tick's best of the runs
+            # (the runs are deterministic, the same work on the same tick).  Beside the target's row, not for it.
+            best = _best_of_runs(out[cpu_clock])
+            mq, fq = np.percentile(best[:, 1] * 1e3, 99), np.percentile(best[:, 2] * 1e3, 99)
+            print(f"| p99, each tick the best of the {runs} runs (as the floors are of their batches) | {name} | "
+                  f"{mq:.3f} | {fq:.3f} | {mq / fq:.2f} | (for comparison) |")
     events, stage_tick, samplers, replay, in_hold = last
     print("\nour adaptations on the goal ticks' own inputs, replayed outside the simulation (the leader's without "
           "its scene check), against their floors: best of alternated batches (ms)\n")

@@ -163,6 +163,8 @@ class GoalStreamSource(GoalSchedule):
 
     #: its goals are planned on their tick (add_lfd_stages plans a schedule's in advance)
     plans_on_tick = True
+    #: a change on most ticks: one update a tick
+    per_tick_update = True
 
     def __init__(self, events):
         self._times = [float(t) - 1e-9 for t, _ in sorted(events, key=lambda e: e[0])]  # in effect at t (to 1e-9)

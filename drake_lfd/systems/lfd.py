@@ -259,6 +259,9 @@ class GpPrimitive(LeafSystem):
                 lambda context, out, role=role: out.set_value(self._out[role]))
 
 
+_ONCE = 1e9  # the period of an event that fires once in any run (s)
+
+
 @dataclass(frozen=True)
 class _EventIndex:
     """Which of a goal source's events is in effect (abstract state; immutable, so copies share it)."""
@@ -277,8 +280,8 @@ class GoalSchedule(LeafSystem):
     goal : GoalCommand
         The goal in effect at the tick: the latest whose start time has passed.
 
-    State: which event is in effect (abstract), moved on by the 30 Hz tick's update
-    before the tick the goal changes at.  Every stage reads the goal on its tick
+    State: which event is in effect (abstract), moved on by an update at the 30 Hz
+    tick before the tick the goal changes at.  Every stage reads the goal on its tick
     (an update at a tick sees the state before that tick's updates), so the goal it
     sees is the one whose start time has passed by then -- and between the few
     changes the output is not recomputed, nor is anything downstream of it (a goal
@@ -298,7 +301,25 @@ class GoalSchedule(LeafSystem):
         self._index = self.DeclareAbstractState(AbstractValue.Make(_EventIndex(self.index_at(0.0))))
         self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(self.events[0][1]), self._calc,
                                        prerequisites_of_calc={self.abstract_state_ticket(self._index)})
-        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / TICK_HZ, 0.0, self._update)
+        step = 1.0 / TICK_HZ
+        if self.per_tick_update:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(step, 0.0, self._update)
+        else:
+            # One update at the tick before each change, at that tick's own time (``n * step``, as Drake computes
+            # the 30 Hz events' times, so the simulator steps no differently): no Python call on the other ticks.
+            for n in sorted({self._first_tick_of(te) for te, _ in self.events[1:]} - {0}):
+                self.DeclarePeriodicUnrestrictedUpdateEvent(_ONCE, (n - 1) * step, self._update)
+
+    #: one update every tick (a source whose goal changes at many ticks), not one per change
+    per_tick_update = False
+
+    def _first_tick_of(self, te: float) -> int:
+        """The first tick ``n`` (clock ``n / TICK_HZ``) whose goal is the one starting at ``te``."""
+        step = 1.0 / TICK_HZ
+        n = max(int(math.floor(te / step)) - 1, 0)
+        while self.index_at(n * step) < self.index_at(te):
+            n += 1
+        return n
 
     def index_at(self, t: float) -> int:
         """The index of the event in effect at clock time ``t``: the latest whose start time has passed."""
