@@ -63,10 +63,34 @@ def test_goal_schedule_switches_at_the_given_times(goal_factory):
     root = sim.get_context()
     seen = []
     for k in range(0, 75):
-        sim.AdvanceTo(k / 30.0)
+        if k:
+            sim.AdvanceTo(k / 30.0)
         seen.append(sched.GetOutputPort("goal").Eval(root).name)
         assert seen[-1] == sched.goal_at(k / 30.0).name
     assert seen.index("low_back") == 60  # tick 60, at 2.0 s
+
+
+@pytest.mark.parametrize("times", [(0.0, 1.01, 1.02, 2.5), (0.0, 0.0, 1.0 / 30.0, 0.5 - 1e-12), (0.0, 5.31)])
+def test_goal_schedule_gives_each_tick_the_goal_in_effect_then(goal_factory, times):
+    # Changes between ticks, two within one tick, at the first tick, a hair before a tick: each tick's stages
+    # (reading the state before that tick's updates) see the latest goal whose time has passed, as a goal
+    # computed from the clock would give them.
+    from pydrake.systems.analysis import Simulator
+
+    specs = ("high_front", "low_back", "high_back", "low_front")
+    events = [(t, goal_factory(specs[i % 4], i)) for i, t in enumerate(times)]
+    sched = GoalSchedule(events)
+    sim = Simulator(sched)
+    sim.Initialize()
+    for k in range(0, int(times[-1] * 30) + 4):
+        if k:  # (a simulator at a tick's time has not yet run that tick's events; the first tick's: not started)
+            sim.AdvanceTo(k / 30.0)
+        got = sched.GetOutputPort("goal").Eval(sim.get_context())
+        want = events[0][1]
+        for te, g in events:
+            if te <= k / 30.0 + 1e-9:
+                want = g
+        assert got.revision == want.revision, f"tick {k}"
 
 
 def test_task_via_points_refuses_nan_and_non_unit_goals(box_skill, goal_factory):
