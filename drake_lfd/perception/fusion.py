@@ -294,10 +294,13 @@ class _CV:
     def __init__(self, accel_sigma: float):
         self.qa = float(accel_sigma) ** 2
         self.P = np.zeros((2, 2))
+        self._fq = (None, None, None)  # (dt, F, Q) of the last prediction: the tick's dt repeats
 
     def predict(self, dt: float):
-        F = np.array([[1.0, dt], [0.0, 1.0]])
-        Q = self.qa * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        if self._fq[0] != dt:
+            self._fq = (dt, np.array([[1.0, dt], [0.0, 1.0]]),
+                        self.qa * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]]))
+        _, F, Q = self._fq
         self.P = F @ self.P @ F.T + Q
 
     def gain(self, r_var: float, k_max: float = 1.0) -> np.ndarray:
@@ -307,8 +310,12 @@ class _CV:
         k = self.P[:, 0] / s
         if k[0] > k_max:
             k = k * (k_max / k[0])
-        A = np.eye(2) - np.outer(k, [1.0, 0.0])
-        self.P = A @ self.P @ A.T + r_var * np.outer(k, k)
+        # eye(2) - outer(k, e_0) and r_var outer(k, k), their elements written out (the same products and
+        # differences); the matrix products stay numpy's.
+        k0, k1 = k.tolist()
+        A = np.array([[1.0 - k0 * 1.0, 0.0 - k0 * 0.0], [0.0 - k1 * 1.0, 1.0 - k1 * 0.0]])
+        r = float(r_var)
+        self.P = A @ self.P @ A.T + np.array([[r * (k0 * k0), r * (k0 * k1)], [r * (k1 * k0), r * (k1 * k1)]])
         return k
 
 

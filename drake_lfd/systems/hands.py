@@ -584,8 +584,9 @@ class PalmFollower(LeafSystem):
         st = self._follower_state(context)
         used = traj.meta.get("used_vias", st.used_vias)
         used_v = traj.meta.get("used_velocity", st.used_velocity)
-        state.get_mutable_vector(self._state).SetFromVector(FollowerState(
-            float(self._phase.Eval(context)[0]), traj.meta["command"], st.command, used, used_v).vector())
+        # FollowerState(phase, command, st.command, used, used_v).vector(), without the object
+        state.get_mutable_vector(self._state).SetFromVector(np.concatenate([
+            [float(self._phase.Eval(context)[0])], traj.meta["command"], st.command, used_v, np.ravel(used)]))
 
 
 class CoupledTarget(LeafSystem):
