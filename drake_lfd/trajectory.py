@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,6 +68,33 @@ class PoseTrajectory:
         out[3:] /= np.sqrt(out[3:] @ out[3:])
         return out
 
+    def at_floats(self, time: float) -> list:
+        """:meth:`at` as 7 Python floats, for a caller that reads one pose a tick and does its own scalar
+        arithmetic on it (the speed governor's lag check): the same lerp, short-way sign and normalization
+        written out in scalars, with the same roundings (``tests/systems/test_governor_exact.py``)."""
+        if type(self).at is not PoseTrajectory.at:  # a subclass's own at() is what it means
+            return self.at(time).tolist()
+        return self._lerp_floats(time)
+
+    def _lerp_floats(self, time: float) -> list:
+        got = self.meta.get("_rows")
+        if got is None or got[0] is not self.poses:  # (a meta dict handed on to another trajectory's poses)
+            got = self.meta["_rows"] = (self.poses, self.poses.tolist())
+        k, s = self._bracket(time)
+        a, b = got[1][k], got[1][k + 1]
+        u = 1.0 - s
+        ax, ay, az, aqx, aqy, aqz, aqw = a
+        bx, by, bz, bqx, bqy, bqz, bqw = b
+        dot = aqx * bqx + aqy * bqy + aqz * bqz + aqw * bqw
+        if abs(dot) < 1e-6:  # (never, on a trajectory's grid) the short way's sign left to at() itself
+            return self.at(time).tolist()
+        if dot < 0:  # the shorter way round
+            qx, qy, qz, qw = u * aqx - s * bqx, u * aqy - s * bqy, u * aqz - s * bqz, u * aqw - s * bqw
+        else:
+            qx, qy, qz, qw = u * aqx + s * bqx, u * aqy + s * bqy, u * aqz + s * bqz, u * aqw + s * bqw
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        return [u * ax + s * bx, u * ay + s * by, u * az + s * bz, qx / n, qy / n, qz / n, qw / n]
+
     def _flipped(self, k: int) -> bool:
         """Whether the quaternions of samples ``k`` and ``k + 1`` are on opposite sides (kept per segment)."""
         got = self.meta.get("_flips")
@@ -123,6 +151,12 @@ class CoupledPoseTrajectory(PoseTrajectory):
         if self.leader is not None and self._held(float(time)):
             return _compose_one(self.leader.at(time) if leader_pose is None else leader_pose, self.T_obj)
         return super().at(time)
+
+    def at_floats(self, time: float) -> list:
+        """:meth:`at` as 7 Python floats (:meth:`PoseTrajectory.at_floats`; held, the composition's)."""
+        if type(self).at is not CoupledPoseTrajectory.at or (self.leader is not None and self._held(float(time))):
+            return self.at(time).tolist()
+        return self._lerp_floats(time)
 
     def sample(self, times, leader_poses=None) -> np.ndarray:
         """pose7 rows at ``times``; ``leader_poses``: ``leader.sample(times)``, when the caller has it already

@@ -38,7 +38,7 @@ from drake_lfd.se3 import world_rotation_vector
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import GovernorSettings, load_control_settings
-from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
+from drake_lfd.trajectory import PoseTrajectory
 
 try:
     # numpy's batched LAPACK solve itself: np.linalg.solve is this call behind a wrapper (type checks,
@@ -227,7 +227,6 @@ class SpeedGovernor(LeafSystem):
         # Pure functions of immutable trajectories, remembered per trajectory object (never state): the
         # revision keys of the last pair, and the pose rows as Python floats for the lag's positions.
         self._key_memo = (None, None, None)
-        self._rows_memo = {}
         self._phases_memo = (None, None, None)
         self._lag_every, self._lag_cheap = int(self.settings.lag_check_every), 0.5 * self.lag_ok
         self._ahead_span = self.horizon * self.period
@@ -385,31 +384,12 @@ class SpeedGovernor(LeafSystem):
             lag = max(lag, math.sqrt(dx * dx + dy * dy + dz * dz))
         return lag
 
-    def _pose_at(self, trajectory, phase: float) -> list:
-        """``trajectory.at(phase)`` as 7 floats: for a trajectory read on its own grid, ``PoseTrajectory.at``'s
-        lerp and normalization written out (the same roundings), else its own ``at``."""
-        if type(trajectory) not in (PoseTrajectory, CoupledPoseTrajectory) or (
-                getattr(trajectory, "leader", None) is not None and trajectory._held(float(phase))):
-            return trajectory.at(phase).tolist()
-        memo = self._rows_memo.get(id(trajectory))
-        if memo is None or memo[0] is not trajectory:
-            if len(self._rows_memo) > 8:
-                self._rows_memo.clear()
-            memo = self._rows_memo[id(trajectory)] = (trajectory, trajectory.poses.tolist())
-        k, s = trajectory._bracket(phase)
-        a, b = memo[1][k], memo[1][k + 1]
-        u = 1.0 - s
-        ax, ay, az, aqx, aqy, aqz, aqw = a
-        bx, by, bz, bqx, bqy, bqz, bqw = b
-        dot = aqx * bqx + aqy * bqy + aqz * bqz + aqw * bqw
-        if abs(dot) < 1e-6:  # (never, on a trajectory's grid) the short way's sign left to at() itself
-            return trajectory.at(phase).tolist()
-        if dot < 0:  # the shorter way round
-            qx, qy, qz, qw = u * aqx - s * bqx, u * aqy - s * bqy, u * aqz - s * bqz, u * aqw - s * bqw
-        else:
-            qx, qy, qz, qw = u * aqx + s * bqx, u * aqy + s * bqy, u * aqz + s * bqz, u * aqw + s * bqw
-        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        return [u * ax + s * bx, u * ay + s * by, u * az + s * bz, qx / n, qy / n, qz / n, qw / n]
+    @staticmethod
+    def _pose_at(trajectory, phase: float) -> list:
+        """``trajectory.at(phase)`` as 7 floats (:meth:`~drake_lfd.trajectory.PoseTrajectory.at_floats` where it
+        has it, else its own ``at``)."""
+        at_floats = getattr(trajectory, "at_floats", None)
+        return at_floats(phase) if at_floats is not None else trajectory.at(phase).tolist()
 
     def _positions(self, q) -> np.ndarray:
         """The control plant's positions for the arms' joint angles q (12,), left then right."""
