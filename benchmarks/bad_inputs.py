@@ -71,7 +71,8 @@ CASES = [
     Case(P, ("--goal", ","), what="goal"),
     Case(P, ("--goal", "@3"), what="goal"),
     Case(P, ("--kinematic", "--goal", "high_front@0,high_back+dx0.6@4.5"), what="goal out of reach"),
-    Case(P, ("--allow-unreachable",), what="flag without its mode"),
+    Case(PP, ("--allow-unreachable",), what="flag without its mode"),
+    Case(P, ("--wait-for-start",), what="flag without its mode"),
     # files
     Case(P, ("--scenario", "{d}/binary.yaml"), what="file"),
     Case(P, ("--scenario", "{d}/empty.yaml"), what="file"),
