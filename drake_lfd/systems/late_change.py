@@ -39,6 +39,7 @@ import numpy as np
 from drake_lfd.frame_prior import quintic
 from drake_lfd.se3 import quat_conjugate, quat_multiply, slerp
 from drake_lfd.skill import CARRY_KEYS
+from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import load_control_settings
 
 
@@ -49,6 +50,11 @@ def _rotation_matrices(q):
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
         np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
         np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)], axis=1)
+
+
+def _poses_of(trajectory) -> np.ndarray:
+    """The (Q, 7) poses of a :class:`~drake_lfd.trajectory.PoseTrajectory` (or of an array of them)."""
+    return np.asarray(getattr(trajectory, "poses", trajectory), float)
 
 
 class LateChangeBlend:
@@ -72,7 +78,7 @@ class LateChangeBlend:
     """
 
     def __init__(self, primitive, via_times, via_names, t_grid, keyframe_speed: float | None = None,
-                 min_lead: float | None = None, keys=CARRY_KEYS):
+                 min_lead: float | None = None, keys=CARRY_KEYS, board_window: float | None = None):
         s = load_control_settings().late_change
         self.via_times = np.asarray(via_times, float)
         self.via_names = list(via_names)
@@ -80,6 +86,14 @@ class LateChangeBlend:
         self.keyframe_speed = float(s.keyframe_speed if keyframe_speed is None else keyframe_speed)
         self.min_lead = float(s.min_lead if min_lead is None else min_lead)
         self._keys = np.array([self.via_names.index(k) for k in keys if k in self.via_names], int)
+        # A change of board this late (s before the box is due in front) is morphed from the plan in effect.
+        self.board_window = float(s.board_window if board_window is None else board_window)
+        self.board_delay = float(s.board_delay)
+        self.board_height = float(load_control_settings().pre_run.level_change_height)
+        self._tick = 1.0 / TICK_HZ
+        self._front = self.via_names.index("in_front") if "in_front" in self.via_names else None
+        self._front_at = (int(np.searchsorted(self.t_grid, self.via_times[self._front] - 1e-9))
+                          if self._front is not None else None)
         # The demonstration's own velocity (the GP mean's, positions) and orientation at the keyframes.
         vt, h = self.via_times[self._keys], 1e-4
         gmp = primitive.gmp
@@ -107,7 +121,79 @@ class LateChangeBlend:
         off = np.linalg.norm(self.plan_rates(poses) - self.carried_rates(via_poses), axis=1)
         return off[ahead]
 
-    def __call__(self, adapter, poses, via_poses, anchor_time: float):
+    def board_change(self, via_poses, anchor_time: float, in_effect, since: float | None = None) -> bool:
+        """Whether this adaptation is a change of board later than ``board_window`` before the box is due in
+        front of the rack (on the schedule's clock, ``since``: every change that reaches the adapter on this
+        tick came after that, so the pre-run check's rule of before refused it), with the box not yet
+        there on the phase (``anchor_time``), and the new via-poses put it there at another board's height
+        than the plan in effect does (``pre_run.level_change_height`` apart)."""
+        if in_effect is None or self._front is None:
+            return False
+        t_front = float(self.via_times[self._front])
+        since = anchor_time if since is None else float(since)
+        if not (since - self._tick >= t_front - self.board_window - 1e-9 and anchor_time < t_front):
+            return False
+        cur = _poses_of(in_effect)
+        if cur.shape[0] != self.t_grid.size:
+            return False
+        return abs(self._rise(via_poses, cur)) > self.board_height
+
+    def _rise(self, via_poses, cur) -> float:
+        return float(np.asarray(via_poses, float)[self._front, 2] - cur[self._front_at, 2])
+
+    def from_plan_in_effect(self, adapter, via_poses, anchor_time: float, in_effect, key: int | None = None):
+        """The plan in effect morphed into the demonstration carried through ``via_poses`` by the keyframe
+        ``key`` (a via index; default the in-front one): ``in_effect + s (carried - in_effect)``, ``s`` a
+        quintic from 0 at the anchor to 1 there (orientations slerped by ``s``).
+
+        ``s`` has zero rate and acceleration at both ends, so the plan leaves the anchor exactly as the plan
+        in effect does (pose, rate and acceleration: the command goes on without a jolt, and the speed
+        governor sees the steeper stretch coming), changes board while both plans are still in front of the
+        rack (neither has started the slide-in), and from that keyframe on is the carried demonstration,
+        through every via-pose ahead.  The governor slows the phase to keep the joints within their limits.
+        """
+        cur = _poses_of(in_effect)
+        t_k = float(self.via_times[self._front if key is None else key])
+        carried = adapter.condition(via_poses)
+        start = min(anchor_time + self.board_delay, 0.5 * (anchor_time + t_k))
+        s = quintic((self.t_grid - start) / (t_k - start))
+        out = cur.copy()
+        out[:, :3] += s[:, None] * (carried[:, :3] - cur[:, :3])
+        live = s > 0.0
+        out[live, 3:] = slerp(cur[live, 3:], carried[live, 3:], s[live])
+        done = s >= 1.0
+        out[done] = carried[done]
+        return out
+
+    def _morphing(self, in_effect, anchor_time: float) -> bool:
+        """Whether ``in_effect`` is a late change's plan not yet at the keyframe it joins by, and this change
+        must be morphed from it: always after a change of board's morph (:meth:`from_plan_in_effect`), after
+        a residual's fade (the join below) only when that keyframe is less than ``min_lead`` ahead -- the
+        anchored plan would leave from the fade's steep stretch, and its own join would be a keyframe later."""
+        meta = getattr(in_effect, "meta", None) or {}
+        until = meta.get("late_change_blend_until")
+        if until is None or _poses_of(in_effect).shape[0] != self.t_grid.size:
+            return False
+        t_k = float(self.via_times[self.via_names.index(until)])
+        if not anchor_time < t_k:
+            return False
+        return "late_change_board_rise_m" in meta or t_k - anchor_time <= self.min_lead
+
+    def __call__(self, adapter, poses, via_poses, anchor_time: float, in_effect=None, since: float | None = None):
+        if self.board_change(via_poses, anchor_time, in_effect, since):
+            rise = self._rise(via_poses, _poses_of(in_effect))
+            return (self.from_plan_in_effect(adapter, via_poses, anchor_time, in_effect),
+                    {"late_change_blend_until": "in_front", "late_change_board_rise_m": rise})
+        if self._morphing(in_effect, anchor_time):
+            # Another change while a late change's plan is under way, just before its keyframe (the slot
+            # turned or shifted on the same board): morphed from it, by the first keyframe far enough ahead.
+            # The anchored adaptation would leave from its steep stretch and swing past the slide-in.
+            ahead = self._keys[self.via_times[self._keys] > anchor_time + self.min_lead]
+            if ahead.size:
+                return (self.from_plan_in_effect(adapter, via_poses, anchor_time, in_effect, int(ahead[0])),
+                        {"late_change_blend_until": self.via_names[int(ahead[0])],
+                         "late_change_board_rise_m": self._rise(via_poses, _poses_of(in_effect)),
+                         "late_change_during_morph": True})
         off = self.speed_off(poses, via_poses, anchor_time)
         if off.size == 0 or float(off.max()) <= self.keyframe_speed:
             return poses, {}

@@ -504,8 +504,9 @@ class PathwiseAdapter(LeafSystem):
         via = ViaPoses(1, self.via_times, np.array([prior.at(t) for t in self.via_times]))
         self.adapt(via, float(0.5 * (self.t_grid[0] + self.t_grid[-1])), prior)
 
-    def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None):
-        """The adapted trajectory for ``via``, anchored to ``current`` at ``now``."""
+    def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None, since: float | None = None):
+        """The adapted trajectory for ``via``, anchored to ``current`` at ``now`` (``since``: the clock time
+        since the cycle's first adaptation, for ``late_change``; default ``now``)."""
         # np.allclose's test written out: allclose itself costs more than the rest of the check.
         times = np.asarray(via.times, float)
         if via.poses.shape != (self.via_times.size, 7) or times.shape != self.via_times.shape or \
@@ -546,7 +547,8 @@ class PathwiseAdapter(LeafSystem):
         if self._late_change is not None and anchored is not None:
             # A late change joins the demonstration's path by the next keyframe
             # (drake_lfd.systems.late_change); below its threshold the poses are the ones above.
-            poses, found = self._late_change(self._adapter, poses, via_poses, anchored)
+            poses, found = self._late_change(self._adapter, poses, via_poses, anchored, current,
+                                             anchored if since is None else float(since))
             meta.update(found)
         if self._repair is not None:
             in_effect = current.poses if anchored is not None and current.t.size == poses.shape[0] else None
@@ -569,8 +571,10 @@ class PathwiseAdapter(LeafSystem):
         # invalidate the trajectory output and make every consumer recompute from it.
         status = _DID_NOTHING
         if via.revision != current.revision:
-            traj = self.adapt(via, now, self.anchor_trajectory(context, current))
             history = context.get_abstract_state(self._history).get_value()
+            # The clock since this cycle's first adaptation: when the change came on the schedule's time.
+            since = context.get_time() - (history.entries[0][0] if history.entries else 0.0)
+            traj = self.adapt(via, now, self.anchor_trajectory(context, current), since)
             state.get_mutable_abstract_state(self._history).set_value(history.appended(context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
             status = _SUCCEEDED

@@ -496,9 +496,9 @@ def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
     if o.soak is not None:
         names = list(skill.via_names)
         t_front = float(skill.via_times[names.index("in_front")])
-        # Changes early enough for any change of board (late_change_report's rule, and the mode's own
-        # lead), with a tick to spare.
-        lead = max(load_control_settings().pre_run.level_change_lead,
+        # Changes early enough for any change of board (before late_change_report's window, where a change
+        # of board's plan is morphed from the plan in effect; and the mode's own lead), with a tick to spare.
+        lead = max(load_control_settings().late_change.board_window,
                    SOAK_CHANGE_LEAD["physical" if not o.kinematic else "kinematic"])
         latest = t_front - lead - 2.0 / TICK_HZ
         specs = [spec for spec, _ in parse_goals(goal_text)]

@@ -78,6 +78,19 @@ def summarize(task, carry, result) -> tuple[dict, dict | None]:
     blends = [(t, traj.meta) for t, traj in leader_history if "late_change_blend_until" in traj.meta]
     summary["late_change_blends"] = len(blends)
     for t, m in blends:
+        if m.get("late_change_during_morph"):
+            summary["messages"].append(
+                f"the goal change at {t:.2f} s (skill time {m['anchor_time']:.2f} s) came while a late change's "
+                f"plan was under way, just before its keyframe: the plan in effect morphed into the demonstration's "
+                f"path to the new goal by {m['late_change_blend_until']!r}")
+            continue
+        if "late_change_board_rise_m" in m:
+            summary["messages"].append(
+                f"the goal change at {t:.2f} s (skill time {m['anchor_time']:.2f} s) is a change of board "
+                f"({m['late_change_board_rise_m'] * 100:+.0f} cm) just before the box is due in front of the rack: "
+                f"its plan is the plan in effect morphed into the demonstration's path to the other board by "
+                f"{m['late_change_blend_until']!r}")
+            continue
         summary["messages"].append(
             f"the goal change at {t:.2f} s (skill time {m['anchor_time']:.2f} s) came late: adapted alone it would "
             f"pass a keyframe of the carry {m['late_change_keyframe_speed']:.2f} m/s off the demonstration's "

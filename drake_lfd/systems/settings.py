@@ -80,6 +80,8 @@ class LateChangeSettings:
 
     keyframe_speed: float = 0.03
     min_lead: float = 0.2
+    board_window: float = 0.3
+    board_delay: float = 0.0
 
 
 @dataclasses.dataclass
@@ -184,6 +186,8 @@ def validate_control_settings(settings: ControlSettings, where: str = "control s
         ("pre_run.level_change_height", settings.pre_run.level_change_height > 0.0, "> 0 m"),
         ("late_change.keyframe_speed", settings.late_change.keyframe_speed > 0.0, "> 0 m/s"),
         ("late_change.min_lead", settings.late_change.min_lead >= 0.0, ">= 0 s"),
+        ("late_change.board_window", settings.late_change.board_window >= 0.0, ">= 0 s"),
+        ("late_change.board_delay", settings.late_change.board_delay >= 0.0, ">= 0 s"),
         ("watchdog.run_on_after_stop", settings.watchdog.run_on_after_stop >= 0.0, ">= 0 s"),
         ("grasp_feedforward.ramp", settings.grasp_feedforward.ramp > 0.0, "> 0 s"),
     ]

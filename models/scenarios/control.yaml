@@ -73,9 +73,12 @@ pre_run:
   # keeps the solver's full margin).
   carry_clearance: 0.003
   # A change to a slot on another board must come this long before the box is
-  # due in front of the rack, s: later, the box arrives there at the old
-  # board's height and the adapted path to the other board leaves the reach.
-  level_change_lead: 0.3
+  # due in front of the rack, s (on the schedule's clock; the phase is never
+  # ahead of it): later, too little of the phase is left to change board before
+  # the slide-in, whatever the governor does (measured up a board, the hardest
+  # way: kinematic runs placed with the change 0.23 s before, 1 of 4 missed the
+  # chain at 0.20 s; physical runs placed at 0.21 s, stopped at 0.15 s).
+  level_change_lead: 0.25
   # Goals further apart in height than this are on different boards, m.
   level_change_height: 0.05
 
@@ -90,6 +93,15 @@ late_change:
   # A keyframe closer than this after the anchor, s, is not the one joined at (the
   # plan could not turn its velocity round in less): the next one is.
   min_lead: 0.2
+  # A change of board less than this before the box is due in front of the rack
+  # (on the schedule's clock), s: its plan is the plan in effect morphed into the
+  # demonstration carried to the new board by the in-front keyframe (a quintic),
+  # not the anchored adaptation (which, this late, asks the joints for several
+  # times their limits from the first tick and swings out of the arms' reach).
+  board_window: 0.3
+  # The morph starts this long after the anchor, s of phase: the plan in effect
+  # goes on meanwhile, and the speed governor brakes before the steep stretch.
+  board_delay: 0.067
 
 watchdog:
   # Bounds whose first excess latches the physical run's safe stop (the
