@@ -591,7 +591,7 @@ def add_pick_and_place(builder, task: PickAndPlaceTask, meshcat=None) -> PickAnd
     if task.options.swap is not None or task.options.interactive:
         # The roles follow the goals (a swap hands the lead to the other arm); no clearance repair there.
         stages = add_role_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
-                                     phased=task.governed, goal_source=source)
+                                     phased=task.governed, goal_source=source, prior=task.options.leader_prior)
     else:
         stages = add_lfd_stages(builder, skill, task.goal_events, *starts, duration, T_obj=task.T_obj,
                                 coupling_cls=task.coupling_cls, phased=task.governed, leader_repair=clearance,

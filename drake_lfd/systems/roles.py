@@ -37,6 +37,7 @@ from pydrake.systems.framework import LeafSystem
 from drake_lfd.coupling import RoleChain
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
+from drake_lfd.systems.late_change import LateChangeBlend
 from drake_lfd.systems.lfd import (
     GoalCommand,
     GoalSchedule,
@@ -272,13 +273,19 @@ class RoleStages(LfdStages):
 
 
 def add_role_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start, follower_start, duration,
-                        T_obj=None, phased: bool = False, goal_source=None) -> RoleStages:
+                        T_obj=None, phased: bool = False, goal_source=None, late_change: bool = True,
+                        prior: str = "frames") -> RoleStages:
     """:func:`~drake_lfd.systems.wiring.add_lfd_stages` with the roles following the goals (:class:`LedGoal`).
 
     ``leader`` / ``follower`` of the result are the adapters of the arm that
     leads at the start and of the other (``skill.leader_side`` first); their
     samplers (and the speed governor, :meth:`RoleStages.leader_command_port`) read the two arms' commands from
-    the :class:`RoleCoupling`.
+    the :class:`RoleCoupling`.  Either arm may lead a late change, so each adapter joins a late
+    change's plan to its own arm's demonstration (``late_change``,
+    :class:`~drake_lfd.systems.late_change.LateChangeBlend`; False: the anchored adaptation alone).
+    While an arm follows, what it executes is the chain through the box, not its own plan.
+    ``prior``: both adapters' (``"frames"``, the frame-aware prior the leader has without
+    roles, since either arm may take the task's via-points; ``"additive"``: eq. 7-8).
     """
     t_grid = lfd_time_grid(skill, duration)
     latency = LatencyLog()
@@ -286,9 +293,13 @@ def add_role_lfd_stages(builder, skill: DualArmSkill, goal_events, leader_start,
     goals = builder.AddNamedSystem("goal_source", GoalSchedule(goal_events) if goal_source is None else goal_source)
     task = builder.AddNamedSystem("task_via_points", TaskViaPoints(skill, leader_start, follower_start, latency))
     task.prepare([g for _, g in (goal_events[:1] if getattr(goal_source, "plans_on_tick", False) else goal_events)])
+
+    def blend(pp):
+        return LateChangeBlend(pp, skill.via_times, skill.via_names, t_grid) if late_change else None
+
     adapters = [builder.AddNamedSystem(f"{role}_adapter", CommandAnchoredAdapter(
-        pp, skill.via_times, t_grid, role, latency, phased)) for role, pp in (("leader", skill.leader),
-                                                                           ("follower", skill.follower))]
+        pp, skill.via_times, t_grid, role, latency, phased, prior=prior, late_change=blend(pp)))
+        for role, pp in (("leader", skill.leader), ("follower", skill.follower))]
     coupling = builder.AddNamedSystem("se3_coupling", RoleCoupling(skill, leader_start, follower_start, T_obj,
                                                                    latency, goal_events))
     samplers = [builder.AddNamedSystem(f"{role}_sampler", PoseSampler(latency=latency, phase_input=phased))

@@ -103,3 +103,17 @@ def test_bad_swaps_are_refused_with_the_reason(box_skill, swap, reason):
 def test_a_bad_leader_is_refused_naming_the_flag(box_skill):
     with pytest.raises(DrakeLfdError, match=r"--leader: expected 'left' or 'right', got 'both'"):
         _run(box_skill, leader="both")
+
+
+def test_a_late_change_led_by_the_arm_that_took_the_lead_joins_that_arm_s_demonstration(run_pick_and_place):
+    # The generalization batch's seed-0 run #24 (a change up a board 0.44 s before the box is due in front
+    # of the rack), with the right arm leading from 5 s: the change is the right arm's to lead.  Without a
+    # late-change join on the role adapters the box slid 11.9 mm in the palms (over the 10 mm target); with
+    # the join but the additive prior the role adapters had, the executed chain opened to 3.7 mm (1.8 now).
+    s = run_pick_and_place(goal="low_back@0,high_front@6.49,high_front+yaw-6.1+dy-0.022+dx0.005@6.94",
+                           box_width=0.223, swap="right@5.0")
+    assert s["late_change_blends"] >= 1, s["messages"]
+    assert not s["stopped"] and s["targets_missed"] == [], s["messages"]
+    assert s["box_slip_max_m"] < 0.010 and s["box_final_position_error_m"] < 0.010
+    assert s["commanded_joint_limit_violations"] == 0
+    assert s["closed_chain_position_error_max_m"] < 0.0025
