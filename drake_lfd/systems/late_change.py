@@ -30,6 +30,22 @@ and acceleration, meets every via-pose, and from that keyframe on is the
 demonstration's path to the slot.  Below the threshold the plan is the anchored
 adaptation, bitwise (every run whose changes come early).  The speed governor
 keeps the joints within their limits on the steeper approach.
+
+A change of board later still -- less than ``board_window`` before the box is
+due in front of the rack, on the schedule's clock -- is too late for that join:
+the anchored plan leaves the anchor at a metre a second, several times a
+joint's limit from the first tick, and the governor cannot brake in time (the
+pre-run check refused these before).  Its plan is the plan in effect *morphed*
+into the demonstration carried to the new board: ``in_effect + s (carried -
+in_effect)``, ``s`` a quintic from ``board_delay`` after the anchor to the
+in-front keyframe.  The command goes on as it was (pose, rate, acceleration)
+while the governor brakes, the box changes board in front of the rack (both
+plans are in front of it until that keyframe), and from there on the plan is the
+carried demonstration.  A change that comes while a late change's plan is under
+way and just before its keyframe (within ``min_lead``) is morphed from it in the
+same way, by the next keyframe.  Up a board, the hardest way, that places the box
+within every target with the change 0.21 s (physical) / 0.23 s (kinematic)
+before on the clock; ``pre_run.level_change_lead`` refuses what comes later.
 """
 
 from __future__ import annotations
@@ -165,11 +181,12 @@ class LateChangeBlend:
         out[done] = carried[done]
         return out
 
-    def _morphing(self, in_effect, anchor_time: float) -> bool:
+    def _morphing(self, in_effect, anchor_time: float, late: bool) -> bool:
         """Whether ``in_effect`` is a late change's plan not yet at the keyframe it joins by, and this change
-        must be morphed from it: always after a change of board's morph (:meth:`from_plan_in_effect`), after
-        a residual's fade (the join below) only when that keyframe is less than ``min_lead`` ahead -- the
-        anchored plan would leave from the fade's steep stretch, and its own join would be a keyframe later."""
+        must be morphed from it: always after a change of board's morph (:meth:`from_plan_in_effect`); after
+        a residual's fade (the join below) only when this change is ``late`` too (it would be joined) and that
+        keyframe is less than ``min_lead`` ahead -- the anchored plan would leave from the fade's steep
+        stretch, and its own join, a keyframe later, would carry that swing into the slide-in."""
         meta = getattr(in_effect, "meta", None) or {}
         until = meta.get("late_change_blend_until")
         if until is None or _poses_of(in_effect).shape[0] != self.t_grid.size:
@@ -177,14 +194,16 @@ class LateChangeBlend:
         t_k = float(self.via_times[self.via_names.index(until)])
         if not anchor_time < t_k:
             return False
-        return "late_change_board_rise_m" in meta or t_k - anchor_time <= self.min_lead
+        return "late_change_board_rise_m" in meta or (late and t_k - anchor_time <= self.min_lead)
 
     def __call__(self, adapter, poses, via_poses, anchor_time: float, in_effect=None, since: float | None = None):
         if self.board_change(via_poses, anchor_time, in_effect, since):
             rise = self._rise(via_poses, _poses_of(in_effect))
             return (self.from_plan_in_effect(adapter, via_poses, anchor_time, in_effect),
                     {"late_change_blend_until": "in_front", "late_change_board_rise_m": rise})
-        if self._morphing(in_effect, anchor_time):
+        off = self.speed_off(poses, via_poses, anchor_time)
+        late = off.size > 0 and float(off.max()) > self.keyframe_speed
+        if self._morphing(in_effect, anchor_time, late):
             # Another change while a late change's plan is under way, just before its keyframe (the slot
             # turned or shifted on the same board): morphed from it, by the first keyframe far enough ahead.
             # The anchored adaptation would leave from its steep stretch and swing past the slide-in.
@@ -194,8 +213,7 @@ class LateChangeBlend:
                         {"late_change_blend_until": self.via_names[int(ahead[0])],
                          "late_change_board_rise_m": self._rise(via_poses, _poses_of(in_effect)),
                          "late_change_during_morph": True})
-        off = self.speed_off(poses, via_poses, anchor_time)
-        if off.size == 0 or float(off.max()) <= self.keyframe_speed:
+        if not late:
             return poses, {}
         ahead = self._keys[self.via_times[self._keys] > anchor_time + self.min_lead]
         t_k = float(self.via_times[ahead[0]])

@@ -9,6 +9,7 @@ slide-in into the board's edge (a safe stop).  ``drake_lfd.systems.late_change``
 """
 
 import numpy as np
+import pytest
 
 from drake_lfd.systems.late_change import LateChangeBlend
 from drake_lfd.systems.lfd import TICK_HZ, PathwiseAdapter, ViaPoses
@@ -20,15 +21,22 @@ def _grid(skill):
     return tg[tg <= skill.t_end + 1e-9]
 
 
-def _changed(skill, goal_factory, first, then, at, blend):
-    """The leader's plan for ``first`` from the start, then anchored at skill time ``at`` for ``then``."""
+def _changed(skill, goal_factory, first, then, at, blend, since=None):
+    """The leader's plan for ``first`` from the start, then anchored at skill time ``at`` for ``then``
+    (``since``: the clock time of the change, default ``at``)."""
     tg = _grid(skill)
     late = LateChangeBlend(skill.leader, skill.via_times, skill.via_names, tg) if blend else None
     ad = PathwiseAdapter(skill.leader, skill.via_times, tg, "leader", prior="frames", late_change=late)
     starts = skill.leader_demo.values[0], skill.follower_demo.values[0]
     plans = [skill.plan(goal_factory(spec, i).keyframes, *starts) for i, spec in enumerate((first, then))]
     current = ad.adapt(ViaPoses(0, plans[0].times, plans[0].leader), 0.0, None)
-    return ad.adapt(ViaPoses(1, plans[1].times, plans[1].leader), at, current), current, plans[1]
+    return ad.adapt(ViaPoses(1, plans[1].times, plans[1].leader), at, current, since), current, plans[1]
+
+
+def _speeds(traj, t0, t1):
+    """The plan's speed (m/s) between grid samples in [t0, t1]."""
+    sel = (traj.t >= t0) & (traj.t <= t1)
+    return np.linalg.norm(np.diff(traj.poses[sel, :3], axis=0) / np.diff(traj.t[sel])[:, None], axis=1)
 
 
 def _t(skill, name):
@@ -87,3 +95,42 @@ def test_the_late_change_down_a_board_that_stopped_safely_is_carried_into_the_sl
     assert s["closed_chain_position_error_max_m"] < 0.005 and s["joint_limit_violations"] == 0
     assert s["box_touched_while_held"] == []
     assert exit_status(s) != 4
+
+
+def test_a_change_of_board_too_late_for_the_join_is_morphed_from_the_plan_in_effect(box_skill, goal_factory):
+    # The batch's seed-0 #187: low_front -> high_front 0.27 s before the box is due in front (the pre-run
+    # check of before refused it).  The join of a residual leaves the anchor at 1.2 m/s, which the governor
+    # cannot brake for (the run stopped with a joint at 1.1 of its limit).
+    from drake_lfd.systems.settings import load_control_settings
+
+    _, skill = box_skill
+    t_front = _t(skill, "in_front")
+    s = load_control_settings().late_change
+    at, since = t_front - 0.29, t_front - 0.26
+    morph, current, plan = _changed(skill, goal_factory, "low_front", "high_front", at, True, since)
+    joined, _, _ = _changed(skill, goal_factory, "low_front", "high_front", at, True, t_front - s.board_window - 0.01)
+    assert morph.meta["late_change_board_rise_m"] == pytest.approx(0.22, abs=1e-6)
+    assert "late_change_board_rise_m" not in joined.meta  # earlier on the clock: the join, as before
+    # The plan in effect goes on, bitwise, for the morph's delay; then it changes board in front of the rack.
+    early = morph.t <= at + s.board_delay
+    assert np.array_equal(morph.poses[early], current.poses[early])
+    assert _speeds(morph, at, at + 0.1).max() < 0.2 < 0.5 < _speeds(joined, at, at + 0.1).max()
+    before = (morph.t >= at) & (morph.t <= t_front)
+    x_front = plan.leader[list(plan.names).index("in_front"), 0]
+    assert morph.poses[before, 0].max() < x_front + 0.002
+    # Every via-pose ahead is met.
+    for tv, pv in zip(plan.times, plan.leader):
+        if tv > at:
+            np.testing.assert_allclose(morph.at(tv)[:3], pv[:3], atol=1e-9)
+
+
+@pytest.mark.parametrize("goal, width", [
+    ("low_front@0,high_front@6.66,high_front+yaw-11.1+dy0.019+dx-0.005@7.36", 0.220),  # seed 0 #187, refused before
+    ("low_front@0,high_front@6.54,high_front+yaw-4.7+dy0.004+dx-0.005@7.21", 0.217),   # seed 17 #69, a safe stop
+])
+def test_late_changes_of_board_refused_or_stopped_before_are_placed_within_every_target(run_pick_and_place,
+                                                                                         goal, width):
+    s = run_pick_and_place(goal=goal, box_width=width)
+    assert s["targets_missed"] == [], s["messages"]
+    assert not s["stopped"] and exit_status(s) == 0 and s["late_change_blends"] == 2
+    assert s["joint_limit_violations"] == 0 and s["box_touched_while_held"] == []
