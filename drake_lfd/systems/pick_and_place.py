@@ -248,12 +248,17 @@ def _refuse_unreachable(reach: list, physical: bool, allowed: bool) -> None:
 
 def late_change_report(goal_events, via_names, via_times) -> list:
     """Goal changes too late to make: to another board less than ``pre_run.level_change_lead`` (control.yaml)
-    before the box is in front.
+    before the box is in front -- or, down from a board that has been the goal for at least
+    ``pre_run.down_board_carry``, after the box is due in front.
 
     ``goal_events``: ``[(time, GoalCommand), ...]``; ``via_names``, ``via_times``:
     the skill's (``in_front`` is when the box is due in front of the rack, on
     its way in).  A change of slot on the same board, or a turn or shift of the
-    slot, can come at any time: the box slides to it.
+    slot, can come at any time: the box slides to it.  The times are the
+    schedule's (the clock); what the change needs is phase, which is never ahead
+    of the clock, and a carry to the upper board is slowed by the speed governor
+    (the phase 0.39-0.74 s behind the clock by the time the box is due in front,
+    measured), so a change down from it has that much more of the phase.
     """
     names = list(via_names)
     if "in_front" not in names:
@@ -261,9 +266,10 @@ def late_change_report(goal_events, via_names, via_times) -> list:
     t_front = float(via_times[names.index("in_front")])
     pre = load_control_settings().pre_run
     msgs = []
-    for (_, before), (t, goal) in zip(goal_events[:-1], goal_events[1:]):
+    for (t_before, before), (t, goal) in zip(goal_events[:-1], goal_events[1:]):
         rise = float(goal.goal_pose[2] - before.goal_pose[2])
-        if abs(rise) > pre.level_change_height and t > t_front - pre.level_change_lead:
+        carried_down = rise < 0.0 and t - t_before >= pre.down_board_carry and t <= t_front
+        if abs(rise) > pre.level_change_height and t > t_front - pre.level_change_lead and not carried_down:
             msgs.append(f"the change at {t:g} s from {before.name!r} to {goal.name!r} ({rise * 100:+.0f} cm, another "
                         f"board) is too late: the box is due in front of the rack at {t_front:.2f} s, at the old "
                         f"board's height, and a change of board needs at least {pre.level_change_lead:g} s before that")

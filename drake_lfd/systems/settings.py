@@ -72,6 +72,7 @@ class PreRunSettings:
     carry_clearance: float = 0.003
     level_change_lead: float = 0.3
     level_change_height: float = 0.05
+    down_board_carry: float = 0.7
 
 
 @dataclasses.dataclass
@@ -184,6 +185,7 @@ def validate_control_settings(settings: ControlSettings, where: str = "control s
         ("pre_run.carry_clearance", settings.pre_run.carry_clearance >= 0.0, ">= 0 m"),
         ("pre_run.level_change_lead", settings.pre_run.level_change_lead >= 0.0, ">= 0 s"),
         ("pre_run.level_change_height", settings.pre_run.level_change_height > 0.0, "> 0 m"),
+        ("pre_run.down_board_carry", settings.pre_run.down_board_carry >= 0.0, ">= 0 s"),
         ("late_change.keyframe_speed", settings.late_change.keyframe_speed > 0.0, "> 0 m/s"),
         ("late_change.min_lead", settings.late_change.min_lead >= 0.0, ">= 0 s"),
         ("late_change.board_window", settings.late_change.board_window >= 0.0, ">= 0 s"),

@@ -42,7 +42,13 @@ def test_a_change_of_board_just_before_the_box_is_in_front_is_refused_as_too_lat
     late = t_front - 0.5 * LEVEL_CHANGE_LEAD_S
     (msg,) = report(("low_back", 0.0), ("high_front", late))
     assert "too late" in msg and "'low_back' to 'high_front'" in msg and "+22 cm" in msg
-    assert report(("high_back", 0.0), ("low_front", late)) != []                     # down a board too
+    # Down a board too, from an upper board that has been the goal only briefly (its carry not yet slowed)...
+    carry = load_control_settings().pre_run.down_board_carry
+    assert report(("low_back", 0.0), ("high_back", late - 0.5 * carry), ("low_front", late)) != []
+    # ... but from a longer carry to it as late as the box is due in front, not after.
+    assert report(("high_back", 0.0), ("low_front", t_front - 0.01)) == []
+    assert report(("low_back", 0.0), ("high_back", late - carry), ("low_front", late)) == []
+    assert report(("high_back", 0.0), ("low_front", t_front + 0.05)) != []
     assert report(("low_back", 0.0), ("high_front", t_front - 2 * LEVEL_CHANGE_LEAD_S)) == []
     # On the same board, or the same slot turned and shifted, any time: the box slides to it.
     assert report(("low_back", 0.0), ("low_front", t_front + 0.4), ("low_front+yaw-9+dy0.02", t_front + 0.5)) == []
