@@ -29,7 +29,7 @@ from drake_lfd.demos import Demo
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take, write_model
 from drake_lfd.poses import PosePrimitive
-from drake_lfd.se3 import compose_pose7, quat_multiply, relative_pose7
+from drake_lfd.se3 import compose_pose7, quat_multiply, relative_pose7, slerp
 
 #: names of the carry keyframes, in order, after the pick pose
 CARRY_KEYS = ("lifted", "in_front", "above_slot", "slot")
@@ -319,19 +319,24 @@ class DualArmSkill:
     def via_times(self) -> np.ndarray:
         return np.r_[self.t_start, self.t_pregrasp, self.t_grasp, self.carry_times, self.t_released, self.t_end]
 
-    def plan(self, object_keyframes, leader_start, follower_start, leader_end=None, follower_end=None) -> ViaPlan:
+    def plan(self, object_keyframes, leader_start, follower_start, leader_end=None, follower_end=None,
+             release_opening: float = 1.0) -> ViaPlan:
         """Via-poses for a new pick pose and goal (object keyframes (5, 7)).
 
         The start poses are where the arms are; the end poses default to the
-        demonstration's (a world-fixed rest pose).
+        demonstration's (a world-fixed rest pose).  ``release_opening`` in (0, 1]:
+        how far the palms open at the released via-point, as a fraction of the
+        demonstration's opening (:meth:`released_palms`; 1: as demonstrated).
         """
         keys = np.asarray(object_keyframes, float)
         if keys.shape != (1 + len(CARRY_KEYS), 7) or not np.all(np.isfinite(keys)):
             raise DrakeLfdError(f"object_keyframes: expected finite shape ({1 + len(CARRY_KEYS)}, 7), got {keys.shape}")
+        if not 0.0 < release_opening <= 1.0:
+            raise DrakeLfdError(f"release_opening: expected a fraction in (0, 1], got {release_opening!r}")
         # Several stages plan the same goal (leader via-points, then the coupling): plan it once.
         key = (keys.tobytes(), np.asarray(leader_start, float).tobytes(), np.asarray(follower_start, float).tobytes(),
                None if leader_end is None else np.asarray(leader_end, float).tobytes(),
-               None if follower_end is None else np.asarray(follower_end, float).tobytes())
+               None if follower_end is None else np.asarray(follower_end, float).tobytes(), float(release_opening))
         if self._plan_cache is None:  # a shallow copy that dropped the cache (it must not share the original's)
             self._plan_cache = {}
         cache = self._plan_cache
@@ -339,11 +344,30 @@ class DualArmSkill:
             return cache[key]
         if len(cache) > 32:
             cache.clear()
-        cache[key] = plan = self._plan(keys, leader_start, follower_start, leader_end, follower_end)
+        cache[key] = plan = self._plan(keys, leader_start, follower_start, leader_end, follower_end, release_opening)
         return plan
 
-    def _plan(self, keys, leader_start, follower_start, leader_end, follower_end) -> ViaPlan:
+    def released_palms(self, release_opening: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """The leader's and the follower's palm poses (7,) in the object frame at the released via-point.
+
+        1: the demonstration's.  A fraction f < 1 opens each palm f of the way from
+        its grasp on the object (``X_O_leader``; the follower's through ``T_obj``) to
+        the demonstrated released pose: positions along the line, orientations
+        along the short arc -- the same direction off the object's faces, less far.
+        """
+        if release_opening == 1.0:
+            return self.X_O_leader_rel, self.X_O_follower_rel
+        f = float(release_opening)
+        out = []
+        for held, rel in ((self.X_O_leader, self.X_O_leader_rel),
+                          (compose_pose7(self.X_O_leader, self.T_obj), self.X_O_follower_rel)):
+            held, rel = np.asarray(held, float), np.asarray(rel, float)
+            out.append(np.r_[held[:3] + f * (rel[:3] - held[:3]), slerp(held[3:], rel[3:], f)])
+        return out[0], out[1]
+
+    def _plan(self, keys, leader_start, follower_start, leader_end, follower_end, release_opening=1.0) -> ViaPlan:
         pick, slot = keys[0], keys[-1]
+        X_O_leader_rel, X_O_follower_rel = self.released_palms(release_opening)
         le = self.leader_demo.values[-1] if leader_end is None else np.asarray(leader_end, float)
         fe = self.follower_demo.values[-1] if follower_end is None else np.asarray(follower_end, float)
         held_leader = compose_pose7(np.vstack([pick, keys[1:]]), np.tile(self.X_O_leader, (len(keys), 1)))
@@ -351,14 +375,14 @@ class DualArmSkill:
             np.asarray(leader_start, float),
             compose_pose7(pick, self.X_O_leader_pre),
             held_leader,
-            compose_pose7(slot, self.X_O_leader_rel),
+            compose_pose7(slot, X_O_leader_rel),
             le,
         ])
         follower = np.vstack([
             np.asarray(follower_start, float),
             compose_pose7(pick, self.X_O_follower_pre),
             couple(held_leader, self.T_obj),  # eq. 9 at every held via-point
-            compose_pose7(slot, self.X_O_follower_rel),
+            compose_pose7(slot, X_O_follower_rel),
             fe,
         ])
         return ViaPlan(self.via_times, self.via_names, leader, follower)

@@ -242,7 +242,7 @@ def make_clearance_repair(task, leader_start, follower_start, enabled: bool = Tr
     """The run's :class:`ClearanceRepair`: the scenario's field over the region the goals' plans reach."""
     spec = task.scenario.clearance
     skill = task.skill
-    plans = [skill.plan(g.keyframes, leader_start, follower_start).leader for _, g in task.goal_events]
+    plans = [skill.plan(g.keyframes, leader_start, follower_start, release_opening=g.release_opening).leader for _, g in task.goal_events]
     probes = leader_probes(skill, task.scenario, task.T_obj, tuple(spec.window))
     lower, upper = plan_bounds(skill, plans, probes, spec.grid_padding)
     grid = static_scene_grid(task.scenario, lower, upper, spec.grid_spacing)
@@ -356,7 +356,7 @@ def prepare_clearance(task, leader_start, follower_start, t_grid) -> tuple[Clear
         if g.name in seen:
             continue
         seen.add(g.name)
-        plan = adapter.condition(skill.plan(g.keyframes, leader_start, follower_start).leader)
+        plan = adapter.condition(skill.plan(g.keyframes, leader_start, follower_start, release_opening=g.release_opening).leader)
         res = rep.check(adapter, plan)
         if enabled and res.ok and res.repairs:
             # The repaired path moved the palms and the box; the arms behind them must be clear as well.

@@ -48,11 +48,18 @@ _SUCCEEDED = EventStatus.Succeeded()
 # ------------------------------------------------------------------ values
 @dataclass(frozen=True)
 class GoalCommand:
-    """Where the object goes: pick pose plus carry keyframes (5, 7), named."""
+    """Where the object goes: pick pose plus carry keyframes (5, 7), named.
+
+    ``release_opening``: how far the palms open when they let go at this goal, as a
+    fraction of the demonstration's opening (:meth:`~drake_lfd.skill.DualArmSkill.plan`;
+    below 1 where the whole opening is out of an arm's reach, see
+    :mod:`drake_lfd.systems.release_reach`).
+    """
 
     revision: int
     name: str
     keyframes: np.ndarray
+    release_opening: float = 1.0
 
     def __deepcopy__(self, memo):  # immutable: Drake's value copies need not copy it
         return self
@@ -375,7 +382,7 @@ class TaskViaPoints(LeafSystem):
             prerequisites_of_calc={self.input_port_ticket(self._goal.get_index())})
 
     def plan(self, goal: GoalCommand):
-        return self.skill.plan(goal.keyframes, *self._starts)
+        return self.skill.plan(goal.keyframes, *self._starts, release_opening=goal.release_opening)
 
     def prepare(self, goals):
         """Plan goals known in advance (a schedule) now, so their tick only looks them up."""
@@ -666,7 +673,7 @@ class Se3Coupling(LeafSystem):
                                                               self.input_port_ticket(self._follower.get_index())})
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
-        plan = self.skill.plan(goal.keyframes, *self._starts)
+        plan = self.skill.plan(goal.keyframes, *self._starts, release_opening=goal.release_opening)
         poses = plan.follower.copy()
         poses[self._held] = self.held_via_poses(leader, plan.times)
         return ViaPoses(leader.revision, plan.times, poses)

@@ -62,6 +62,7 @@ from drake_lfd.systems.physical_station import (
     load_simulation_spec,
 )
 from drake_lfd.systems.pick_and_place_summary import summarize
+from drake_lfd.systems.release_reach import release_openings, slot_key
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.roles import add_role_lfd_stages, parse_swaps, swap_events
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
@@ -196,7 +197,7 @@ def goal_events_from_text(scenario, text: str) -> list:
     return out
 
 
-def reachability_report(scenario, goals, check_pick: bool = False, q_start=None, defer=()) -> list:
+def reachability_report(scenario, goals, check_pick: bool = False, q_start=None, defer=(), solutions=None) -> list:
     """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose).
 
     With ``q_start`` (the joints the run starts from), each goal's carry is
@@ -205,6 +206,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
     carry would bring the box into an arm, or an arm into the robot, is
     reported too; ``defer``: fixed models whose collisions between keyframes are
     the clearance repair's to remove (:func:`~drake_lfd.systems.goal_check.carry_clearance`).
+    ``solutions``: a dict that gets both arms' joints holding the box at each reached slot
+    (``{release_reach.slot_key(goal): q (12,)}``), for :func:`~drake_lfd.systems.release_reach.release_openings`.
     """
     msgs = []
     ik = DualArmIK(scenario)
@@ -221,6 +224,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
                  if q_start is not None else None)
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
+        if res.success and solutions is not None:
+            solutions[slot_key(g)] = np.asarray(res.q, float)
         if not res.success:
             why = res.collisions and "a collision: " + ", ".join(
                 f"{a.split('::')[-1]} / {b.split('::')[-1]} at {d * 1e3:.1f} mm" for a, b, d in res.collisions[:3])
@@ -229,6 +234,23 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
         elif clear is not None and not clear.ok:
             msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
+
+
+def _opened_releases(scenario, skill, goal_events, slot_solutions: dict, messages: list) -> list:
+    """The goal events with each goal's release opened only as far as both arms reach
+    (:mod:`~drake_lfd.systems.release_reach`); a message names each goal that opens less."""
+    openings = release_openings(DualArmIK(scenario), skill, [g for _, g in goal_events], slot_solutions)
+    out, told = [], set()
+    for t, g in goal_events:
+        f = openings.get(slot_key(g), 1.0)
+        if f < 1.0:
+            g = dataclasses.replace(g, release_opening=f)
+            if g.name not in told:
+                told.add(g.name)
+                messages.append(f"goal {g.name!r}: the palms let go opening {f:.2f} of the demonstrated release "
+                                "(the whole opening would stretch an arm's elbow straight, out of the IK's reach)")
+        out.append((t, g))
+    return out
 
 
 def _refuse_unreachable(reach: list, physical: bool, allowed: bool) -> None:
@@ -416,8 +438,9 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     # arms along the repaired path before the run, prepare_clearance).  The --no-repair comparison run takes
     # the same path: its plans run as adapted, and prepare_clearance reports how close they come.
     checked = scenario.clearance.enabled
+    slot_solutions = {}
     reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
-                                defer=scenario.fixed_model_names if checked else ())
+                                defer=scenario.fixed_model_names if checked else (), solutions=slot_solutions)
     _refuse_unreachable(reach, physical, o.allow_unreachable)
     keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
 
@@ -440,7 +463,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         # the shifted goals are checked for reach as the others were.
         goal_events = swap_events(goal_events, swaps, skill, skill.leader_side)
         shifted = [g for _, g in goal_events if not any(np.array_equal(g.keyframes, h.keyframes) for h in goals)]
-        moved = reachability_report(scenario, shifted, q_start=q0) if shifted else []
+        moved = reachability_report(scenario, shifted, q_start=q0, solutions=slot_solutions) if shifted else []
         _refuse_unreachable(moved, physical, o.allow_unreachable)
         reach = reach + moved
         messages.append("roles swap: " + ", ".join(f"{side} leads from {t:g} s" for t, side, _ in swaps))
@@ -455,6 +478,8 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     if late:
         raise DrakeLfdError(("--goal: " if stream is None else "--goal-stream: ") + "; ".join(late))
     messages += reach
+    if stream is None:
+        goal_events = _opened_releases(scenario, skill, goal_events, slot_solutions, messages)
     if stream is not None:
         messages += stream.messages()
     coupling_cls = None

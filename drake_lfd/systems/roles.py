@@ -225,7 +225,7 @@ class RoleCoupling(Se3Coupling):
 
     def vias(self, first: PoseTrajectory, second: PoseTrajectory, goal: GoalCommand, task: ViaPoses) -> tuple:
         """``(first_via_poses, second_via_poses)`` for ``goal``."""
-        plan = self.skill.plan(goal.keyframes, *self._starts)
+        plan = self.skill.plan(goal.keyframes, *self._starts, release_opening=goal.release_opening)
         held_times = plan.times[self._held]
         leader = getattr(goal, "leader", self.first_side)
         if leader == self.first_side:
