@@ -27,8 +27,13 @@ import scipy.linalg
 
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend, PlanarFramePair, check_frame_phase, check_transforms
-from drake_lfd.kernels import base_kernel, kernel_and_derivatives
+from drake_lfd.kernels import _SQRT5, base_kernel, kernel_and_derivatives
 from drake_lfd.linalg import robust_cholesky
+
+try:  # np.einsum without optimize calls this C function; called directly, the same numbers without the wrapper
+    from numpy._core.multiarray import c_einsum as _c_einsum
+except ImportError:  # numpy < 2
+    from numpy.core.multiarray import c_einsum as _c_einsum
 
 #: via-points at different times closer than this many (smallest) length-scales are refused, or merged on request
 MERGE_LENGTHSCALES = 1e-2
@@ -652,15 +657,114 @@ class PathwiseAdapter:
         value = np.asarray(anchor.value, float).reshape(-1)
         if anchor.velocity is None:
             return self._update(y, ta, value[:, None])
-        return self._update(y, ta, np.stack([value, np.asarray(anchor.velocity, float).reshape(-1)], axis=1))
+        values = np.empty((value.size, 2))                   # np.stack([value, velocity], axis=1), without its frames
+        values[:, 0] = value
+        values[:, 1] = np.asarray(anchor.velocity, float).reshape(-1)
+        return self._update(y, ta, values)
 
     def _update(self, y, ta=None, anchor_rows=None):
         """eq. 7 on the target rows y (M, r_max), bordered by anchor rows (M, k) at time ta if given."""
+        if ta is not None and anchor_rows.shape[1] == 2:
+            fast = self._update_value_and_rate(y, ta, anchor_rows)
+            if fast is not None:
+                return fast
         resid = y - self._base_rows
         out = self._base_q + np.einsum("mqr,mr->qm", self._G, resid)
         if ta is not None:
             out += self._anchor_correction(ta, anchor_rows, resid)
         return out
+
+    def _update_value_and_rate(self, y, ta, values):
+        """:meth:`_update` with an anchor's value and rate (``values`` (M, 2)) at ``ta``, bitwise, in fewer calls;
+        None where it does not apply (then the general path runs).
+
+        The goal-change tick's anchored update, cold in the loop: its cost is the number of numpy calls
+        and Python frames it runs, not its arithmetic.  For the plain Matern 5/2 primitive with shared
+        value rows (:meth:`_anchor_row`'s case) and an anchor no via row is close to, this is
+        :meth:`_update` -> :meth:`_anchor_correction` -> :meth:`_anchor_row` and the kernel's values and
+        first derivative written out in one frame: every elementwise operation the same, in the same order
+        (an operation written into a buffer with ``out=`` is the same IEEE operation; a product is the same
+        either way round), every reduction (einsum, matmul, solve) the same call on operands of the same
+        layout (the C einsum the wrapper would call), and what depends on the hyperparameters only made
+        once.  ``tests/test_fast_path.py`` checks it against the general path on random inputs.
+        """
+        fx = self._anchor_fixed
+        mp = self.mp
+        if fx is None or mp.kernel != "matern52" or self._G.shape[2] == 0:
+            return None
+        # An anchor a via row is close to is left out in that dimension (the general path's drop).
+        rt = self._row_times
+        i = bisect.bisect_left(rt, ta)
+        if (i > 0 and abs(rt[i - 1] - ta) <= self._merge_tol) or (i < len(rt) and abs(rt[i] - ta) <= self._merge_tol):
+            return None
+        hp = mp.hyperparameters
+        bufs = self._fast_bufs
+        if bufs is None or bufs[0] is not hp.length_scale or bufs[1] is not hp.signal_variance:
+            M, L1 = fx[1].shape
+            ell = hp.length_scale[:, None]
+            # kernel_and_derivatives' ``3.0 * ell**2`` and _anchor_row's (M, 1) columns, once
+            bufs = self._fast_bufs = (hp.length_scale, hp.signal_variance, ell, hp.signal_variance[:, None],
+                                      3.0 * ell**2, np.empty(L1), np.empty((M, L1)), np.empty((M, L1)),
+                                      np.empty((M, L1)), np.empty((M, L1)), np.empty((M, L1)),
+                                      np.empty((M, 2, L1)), np.empty((M, 2, 2)))
+        _, _, ell, sv, ell2x3, absd, u, e, k0, k1, tmp, W, KAA = bufs
+        t_fixed, a_ext, d, z2, n_obs = fx
+        Q = self.t_query.size
+        L = t_fixed.size
+        nT = L - n_obs
+        resid = y - self._base_rows
+        out = self._base_q + _c_einsum("mqr,mr->qm", self._G, resid)
+        # _anchor_row, k = 2
+        np.subtract(t_fixed, ta, out=d[:L])
+        m0, m1, aA, dA = mp._splines_at(ta)
+        a_ext[:, L] = aA
+        # kernel_and_derivatives("matern52", d, ell, second=False)
+        np.abs(d, out=absd)
+        np.multiply(absd, _SQRT5, out=absd)                                      # _SQRT5 * |r|
+        np.divide(absd, ell, out=u)                                              # u
+        np.negative(u, out=tmp)
+        np.exp(tmp, out=e)                                                       # e = exp(-u)
+        np.square(u, out=tmp)
+        np.divide(tmp, 3.0, out=tmp)                                             # u**2 / 3
+        np.add(u, 1.0, out=u)                                                    # 1 + u (u is not read again)
+        np.add(u, tmp, out=k0)
+        np.multiply(k0, e, out=k0)                                               # k0 = (1 + u + u**2 / 3) e
+        np.multiply(d, 5.0, out=absd)                                            # 5 r
+        np.divide(absd, ell2x3, out=k1)
+        np.negative(k1, out=k1)                                                  # -(5 r / (3 ell**2))
+        np.multiply(k1, u, out=k1)
+        np.multiply(k1, e, out=k1)                                               # k1 = -(...) (1 + u) e
+        # the typed covariances of _anchor_row
+        P = np.multiply(a_ext, aA[:, None], out=e)                               # (e is not read again)
+        np.multiply(P, k0, out=tmp)
+        np.multiply(sv, tmp, out=W[:, 0])
+        np.multiply(a_ext, dA[:, None], out=tmp)
+        np.multiply(tmp, k0, out=tmp)
+        np.multiply(P, k1, out=u)
+        np.subtract(tmp, u, out=tmp)
+        np.multiply(sv, tmp, out=W[:, 1])
+        hA = _c_einsum("mij,mj->im", W[:, :, nT:L], mp._alpha_all)
+        hA[0] += m0
+        hA[1] += m1
+        V = W.transpose(0, 2, 1)
+        z0, z1, a, da = k0[:, L], k1[:, L], aA, dA
+        c10 = da * a * z0 + a * a * z1
+        c11 = da * da * z0 - da * a * z1 + a * da * z1 - a * a * z2
+        KAA[:, 0] = V[:, L]
+        np.multiply(sv[:, 0], c10, out=KAA[:, 1, 0])
+        np.multiply(sv[:, 0], c11, out=KAA[:, 1, 1])
+        KTA = np.ascontiguousarray(V[:, Q:nT])
+        # _anchor_correction
+        rA = values - hA.T
+        B = self._Kinv @ KTA
+        S = KAA - KTA.swapaxes(1, 2) @ B
+        Geff = V[:, :Q] - self._G @ KTA
+        rA = rA - _c_einsum("mrk,mr->mk", B, resid)
+        coef = np.linalg.solve(S, rA[..., None])[..., 0]
+        out += _c_einsum("mqk,mk->qm", Geff, coef)
+        return out
+
+    _fast_bufs = None
 
     def _anchor_correction(self, ta, values, resid):
         """The bordered update for a run-time anchor, all dimensions at once.

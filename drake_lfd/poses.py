@@ -14,10 +14,11 @@ import numpy as np
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.frame_prior import FrameBlend
 from drake_lfd.model_file import ModelFileError, prefixed, read_model, sub, take, write_model
-from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, check_anchor_time
+from drake_lfd.pathwise import PRIOR_MODES, Anchor, PathwiseAdapter, _c_einsum, check_anchor_time
 from drake_lfd.primitive import GaussianMovementPrimitive
 from drake_lfd.se3 import (
     UNIT_TOL_SILENT,
+    _left_product_matrix,
     as_unit_quaternions,
     exp_map,
     hemisphere_continuous,
@@ -136,6 +137,50 @@ class PosePrimitive:
         out = np.empty((poses.shape[0], 6))
         out[:, :3] = poses[:, :3]
         out[:, 3:] = log_map(as_unit_quaternions(poses[:, 3:], f"{name} quaternions"), self.q_ref)
+        return out
+
+    def _tangent_trusted(self, rows):
+        """:meth:`to_tangent` of pose rows (n, 7) the tick made itself (finite, unit quaternions to rounding): the
+        same calls on the same layouts, so bitwise its numbers, without its checks' and the maps' Python frames
+        (cold in the loop, each frame and wrapper costs more than its arithmetic); None when a row fails the fast
+        test, and then :meth:`to_tangent` refuses it with its message (or warns and normalizes)."""
+        q = rows[:, 3:]
+        n = np.sqrt(_c_einsum("...i,...i->...", q, q))
+        if not (np.isfinite(rows).all() and float(np.abs(n - 1.0).max()) <= UNIT_TOL_SILENT):
+            return None
+        out = np.empty((rows.shape[0], 6))
+        out[:, :3] = rows[:, :3]
+        # log_map: the conjugate reference's product as one matrix, then _rotvec_of
+        rel = _c_einsum("...j,kj->...k", q / n[:, None], _left_product_matrix(self.q_ref, conjugate=True))
+        rel = np.where(rel[:, 3:] < 0, -rel, rel)
+        u = rel[:, :3]
+        s = np.sqrt(_c_einsum("...i,...i->...", u, u))
+        angle = 2.0 * np.arctan2(s, rel[:, 3])
+        small = s < 1e-8
+        if small.any():
+            factor = np.where(small, 2.0 / np.maximum(rel[:, 3], 1e-300), angle / np.where(small, 1.0, s))
+        else:
+            factor = angle / s
+        np.multiply(u, factor[:, None], out=out[:, 3:])
+        return out
+
+    def _pose7_trusted(self, six):
+        """:meth:`to_pose7` of (Q, 6) rows, bitwise (exp_map's calls on the same layouts), in one frame."""
+        v = six[:, 3:]
+        theta = np.sqrt(_c_einsum("...i,...i->...", v, v))
+        half = 0.5 * theta
+        small = theta < 1e-6
+        if small.any():
+            k = np.where(small, 0.5 - theta**2 / 48.0, np.sin(half) / np.where(small, 1.0, theta))
+        else:
+            k = np.sin(half) / theta
+        rel = np.empty((six.shape[0], 4))
+        np.multiply(v, k[:, None], out=rel[:, :3])
+        np.cos(half, out=rel[:, 3])
+        q = _c_einsum("...j,kj->...k", rel, _left_product_matrix(self.q_ref))
+        out = np.empty((six.shape[0], 7))
+        out[:, :3] = six[:, :3]
+        np.divide(q, np.sqrt(_c_einsum("...i,...i->...", q, q))[:, None], out=out[:, 3:])
         return out
 
     def _tangent_rows(self, rows, rate=None, first: int = 0, with_norms: bool = False):
@@ -479,7 +524,8 @@ class PoseAdapter:
                 return poses
             out[...] = poses
             return out
-        return self.pp.to_pose7(self._ad.condition_trusted(via_six, None, anchor), out)
+        six = self._ad.condition_trusted(via_six, None, anchor)
+        return self.pp._pose7_trusted(six) if out is None else self.pp.to_pose7(six, out)
 
     def condition_tangent(self, via_poses, velocity_values=None, anchor=None) -> np.ndarray:
         """Like :meth:`condition` but returns the (Q, 6) position + tangent rows."""

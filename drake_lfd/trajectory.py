@@ -113,6 +113,10 @@ class PoseTrajectory:
         """pose7 rows (N, 7) at ``times`` (N,): :meth:`at` for many times at once (vectorized)."""
         # np.clip's values through minimum / maximum (a third of its call's cost), and the short way round
         # as a sign on s (``x + (-s) y`` is ``x - s y`` exactly) rather than masked assignments.
+        if isinstance(times, np.ndarray) and times.ndim == 1 and 0 < times.size <= _SCALAR_TIMES:
+            got = self._sample_few(times)
+            if got is not None:
+                return got
         t = self.t
         times = np.minimum(np.maximum(np.asarray(times, float), t[0]), t[-1])
         k = np.minimum(np.maximum(np.searchsorted(t, times, side="right") - 1, 0), t.size - 2)
@@ -125,6 +129,40 @@ class PoseTrajectory:
             out[:, 3:] = r * a[:, 3:] + (s * np.where(flip, -1.0, 1.0)[:, None]) * b[:, 3:]
         out[:, 3:] /= np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
         return out
+
+    def _sample_few(self, times: np.ndarray):
+        """:meth:`sample` at a few times (a goal tick's passed via times): the lerp in scalar arithmetic (the same
+        IEEE operations, element by element), the norm numpy's own (``np.linalg.norm(x, axis=1)`` is
+        ``sqrt(add.reduce(x * x, axis=1))``), so bitwise its numbers in a handful of calls; None when a segment's
+        short way is within rounding of a right angle (then the vectorized sign decides, as it always has)."""
+        ts = self.meta.get("_tlist")
+        if ts is None:
+            ts = self.meta["_tlist"] = _time_list(self.t)
+        t0, t1, last = ts[0], ts[-1], len(ts) - 2
+        rows = []
+        P = self.poses
+        for x in times.tolist():
+            x = min(max(x, t0), t1)
+            k = min(max(bisect.bisect_right(ts, x) - 1, 0), last)
+            s = min(max((x - ts[k]) / (ts[k + 1] - ts[k]), 0.0), 1.0)
+            r = 1.0 - s
+            a, b = P[k].tolist(), P[k + 1].tolist()
+            dot = a[3] * b[3] + a[4] * b[4] + a[5] * b[5] + a[6] * b[6]
+            if abs(dot) < 1e-6:
+                return None
+            if dot < 0:
+                rows.append([r * a[0] + s * b[0], r * a[1] + s * b[1], r * a[2] + s * b[2], r * a[3] + (-s) * b[3],
+                             r * a[4] + (-s) * b[4], r * a[5] + (-s) * b[5], r * a[6] + (-s) * b[6]])
+            else:
+                rows.append([r * a[i] + s * b[i] for i in range(7)])
+        out = np.array(rows)
+        q = out[:, 3:]
+        q /= np.sqrt(np.add.reduce(q * q, axis=1, keepdims=True))
+        return out
+
+
+#: up to how many times :meth:`PoseTrajectory.sample` lerps in scalar arithmetic
+_SCALAR_TIMES = 8
 
 
 @dataclass(frozen=True)

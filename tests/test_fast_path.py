@@ -268,3 +268,30 @@ def test_validating_path_names_each_bad_argument(pose_primitive):
         with pytest.warns(UserWarning, match="via_poses quaternions"):
             got = pad.condition(off, anchor=good)
         np.testing.assert_allclose(got, pad.condition(via, anchor=good), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_value_and_rate_anchor_update_is_the_general_one_bitwise(pose_primitive, seed):
+    """The goal tick's one-frame anchored update (value and rate) is _update -> _anchor_correction's numbers, bitwise,
+    on random grids, via times, targets, anchor times (at and near a via row too: it defers there) and values."""
+    _, _, pp = pose_primitive
+    rng = np.random.default_rng(seed)
+    for _ in range(8):
+        n = int(rng.integers(1, 6))
+        vt = np.sort(rng.choice(np.linspace(0.0, 3.0, 31), n, replace=False))
+        ad = pp.adapter(np.sort(rng.uniform(0.0, 3.0, int(rng.integers(20, 200)))), vt)._ad
+        assert ad._anchor_fixed is not None and pp.gmp.kernel == "matern52"
+        M, r = ad._base_rows.shape
+        for ta in np.concatenate([rng.uniform(0.0, 3.0, 6), vt[:1], vt[:1] + 1e-7, [0.0, 3.0]]):
+            ta = float(ta)
+            y = ad._base_rows + rng.normal(0.0, 0.1, (M, r))
+            values = rng.normal(0.0, 0.3, (M, 2))
+            resid = y - ad._base_rows
+            ref = ad._base_q + np.einsum("mqr,mr->qm", ad._G, resid)
+            ref += ad._anchor_correction(ta, values, resid)
+            fast = ad._update_value_and_rate(y, ta, values)
+            near = min(abs(float(t) - ta) for t in ad._row_times) <= ad._merge_tol
+            assert (fast is None) == near
+            assert np.array_equal(ad._update(y, ta, values), ref)
+            if fast is not None:
+                assert np.array_equal(fast, ref)

@@ -530,9 +530,12 @@ class PathwiseAdapter(LeafSystem):
                 # between them and the anchor would have to swing through the move.
                 poses = poses.copy()
                 poses[past] = current.sample(self.via_times[past])
-            six = self.primitive.to_tangent(
-                np.vstack([poses, current.at(now)[None, :], current.at(lo)[None, :], current.at(hi)[None, :]]),
-                "via_poses")
+            rows = np.empty((V + 3, 7))                       # np.vstack's rows, without its frames
+            rows[:V] = poses
+            rows[V], rows[V + 1], rows[V + 2] = current.at(now), current.at(lo), current.at(hi)
+            six = self.primitive._tangent_trusted(rows)
+            if six is None:                                   # not what this package makes: refused by name
+                six = self.primitive.to_tangent(rows, "via_poses")
             rate = (six[V + 2] - six[V + 1]) / (hi - lo)
             # Validated above (the via-poses and the trajectory in effect, made by this package): the
             # adapter's trusted path, bitwise the validating one's arithmetic.
