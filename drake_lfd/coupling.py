@@ -14,7 +14,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drake_lfd.errors import DrakeLfdError
+from drake_lfd.pathwise import _c_einsum
 from drake_lfd.se3 import (
+    _left_product_matrix,
     as_unit_quaternions,
     compose_pose7,
     exp_map,
@@ -126,7 +128,45 @@ def turn_from_identity(q_off, fractions) -> np.ndarray:
     """
     f = np.asarray(fractions, dtype=float)
     rows = np.broadcast_to(np.asarray(q_off, float), f.shape + (4,))
-    return exp_map(f[..., None] * log_map(rows, _IDENTITY_Q), _IDENTITY_Q)
+    if f.ndim != 1:
+        return exp_map(f[..., None] * log_map(rows, _IDENTITY_Q), _IDENTITY_Q)
+    # log_map and exp_map about the identity written out (the follower command's tick): their calls on the
+    # same operands -- the C einsum np.einsum calls, the same elementwise operations -- without their frames.
+    rel = _c_einsum("...j,kj->...k", rows, _left_product_matrix(_IDENTITY_Q, conjugate=True))
+    rel = np.where(rel[..., 3:] < 0, -rel, rel)
+    u = rel[..., :3]
+    s = np.sqrt(_c_einsum("...i,...i->...", u, u))
+    angle = 2.0 * np.arctan2(s, rel[..., 3])
+    small = s < 1e-8
+    if small.any():
+        factor = np.where(small, 2.0 / np.maximum(rel[..., 3], 1e-300), angle / np.where(small, 1.0, s))
+    else:
+        factor = angle / s
+    v = f[..., None] * (u * factor[..., None])
+    theta = np.sqrt(_c_einsum("...i,...i->...", v, v))
+    half = 0.5 * theta
+    small = theta < 1e-6
+    k = np.sin(half) / np.where(small, 1.0, theta)
+    if small.any():
+        k = np.where(small, 0.5 - theta**2 / 48.0, k)
+    rel = np.empty(v.shape[:-1] + (4,))
+    np.multiply(v, k[..., None], out=rel[..., :3])
+    np.cos(half, out=rel[..., 3])
+    q = _c_einsum("...j,kj->...k", rel, _left_product_matrix(_IDENTITY_Q))
+    return q / np.sqrt(_c_einsum("...i,...i->...", q, q))[..., None]
+
+
+def quat_multiply_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`~drake_lfd.se3.quat_multiply` of two (n, 4) float arrays, bitwise (the same component sums), into
+    one array made once instead of stacked."""
+    ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    out = np.empty((a.shape[0], 4))
+    out[:, 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[:, 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[:, 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[:, 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
 
 
 _IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])

@@ -27,11 +27,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from drake_lfd.coupling import GraspCompose, turn_from_identity
+from drake_lfd.coupling import GraspCompose, quat_multiply_rows, turn_from_identity
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
-from drake_lfd.se3 import as_unit_quaternions, quat_multiply
+from drake_lfd.se3 import as_unit_quaternions
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
@@ -507,9 +507,11 @@ class PathwiseAdapter(LeafSystem):
     def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None):
         """The adapted trajectory for ``via``, anchored to ``current`` at ``now``."""
         # np.allclose's test written out: allclose itself costs more than the rest of the check.
-        times = np.asarray(via.times, float)
+        # (The skill's plans carry the adapter's own via-time array: then there is nothing to compare.)
+        times = via.times if via.times is self.via_times else np.asarray(via.times, float)
         if via.poses.shape != (self.via_times.size, 7) or times.shape != self.via_times.shape or \
-                not np.all(np.abs(times - self.via_times) <= 1e-8 + 1e-5 * np.abs(self.via_times)):
+                (times is not self.via_times and
+                 not np.all(np.abs(times - self.via_times) <= 1e-8 + 1e-5 * np.abs(self.via_times))):
             raise DrakeLfdError(f"via_poses: {self.label} expects {self.via_times.size} via-poses at times "
                                 f"{np.round(self.via_times, 3)}, got shape {via.poses.shape}")
         V = self.via_times.size
@@ -706,14 +708,14 @@ class Se3Coupling(LeafSystem):
             after = grid.after
             poses[after, :3] += grid.keep[:, None] * (at_b[:3] - own_b[:3])
             # The rotation offset in the world frame, a decaying fraction of it applied on the left.
-            poses[after, 3:] = quat_multiply(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
-                                             poses[after, 3:])
+            poses[after, 3:] = quat_multiply_rows(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
+                                                  poses[after, 3:])
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
                                      meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
                                      hold=grid.hold)
 
     # Memos of pure functions of their keys (set up on first use: a subclass may not run this __init__).
-    _grid_cache = _lead_cache = _composers = _via_rows_cache = None
+    _grid_cache = _lead_cache = _composers = _via_rows_cache = _goal_checked = None
     #: the follower's via-poses and command come from the leader's plan (False: the follower's own)
     couples = True
 
@@ -771,7 +773,9 @@ class Se3Coupling(LeafSystem):
         if self._via_cache is None or self._via_cache[0] != key:
             goal = self._goal.Eval(context)
             t0 = _time.perf_counter()
-            self._via_cache = (key, self.follower_via(leader, validate_goal(goal)), leader, goal)
+            if goal is not self._goal_checked:  # a goal object is checked once (the next plan's often has the same)
+                self._goal_checked = validate_goal(goal)
+            self._via_cache = (key, self.follower_via(leader, goal), leader, goal)
             if self._latency is not None:
                 self._latency.add(context.get_time(), _time.perf_counter() - t0, "coupling_via")
         out.set_value(self._via_cache[1])
