@@ -83,6 +83,15 @@ for milliseconds; CPU time is what the stages cost). Beside the table, our
 adaptations on each goal tick's own inputs, replayed outside the simulation,
 against their floors.
 
+A second definition, printed beside the first and not instead of it: the same
+floors timed *cold* (:func:`cold_best`: each call after a pass over a buffer
+larger than the last-level cache). A goal tick's stages run once per goal
+change, seconds of other work after the last time their code and data were
+used, so in the loop they run cold; the floors above are timed in alternated
+batches, warm. The replay table shows the model holds: ours replayed cold
+costs what the same stages cost in the loop, and warm about two thirds of it.
+The target is stated against the first definition.
+
     python benchmarks/bench_floor.py [--repeat 300] [--ticks | --ticks-only] [--runs 3]
 """
 
@@ -796,23 +805,61 @@ def _run(task, cpu_clock: bool):
     return carry, result
 
 
+class _Evict:
+    """Pushes this process's code and data out of the caches, as the ~4 s of other work (the IK, the plant, the
+    other systems, the other processes on the cores) between two goal changes does to a goal tick's stages: one
+    pass reading and one writing every cache line of a buffer larger than the last-level cache."""
+
+    def __init__(self, mb: int = 64):
+        self.buf = np.ones(mb * (1 << 20) // 8)
+
+    def __call__(self):
+        self.buf.sum()
+        self.buf[::8] += 1.0
+
+
+_evict = None
+
+
+def cold_best(fns: dict, repeat: int) -> dict:
+    """{name: (wall s, CPU s)}: each function's best call of ``repeat``, each call after the caches were evicted
+    (:class:`_Evict`), the functions in turn."""
+    global _evict
+    if _evict is None:
+        _evict = _Evict()
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            _evict()
+            c0 = time.thread_time()
+            t0 = time.perf_counter()
+            fn()
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.thread_time() - c0)
+    return {k: (float(np.min(wall[k])), float(np.min(cpu[k]))) for k in fns}
+
+
 def tick_events(task, stages, ctx, repeat):
-    """{tick: {floor name: (wall s, CPU s)}}: each goal change's work on the tick it runs (:class:`TickFloors`)."""
+    """{tick: {floor name: (wall s, CPU s)}}: each goal change's work on the tick it runs (:class:`TickFloors`);
+    the same with every floor timed cold (:func:`cold_best`); the samplers' floors (warm, cold); and our
+    adaptations replayed on each goal tick's inputs against their floors (warm and cold)."""
     leader = stages.leader.get_history(stages.leader.GetMyContextFromRoot(ctx))
     follower = stages.follower.get_history(stages.follower.GetMyContextFromRoot(ctx))
     tf = TickFloors(task, stages)
     tick = lambda c: int(round(c * TICK_HZ))  # noqa: E731
-    events = {}
+    events, events_cold = {}, {}
+    cold_repeat = max(repeat // 2, 5)
 
     def add(k, fns):
         cpu = {}
         wall = alternate(fns, repeat, number=1, cpu=cpu)
-        got = {n: (wall[n], cpu[n]) for n in fns}
-        if "scene check, groups" in got:
-            # The scene check's floor is the lesser of the two ways to certify the plan's clearance once.
-            a, b = got.pop("scene check, groups"), got.pop("scene check, one library sweep")
-            got["scene check"] = (min(a[0], b[0]), min(a[1], b[1]))
-        events.setdefault(k, {}).update(got)
+        for dest, got in ((events, {n: (wall[n], cpu[n]) for n in fns}), (events_cold, cold_best(fns, cold_repeat))):
+            if "scene check, groups" in got:
+                # The scene check's floor is the lesser of the two ways to certify the plan's clearance once.
+                a, b = got.pop("scene check, groups"), got.pop("scene check, one library sweep")
+                got["scene check"] = (min(a[0], b[0]), min(a[1], b[1]))
+            dest.setdefault(k, {}).update(got)
 
     goal_of = {g.revision: g for _, g in stages.goals.events}
     replay = {}
@@ -838,17 +885,20 @@ def tick_events(task, stages, ctx, repeat):
             repair, stages.leader._repair = stages.leader._repair, None
             try:
                 cpu = {}
-                w = alternate({"ours": lambda: stages.leader.adapt(via, now, before),
-                               "floor": fns["leader adaptation"]}, repeat, number=1, cpu=cpu)
+                pair = {"ours": lambda: stages.leader.adapt(via, now, before), "floor": fns["leader adaptation"]}
+                w = alternate(pair, repeat, number=1, cpu=cpu)
+                cold = cold_best(pair, cold_repeat)
             finally:
                 stages.leader._repair = repair
-            replay[tick(clock)] = ("leader", w, cpu)
+            replay[tick(clock)] = ("leader", w, cpu, cold)
         if f_i is not None:
             f_clock, f_after = follower[f_i]
             later = tick(f_clock) != tick(clock)
             if later:
                 # the leader plan's part of the follower's via-poses is made on the leader plan's own tick
                 events[tick(clock)]["coupling_via (the leader plan's part)"] = _timed(tf.held_via_fn(after), repeat)
+                events_cold[tick(clock)]["coupling_via (the leader plan's part)"] = cold_best(
+                    {"fn": tf.held_via_fn(after)}, cold_repeat)["fn"]
             fns = {"coupling_via + follower adaptation": tf.follower_fn(
                 after, follower[f_i - 1][1] if f_i else None, float(f_after.meta["anchor_time"]), plan,
                 tf.held_via_fn(after)() if later else None)}
@@ -861,14 +911,16 @@ def tick_events(task, stages, ctx, repeat):
                 f_before, f_now = follower[f_i - 1][1], float(f_after.meta["anchor_time"])
                 f_via = stages.coupling.follower_via(after, goal_of[after.revision])
                 cpu = {}
-                w = alternate({"ours": lambda: (stages.coupling.follower_via(after, goal_of[after.revision]),
-                                                stages.follower.adapt(f_via, f_now, f_before)),
-                               "floor": fns["coupling_via + follower adaptation"]}, repeat, number=1, cpu=cpu)
-                replay[tick(f_clock)] = ("coupling_via + follower", w, cpu)
+                pair = {"ours": lambda: (stages.coupling.follower_via(after, goal_of[after.revision]),
+                                         stages.follower.adapt(f_via, f_now, f_before)),
+                        "floor": fns["coupling_via + follower adaptation"]}
+                w = alternate(pair, repeat, number=1, cpu=cpu)
+                replay[tick(f_clock)] = ("coupling_via + follower", w, cpu, cold_best(pair, cold_repeat))
     cpu = {}
-    wall = alternate({"samplers": tf.sample_fn(leader[-1][1]),
-                      "samplers, in the hold": tf.sample_fn(leader[-1][1], stages.coupling.T_obj)}, 200, cpu=cpu)
-    return events, {k: (wall[k], cpu[k]) for k in wall}, replay
+    sam = {"samplers": tf.sample_fn(leader[-1][1]),
+           "samplers, in the hold": tf.sample_fn(leader[-1][1], stages.coupling.T_obj)}
+    wall = alternate(sam, 200, cpu=cpu)
+    return events, {k: (wall[k], cpu[k]) for k in wall}, replay, events_cold, cold_best(sam, 2 * cold_repeat)
 
 
 def _best_of_runs(runs) -> np.ndarray:
@@ -911,7 +963,7 @@ def tick_table(runs: int, repeat: int = 30):
         for cpu_clock in (False, True):
             carry, result = _run(task, cpu_clock)
             stages = carry.stages
-            events, samplers, replay = tick_events(task, stages, result.context, repeat)
+            events, samplers, replay, events_cold, samplers_cold = tick_events(task, stages, result.context, repeat)
             per_tick, stage_tick = {}, {}
             for stage, ticks in stages.latency.per_stage.items():
                 for k, sec in ticks.items():
@@ -923,11 +975,14 @@ def tick_table(runs: int, repeat: int = 30):
             phase = carry.telemetry.phase_at(np.array(sorted(per_tick), float) / TICK_HZ + 1.0 / TICK_HZ)
             in_hold = dict(zip(sorted(per_tick), (phase >= t_a - 1e-9) & (phase <= t_b + 1e-9)))
             for k in sorted(per_tick):
-                sam = samplers["samplers, in the hold" if in_hold[k] else "samplers"][c]
-                floor = (sam if "samplers" in stage_tick[k] else 0.0) + sum(v[c] for v in events.get(k, {}).values())
-                rows.append((k, per_tick[k], floor))
+                which = "samplers, in the hold" if in_hold[k] else "samplers"
+                sampled = "samplers" in stage_tick[k]
+                floor = (samplers[which][c] if sampled else 0.0) + sum(v[c] for v in events.get(k, {}).values())
+                cold = (samplers_cold[which][c] if sampled else 0.0) + \
+                    sum(v[c] for v in events_cold.get(k, {}).values())
+                rows.append((k, per_tick[k], floor, cold))
             out[cpu_clock].append(np.array(rows))
-            last = (events, stage_tick, samplers, replay, in_hold) if cpu_clock else last
+            last = (events, stage_tick, samplers, replay, in_hold, events_cold, samplers_cold) if cpu_clock else last
     print(f"\npick-and-place LfD stages per tick (kinematic, default schedule, no Meshcat), {runs} runs x 2 clocks; "
           f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after\n")
     print("| per-tick LfD stages | clock | measured (ms) | floor (ms) | measured / floor | target |")
@@ -951,26 +1006,47 @@ def tick_table(runs: int, repeat: int = 30):
             mq, fq = np.percentile(best[:, 1] * 1e3, 99), np.percentile(best[:, 2] * 1e3, 99)
             print(f"| p99, each tick the best of the {runs} runs (as the floors are of their batches) | {name} | "
                   f"{mq:.3f} | {fq:.3f} | {mq / fq:.2f} | (for comparison) |")
-    events, stage_tick, samplers, replay, in_hold = last
+    print("\nthe same ticks against the floors timed cold (each floor call after the caches were evicted, as a goal "
+          "tick's stages run in the loop: a second definition, beside the first, not instead of it)\n")
+    print("| per-tick LfD stages | clock | measured (ms) | floor timed cold (ms) | measured / floor |")
+    print("|---|---|---|---|---|")
+    for cpu_clock in (False, True):
+        a = np.concatenate(out[cpu_clock])
+        m, f = a[:, 1] * 1e3, a[:, 3] * 1e3
+        name = "CPU" if cpu_clock else "wall"
+        mq, fq = np.percentile(m, 99), np.percentile(f, 99)
+        print(f"| p99 | {name} | {mq:.3f} | {fq:.3f} | {mq / fq:.2f} |")
+        heavy = a[:, 2] > 0.05e-3 + np.median(a[:, 2])
+        print(f"| the {int(heavy.sum())} ticks with a goal's work (sum) | {name} | {m[heavy].sum():.3f} | "
+              f"{f[heavy].sum():.3f} | {m[heavy].sum() / f[heavy].sum():.2f} |")
+    events, stage_tick, samplers, replay, in_hold, events_cold, samplers_cold = last
     print("\nour adaptations on the goal ticks' own inputs, replayed outside the simulation (the leader's without "
           "its scene check), against their floors: best of alternated batches (ms)\n")
-    print("| tick | what | ours, wall | floor, wall | ratio | ours, CPU | floor, CPU | ratio on CPU | target |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for k, (what, w, c) in sorted(replay.items()):
+    print("| tick | what | ours, wall | floor, wall | ratio | ours, CPU | floor, CPU | ratio on CPU | target | "
+          "cold: ours, CPU | cold: floor, CPU | cold: ratio |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for k, (what, w, c, cold) in sorted(replay.items()):
         r = c["ours"] / c["floor"]
+        oc, fc = cold["ours"][1], cold["floor"][1]
         print(f"| {k} | {what} | {w['ours'] * 1e3:.3f} | {w['floor'] * 1e3:.3f} | {w['ours'] / w['floor']:.2f} | "
-              f"{c['ours'] * 1e3:.3f} | {c['floor'] * 1e3:.3f} | {r:.2f} | <= 2x: {'met' if r <= 2 else 'NOT met'} |")
+              f"{c['ours'] * 1e3:.3f} | {c['floor'] * 1e3:.3f} | {r:.2f} | <= 2x: {'met' if r <= 2 else 'NOT met'} | "
+              f"{oc * 1e3:.3f} | {fc * 1e3:.3f} | {oc / fc:.2f} |")
     print("\nthe ticks with a goal's work (last run, CPU clock): each stage measured in the simulation, and each "
           "floor on that tick's own inputs (ms)\n")
-    print("| tick | stages measured | floors | measured / floor |")
-    print("|---|---|---|---|")
+    print("| tick | stages measured | floors | measured / floor | floors timed cold | measured / cold floor |")
+    print("|---|---|---|---|---|---|")
     for k in sorted(events):
         st = stage_tick.get(k, {})
+        which = "samplers, in the hold" if in_hold.get(k) else "samplers"
         fl = {n: v[1] for n, v in events[k].items()}
-        fl["samplers"] = samplers["samplers, in the hold" if in_hold.get(k) else "samplers"][1]
+        fl["samplers"] = samplers[which][1]
+        fc = {n: v[1] for n, v in events_cold[k].items()}
+        fc["samplers"] = samplers_cold[which][1]
         meas = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in sorted(st.items()))
         flo = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in fl.items())
-        print(f"| {k} | {meas} | {flo} | {sum(st.values()) / sum(fl.values()):.2f} |")
+        floc = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in fc.items())
+        print(f"| {k} | {meas} | {flo} | {sum(st.values()) / sum(fl.values()):.2f} | {floc} | "
+              f"{sum(st.values()) / sum(fc.values()):.2f} |")
 
 
 def main(argv=None) -> int:

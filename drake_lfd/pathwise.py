@@ -35,6 +35,18 @@ try:  # np.einsum without optimize calls this C function; called directly, the s
 except ImportError:  # numpy < 2
     from numpy.core.multiarray import c_einsum as _c_einsum
 
+try:  # np.linalg.solve's gufunc under its own error state: the same call, without the wrapper's checks
+    from numpy.linalg import _umath_linalg
+    from numpy.linalg._linalg import _raise_linalgerror_singular
+
+    def _solve_stacked(a, b):
+        """``np.linalg.solve(a, b)`` for float64 stacks a (..., n, n), b (..., n, k) (the tick's own arrays)."""
+        with np.errstate(call=_raise_linalgerror_singular, invalid="call", over="ignore", divide="ignore",
+                         under="ignore"):
+            return _umath_linalg.solve(a, b, signature="dd->d")
+except ImportError:  # another numpy's layout
+    _solve_stacked = np.linalg.solve
+
 #: via-points at different times closer than this many (smallest) length-scales are refused, or merged on request
 MERGE_LENGTHSCALES = 1e-2
 #: every accepted via-point is met to this relative tolerance (see :class:`PathwiseAdapter`, Notes)
@@ -760,7 +772,7 @@ class PathwiseAdapter:
         S = KAA - KTA.swapaxes(1, 2) @ B
         Geff = V[:, :Q] - self._G @ KTA
         rA = rA - _c_einsum("mrk,mr->mk", B, resid)
-        coef = np.linalg.solve(S, rA[..., None])[..., 0]
+        coef = _solve_stacked(S, rA[..., None])[..., 0]
         out += _c_einsum("mqk,mk->qm", Geff, coef)
         return out
 

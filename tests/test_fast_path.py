@@ -295,3 +295,16 @@ def test_value_and_rate_anchor_update_is_the_general_one_bitwise(pose_primitive,
             assert np.array_equal(ad._update(y, ta, values), ref)
             if fast is not None:
                 assert np.array_equal(fast, ref)
+
+
+def test_stacked_solve_is_numpys_solve():
+    """The anchored update's solve is np.linalg.solve's own gufunc: the same numbers, the same refusal."""
+    from drake_lfd.pathwise import _solve_stacked
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3):
+        A = rng.normal(size=(6, n, n)) + 3.0 * np.eye(n)
+        b = rng.normal(size=(6, n, 1))
+        assert np.array_equal(_solve_stacked(A, b), np.linalg.solve(A, b))
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve_stacked(np.zeros((6, 2, 2)), np.ones((6, 2, 1)))
