@@ -227,8 +227,9 @@ def _time_list(t: np.ndarray) -> list:
 
 def _compose_one(a, b) -> np.ndarray:
     """pose7 of X_a @ X_b for two single unit-quaternion poses (plain float arithmetic: this is on the tick)."""
-    ax, ay, az, qx, qy, qz, qw = (float(v) for v in a)
-    bx, by, bz, rx, ry, rz, rw = (float(v) for v in b)
+    # (an array's tolist() gives the floats float() of each element would, in one call)
+    ax, ay, az, qx, qy, qz, qw = a.tolist() if isinstance(a, np.ndarray) else (float(v) for v in a)
+    bx, by, bz, rx, ry, rz, rw = b.tolist() if isinstance(b, np.ndarray) else (float(v) for v in b)
     # p = p_a + R_a p_b, with R_a v = v + 2 w (u x v) + 2 u x (u x v)
     tx, ty, tz = 2 * (qy * bz - qz * by), 2 * (qz * bx - qx * bz), 2 * (qx * by - qy * bx)
     px = ax + bx + qw * tx + (qy * tz - qz * ty)
