@@ -682,7 +682,7 @@ class Se3Coupling(LeafSystem):
         leader plan's own tick, or the follower's via-poses a tick later."""
         times = self.skill.via_times if times is None else times
         got = self._via_rows_cache
-        if got is not None and got[0] is leader and np.array_equal(got[1], times):
+        if got is not None and got[0] is leader and (got[1] is times or np.array_equal(got[1], times)):
             return got[2]
         rows = self.composer(self.T_obj)(np.array([leader.at(t) for t in times[self._held]]))
         self._via_rows_cache = (leader, times, rows)
