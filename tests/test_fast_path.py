@@ -268,3 +268,43 @@ def test_validating_path_names_each_bad_argument(pose_primitive):
         with pytest.warns(UserWarning, match="via_poses quaternions"):
             got = pad.condition(off, anchor=good)
         np.testing.assert_allclose(got, pad.condition(via, anchor=good), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_value_and_rate_anchor_update_is_the_general_one_bitwise(pose_primitive, seed):
+    """The goal tick's one-frame anchored update (value and rate) is _update -> _anchor_correction's numbers, bitwise,
+    on random grids, via times, targets, anchor times (at and near a via row too: it defers there) and values."""
+    _, _, pp = pose_primitive
+    rng = np.random.default_rng(seed)
+    for _ in range(8):
+        n = int(rng.integers(1, 6))
+        vt = np.sort(rng.choice(np.linspace(0.0, 3.0, 31), n, replace=False))
+        ad = pp.adapter(np.sort(rng.uniform(0.0, 3.0, int(rng.integers(20, 200)))), vt)._ad
+        assert ad._anchor_fixed is not None and pp.gmp.kernel == "matern52"
+        M, r = ad._base_rows.shape
+        for ta in np.concatenate([rng.uniform(0.0, 3.0, 6), vt[:1], vt[:1] + 1e-7, [0.0, 3.0]]):
+            ta = float(ta)
+            y = ad._base_rows + rng.normal(0.0, 0.1, (M, r))
+            values = rng.normal(0.0, 0.3, (M, 2))
+            resid = y - ad._base_rows
+            ref = ad._base_q + np.einsum("mqr,mr->qm", ad._G, resid)
+            ref += ad._anchor_correction(ta, values, resid)
+            fast = ad._update_value_and_rate(y, ta, values)
+            near = min(abs(float(t) - ta) for t in ad._row_times) <= ad._merge_tol
+            assert (fast is None) == near
+            assert np.array_equal(ad._update(y, ta, values), ref)
+            if fast is not None:
+                assert np.array_equal(fast, ref)
+
+
+def test_stacked_solve_is_numpys_solve():
+    """The anchored update's solve is np.linalg.solve's own gufunc: the same numbers, the same refusal."""
+    from drake_lfd.pathwise import _solve_stacked
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3):
+        A = rng.normal(size=(6, n, n)) + 3.0 * np.eye(n)
+        b = rng.normal(size=(6, n, 1))
+        assert np.array_equal(_solve_stacked(A, b), np.linalg.solve(A, b))
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve_stacked(np.zeros((6, 2, 2)), np.ones((6, 2, 1)))
