@@ -384,6 +384,8 @@ class CycleRunner:
         self._revision = 1 + max(g.revision for _, g in task.goal_events)
         self._wall = self._cpu = 0.0
         self._X_pick = task.scenario.pick.X_WO.to_rigid_transform()
+        # How far the palms open at each goal's release, as checked before the run (release_reach.py).
+        self._openings = {g.name: g.release_opening for _, g in task.goal_events}
         self._home = None  # the start poses (leader, follower) of the first cycle's plan
         self.return_notes: list = []
         self.on_cycle = on_cycle
@@ -406,7 +408,8 @@ class CycleRunner:
         """The cycle's ``[(clock time, GoalCommand), ...]``, from clock time ``start``: revisions new to the run."""
         out = []
         for t, spec in cycle.items:
-            out.append((start + float(t), GoalCommand(self._revision, spec, slot_keyframes(self.task.scenario, spec))))
+            out.append((start + float(t), GoalCommand(self._revision, spec, slot_keyframes(self.task.scenario, spec),
+                                                      release_opening=self._openings.get(spec, 1.0))))
             self._revision += 1
         return out
 

@@ -61,3 +61,12 @@ def test_the_turned_deep_slot_is_released_without_the_ik_stalling_at_its_elbow_m
     assert s["time_scaling_extra_s"] < 1.5
     assert s["targets_missed"] == [] and exit_status(s) == 0
     assert s["closed_chain_position_error_max_m"] < 0.001
+
+
+def test_a_run_of_cycles_releases_each_cycle_s_goal_as_checked_before_the_run(run_pick_and_place):
+    # The soak's high_back+yaw-10: opening as demonstrated the IK stopped 19 mm short in every cycle.
+    s = run_pick_and_place(kinematic=True, cycles=2, goal="high_back+yaw-10@0")
+    assert any("let go opening" in m for m in s["messages"])
+    lag_ok = load_control_settings().speed_governor.lag_ok
+    assert s["cycles_met_every_target"] == 2
+    assert all(c["ik_lag_max_m"] < lag_ok for c in s["cycle_summaries"])
