@@ -24,6 +24,7 @@ smoothly); the phase advances by ``scale * dt``.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import replace
 
@@ -32,7 +33,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from drake_lfd.coupling import couple
+from drake_lfd.coupling import GraspCompose, couple
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.se3 import world_rotation_vector
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance, tcp_frame_name
@@ -85,6 +86,27 @@ def _composed_position(pose, T_obj) -> list:
     tx, ty, tz = 2 * (qy * bz - qz * by), 2 * (qz * bx - qx * bz), 2 * (qx * by - qy * bx)
     return [ax + bx + qw * tx + (qy * tz - qz * ty), ay + by + qw * ty + (qz * tx - qx * tz),
             az + bz + qw * tz + (qx * ty - qy * tx)]
+
+
+def _interp_floats(x: float, xp: list, fp: list) -> float:
+    """``np.interp(x, xp, fp, right=0.0)`` for one x on Python floats (xp ascending): numpy's own branches
+    and its one expression, ``slope * (x - xp[j]) + fp[j]``, without its per-call cost on a scalar."""
+    if x != x:
+        return x
+    if x > xp[-1]:
+        return 0.0
+    if x < xp[0]:
+        return fp[0]
+    j = bisect.bisect_right(xp, x) - 1
+    if j == len(xp) - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    value = slope * (x - xp[j]) + fp[j]
+    if value != value:  # numpy's retry from the other end of the segment
+        value = slope * (x - xp[j + 1]) + fp[j + 1]
+        if value != value and fp[j] == fp[j + 1]:
+            value = fp[j]
+    return value
 
 
 #: Layout of the head of the governor's discrete state: the phase clock, then the demand profile's
@@ -203,6 +225,7 @@ class SpeedGovernor(LeafSystem):
         # Scratch for the demand's Jacobian blocks (overwritten by every block, never state).
         self._J = np.empty((2, 6, 6))
         self._JJt = np.empty((2, 6, 6))
+        self._Jt = self._J.transpose(0, 2, 1)
         #: telemetry, per tick: (t, phase, speed scale, next tick's demand at full speed (nan on a cheap
         #: tick), IK lag in m)
         self.log = []
@@ -227,7 +250,10 @@ class SpeedGovernor(LeafSystem):
         # Pure functions of immutable trajectories, remembered per trajectory object (never state): the
         # revision keys of the last pair, and the pose rows as Python floats for the lag's positions.
         self._key_memo = (None, None, None)
-        self._phases_memo = (None, None, None)
+        self._phases_memo = (None, None, None, None)
+        self._lag_memo = (None, None, None)
+        self._compose_memo = (None, None)
+        self._ahead_list = self._ahead.tolist()
         self._lag_every, self._lag_cheap = int(self.settings.lag_check_every), 0.5 * self.lag_ok
         self._ahead_span = self.horizon * self.period
         self._follower_side = "right" if leader_side == "left" else "left"
@@ -288,7 +314,8 @@ class SpeedGovernor(LeafSystem):
         lead, follow = trajectories[self.leader_side], trajectories[self._follower_side]
         poses = {self.leader_side: lead.sample(times)}
         # A follower on the leader * T_obj composes the leader's own samples: the leader is not sampled twice.
-        poses[self._follower_side] = (self._follower_samples(follow, times, poses[self.leader_side])
+        poses[self._follower_side] = (self._follower_samples(follow, times, poses[self.leader_side],
+                                                             self._composer(follow.T_obj))
                                       if getattr(follow, "leader", None) is lead else follow.sample(times))
         V = twists(np.stack([poses[s] for s in ARM_SIDES]), self.period)  # zero past the end
         if self.held_speed_limit is None:
@@ -299,13 +326,23 @@ class SpeedGovernor(LeafSystem):
         return V, np.where(held, np.linalg.norm(V[:, :, 3:], axis=2).max(axis=0) / self.held_speed_limit, 0.0)
 
     @staticmethod
-    def _follower_samples(follow, times: np.ndarray, leader_poses: np.ndarray) -> np.ndarray:
+    def _follower_samples(follow, times: np.ndarray, leader_poses: np.ndarray, compose=None) -> np.ndarray:
         """``follow.sample(times, leader_poses=leader_poses)`` for a coupled follower: when every time is in
-        its hold, each row is the composition alone, and its own grid's samples (overwritten) are skipped."""
+        its hold, each row is the composition alone, and its own grid's samples (overwritten) are skipped.
+        ``compose``: a :class:`~drake_lfd.coupling.GraspCompose` of ``follow.T_obj`` (bitwise ``couple``)."""
         t_a, t_b = follow.hold
         if times[0] >= t_a - 1e-9 and times[-1] <= t_b + 1e-9:  # times ascend: all of them held
-            return couple(leader_poses, follow.T_obj)
+            return couple(leader_poses, follow.T_obj) if compose is None else compose(leader_poses)
         return follow.sample(times, leader_poses=leader_poses)
+
+    def _composer(self, T_obj) -> GraspCompose:
+        """A :class:`~drake_lfd.coupling.GraspCompose` of ``T_obj``, remembered for the last T_obj array (a
+        coupling hands the same one to every command it makes)."""
+        m_T, compose = self._compose_memo
+        if m_T is not T_obj:
+            compose = GraspCompose(T_obj)
+            self._compose_memo = (T_obj, compose)
+        return compose
 
     def _advance(self, full: np.ndarray, Vs: np.ndarray, worst: np.ndarray, k0: int, k1: int) -> None:
         """The Jacobian blocks of ticks ``k0`` to ``k1`` (``k0`` on a block's start): each tick's joint
@@ -321,7 +358,7 @@ class SpeedGovernor(LeafSystem):
         calc, kV, world, zero = plant.CalcJacobianSpatialVelocity, JacobianWrtVariable.kV, self._world, self._zero3
         (f_l, f_r), (c_l, c_r) = self._frame_pair, self._v_cols
         J, JJt, damping = self._J, self._JJt, self._damping
-        Jt = J.transpose(0, 2, 1)
+        Jt = self._Jt
         direct, q_l, q_r = self._q_direct, self._q_idx["left"], self._q_idx["right"]
         add_reduce = np.add.reduce
         for b0 in range(k0, k1, every):
@@ -340,7 +377,10 @@ class SpeedGovernor(LeafSystem):
             else:
                 full[q_l] += step[0]
                 full[q_r] += step[1]
-        worst[k0:k1] = np.maximum(worst[k0:k1], (np.abs(dq_all) / self._vmax_sides).max(axis=(0, 1)))
+        # |dq| / limit in place, then the largest of the 12 joints per tick (a max, exact in any order).
+        np.divide(np.abs(dq_all, out=dq_all), self._vmax_sides, out=dq_all)
+        part = worst[k0:k1]
+        np.maximum(part, np.maximum.reduce(dq_all.reshape(12, k1 - k0), 0), out=part)
 
     def profile(self, q, trajectories: dict, phase: float):
         """(phases, demand): the demand along the trajectories from ``phase``, at full speed.
@@ -365,24 +405,53 @@ class SpeedGovernor(LeafSystem):
         trajectories' own arithmetic (``at``'s lerp and normalization, the held follower's composition),
         only the positions formed, and no numpy call on three or four values."""
         plant, ctx = self.plant, self._ctx
-        plant.SetPositions(ctx, self._positions(q))
+        plant.SetPositions(ctx, q if self._q_direct and type(q) is np.ndarray else self._positions(q))
         f_l, f_r = self._frame_pair
-        fk = {"left": f_l.CalcPoseInWorld(ctx).translation().tolist(),
-              "right": f_r.CalcPoseInWorld(ctx).translation().tolist()}
-        coupled = getattr(follow, "leader", None)
-        if coupled is lead and follow._held(float(phase)):
-            pose = self._pose_at(lead, phase)
-            at = {self.leader_side: pose[:3], self._follower_side: _composed_position(pose, follow.T_obj)}
-        elif coupled is not None and follow._held(float(phase)):  # held on a leader of its own
-            at = {self.leader_side: self._pose_at(lead, phase)[:3], self._follower_side: follow.at(phase)[:3].tolist()}
+        left = f_l.CalcPoseInWorld(ctx).translation().tolist()
+        right = f_r.CalcPoseInWorld(ctx).translation().tolist()
+        lead_at, follow_at, mode, h0, h1, offset = self._lag_plan(lead, follow)
+        phase = float(phase)
+        held = mode and h0 <= phase <= h1  # follow._held(phase)
+        pose = lead_at(phase)
+        if held and mode == 1:  # the follower on this leader * T_obj
+            bx, by, bz = offset
+            ax, ay, az, qx, qy, qz, qw = pose
+            tx, ty, tz = 2 * (qy * bz - qz * by), 2 * (qz * bx - qx * bz), 2 * (qx * by - qy * bx)
+            other = (ax + bx + qw * tx + (qy * tz - qz * ty), ay + by + qw * ty + (qz * tx - qx * tz),
+                     az + bz + qw * tz + (qx * ty - qy * tx))  # _composed_position's expression
+        elif held:  # held on a leader of its own
+            other = follow.at(phase)[:3].tolist()
         else:
-            at = {self.leader_side: self._pose_at(lead, phase)[:3], self._follower_side: self._pose_at(follow, phase)[:3]}
-        lag = 0.0
-        for s in ARM_SIDES:
-            (x, y, z), (px, py, pz) = fk[s], at[s]
-            dx, dy, dz = x - px, y - py, z - pz
-            lag = max(lag, math.sqrt(dx * dx + dy * dy + dz * dz))
-        return lag
+            other = follow_at(phase)
+        if self.leader_side == "left":
+            (px, py, pz), (ox, oy, oz) = pose[:3], other[:3]
+        else:
+            (ox, oy, oz), (px, py, pz) = pose[:3], other[:3]
+        # as ARM_SIDES, the left palm first: the larger of the two distances
+        dx, dy, dz = left[0] - px, left[1] - py, left[2] - pz
+        lag = max(0.0, math.sqrt(dx * dx + dy * dy + dz * dz))
+        dx, dy, dz = right[0] - ox, right[1] - oy, right[2] - oz
+        return max(lag, math.sqrt(dx * dx + dy * dy + dz * dz))
+
+    def _lag_plan(self, lead, follow) -> tuple:
+        """How :meth:`_lag` reads a trajectory pair, remembered for the last pair: the leader's and the
+        follower's float readers (:meth:`_pose_at`), whether the follower is coupled (1: on this leader,
+        2: on another, 0: not), its hold with ``_held``'s margins, and T_obj's offset as floats."""
+        m_lead, m_follow, plan = self._lag_memo
+        if lead is not m_lead or follow is not m_follow:
+            coupled = getattr(follow, "leader", None)
+            mode = 0 if coupled is None else (1 if coupled is lead else 2)
+            h0, h1 = (follow.hold[0] - 1e-9, follow.hold[1] + 1e-9) if mode else (0.0, -1.0)
+            offset = tuple(float(v) for v in follow.T_obj[:3]) if mode == 1 else None
+            plan = (self._floats_reader(lead), self._floats_reader(follow), mode, h0, h1, offset)
+            self._lag_memo = (lead, follow, plan)
+        return plan
+
+    @staticmethod
+    def _floats_reader(trajectory):
+        """The function :meth:`_pose_at` calls for ``trajectory``."""
+        at_floats = getattr(trajectory, "at_floats", None)
+        return at_floats if at_floats is not None else (lambda phase: trajectory.at(phase).tolist())
 
     @staticmethod
     def _pose_at(trajectory, phase: float) -> list:
@@ -413,6 +482,19 @@ class SpeedGovernor(LeafSystem):
         slack = self._slack_steps if demand.size == self.horizon else \
             self.max_scale_step * np.maximum(np.arange(demand.size) - 1, 0)
         return float(min(1.0, need[0], np.min(need + slack)))
+
+    def _horizon_target(self, phase: float, phases: list, profile: list) -> tuple:
+        """(demand now, :meth:`scale_target`) of the horizon from ``phase`` on the profile (floats), in one pass:
+        ``np.interp(phase + ahead, phases, profile, right=0.0)`` point by point, then
+        :meth:`_scale_target_list`'s arithmetic on it."""
+        f, demand_now, need_now, sums = self.speed_fraction, None, None, []
+        for a, slack in zip(self._ahead_list, self._slack_list):
+            d = _interp_floats(phase + a, phases, profile)
+            need = f / max(d, 1e-12)
+            if demand_now is None:
+                demand_now, need_now = d, need
+            sums.append(need + slack)
+        return demand_now, float(min(1.0, need_now, min(sums)))
 
     def _scale_target_list(self, demand: list) -> float:
         """:meth:`scale_target` of the horizon's demand as Python floats (the same roundings, no numpy)."""
@@ -502,17 +584,18 @@ class SpeedGovernor(LeafSystem):
             return
         memo = self._phases_memo  # the profile's phases, a pure function of its start and length
         if memo[0] != p0 or memo[1] != n:
-            memo = self._phases_memo = (p0, n, p0 + self._profile_offsets[:n])
-        phases = memo[2]
-        profile = x[self._idem:self._idem + n]
+            phases = p0 + self._profile_offsets[:n]
+            memo = self._phases_memo = (p0, n, phases, phases.tolist())
+        phases = memo[3]
+        profile = x[self._idem:self._idem + n].tolist()
+        # np.interp(..., right=0.0) and scale_target on the profile as floats (_interp_floats: the same roundings).
         if clear or (busy < 0 and done == n and self._quiet_is_full):
             # Nothing ahead nears the fraction (every tick's need is above 1 / busy_fraction), so the
             # demand's target is 1 exactly: only the lag is checked, the demand read at this tick alone.
             # So too past the clear part of a whole profile none of which nears it (the motion's end).
-            demand_now, target = float(np.interp(phase, phases, profile, right=0.0)), 1.0
+            demand_now, target = _interp_floats(phase, phases, profile), 1.0
         else:
-            demand = np.interp(phase + self._ahead, phases, profile, right=0.0).tolist()
-            demand_now, target = demand[0], self._scale_target_list(demand)
+            demand_now, target = self._horizon_target(phase, phases, profile)
         lag = self._lag(self._q.Eval(context) if q is None else q, lead, follow, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for

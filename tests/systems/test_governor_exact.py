@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from drake_lfd.coupling import couple
+from drake_lfd.coupling import GraspCompose, couple
 from drake_lfd.se3 import relative_pose7
 from drake_lfd.systems.adam import ARM_SIDES
 from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
-from drake_lfd.systems.governor import SpeedGovernor
+from drake_lfd.systems.governor import SpeedGovernor, _interp_floats
 from drake_lfd.systems.lfd import rigid_transform_to_pose7
 from drake_lfd.systems.scenario import load_scenario
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
@@ -121,6 +121,47 @@ def test_follower_samples_are_the_followers_own(setup, hold):
         leader_poses = lead.sample(times)
         expected = follow.sample(times, leader_poses=leader_poses)
         assert np.array_equal(gov._follower_samples(follow, times, leader_poses), expected)
+        # with the tick's GraspCompose of T_obj (what the governor passes), the same rows to the bit
+        got = gov._follower_samples(follow, times, leader_poses, GraspCompose(follow.T_obj))
+        assert np.array_equal(got, expected)
+
+
+def profile_case(gov, rng):
+    """A random demand profile (phases on the governor's grid from a random start, ties and zeros in it)
+    and phases to read it at: on its grid points, between them, before its start and past its end."""
+    n = int(rng.integers(1, gov._n_profile + 1))
+    p0 = rng.uniform(0.0, 12.0)
+    profile = rng.uniform(0.0, 1.5, n) * (rng.random(n) < 0.8)
+    tie = np.flatnonzero(rng.random(n - 1) < 0.2)
+    profile[tie + 1] = profile[tie]  # flat stretches (numpy's retry and its equal-ends case)
+    phases = p0 + gov._profile_offsets[:n]
+    xs = np.r_[phases[rng.integers(n, size=3)], rng.uniform(p0 - 0.1, p0 + (n + 2) * gov.period, 6),
+               phases[-1], p0 - 1e-12]
+    return phases, profile, xs
+
+
+def test_interp_in_floats_is_numpys(setup):
+    gov = setup[0]
+    rng = np.random.default_rng(5)
+    for _ in range(3000):
+        phases, profile, xs = profile_case(gov, rng)
+        xp, fp = phases.tolist(), profile.tolist()
+        for x in xs.tolist():
+            assert _interp_floats(x, xp, fp) == float(np.interp(x, phases, profile, right=0.0))
+    assert math.isnan(_interp_floats(float("nan"), [0.0, 1.0], [1.0, 2.0]))
+
+
+def test_horizon_target_in_floats_is_numpys(setup):
+    """The busy tick's one pass over the horizon: numpy's interpolation of the profile, then scale_target."""
+    gov = setup[0]
+    rng = np.random.default_rng(6)
+    for _ in range(3000):
+        phases, profile, xs = profile_case(gov, rng)
+        profile = profile * rng.choice([0.5, 1.0, 3.0])  # demands past the fraction too (a brake)
+        for phase in xs.tolist():
+            demand = np.interp(phase + gov._ahead, phases, profile, right=0.0)
+            expected = (float(demand[0]), gov.scale_target(demand))
+            assert gov._horizon_target(phase, phases.tolist(), profile.tolist()) == expected
 
 
 def test_a_whole_quiet_profile_asks_for_full_speed_anywhere_along_it(setup):
