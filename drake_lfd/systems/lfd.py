@@ -27,11 +27,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from drake_lfd.coupling import GraspCompose, turn_from_identity
+from drake_lfd.coupling import GraspCompose, quat_multiply_rows, turn_from_identity
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
-from drake_lfd.se3 import as_unit_quaternions, quat_multiply
+from drake_lfd.se3 import as_unit_quaternions
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
@@ -507,9 +507,11 @@ class PathwiseAdapter(LeafSystem):
     def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None):
         """The adapted trajectory for ``via``, anchored to ``current`` at ``now``."""
         # np.allclose's test written out: allclose itself costs more than the rest of the check.
-        times = np.asarray(via.times, float)
+        # (The skill's plans carry the adapter's own via-time array: then there is nothing to compare.)
+        times = via.times if via.times is self.via_times else np.asarray(via.times, float)
         if via.poses.shape != (self.via_times.size, 7) or times.shape != self.via_times.shape or \
-                not np.all(np.abs(times - self.via_times) <= 1e-8 + 1e-5 * np.abs(self.via_times)):
+                (times is not self.via_times and
+                 not np.all(np.abs(times - self.via_times) <= 1e-8 + 1e-5 * np.abs(self.via_times))):
             raise DrakeLfdError(f"via_poses: {self.label} expects {self.via_times.size} via-poses at times "
                                 f"{np.round(self.via_times, 3)}, got shape {via.poses.shape}")
         V = self.via_times.size
@@ -530,9 +532,12 @@ class PathwiseAdapter(LeafSystem):
                 # between them and the anchor would have to swing through the move.
                 poses = poses.copy()
                 poses[past] = current.sample(self.via_times[past])
-            six = self.primitive.to_tangent(
-                np.vstack([poses, current.at(now)[None, :], current.at(lo)[None, :], current.at(hi)[None, :]]),
-                "via_poses")
+            rows = np.empty((V + 3, 7))                       # np.vstack's rows, without its frames
+            rows[:V] = poses
+            rows[V], rows[V + 1], rows[V + 2] = current.at(now), current.at(lo), current.at(hi)
+            six = self.primitive._tangent_trusted(rows)
+            if six is None:                                   # not what this package makes: refused by name
+                six = self.primitive.to_tangent(rows, "via_poses")
             rate = (six[V + 2] - six[V + 1]) / (hi - lo)
             # Validated above (the via-poses and the trajectory in effect, made by this package): the
             # adapter's trusted path, bitwise the validating one's arithmetic.
@@ -677,7 +682,7 @@ class Se3Coupling(LeafSystem):
         leader plan's own tick, or the follower's via-poses a tick later."""
         times = self.skill.via_times if times is None else times
         got = self._via_rows_cache
-        if got is not None and got[0] is leader and np.array_equal(got[1], times):
+        if got is not None and got[0] is leader and (got[1] is times or np.array_equal(got[1], times)):
             return got[2]
         rows = self.composer(self.T_obj)(np.array([leader.at(t) for t in times[self._held]]))
         self._via_rows_cache = (leader, times, rows)
@@ -703,14 +708,14 @@ class Se3Coupling(LeafSystem):
             after = grid.after
             poses[after, :3] += grid.keep[:, None] * (at_b[:3] - own_b[:3])
             # The rotation offset in the world frame, a decaying fraction of it applied on the left.
-            poses[after, 3:] = quat_multiply(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
-                                             poses[after, 3:])
+            poses[after, 3:] = quat_multiply_rows(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
+                                                  poses[after, 3:])
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
                                      meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
                                      hold=grid.hold)
 
     # Memos of pure functions of their keys (set up on first use: a subclass may not run this __init__).
-    _grid_cache = _lead_cache = _composers = _via_rows_cache = None
+    _grid_cache = _lead_cache = _composers = _via_rows_cache = _goal_checked = None
     #: the follower's via-poses and command come from the leader's plan (False: the follower's own)
     couples = True
 
@@ -768,7 +773,9 @@ class Se3Coupling(LeafSystem):
         if self._via_cache is None or self._via_cache[0] != key:
             goal = self._goal.Eval(context)
             t0 = _time.perf_counter()
-            self._via_cache = (key, self.follower_via(leader, validate_goal(goal)), leader, goal)
+            if goal is not self._goal_checked:  # a goal object is checked once (the next plan's often has the same)
+                self._goal_checked = validate_goal(goal)
+            self._via_cache = (key, self.follower_via(leader, goal), leader, goal)
             if self._latency is not None:
                 self._latency.add(context.get_time(), _time.perf_counter() - t0, "coupling_via")
         out.set_value(self._via_cache[1])
