@@ -19,7 +19,9 @@ factor over the ungoverned one's of the same round (wall and CPU time; target
 the run) and the load average.  ``--clock-floor`` adds the governor's floor: the same diagram
 with a phase clock in the governor's place (its ports and log row, the phase at full speed, no
 profile and no lag check), what any Python phase source costs by itself.  Run:
-``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only] [--clock-floor]``.
+``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only] [--clock-floor] [--governor-parts]``
+(``--governor-parts``: the governor's own CPU split into its profile renewals, profile extensions, lag checks and
+the rest of its tick).
 """
 
 from __future__ import annotations
@@ -58,6 +60,29 @@ def time_governor_updates(cpu: list, cls=SpeedGovernor):
     cls._update = timed
 
 
+#: the governor's parts timed by ``--governor-parts``: method, what it is
+GOVERNOR_PARTS = (("_renew_profile", "profile renewals (twists of the window ahead)"),
+                  ("_extend_profile", "profile extensions (Jacobian blocks)"),
+                  ("_lag", "tracking-lag checks (forward kinematics)"))
+
+
+def time_governor_parts(parts: dict) -> None:
+    """Add the CPU time and the number of calls of each of :data:`GOVERNOR_PARTS` to ``parts[name]``
+    (``[seconds, calls]``; called inside the tick update, so they are part of its time)."""
+    for name, _ in GOVERNOR_PARTS:
+        method = getattr(SpeedGovernor, name)
+
+        def timed(self, *args, _method=method, _acc=parts.setdefault(name, [0.0, 0])):
+            t0 = time.thread_time()
+            try:
+                return _method(self, *args)
+            finally:
+                _acc[0] += time.thread_time() - t0
+                _acc[1] += 1
+
+        setattr(SpeedGovernor, name, timed)
+
+
 class PhaseClockOnly(SpeedGovernor):
     """The governor's floor: its ports, state and log row, but a tick that only advances the phase at full
     speed (no profile, no lag check).  What a Python phase source costs the diagram by itself."""
@@ -80,6 +105,8 @@ def main(argv=None):
                     help="only the C++ IK configurations with and without the speed governor (what it costs)")
     ap.add_argument("--clock-floor", action="store_true",
                     help="also run the governor's floor: a phase clock in its place (no visualization)")
+    ap.add_argument("--governor-parts", action="store_true",
+                    help="also time the governor's profile renewals, extensions and lag checks (CPU per run)")
     args = ap.parse_args(argv)
     # Fit once, then reuse it in every run: this benchmark is about the tick, not the learner.
     fitted = {}
@@ -102,6 +129,9 @@ def main(argv=None):
                     ("no visualization, Python IK", False, {"python_ik": True})]
     runs = {name: [] for name, _, _ in configs}
     governor_cpu = [0.0]
+    parts = {}
+    if args.governor_parts:
+        time_governor_parts(parts)
     time_governor_updates(governor_cpu)
     time_governor_updates(governor_cpu, PhaseClockOnly)
     loads = [os.getloadavg()[0]]
@@ -115,9 +145,12 @@ def main(argv=None):
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                 task = prepare_task(PickAndPlaceOptions(kinematic=True, **options), fit=fit_once)
                 governor_cpu[0] = 0.0
+                for acc in parts.values():
+                    acc[:] = [0.0, 0]
                 summary = run_pick_and_place(task, record=record)[0]
             wiring.SpeedGovernor = SpeedGovernor
             summary["governor_cpu_ms"] = governor_cpu[0] * 1e3
+            summary["governor_parts"] = {name: tuple(acc) for name, acc in parts.items()}
             runs[name].append(summary)
         loads.append(os.getloadavg()[0])
         print(f"  round {i + 1}/{args.runs}", file=sys.stderr, flush=True)
@@ -157,6 +190,19 @@ def main(argv=None):
         print(f"| no visualization, a phase clock alone (the floor of any Python phase source) | {np.median(r):.2f} "
               f"({min(r):.2f}-{max(r):.2f}) | {np.median(c):.2f} ({min(c):.2f}-{max(c):.2f}) | "
               f"{np.median([a['governor_cpu_ms'] for a in runs[clock]]):.1f} ms per run |")
+    if args.governor_parts:
+        print("\n| governor's part (CPU per run, median) | recording | no visualization | calls per run |")
+        print("|---|---|---|---|")
+        for name, what in GOVERNOR_PARTS + (("", "the rest of the tick update"),):
+            cells = []
+            for gov in (configs[0][0], configs[2][0]):
+                if name:
+                    cells.append(np.median([r["governor_parts"][name][0] * 1e3 for r in runs[gov]]))
+                else:
+                    cells.append(np.median([r["governor_cpu_ms"] - sum(v[0] * 1e3 for v in r["governor_parts"].values())
+                                            for r in runs[gov]]))
+            calls = runs[configs[2][0]][0]["governor_parts"][name][1] if name else runs[configs[2][0]][0]["ticks"]
+            print(f"| {what} | {cells[0]:.1f} ms | {cells[1]:.1f} ms | {calls} |")
 
 
 if __name__ == "__main__":
