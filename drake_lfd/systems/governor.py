@@ -336,10 +336,10 @@ class SpeedGovernor(LeafSystem):
         return follow.sample(times, leader_poses=leader_poses)
 
     def _composer(self, T_obj) -> GraspCompose:
-        """A :class:`~drake_lfd.coupling.GraspCompose` of ``T_obj``, remembered for the last T_obj array (a
-        coupling hands the same one to every command it makes)."""
+        """A :class:`~drake_lfd.coupling.GraspCompose` of ``T_obj``, remembered for the last T_obj (a coupling
+        hands the same one to every command it makes; its values are compared, a copy is what is composed)."""
         m_T, compose = self._compose_memo
-        if m_T is not T_obj:
+        if m_T is not T_obj or not np.array_equal(compose.T_obj, T_obj):
             compose = GraspCompose(T_obj)
             self._compose_memo = (T_obj, compose)
         return compose
