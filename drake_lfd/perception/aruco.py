@@ -36,9 +36,12 @@ def _quaternion_of_rotation(m) -> list | None:
     bitwise scipy's result (tested), without its per-call overhead, which was
     most of the tracker's own time beside OpenCV's.  None for a matrix that is not right-handed.
     """
-    m00, m01, m02 = float(m[0, 0]), float(m[0, 1]), float(m[0, 2])
-    m10, m11, m12 = float(m[1, 0]), float(m[1, 1]), float(m[1, 2])
-    m20, m21, m22 = float(m[2, 0]), float(m[2, 1]), float(m[2, 2])
+    return _quaternion_of_floats(float(m[0, 0]), float(m[0, 1]), float(m[0, 2]), float(m[1, 0]), float(m[1, 1]),
+                                 float(m[1, 2]), float(m[2, 0]), float(m[2, 1]), float(m[2, 2]))
+
+
+def _quaternion_of_floats(m00, m01, m02, m10, m11, m12, m20, m21, m22) -> list | None:
+    """:func:`_quaternion_of_rotation` of the matrix's elements, row by row."""
     if m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20) <= 0:
         return None  # not right-handed: scipy's own error
     tr = m00 + m11 + m22
@@ -77,6 +80,30 @@ def transforms_to_pose7(X) -> np.ndarray:
             return matrix_to_pose7(X)
         out[k, 3:] = q
     return out
+
+
+def _world_poses7(world) -> np.ndarray:
+    """:func:`transforms_to_pose7` of a list of one or two transforms (4, 4), one at a time on floats.
+
+    The same rows, bitwise: the positions copied, the rotation by
+    :func:`_quaternion_of_rotation` when it is orthogonal to scipy's own
+    tolerance (``R R^T`` to 1e-12 off the diagonal, 1e-5 on it: a tracked
+    rotation is orthogonal to rounding, 1e-16), the whole list through
+    :func:`transforms_to_pose7` otherwise.
+    """
+    out = []
+    for X in world:
+        (r00, r01, r02, x), (r10, r11, r12, y), (r20, r21, r22, z) = X[:3].tolist()
+        a, b, c = (r00, r01, r02), (r10, r11, r12), (r20, r21, r22)
+        for u, v, eye in ((a, a, 1.0), (b, b, 1.0), (c, c, 1.0), (a, b, 0.0), (a, c, 0.0), (b, c, 0.0)):
+            d = u[0] * v[0] + u[1] * v[1] + u[2] * v[2] - eye
+            if not abs(d) <= 1e-12 + 1e-5 * eye:  # R R^T is symmetric: six of its nine elements
+                return transforms_to_pose7(np.stack(world))
+        q = _quaternion_of_floats(r00, r01, r02, r10, r11, r12, r20, r21, r22)
+        if q is None:
+            return transforms_to_pose7(np.stack(world))
+        out.append([x, y, z, *q])
+    return np.array(out)
 
 
 ARUCO_DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
@@ -139,15 +166,22 @@ class ArucoHandTracker:
                                                     self._K, self._dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
         if n == 0:
             return None, np.inf
-        errs = np.asarray(errs, float).reshape(-1)
-        best = int(np.argmin(errs))
-        if n > 1 and self._prev_R[k] is not None and errs.max() < self.ambiguity_ratio * max(errs.min(), 0.05):
+        e = np.asarray(errs, float).reshape(-1).tolist()
+        # The errors as floats: np.argmin (the first minimum), min and max, without numpy's per-call overhead on
+        # two values; a NaN error (np.argmin's pick) keeps numpy's own reading.
+        if all(map(math.isfinite, e)):
+            lo, hi = min(e), max(e)
+            best = e.index(lo)
+        else:
+            errs = np.asarray(e)
+            best, lo, hi = int(np.argmin(errs)), errs.min(), errs.max()
+        if n > 1 and self._prev_R[k] is not None and hi < self.ambiguity_ratio * max(lo, 0.05):
             angles = [Rotation.from_matrix(self._prev_R[k].T @ cv2.Rodrigues(r)[0]).magnitude() for r in rvecs]
             best = int(np.argmin(angles))
         X_CM = _EYE4.copy()
         X_CM[:3, :3] = cv2.Rodrigues(rvecs[best])[0]
         X_CM[:3, 3] = np.asarray(tvecs[best]).reshape(3)
-        return X_CM, float(errs[best])
+        return X_CM, float(e[best])
 
     def track(self, image, time: float, frame: int = -1) -> HandObservation:
         """Poses of both hands in the world from one BGR or grey image."""
@@ -168,7 +202,7 @@ class ArucoHandTracker:
             if mid not in found:
                 continue
             X_CM, err = self._pose(found[mid], k)
-            if X_CM is None or not np.isfinite(X_CM).all() or X_CM[2, 3] <= 0:
+            if X_CM is None or not all(map(math.isfinite, X_CM[:3].ravel().tolist())) or X_CM[2, 3] <= 0:
                 reason[k] = "no PnP solution"
                 continue
             reproj[k] = err
@@ -180,7 +214,7 @@ class ArucoHandTracker:
             valid[k] = True
             reason[k] = ""
         if world:
-            poses[valid] = transforms_to_pose7(np.stack(world))
+            poses[valid] = _world_poses7(world)
         return HandObservation(float(time), poses, valid, True, int(frame), tuple(reason), reprojection_px=reproj)
 
 

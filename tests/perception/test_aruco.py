@@ -118,3 +118,31 @@ def test_transforms_to_pose7_is_scipys_conversion_bitwise():
     mirror[0, :3, 0] *= -1.0
     with pytest.raises(ValueError):
         transforms_to_pose7(mirror)
+
+
+def test_world_poses_on_floats_are_transforms_to_pose7_bitwise():
+    """The tracker's per-hand conversion on floats gives :func:`transforms_to_pose7`'s rows to the bit (one or
+    two transforms, every branch), and hands a matrix that is not a rotation to it (scipy's own handling)."""
+    import cv2
+
+    from drake_lfd.perception.aruco import _world_poses7, transforms_to_pose7
+
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        n = int(rng.integers(1, 3))
+        world = []
+        for _ in range(n):
+            X = np.eye(4)
+            r = rng.normal(size=3)
+            r *= rng.choice([1e-9, 1e-3, 0.5, 3.0, np.pi]) / np.linalg.norm(r)
+            X[:3, :3] = cv2.Rodrigues(r)[0]
+            X[:3, 3] = rng.normal(size=3)
+            world.append(X)
+        assert np.array_equal(_world_poses7(world), transforms_to_pose7(np.stack(world)))
+    skew = [world[0].copy()]
+    skew[0][:3, :3] *= 1.001
+    assert np.array_equal(_world_poses7(skew), transforms_to_pose7(np.stack(skew)))
+    mirror = [world[0].copy()]
+    mirror[0][:3, 0] *= -1.0
+    with pytest.raises(ValueError):
+        _world_poses7(mirror)
