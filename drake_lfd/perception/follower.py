@@ -217,23 +217,54 @@ class CarryWindow:
 
     def condition(self, before, last, target) -> np.ndarray:
         """Window poses (len(tau), 7) through ``before`` (-dt), ``last`` (0) and ``target`` (dt)."""
+        return self.window(before, last, target).poses()
+
+    def window(self, before, last, target) -> "CarryWindowPoses":
+        """:meth:`condition`'s window, its rows mapped back to poses when asked for (:class:`CarryWindowPoses`)."""
         # Three poses relative to the last command, on floats (drake_lfd.perception.scalar_se3: the numpy
-        # path's arithmetic, bitwise); the window's rows after them are mapped back in one numpy call.
+        # path's arithmetic, bitwise).
         last = np.asarray(last, float)
         lt = last.tolist()
         q0t = ss.unit4(lt[3:])
         rel = np.array([[p[0] - lt[0], p[1] - lt[1], p[2] - lt[2], *ss.log_map(p[3:], q0t)]
                         for p in (np.asarray(before, float).tolist(), lt, np.asarray(target, float).tolist())])
-        q0 = np.array(q0t)
         if not np.isfinite(rel).all():  # checked once here: the adapter's trusted path does not check
             raise DrakeLfdError("carry window: the poses it is conditioned on contain NaN or inf")
-        six = self._ad.condition_trusted(rel)
-        out = np.concatenate([six[:, :3] + last[:3], exp_map(six[:, 3:], q0)], axis=1)
-        return out
+        return CarryWindowPoses(self._ad.condition_trusted(rel), last, q0t)
 
     @property
     def variance(self):
         return self._ad.variance
+
+
+class CarryWindowPoses:
+    """A conditioned carry window (position and tangent rows relative to the last command), as poses.
+
+    :meth:`poses` maps every row back (one numpy call, the window's
+    trajectory); :meth:`rows` only the rows asked for, one at a time on
+    floats (:func:`drake_lfd.perception.scalar_se3.exp_map`, bitwise the
+    numpy map's rows): the tick's command and its record need three of the
+    window's rows, and only a replay draws the rest.
+    """
+
+    def __init__(self, six: np.ndarray, last: np.ndarray, q0t: tuple):
+        self.six, self.last, self.q0t = six, last, q0t
+        self._poses = None
+
+    def poses(self) -> np.ndarray:
+        """All rows (len(tau), 7)."""
+        if self._poses is None:
+            six, last = self.six, self.last
+            self._poses = np.concatenate([six[:, :3] + last[:3], exp_map(six[:, 3:], np.array(self.q0t))], axis=1)
+        return self._poses
+
+    def rows(self, idx) -> np.ndarray:
+        """The rows ``idx`` (a list of row indices), (len(idx), 7)."""
+        if self._poses is not None:
+            return self._poses[idx]
+        lx, ly, lz = self.last[:3].tolist()
+        return np.array([(x + lx, y + ly, z + lz, *ss.exp_map((a, b, c), self.q0t))
+                         for x, y, z, a, b, c in self.six[idx].tolist()])
 
 
 def palm_speed_limits(max_speed: float, max_angular_speed: float, X_B_hands, X_B_palms) -> tuple[float, float]:

@@ -35,6 +35,7 @@ Systems (each small; ports by name):
 from __future__ import annotations
 
 import dataclasses
+import math
 import time as _time
 from dataclasses import dataclass
 
@@ -42,7 +43,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, Rgba, Sphere
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_lfd.coupling import RoleChain
 from drake_lfd.errors import DrakeLfdError
@@ -492,6 +493,11 @@ class PalmFollower(LeafSystem):
         self.t_grasp = replanner.t_grasp
         self._via_rows = {"approach": [int(np.argmin(np.abs(replanner.t_grid - t))) for t in replanner.via_times],
                           "carry": [int(np.argmin(np.abs(carry.tau - t))) for t in carry.via_times]}
+        # The carry window's rows a tick maps back: those at its via times, and the command's among them
+        self._carry_rows = self._via_rows["carry"]
+        if carry.i_next not in self._carry_rows:
+            raise DrakeLfdError(f"carry: the command's row {carry.i_next} is not at a via time of the window")
+        self._carry_next = self._carry_rows.index(carry.i_next)
         self.label = label
         self._latency = latency
         self.keep_history = keep_history
@@ -507,13 +513,18 @@ class PalmFollower(LeafSystem):
         self._state = self.DeclareDiscreteState(FollowerState(0.0, start, start, np.tile(start, (V, 1))).vector())
         self._state_memo = (None, None)
         nominal = PoseTrajectory(replanner.t_grid, replanner.prior, -1, label=label)
-        self._traj_port = self.DeclareAbstractOutputPort("trajectory", lambda: AbstractValue.Make(nominal),
-                                                         self._calc_traj)
+        # The tick's adaptation, once per tick (Drake's cache, on every source like an output's): the ports and
+        # the latch read it; the trajectory's poses are made when its port asks (a replay's drawing).
+        self._tick = self.DeclareCacheEntry("the tick's adaptation", ValueProducer(
+            allocate=lambda: AbstractValue.Make(_TickPlan(nominal, start.copy(), None, None)), calc=self._calc_tick))
+        self._traj_port = self.DeclareAbstractOutputPort(
+            "trajectory", lambda: AbstractValue.Make(nominal),
+            lambda c, o: o.set_value(self._tick.Eval(c).trajectory(self)))
         self.DeclareAbstractOutputPort("command", lambda: AbstractValue.Make(start.copy()),
-                                       lambda c, o: o.set_value(self._traj_port.Eval(c).meta["command"]))
+                                       lambda c, o: o.set_value(self._tick.Eval(c).command))
         self.DeclareAbstractOutputPort("pose_desired", lambda: AbstractValue.Make(RigidTransform()),
                                        lambda c, o: o.set_value(pose7_to_rigid_transform(
-                                           self._traj_port.Eval(c).meta["command"])))
+                                           self._tick.Eval(c).command)))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / TICK_HZ, 0.0, self._latch)
 
     def _follower_state(self, context) -> FollowerState:
@@ -529,6 +540,14 @@ class PalmFollower(LeafSystem):
         """This tick's adaptation from the state, the via-poses (V, 7), the coupled target (7,), the phase and
         (moving grasp) the grasp target's velocity (6,).  The approach reads ``via`` and ``grasp_velocity``,
         the carry ``target``: the other may be None."""
+        a, window = self._plan(st, via, target, phase, tick, grasp_velocity)
+        if window is not None:
+            a.trajectory = window.poses()
+        return a
+
+    def _plan(self, st, via, target, phase, tick, grasp_velocity):
+        """:meth:`plan`, the carry's window rows not yet mapped back: ``(Adaptation, CarryWindowPoses or None)``;
+        a carry's ``Adaptation.trajectory`` holds its rows at the via times only (``times`` all of them)."""
         if phase < self.t_grasp - 1e-9:
             rp = self.replanner
             if self.moving:
@@ -539,14 +558,15 @@ class PalmFollower(LeafSystem):
                 (used, poses, anchored, cmd), used_v = rp.step(via, st.used_vias, st.phase, st.command, phase), None
             cmd, lim = rate_limit_pose7(st.command, cmd, *self.max_step)
             return Adaptation(tick, "approach", lim, anchored, st.phase, st.command, rp.via_times, used, rp.t_grid,
-                              poses, cmd, used_v)
-        win = self.carry.condition(st.before, st.command, target)
+                              poses, cmd, used_v), None
         cw = self.carry
-        cmd, lim = rate_limit_pose7(st.command, win[cw.i_next], *self.carry_step)
+        window = cw.window(st.before, st.command, target)
+        rows = window.rows(self._carry_rows)  # the via times' rows, the command's among them
+        cmd, lim = rate_limit_pose7(st.command, rows[self._carry_next], *self.carry_step)
         return Adaptation(tick, "carry", lim, True, 0.0, st.command, cw.via_times,
-                          np.vstack([st.before, st.command, target]), cw.tau, win, cmd)
+                          np.vstack([st.before, st.command, target]), cw.tau, rows, cmd), window
 
-    def _calc_traj(self, context, out):
+    def _calc_tick(self, context, out):
         tick = int(round(context.get_time() * TICK_HZ))
         st = self._follower_state(context)
         # Evaluating the inputs runs the upstream stages (targets from the hands); only this one is timed.
@@ -560,33 +580,63 @@ class PalmFollower(LeafSystem):
         else:
             target = np.asarray(self._target.Eval(context), float)
         t0 = _time.perf_counter()
-        a = self.plan(st, via, target, phase, tick, vel)
+        a, window = self._plan(st, via, target, phase, tick, vel)
+        if not all(map(math.isfinite, a.command.tolist())):
+            raise DrakeLfdError(f"{self.label} command: NaN or inf at tick {tick} ({a.mode})")
         if a.mode == "approach":
-            meta = {"command": a.command, "used_vias": a.via_poses}
-            if a.grasp_velocity is not None:
-                meta["used_velocity"] = a.grasp_velocity
-            traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance, label=self.label, meta=meta)
+            traj = PoseTrajectory(a.times, a.trajectory, tick, self.replanner.variance, label=self.label,
+                                  meta={"command": a.command, "used_vias": a.via_poses} if a.grasp_velocity is None
+                                  else {"command": a.command, "used_vias": a.via_poses,
+                                        "used_velocity": a.grasp_velocity})
+            out.set_value(_TickPlan(traj, a.command, a.via_poses, a.grasp_velocity))
         else:
-            traj = PoseTrajectory(context.get_time() + a.times, a.trajectory, tick, self.carry.variance,
-                                  label=self.label, meta={"command": a.command})
-        out.set_value(traj)
+            out.set_value(_TickPlan(None, a.command, None, None, (context.get_time(), window, tick)))
         if self.keep_history and (not self.history or self.history[-1].tick != tick):
             # Kept at the via times only (a live run is long): enough to check they were met.
             idx = self._via_rows[a.mode]
             self.history.append(Adaptation(a.tick, a.mode, a.limited, a.anchored, a.anchor_phase, a.anchor,
-                                           a.via_times, a.via_poses, a.times[idx], a.trajectory[idx], a.command,
+                                           a.via_times, a.via_poses, a.times[idx],
+                                           a.trajectory[idx] if a.mode == "approach" else a.trajectory, a.command,
                                            a.grasp_velocity))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, f"{self.label}_adapter")
 
     def _latch(self, context, state):
-        traj = self._traj_port.Eval(context)
+        p = self._tick.Eval(context)
         st = self._follower_state(context)
-        used = traj.meta.get("used_vias", st.used_vias)
-        used_v = traj.meta.get("used_velocity", st.used_velocity)
+        used = st.used_vias if p.used_vias is None else p.used_vias
+        used_v = st.used_velocity if p.used_velocity is None else p.used_velocity
         # FollowerState(phase, command, st.command, used, used_v).vector(), without the object
         state.get_mutable_vector(self._state).SetFromVector(np.concatenate([
-            [float(self._phase.Eval(context)[0])], traj.meta["command"], st.command, used_v, np.ravel(used)]))
+            [float(self._phase.Eval(context)[0])], p.command, st.command, used_v, np.ravel(used)]))
+
+
+class _TickPlan:
+    """What one tick's :class:`PalmFollower` adaptation gives its ports and its latch.
+
+    ``command`` (7,); ``used_vias`` / ``used_velocity``: the approach's
+    via-poses and grasp velocity as used (None in the carry: the state keeps
+    its own); the trajectory: made (the approach's), or ``(time, window,
+    tick)`` of a carry window, made into a :class:`PoseTrajectory` when first
+    asked for.  Never mutated once made but for that memo (Drake's value
+    copies share it).
+    """
+
+    __slots__ = ("_traj", "command", "used_vias", "used_velocity", "_carry")
+
+    def __init__(self, traj, command, used_vias, used_velocity, carry=None):
+        self._traj, self.command, self.used_vias, self.used_velocity, self._carry = (traj, command, used_vias,
+                                                                                      used_velocity, carry)
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def trajectory(self, follower) -> PoseTrajectory:
+        if self._traj is None:
+            t, window, tick = self._carry
+            self._traj = PoseTrajectory(t + follower.carry.tau, window.poses(), tick, follower.carry.variance,
+                                        label=follower.label, meta={"command": self.command})
+        return self._traj
 
 
 class CoupledTarget(LeafSystem):

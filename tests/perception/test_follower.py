@@ -175,3 +175,26 @@ def test_rate_limit_cuts_position_and_rotation_separately():
     assert rotation_angle_between(c[3:], a[3:]) == pytest.approx(0.1)
     c2, lim2 = rate_limit_pose7(a, b, 1.0, 1.0)
     assert not lim2 and np.array_equal(c2, b)
+
+
+def test_carry_window_rows_on_floats_are_the_windows_rows_bitwise(approach):
+    """The tick maps back only the window's rows it needs (on floats): the same rows as the whole window's numpy
+    map, to the bit, on random windows (and once the whole window is made, its rows are returned)."""
+    from drake_lfd.perception.follower import CarryWindow
+
+    pp = approach[0]
+    cw = CarryWindow(pp.gmp.kernel, pp.gmp.hyperparameters, DT)
+    rng = np.random.default_rng(11)
+    rows = [int(np.argmin(np.abs(cw.tau - t))) for t in cw.via_times]
+    for _ in range(300):
+        q = rng.normal(size=4)
+        before = np.r_[rng.normal(0, 0.3, 3), q / np.linalg.norm(q)]
+        step = rng.choice([1e-7, 1e-3, 0.02])
+        last = compose_pose7(before, np.r_[rng.normal(0, step, 3), 0, 0, np.sin(step), np.cos(step)])
+        target = compose_pose7(last, np.r_[rng.normal(0, step, 3), np.sin(step), 0, 0, np.cos(step)])
+        idx = sorted(rng.choice(cw.tau.size, 3, replace=False).tolist()) if rng.random() < 0.5 else rows
+        w = cw.window(before, last, target)
+        part = w.rows(idx)
+        full = cw.condition(before, last, target)
+        assert np.array_equal(part, full[idx])
+        assert np.array_equal(w.poses(), full) and np.array_equal(w.rows(idx), part)

@@ -18,14 +18,40 @@ def _run(source: str, path: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def transport(tmp_path_factory):
+def transport_run(tmp_path_factory):
+    """The run itself: ``(run_transport's (summary, stages, result, replay), the synthetic sequence)``."""
     from drake_lfd.perception.synth import SynthConfig, write_synthetic
 
     d = tmp_path_factory.mktemp("transport")
     # 20 % of the frames dropped or partly occluded, plus a 1.2 s occlusion of both hands during the approach.
     out = write_synthetic(d, SynthConfig(duration=7.0, hold_start=3.5, long_occlusion=1.2, long_occlusion_at=1.0,
                                          drop_fraction=0.1, occlusion_fraction=0.1, seed=2), progress=None)
-    return _run("video", out.video), out
+    return run_transport(prepare_transport(TransportOptions(source="video", input=Path(out.video)))), out
+
+
+@pytest.fixture(scope="module")
+def transport(transport_run):
+    return transport_run[0][0], transport_run[1]
+
+
+def test_the_palms_trajectory_made_when_asked_is_the_ticks_adaptation(transport_run):
+    """The carry's trajectory port (its window mapped back only when a port asks) is the whole window the tick's
+    adaptation gives, to the bit, and its command is the tick's."""
+    from drake_lfd.systems.hands import FollowerState
+
+    (_, stages, result, _), _ = transport_run
+    ctx = result.context
+    for r, f in stages.followers.items():
+        fc = f.GetMyContextFromRoot(ctx)
+        traj = f.GetOutputPort("trajectory").Eval(fc)
+        st = FollowerState.from_vector(fc.get_discrete_state(0).get_value())
+        phase = float(f.GetInputPort("phase").Eval(fc)[0])
+        target = np.asarray(f.GetInputPort("target").Eval(fc), float)
+        a = f.plan(st, None, target, phase, int(round(ctx.get_time() * 30)))
+        assert a.mode == "carry"
+        assert np.array_equal(traj.poses, a.trajectory) and np.array_equal(traj.t, ctx.get_time() + a.times)
+        assert np.array_equal(f.GetOutputPort("command").Eval(fc), a.command)
+        assert np.array_equal(traj.meta["command"], a.command)
 
 
 def test_summary_has_the_issue_keys(transport):
