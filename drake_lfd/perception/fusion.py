@@ -303,20 +303,22 @@ class _CV:
         _, F, Q = self._fq
         self.P = F @ self.P @ F.T + Q
 
-    def gain(self, r_var: float, k_max: float = 1.0) -> np.ndarray:
-        """The update's gain (2,) for a measurement of variance r_var, its value share held to ``k_max``
+    def gain(self, r_var: float, k_max: float = 1.0) -> tuple[float, float]:
+        """The update's gain (value, rate) for a measurement of variance r_var, its value share held to ``k_max``
         (the covariance then follows the gain actually used: Joseph form)."""
-        s = self.P[0, 0] + r_var
-        k = self.P[:, 0] / s
-        if k[0] > k_max:
-            k = k * (k_max / k[0])
+        # On floats: the array expressions' own elementwise operations (P[:, 0] / s, k * (k_max / k[0])).
+        (p00, _), (p10, _) = self.P.tolist()
+        r = float(r_var)
+        s = p00 + r
+        k0, k1 = p00 / s, p10 / s
+        if k0 > k_max:
+            f = k_max / k0
+            k0, k1 = k0 * f, k1 * f
         # eye(2) - outer(k, e_0) and r_var outer(k, k), their elements written out (the same products and
         # differences); the matrix products stay numpy's.
-        k0, k1 = k.tolist()
         A = np.array([[1.0 - k0 * 1.0, 0.0 - k0 * 0.0], [0.0 - k1 * 1.0, 1.0 - k1 * 0.0]])
-        r = float(r_var)
         self.P = A @ self.P @ A.T + np.array([[r * (k0 * k0), r * (k0 * k1)], [r * (k1 * k0), r * (k1 * k1)]])
-        return k
+        return k0, k1
 
 
 class BoxPoseFusion:
@@ -344,6 +346,7 @@ class BoxPoseFusion:
         self.X_B_hands = X
         self._X_hands_B = np.concatenate([-quat_rotate(quat_conjugate(X[:, 3:]), X[:, :3]), quat_conjugate(X[:, 3:])], axis=1)
         self.lever = np.linalg.norm(X[:, :3], axis=1)  # hand -> box centre, m
+        self._lever_t = self.lever.tolist()
         self._X_hands_B_t = [tuple(r) for r in self._X_hands_B.tolist()]
         self.settings = settings or FusionSettings()
         if not isinstance(self.settings, FusionSettings):
@@ -399,17 +402,12 @@ class BoxPoseFusion:
         (:func:`box_rotation_from_wrists`); with one, from ``q_reference``
         (the prediction; the nominal if None), and it is not a measurement.
         """
+        if obs.has_orientation:
+            return self._implied_aruco(obs)
         sp, sr = self.hand_sigmas(obs)
         valid = np.isfinite(sp)
         poses = _IDENTITY2.copy()
         measured = np.zeros(2, bool)
-        if obs.has_orientation:
-            for k in np.flatnonzero(valid).tolist():  # each hand's box, on floats (compose_pose7's arithmetic)
-                poses[k] = ss.compose_pose7(obs.poses[k].tolist(), self._X_hands_B_t[k])
-            measured[:] = valid
-            sp_box = np.sqrt(sp ** 2 + (self.lever * sr) ** 2)
-            return HandBoxMeasurements(poses, valid, np.where(valid, sp_box, np.inf), np.where(valid, sr, np.inf),
-                                       measured)
         q_ref = self.q_nominal if q_reference is None else np.asarray(q_reference, float)
         sr_box = np.array([np.inf, np.inf])
         if valid.all():
@@ -426,6 +424,30 @@ class BoxPoseFusion:
         sp_box = np.where(measured, np.sqrt(sp ** 2 + (self.lever * np.where(measured, sr_box, 0.0)) ** 2), sp)
         return HandBoxMeasurements(poses, valid, np.where(valid, sp_box, np.inf), sr_box, measured)
 
+    def _implied_aruco(self, obs: HandObservation) -> HandBoxMeasurements:
+        """:meth:`implied` of an observation with orientations (markers), one hand at a time on floats: the
+        array expressions' elementwise operations (:meth:`hand_sigmas`, then ``sqrt(sp ** 2 + (lever sr) ** 2)``)."""
+        st = self.settings
+        seen = np.asarray(obs.valid).tolist()
+        reproj = np.asarray(obs.reprojection_px, float).tolist() if obs.reprojection_px is not None else (0.0, 0.0)
+        poses, sp_box, sr_box = _IDENTITY2.copy(), [math.inf, math.inf], [math.inf, math.inf]
+        valid = [False, False]
+        for k in range(2):
+            if not seen[k]:
+                continue
+            e = reproj[k]
+            e = 0.0 if not math.isfinite(e) else max(e, 0.0)
+            f = 1.0 + e / st.aruco_reprojection_scale_px
+            sp, sr = st.aruco_position_sigma * f, st.aruco_rotation_sigma * f
+            if not math.isfinite(sp):
+                continue  # (an absurd reprojection error) no measurement, as hand_sigmas' inf says
+            valid[k] = True
+            lr = self._lever_t[k] * sr
+            sp_box[k], sr_box[k] = math.sqrt(sp * sp + lr * lr), sr
+            poses[k] = ss.compose_pose7(obs.poses[k].tolist(), self._X_hands_B_t[k])  # the hand's box
+        v = np.array(valid, bool)
+        return HandBoxMeasurements(poses, v, np.array(sp_box), np.array(sr_box), v.copy())
+
     # ---- the filter
 
     def predicted(self, t: float):
@@ -440,8 +462,11 @@ class BoxPoseFusion:
         key = (t, self.time, self.pose.tobytes(), self.twist.tobytes())
         if self._prediction is None or self._prediction[0] != key:
             dt = t - self.time
-            pose = np.concatenate([self.pose[:3] + self.twist[:3] * dt,
-                                   _world_turn(self.twist[3:] * dt, self.pose[3:])])
+            # On floats: pose[:3] + twist[:3] * dt, and _world_turn(twist[3:] * dt, pose[3:]), elementwise.
+            x, y, z, *q = self.pose.tolist()
+            vx, vy, vz, wx, wy, wz = self.twist.tolist()
+            pose = np.array([x + vx * dt, y + vy * dt, z + vz * dt,
+                             *ss.unit4(ss.quat_multiply(ss.exp_map((wx * dt, wy * dt, wz * dt), _Q_ID_T), q))])
             pose.flags.writeable = False
             self._prediction = (key, pose)
         return self._prediction[1]
@@ -571,23 +596,29 @@ class BoxPoseFusion:
         self.time = t
 
     def _update(self, t: float, m: HandBoxMeasurements, use: np.ndarray, restart: bool):
-        wp = np.where(use, 1.0 / m.sigma_position ** 2, 0.0)
-        rot_ok = use & m.rotation_measured & np.isfinite(m.sigma_rotation)
-        wr = np.where(rot_ok, 1.0 / np.where(rot_ok, m.sigma_rotation, 1.0) ** 2, 0.0)
+        # Two hands: the weights, their sums (two terms: any order is the same sum) and the corrections on
+        # floats, the array expressions' elementwise operations; the filters' matrix products stay numpy's.
+        u, measured = use.tolist(), m.rotation_measured.tolist()
+        wp = [1.0 / (sg * sg) if uk else 0.0 for sg, uk in zip(m.sigma_position.tolist(), u)]
+        wr = [1.0 / (sg * sg) if (uk and mk and math.isfinite(sg)) else 0.0
+              for sg, uk, mk in zip(m.sigma_rotation.tolist(), u, measured)]
+        sum_p, sum_r = wp[0] + wp[1], wr[0] + wr[1]
         # The weights are made here (non-negative, the positions' sum positive); finite unless a confidence is
         # absurd, which the validating mean then refuses.
-        mean = _weighted_mean_pose7 if math.isfinite(float(wp.sum()) + float(wr.sum())) else weighted_mean_pose7
-        z = mean(m.poses, wp, wr)
-        var_p = 1.0 / wp.sum()
-        var_r = 1.0 / wr.sum() if wr.sum() > 0 else np.inf
+        if math.isfinite(sum_p + sum_r):
+            z = _weighted_mean_pose7_2(m.poses.tolist(), wp, wr, sum_p, sum_r)
+        else:
+            z = weighted_mean_pose7(m.poses, np.array(wp), np.array(wr)).tolist()
+        var_p = 1.0 / sum_p
+        var_r = 1.0 / sum_r if sum_r > 0 else math.inf
         s = self.settings
         if self.pose is None:
-            self.pose = z.copy()
-            if not np.isfinite(var_r):  # never measured: the nominal rotation
+            self.pose = np.array(z)
+            if not math.isfinite(var_r):  # never measured: the nominal rotation
                 self.pose[3:] = self.q_nominal
             self.twist = np.zeros(6)
             self._pos.P = np.diag([var_p, s.initial_speed_sigma ** 2])
-            self._rot.P = np.diag([var_r if np.isfinite(var_r) else s.gate_angle ** 2,
+            self._rot.P = np.diag([var_r if math.isfinite(var_r) else s.gate_angle ** 2,
                                    s.initial_angular_speed_sigma ** 2])
         else:
             if restart:
@@ -599,23 +630,36 @@ class BoxPoseFusion:
                 self._pos.P = np.diag([s.gate_distance ** 2, s.initial_speed_sigma ** 2])
                 self._rot.P = np.diag([s.gate_angle ** 2, s.initial_angular_speed_sigma ** 2])
             self._advance(t)
-            k = self._pos.gain(var_p, s.max_gain)
-            r = z[:3] - self.pose[:3]
-            self.pose[:3] += k[0] * r
-            self.twist[:3] += k[1] * r
-            if np.isfinite(var_r):
-                k = self._rot.gain(var_r, s.max_gain)
-                q = self.pose[3:].tolist()
-                r = ss.log_map(z[3:].tolist(), q)  # body frame of the estimate ...
-                r = ss.quat_rotate(q, r)           # ... turned into the world frame
-                k0 = float(k[0])
-                self.pose[3:] = _world_turn((k0 * r[0], k0 * r[1], k0 * r[2]), q)
-                self.twist[3:] += k[1] * np.array(r)
+            k0, k1 = self._pos.gain(var_p, s.max_gain)
+            pose, twist = self.pose.tolist(), self.twist.tolist()
+            r = [z[0] - pose[0], z[1] - pose[1], z[2] - pose[2]]
+            pose[:3] = [pose[0] + k0 * r[0], pose[1] + k0 * r[1], pose[2] + k0 * r[2]]
+            twist[:3] = [twist[0] + k1 * r[0], twist[1] + k1 * r[1], twist[2] + k1 * r[2]]
+            if math.isfinite(var_r):
+                k0, k1 = self._rot.gain(var_r, s.max_gain)
+                q = pose[3:]
+                r = ss.log_map(z[3:], q)  # body frame of the estimate ...
+                r = ss.quat_rotate(q, r)  # ... turned into the world frame
+                pose[3:] = ss.unit4(ss.quat_multiply(ss.exp_map((k0 * r[0], k0 * r[1], k0 * r[2]), _Q_ID_T), q))
+                twist[3:] = [twist[3] + k1 * r[0], twist[4] + k1 * r[1], twist[5] + k1 * r[2]]
+            self.pose, self.twist = np.array(pose), np.array(twist)
         self.time = t
         self.last_update = t
-        if np.isfinite(var_r):
+        if math.isfinite(var_r):
             self.last_rotation_update = t
-        return (np.array([np.sqrt(var_p), np.sqrt(var_r)]),)
+        return (np.array([math.sqrt(var_p), math.sqrt(var_r)]),)
+
+
+def _weighted_mean_pose7_2(P, wp, wr, sum_p, sum_r) -> list:
+    """:func:`_weighted_mean_pose7` of two rows (lists of 7) with their weights (two each) and their sums, on
+    floats (the same elementwise operations; two-term sums)."""
+    p = [(wp[0] * P[0][i] + wp[1] * P[1][i]) / sum_p for i in range(3)]
+    if not sum_r > 0:
+        return p + P[0 if wp[0] >= wp[1] else 1][3:]  # np.argmax: the first maximum
+    q0 = P[0][3:]
+    w1 = wr[1] / sum_r
+    v = ss.log_map(P[1][3:], q0)
+    return p + list(ss.exp_map((w1 * v[0], w1 * v[1], w1 * v[2]), q0))
 
 
 def _world_turn(rotvec_world, q):

@@ -295,3 +295,48 @@ def test_a_correction_after_a_gap_is_spread_over_ticks():
     for k in range(15, 45):
         out = f.step(_aruco_obs(k * DT, moved))
     assert abs(out.pose[0] - moved[0]) < 0.002
+
+
+def test_the_ticks_float_paths_are_the_array_expressions_bitwise():
+    """The fusion's per-tick arithmetic on floats (the markers' implied boxes and their deviations, the two-hand
+    mean, the filter's gain) gives the array expressions' results to the bit, on random inputs."""
+    from drake_lfd.perception import fusion as fu
+    from drake_lfd.perception import scalar_se3 as ss
+
+    rng = np.random.default_rng(5)
+    f = BoxPoseFusion(X_B_HANDS)
+    for _ in range(2000):
+        box = _box(rng)
+        valid = rng.random(2) < 0.8
+        reproj = rng.choice([0.0, 0.3, 1.7, np.nan, -0.1], 2)
+        obs = _aruco_obs(0.0, box, tuple(valid), tuple(reproj), offset=rng.normal(0, 0.01, 3))
+        # implied() on markers, as the array expressions wrote it
+        sp, sr = f.hand_sigmas(obs)
+        v = np.isfinite(sp)
+        poses = np.tile(np.r_[0.0, 0, 0, 0, 0, 0, 1], (2, 1))
+        for k in np.flatnonzero(v):
+            poses[k] = ss.compose_pose7(obs.poses[k].tolist(), f._X_hands_B_t[k])
+        sp_box = np.sqrt(sp ** 2 + (f.lever * sr) ** 2)
+        m = f.implied(obs)
+        assert np.array_equal(m.poses, poses) and np.array_equal(m.valid, v) and np.array_equal(m.rotation_measured, v)
+        assert np.array_equal(m.sigma_position, np.where(v, sp_box, np.inf))
+        assert np.array_equal(m.sigma_rotation, np.where(v, sr, np.inf))
+        # the two-hand mean
+        P = np.stack([_box(rng), _box(rng)])
+        wp, wr = rng.uniform(0, 1e5, 2), rng.uniform(0, 1e4, 2) * (rng.random(2) < 0.8)
+        wp[rng.random(2) < 0.2] = 0.0
+        if not wp.sum() > 0:
+            wp[0] = 1.0
+        got = fu._weighted_mean_pose7_2(P.tolist(), wp.tolist(), wr.tolist(), wp[0] + wp[1], wr[0] + wr[1])
+        assert np.array_equal(np.array(got), fu._weighted_mean_pose7(P, wp, wr))
+        # the filter's gain, against its array expressions
+        cv = fu._CV(0.2)
+        cv.P = np.array([[rng.uniform(1e-6, 1e-2), rng.uniform(-1e-3, 1e-3)], [0.0, rng.uniform(1e-4, 1.0)]])
+        cv.P[0, 1] = cv.P[1, 0] = rng.uniform(-1e-4, 1e-4)
+        P0, r_var, k_max = cv.P.copy(), rng.uniform(1e-7, 1e-2), rng.choice([0.3, 1.0])
+        k = P0[:, 0] / (P0[0, 0] + r_var)
+        if k[0] > k_max:
+            k = k * (k_max / k[0])
+        A = np.eye(2) - np.outer(k, [1.0, 0.0])
+        assert cv.gain(r_var, k_max) == tuple(k.tolist())
+        assert np.array_equal(cv.P, A @ P0 @ A.T + r_var * np.outer(k, k))
