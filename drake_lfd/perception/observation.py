@@ -77,10 +77,11 @@ class TrackingReport:
     stop_reason: str = ""
 
     def add(self, obs: HandObservation):
+        left, right = (bool(v) for v in np.asarray(obs.valid).tolist())
         self.frames += 1
-        self.valid_left += int(obs.valid[0])
-        self.valid_right += int(obs.valid[1])
-        self.valid_both += int(obs.both_valid)
+        self.valid_left += left
+        self.valid_right += right
+        self.valid_both += left and right
 
     def finish(self, what: str) -> "TrackingReport":
         if self.frames == 0:

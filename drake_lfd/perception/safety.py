@@ -247,7 +247,9 @@ class ViaPointSafetyFilter:
         if not math.isfinite(t):
             raise DrakeLfdError("t: time must be finite")
         meas = np.asarray(measured_poses, dtype=float).reshape(self.initial.shape).tolist()
-        valid = np.broadcast_to(np.asarray(valid, bool), (self.initial.shape[0],)).tolist()
+        valid = np.asarray(valid, bool)
+        valid = valid.tolist() if valid.shape == (self.initial.shape[0],) else np.broadcast_to(
+            valid, (self.initial.shape[0],)).tolist()
         dt = 0.0 if self.time is None else t - self.time
         if dt < 0:
             raise DrakeLfdError(f"t: time went backwards ({t} after {self.time})")

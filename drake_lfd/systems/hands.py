@@ -177,9 +177,9 @@ class HandSafetyFilterSystem(LeafSystem):
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(first),
                                        lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value()),
                                        prerequisites_of_calc={self.abstract_state_ticket(self._state)})
-        self.DeclareVectorOutputPort("speed_scale", 1, lambda c, o: o.SetFromVector(
-            [c.get_abstract_state(self._state).get_value().speed_scale]),
-            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        # The speed scale also as a number in the state, so the phase clock reads it without a call into Python.
+        self._speed = self.DeclareDiscreteState([first.speed_scale])
+        self.DeclareStateOutputPort("speed_scale", self._speed)
 
     def _update(self, context, state):
         obs = self._obs.Eval(context)
@@ -203,6 +203,7 @@ class HandSafetyFilterSystem(LeafSystem):
         self.step_ms.append((_time.perf_counter() - t0) * 1e3)
         self.history.append(out)
         state.get_mutable_abstract_state(self._state).set_value(out)
+        state.get_mutable_discrete_state(self._speed).SetAtIndex(0, out.speed_scale)
 
 
 def box_from_hands(hands, X_B_hands) -> np.ndarray:
@@ -498,6 +499,8 @@ class PalmFollower(LeafSystem):
         if carry.i_next not in self._carry_rows:
             raise DrakeLfdError(f"carry: the command's row {carry.i_next} is not at a via time of the window")
         self._carry_next = self._carry_rows.index(carry.i_next)
+        self._carry_times = carry.tau[self._carry_rows]
+        self._carry_times.flags.writeable = False
         self.label = label
         self._latency = latency
         self.keep_history = keep_history
@@ -564,7 +567,7 @@ class PalmFollower(LeafSystem):
         rows = window.rows(self._carry_rows)  # the via times' rows, the command's among them
         cmd, lim = rate_limit_pose7(st.command, rows[self._carry_next], *self.carry_step)
         return Adaptation(tick, "carry", lim, True, 0.0, st.command, cw.via_times,
-                          np.vstack([st.before, st.command, target]), cw.tau, rows, cmd), window
+                          np.array((st.before, st.command, target)), cw.tau, rows, cmd), window
 
     def _calc_tick(self, context, out):
         tick = int(round(context.get_time() * TICK_HZ))
@@ -594,9 +597,10 @@ class PalmFollower(LeafSystem):
         if self.keep_history and (not self.history or self.history[-1].tick != tick):
             # Kept at the via times only (a live run is long): enough to check they were met.
             idx = self._via_rows[a.mode]
+            approach = a.mode == "approach"
             self.history.append(Adaptation(a.tick, a.mode, a.limited, a.anchored, a.anchor_phase, a.anchor,
-                                           a.via_times, a.via_poses, a.times[idx],
-                                           a.trajectory[idx] if a.mode == "approach" else a.trajectory, a.command,
+                                           a.via_times, a.via_poses, a.times[idx] if approach else self._carry_times,
+                                           a.trajectory[idx] if approach else a.trajectory, a.command,
                                            a.grasp_velocity))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, f"{self.label}_adapter")
@@ -703,10 +707,14 @@ class CarryCommand(LeafSystem):
         self._phase = self.DeclareVectorInputPort("phase", 1)
         self._cmd = {r: self.DeclareAbstractInputPort(f"{r}_command", AbstractValue.Make(_IDENTITY.copy()))
                      for r in ("leader", "follower")}
+        # Both desired poses read the two commands once per tick (Drake's cache, on every source)
+        self._desired = self.DeclareCacheEntry("the two commands", ValueProducer(
+            allocate=lambda: AbstractValue.Make({"leader": _IDENTITY.copy(), "follower": _IDENTITY.copy()}),
+            calc=lambda c, v: v.set_value(self.desired(c))))
         for side, role in (("left", "leader"), ("right", "follower")):
             self.DeclareAbstractOutputPort(
                 f"{side}_pose_desired", lambda: AbstractValue.Make(RigidTransform()),
-                lambda c, o, role=role: o.set_value(pose7_to_rigid_transform(self.desired(c)[role])))
+                lambda c, o, role=role: o.set_value(pose7_to_rigid_transform(self._desired.Eval(c)[role])))
         self.DeclareVectorOutputPort("grasped", 1, lambda c, o: o.SetFromVector(
             [float(self._phase.Eval(c)[0] >= self.t_grasp - 1e-9)]))
 
