@@ -505,16 +505,20 @@ class BoxPoseFusion:
         s = self.settings
         pred = self.predicted(t)
         m = self.implied(obs, None if pred is None else pred[3:])
-        if pred is None and self.pose is not None and not obs.has_orientation and m.valid.sum() == 1:
+        # The two hands' flags as Python bools (numpy's calls on two values cost more than the logic).
+        mv = m.valid.tolist()
+        if pred is None and self.pose is not None and not obs.has_orientation and sum(mv) == 1:
             m = self.implied(obs, self.pose[3:])
-        disagreement = np.array([np.nan, np.nan])
-        use = m.valid.copy()
-        reasons = [f"{HANDS[k]} hand {obs.reason[k] or 'not seen'}" for k in range(2) if not m.valid[k]]
+            mv = m.valid.tolist()
+        disagreement = [np.nan, np.nan]
+        use = list(mv)
+        reasons = [f"{HANDS[k]} hand {obs.reason[k] or 'not seen'}" for k in range(2) if not mv[k]]
         stop_reason = ""
-        if m.valid.all():
-            d = ss.norm3((m.poses[0, :3] - m.poses[1, :3]).tolist())
-            a = (_angle(m.poses[0, 3:], m.poses[1, 3:]))
-            disagreement[:] = d, a
+        if mv[0] and mv[1]:
+            P = m.poses.tolist()
+            d = ss.norm3((P[0][0] - P[1][0], P[0][1] - P[1][1], P[0][2] - P[1][2]))
+            a = ss.norm3(ss.log_map(P[1][3:], P[0][3:]))  # _angle(P[0, 3:], P[1, 3:])
+            disagreement = [d, a]
             if d <= s.gate_distance and a <= s.gate_angle:
                 self._disagree_since = None
             else:
@@ -522,10 +526,10 @@ class BoxPoseFusion:
                 what = (f"the hands' boxes disagree by {d * 100:.1f} cm / {np.rad2deg(a):.1f} deg "
                         f"(gate {s.gate_distance * 100:.1f} cm / {np.rad2deg(s.gate_angle):.1f} deg)")
                 if t - self._disagree_since > s.disagreement_timeout:
-                    use[:] = False
+                    use = [False, False]
                     stop_reason = f"{what} for {t - self._disagree_since:.2f} s > {s.disagreement_timeout} s: stop"
                 elif pred is None:
-                    use[:] = False
+                    use = [False, False]
                     reasons.append(f"{what} and there is no prediction to choose by")
                 else:
                     # Each hand alone, against the prediction (a keypoint hand with the predicted rotation).
@@ -536,34 +540,36 @@ class BoxPoseFusion:
                     if ok0 and ok1:  # both near the prediction, not near each other: the nearer one
                         e = [np.linalg.norm(solo.poses[0, :3] - pred[:3]), np.linalg.norm(solo_r.poses[1, :3] - pred[:3])]
                         ok0, ok1 = e[0] <= e[1], e[1] < e[0]
-                    use[:] = ok0, ok1
+                    use = [bool(ok0), bool(ok1)]
                     if not obs.has_orientation and (ok0 or ok1):
                         m = solo if ok0 else solo_r
                     reasons.append(what)
                     reasons += [w for w in (why0, why1) if w]
         else:
             # A disagreement is cleared only by the two hands agreeing, not by a frame that misses one.
-            if m.valid.any() and pred is not None:
-                k = int(np.flatnonzero(m.valid)[0])
+            if (mv[0] or mv[1]) and pred is not None:
+                k = mv.index(True)
                 ok, why = self._gated(m, k, pred)
                 if not ok:
                     use[k] = False
                     reasons.append(why)
         restart = pred is None
-        if use.any() and not restart and not (use & m.rotation_measured).any() and not self._within_horizon(t):
+        rm = m.rotation_measured.tolist()
+        if (use[0] or use[1]) and not restart and not ((use[0] and rm[0]) or (use[1] and rm[1])) \
+                and not self._within_horizon(t):
             # One wrist: positions only.  Its orientation is the prediction's, and no longer than the
             # prediction horizon (a box turning meanwhile would be followed a horizon late, then corrected
             # all at once).
-            use[:] = False
+            use = [False, False]
             reasons.append(f"no orientation measured for {t - self.last_rotation_update:.2f} s "
                            f"> {s.prediction_horizon} s (one wrist gives a position only)")
             pred = self.predicted(t)
-        if use.any() and restart and not use.all():
-            use[:] = False
+        if (use[0] or use[1]) and restart and not (use[0] and use[1]):
+            use = [False, False]
             reasons.append("one hand alone does not start the estimate: it needs both hands, agreeing")
-        if use.any():
+        if use[0] or use[1]:
             out = self._update(t, m, use, restart)
-            mode = BOTH if use.all() else (LEFT if use[0] else RIGHT)
+            mode = BOTH if use[0] and use[1] else (LEFT if use[0] else RIGHT)
             valid = True
         else:
             self._advance(t)
@@ -579,7 +585,8 @@ class BoxPoseFusion:
                 mode, valid = LOST, False
         pose = IDENTITY_POSE7.copy() if self.pose is None else self.pose.copy()
         twist = self.twist.copy() if mode != LOST and mode != DISAGREE and mode != WAITING else np.zeros(6)
-        res = FusedBox(t, pose, twist, valid, mode, use.copy(), "; ".join(reasons), disagreement, out[0])
+        res = FusedBox(t, pose, twist, valid, mode, np.array(use, bool), "; ".join(reasons), np.array(disagreement),
+                       out[0])
         self.history.append(res)
         return res
 
@@ -595,10 +602,10 @@ class BoxPoseFusion:
                 self.twist = np.zeros(6)  # held: a stale velocity is not extrapolated, nor handed on
         self.time = t
 
-    def _update(self, t: float, m: HandBoxMeasurements, use: np.ndarray, restart: bool):
+    def _update(self, t: float, m: HandBoxMeasurements, use, restart: bool):
         # Two hands: the weights, their sums (two terms: any order is the same sum) and the corrections on
         # floats, the array expressions' elementwise operations; the filters' matrix products stay numpy's.
-        u, measured = use.tolist(), m.rotation_measured.tolist()
+        u, measured = np.asarray(use, bool).tolist(), m.rotation_measured.tolist()
         wp = [1.0 / (sg * sg) if uk else 0.0 for sg, uk in zip(m.sigma_position.tolist(), u)]
         wr = [1.0 / (sg * sg) if (uk and mk and math.isfinite(sg)) else 0.0
               for sg, uk, mk in zip(m.sigma_rotation.tolist(), u, measured)]
