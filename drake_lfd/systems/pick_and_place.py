@@ -279,7 +279,7 @@ def late_change_report(goal_events, via_names, via_times) -> list:
     slot, can come at any time: the box slides to it.  The times are the
     schedule's (the clock); what the change needs is phase, which is never ahead
     of the clock, and a carry to the upper board is slowed by the speed governor
-    (the phase 0.39-0.74 s behind the clock by the time the box is due in front,
+    (the phase 0.36-0.74 s behind the clock by the time the box is due in front,
     measured), so a change down from it has that much more of the phase.
     """
     names = list(via_names)

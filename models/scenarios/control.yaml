@@ -83,7 +83,7 @@ pre_run:
   level_change_height: 0.05
   # A change down a board may come as late as the box being due in front (on
   # the clock) when the upper board has been the goal at least this long, s: the
-  # governor slows a carry to the upper board, so by then the phase is 0.39 s
+  # governor slows a carry to the upper board, so by then the phase is 0.36 s
   # (0.7 s of that carry) to 0.74 s (all of it) behind the clock, measured, and
   # the change has that much more of the phase than of the clock.
   down_board_carry: 0.7
