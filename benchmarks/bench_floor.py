@@ -88,9 +88,11 @@ floors timed *cold* (:func:`cold_best`: each call after a pass over a buffer
 larger than the last-level cache). A goal tick's stages run once per goal
 change, seconds of other work after the last time their code and data were
 used, so in the loop they run cold; the floors above are timed in alternated
-batches, warm. The replay table shows the model holds: ours replayed cold
-costs what the same stages cost in the loop, and warm about two thirds of it.
-The target is stated against the first definition.
+batches, warm. The replay table puts ours on both sides of the loop: replayed
+warm it costs less than in the loop, replayed cold more (the eviction is
+harsher than the loop's own), so the loop's conditions lie between the two and
+the two definitions bracket the ratio. The target is stated against the first
+definition.
 
     python benchmarks/bench_floor.py [--repeat 300] [--ticks | --ticks-only] [--runs 3]
 """
