@@ -697,8 +697,8 @@ class PathwiseAdapter:
         first derivative written out in one frame: every elementwise operation the same, in the same order
         (an operation written into a buffer with ``out=`` is the same IEEE operation; a product is the same
         either way round), every reduction (einsum, matmul, solve) the same call on operands of the same
-        layout (the C einsum the wrapper would call), and what depends on the hyperparameters only made
-        once.  ``tests/test_fast_path.py`` checks it against the general path on random inputs.
+        layout (the C einsum the wrapper would call), into buffers made once per adapter.
+        ``tests/test_fast_path.py`` checks it against the general path on random inputs.
         """
         fx = self._anchor_fixed
         mp = self.mp
@@ -710,16 +710,13 @@ class PathwiseAdapter:
         if (i > 0 and abs(rt[i - 1] - ta) <= self._merge_tol) or (i < len(rt) and abs(rt[i] - ta) <= self._merge_tol):
             return None
         hp = mp.hyperparameters
+        ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
         bufs = self._fast_bufs
-        if bufs is None or bufs[0] is not hp.length_scale or bufs[1] is not hp.signal_variance:
+        if bufs is None:
             M, L1 = fx[1].shape
-            ell = hp.length_scale[:, None]
-            # kernel_and_derivatives' ``3.0 * ell**2`` and _anchor_row's (M, 1) columns, once
-            bufs = self._fast_bufs = (hp.length_scale, hp.signal_variance, ell, hp.signal_variance[:, None],
-                                      3.0 * ell**2, np.empty(L1), np.empty((M, L1)), np.empty((M, L1)),
-                                      np.empty((M, L1)), np.empty((M, L1)), np.empty((M, L1)),
-                                      np.empty((M, 2, L1)), np.empty((M, 2, 2)))
-        _, _, ell, sv, ell2x3, absd, u, e, k0, k1, tmp, W, KAA = bufs
+            bufs = self._fast_bufs = (np.empty(L1), np.empty((M, L1)), np.empty((M, L1)), np.empty((M, L1)),
+                                      np.empty((M, L1)), np.empty((M, L1)), np.empty((M, 2, L1)), np.empty((M, 2, 2)))
+        absd, u, e, k0, k1, tmp, W, KAA = bufs
         t_fixed, a_ext, d, z2, n_obs = fx
         Q = self.t_query.size
         L = t_fixed.size
@@ -742,7 +739,7 @@ class PathwiseAdapter:
         np.add(u, tmp, out=k0)
         np.multiply(k0, e, out=k0)                                               # k0 = (1 + u + u**2 / 3) e
         np.multiply(d, 5.0, out=absd)                                            # 5 r
-        np.divide(absd, ell2x3, out=k1)
+        np.divide(absd, 3.0 * ell**2, out=k1)
         np.negative(k1, out=k1)                                                  # -(5 r / (3 ell**2))
         np.multiply(k1, u, out=k1)
         np.multiply(k1, e, out=k1)                                               # k1 = -(...) (1 + u) e
