@@ -48,11 +48,18 @@ _SUCCEEDED = EventStatus.Succeeded()
 # ------------------------------------------------------------------ values
 @dataclass(frozen=True)
 class GoalCommand:
-    """Where the object goes: pick pose plus carry keyframes (5, 7), named."""
+    """Where the object goes: pick pose plus carry keyframes (5, 7), named.
+
+    ``release_opening``: how far the palms open when they let go at this goal, as a
+    fraction of the demonstration's opening (:meth:`~drake_lfd.skill.DualArmSkill.plan`;
+    below 1 where the whole opening is out of an arm's reach, see
+    :mod:`drake_lfd.systems.release_reach`).
+    """
 
     revision: int
     name: str
     keyframes: np.ndarray
+    release_opening: float = 1.0
 
     def __deepcopy__(self, memo):  # immutable: Drake's value copies need not copy it
         return self
@@ -375,7 +382,7 @@ class TaskViaPoints(LeafSystem):
             prerequisites_of_calc={self.input_port_ticket(self._goal.get_index())})
 
     def plan(self, goal: GoalCommand):
-        return self.skill.plan(goal.keyframes, *self._starts)
+        return self.skill.plan(goal.keyframes, *self._starts, release_opening=goal.release_opening)
 
     def prepare(self, goals):
         """Plan goals known in advance (a schedule) now, so their tick only looks them up."""
@@ -504,8 +511,9 @@ class PathwiseAdapter(LeafSystem):
         via = ViaPoses(1, self.via_times, np.array([prior.at(t) for t in self.via_times]))
         self.adapt(via, float(0.5 * (self.t_grid[0] + self.t_grid[-1])), prior)
 
-    def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None):
-        """The adapted trajectory for ``via``, anchored to ``current`` at ``now``."""
+    def adapt(self, via: ViaPoses, now: float, current: PoseTrajectory | None, since: float | None = None):
+        """The adapted trajectory for ``via``, anchored to ``current`` at ``now`` (``since``: the clock time
+        since the cycle's first adaptation, for ``late_change``; default ``now``)."""
         # np.allclose's test written out: allclose itself costs more than the rest of the check.
         # (The skill's plans carry the adapter's own via-time array: then there is nothing to compare.)
         times = via.times if via.times is self.via_times else np.asarray(via.times, float)
@@ -551,7 +559,8 @@ class PathwiseAdapter(LeafSystem):
         if self._late_change is not None and anchored is not None:
             # A late change joins the demonstration's path by the next keyframe
             # (drake_lfd.systems.late_change); below its threshold the poses are the ones above.
-            poses, found = self._late_change(self._adapter, poses, via_poses, anchored)
+            poses, found = self._late_change(self._adapter, poses, via_poses, anchored, current,
+                                             anchored if since is None else float(since))
             meta.update(found)
         if self._repair is not None:
             in_effect = current.poses if anchored is not None and current.t.size == poses.shape[0] else None
@@ -574,8 +583,10 @@ class PathwiseAdapter(LeafSystem):
         # invalidate the trajectory output and make every consumer recompute from it.
         status = _DID_NOTHING
         if via.revision != current.revision:
-            traj = self.adapt(via, now, self.anchor_trajectory(context, current))
             history = context.get_abstract_state(self._history).get_value()
+            # The clock since this cycle's first adaptation: when the change came on the schedule's time.
+            since = context.get_time() - (history.entries[0][0] if history.entries else 0.0)
+            traj = self.adapt(via, now, self.anchor_trajectory(context, current), since)
             state.get_mutable_abstract_state(self._history).set_value(history.appended(context.get_time(), traj))
             state.get_mutable_abstract_state(self._state).set_value(traj)
             status = _SUCCEEDED
@@ -671,7 +682,7 @@ class Se3Coupling(LeafSystem):
                                                               self.input_port_ticket(self._follower.get_index())})
 
     def follower_via(self, leader: PoseTrajectory, goal: GoalCommand) -> ViaPoses:
-        plan = self.skill.plan(goal.keyframes, *self._starts)
+        plan = self.skill.plan(goal.keyframes, *self._starts, release_opening=goal.release_opening)
         poses = plan.follower.copy()
         poses[self._held] = self.held_via_poses(leader, plan.times)
         return ViaPoses(leader.revision, plan.times, poses)

@@ -62,6 +62,7 @@ from drake_lfd.systems.physical_station import (
     load_simulation_spec,
 )
 from drake_lfd.systems.pick_and_place_summary import summarize
+from drake_lfd.systems.release_reach import release_openings, slot_key
 from drake_lfd.systems.replay import TrajectoryDrawer
 from drake_lfd.systems.roles import add_role_lfd_stages, parse_swaps, swap_events
 from drake_lfd.systems.scenario import load_scenario, validate_scenario
@@ -196,7 +197,7 @@ def goal_events_from_text(scenario, text: str) -> list:
     return out
 
 
-def reachability_report(scenario, goals, check_pick: bool = False, q_start=None, defer=()) -> list:
+def reachability_report(scenario, goals, check_pick: bool = False, q_start=None, defer=(), solutions=None) -> list:
     """Check before the run that both arms can hold the box at every goal's slot (and at the pick pose).
 
     With ``q_start`` (the joints the run starts from), each goal's carry is
@@ -205,6 +206,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
     carry would bring the box into an arm, or an arm into the robot, is
     reported too; ``defer``: fixed models whose collisions between keyframes are
     the clearance repair's to remove (:func:`~drake_lfd.systems.goal_check.carry_clearance`).
+    ``solutions``: a dict that gets both arms' joints holding the box at each reached slot
+    (``{release_reach.slot_key(goal): q (12,)}``), for :func:`~drake_lfd.systems.release_reach.release_openings`.
     """
     msgs = []
     ik = DualArmIK(scenario)
@@ -221,6 +224,8 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
                  if q_start is not None else None)
         res = ik.solve_box(pose7_to_rigid_transform(g.goal_pose),
                            q_seed=clear.q if clear is not None and clear.ok else None)
+        if res.success and solutions is not None:
+            solutions[slot_key(g)] = np.asarray(res.q, float)
         if not res.success:
             why = res.collisions and "a collision: " + ", ".join(
                 f"{a.split('::')[-1]} / {b.split('::')[-1]} at {d * 1e3:.1f} mm" for a, b, d in res.collisions[:3])
@@ -229,6 +234,23 @@ def reachability_report(scenario, goals, check_pick: bool = False, q_start=None,
         elif clear is not None and not clear.ok:
             msgs.append(f"the carry to goal {g.name!r} would not be clear: {clear.describe()}")
     return msgs
+
+
+def _opened_releases(scenario, skill, goal_events, slot_solutions: dict, messages: list) -> list:
+    """The goal events with each goal's release opened only as far as both arms reach
+    (:mod:`~drake_lfd.systems.release_reach`); a message names each goal that opens less."""
+    openings = release_openings(DualArmIK(scenario), skill, [g for _, g in goal_events], slot_solutions)
+    out, told = [], set()
+    for t, g in goal_events:
+        f = openings.get(slot_key(g), 1.0)
+        if f < 1.0:
+            g = dataclasses.replace(g, release_opening=f)
+            if g.name not in told:
+                told.add(g.name)
+                messages.append(f"goal {g.name!r}: the palms let go opening {f:.2f} of the demonstrated release "
+                                "(the whole opening would stretch an arm's elbow straight, out of the IK's reach)")
+        out.append((t, g))
+    return out
 
 
 def _refuse_unreachable(reach: list, physical: bool, allowed: bool) -> None:
@@ -248,12 +270,17 @@ def _refuse_unreachable(reach: list, physical: bool, allowed: bool) -> None:
 
 def late_change_report(goal_events, via_names, via_times) -> list:
     """Goal changes too late to make: to another board less than ``pre_run.level_change_lead`` (control.yaml)
-    before the box is in front.
+    before the box is in front -- or, down from a board that has been the goal for at least
+    ``pre_run.down_board_carry``, after the box is due in front.
 
     ``goal_events``: ``[(time, GoalCommand), ...]``; ``via_names``, ``via_times``:
     the skill's (``in_front`` is when the box is due in front of the rack, on
     its way in).  A change of slot on the same board, or a turn or shift of the
-    slot, can come at any time: the box slides to it.
+    slot, can come at any time: the box slides to it.  The times are the
+    schedule's (the clock); what the change needs is phase, which is never ahead
+    of the clock, and a carry to the upper board is slowed by the speed governor
+    (the phase 0.36-0.74 s behind the clock by the time the box is due in front,
+    measured), so a change down from it has that much more of the phase.
     """
     names = list(via_names)
     if "in_front" not in names:
@@ -261,9 +288,10 @@ def late_change_report(goal_events, via_names, via_times) -> list:
     t_front = float(via_times[names.index("in_front")])
     pre = load_control_settings().pre_run
     msgs = []
-    for (_, before), (t, goal) in zip(goal_events[:-1], goal_events[1:]):
+    for (t_before, before), (t, goal) in zip(goal_events[:-1], goal_events[1:]):
         rise = float(goal.goal_pose[2] - before.goal_pose[2])
-        if abs(rise) > pre.level_change_height and t > t_front - pre.level_change_lead:
+        carried_down = rise < 0.0 and t - t_before >= pre.down_board_carry and t <= t_front
+        if abs(rise) > pre.level_change_height and t > t_front - pre.level_change_lead and not carried_down:
             msgs.append(f"the change at {t:g} s from {before.name!r} to {goal.name!r} ({rise * 100:+.0f} cm, another "
                         f"board) is too late: the box is due in front of the rack at {t_front:.2f} s, at the old "
                         f"board's height, and a change of board needs at least {pre.level_change_lead:g} s before that")
@@ -416,8 +444,9 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     # arms along the repaired path before the run, prepare_clearance).  The --no-repair comparison run takes
     # the same path: its plans run as adapted, and prepare_clearance reports how close they come.
     checked = scenario.clearance.enabled
+    slot_solutions = {}
     reach = reachability_report(scenario, goals, check_pick=physical, q_start=q0,
-                                defer=scenario.fixed_model_names if checked else ())
+                                defer=scenario.fixed_model_names if checked else (), solutions=slot_solutions)
     _refuse_unreachable(reach, physical, o.allow_unreachable)
     keys_demo = goal_keyframes(demo_scenario, slot_pose(demo_scenario, meta["slot"]))
 
@@ -440,7 +469,7 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
         # the shifted goals are checked for reach as the others were.
         goal_events = swap_events(goal_events, swaps, skill, skill.leader_side)
         shifted = [g for _, g in goal_events if not any(np.array_equal(g.keyframes, h.keyframes) for h in goals)]
-        moved = reachability_report(scenario, shifted, q_start=q0) if shifted else []
+        moved = reachability_report(scenario, shifted, q_start=q0, solutions=slot_solutions) if shifted else []
         _refuse_unreachable(moved, physical, o.allow_unreachable)
         reach = reach + moved
         messages.append("roles swap: " + ", ".join(f"{side} leads from {t:g} s" for t, side, _ in swaps))
@@ -455,6 +484,8 @@ def prepare_task(options: PickAndPlaceOptions, fit=fit_skill) -> PickAndPlaceTas
     if late:
         raise DrakeLfdError(("--goal: " if stream is None else "--goal-stream: ") + "; ".join(late))
     messages += reach
+    if stream is None:
+        goal_events = _opened_releases(scenario, skill, goal_events, slot_solutions, messages)
     if stream is not None:
         messages += stream.messages()
     coupling_cls = None
@@ -496,9 +527,9 @@ def _cycles(o: PickAndPlaceOptions, goal_text: str, skill):
     if o.soak is not None:
         names = list(skill.via_names)
         t_front = float(skill.via_times[names.index("in_front")])
-        # Changes early enough for any change of board (late_change_report's rule, and the mode's own
-        # lead), with a tick to spare.
-        lead = max(load_control_settings().pre_run.level_change_lead,
+        # Changes early enough for any change of board (before late_change_report's window, where a change
+        # of board's plan is morphed from the plan in effect; and the mode's own lead), with a tick to spare.
+        lead = max(load_control_settings().late_change.board_window,
                    SOAK_CHANGE_LEAD["physical" if not o.kinematic else "kinematic"])
         latest = t_front - lead - 2.0 / TICK_HZ
         specs = [spec for spec, _ in parse_goals(goal_text)]
