@@ -25,6 +25,9 @@ against 1.5 x (the vision floor + the IK's own cost) and its p99 against the
 + ``solvePnP`` on the loop's own video, frame by frame, alone; the IK's own
 cost is Drake's C++ dual-arm differential IK alone on fixed targets; both are
 measured in every round, between the transport runs, under the same load.
+The tick's video source decodes MJPG frames straight to grey; beside the
+issue's floor (a colour decode converted to grey) the table prints the floor
+with that decode and the tick's ratio to the bound on it.
 It also prints the load average, the CPU the process's other threads
 (OpenBLAS, OpenCV, FFmpeg workers) spent during the runs, and how often the
 tick's thread was preempted: on a shared machine wall time minus CPU time is
@@ -202,13 +205,19 @@ def _ik_alone_ms(task, n_ticks: int) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(result.step_wall_ms[1:]), np.asarray(result.step_cpu_ms[1:])
 
 
-def _vision_floor_ms(video, camera, cfg) -> tuple[np.ndarray, np.ndarray]:
+def _vision_floor_ms(video, camera, cfg, grey: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame wall and CPU ms of OpenCV's own decode + ``detectMarkers`` + ``solvePnP`` on ``video``, alone:
-    no validation, no disambiguation, no world pose (the least work the tracking must do)."""
+    no validation, no disambiguation, no world pose (the least work the tracking must do).
+
+    The issue's floor decodes in colour (``VideoCapture.read``) and converts to grey; with ``grey`` the frames
+    are decoded straight to grey instead (FFmpeg's raw packets, ``imdecode`` ``IMREAD_GRAYSCALE``), as the
+    tick's video source does: the floor of the tick's own decode, printed beside the issue's."""
     detector = cv2.aruco.ArucoDetector(aruco_dictionary(cfg.dictionary), _subpix_params())
     h = 0.5 * cfg.marker_length
     obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
     cap, _, _ = open_video(video)
+    if grey and not cap.set(cv2.CAP_PROP_FORMAT, -1):
+        raise RuntimeError("this OpenCV build gives no raw video packets: no grey-decode floor")
     wall, cpu = [], []
     try:
         while True:
@@ -216,7 +225,8 @@ def _vision_floor_ms(video, camera, cfg) -> tuple[np.ndarray, np.ndarray]:
             ok, img = cap.read()
             if not ok:
                 break
-            corners, ids, _ = detector.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+            img = cv2.imdecode(img, cv2.IMREAD_GRAYSCALE) if grey else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            corners, ids, _ = detector.detectMarkers(img)
             for c in corners:
                 cv2.solvePnP(obj, c.reshape(4, 1, 2).astype(np.float64), camera.K, camera.distortion,
                              flags=cv2.SOLVEPNP_IPPE_SQUARE)
@@ -260,14 +270,15 @@ def _median_pct(runs, q) -> float:
     return float(np.median([np.percentile(r, q) for r in runs]))
 
 
-def _verdict_table(floor, ik, tick, budget: float):
+def _verdict_table(floor, ik, tick, budget: float, grey_floor=None):
     """The issue's bound for the transport tick and its verdict, on wall and on CPU time.
 
     ``floor``, ``ik``, ``tick``: {"wall": [per-run ms arrays], "cpu": [...]} (per frame / per tick); each cell
-    is the median over the runs of that run's percentile.
+    is the median over the runs of that run's percentile.  ``grey_floor``: the floor with the frames decoded
+    straight to grey (the tick's own decode), printed beside: the bound on it and the tick's ratio to that.
     """
-    cell = {(k, kind, q): _median_pct(d[kind], q) for k, d in (("floor", floor), ("ik", ik), ("tick", tick))
-            for kind in ("wall", "cpu") for q in (50, 99)}
+    parts = [("floor", floor), ("ik", ik), ("tick", tick)] + ([("grey", grey_floor)] if grey_floor else [])
+    cell = {(k, kind, q): _median_pct(d[kind], q) for k, d in parts for kind in ("wall", "cpu") for q in (50, 99)}
     cols = [("wall", 50), ("wall", 99), ("cpu", 50), ("cpu", 99)]
     bound = {c: 1.5 * (cell[("floor",) + c] + cell[("ik",) + c]) for c in cols}
     print("\ntransport tick against the issue's bound (video, fused; median over the runs of each run's p50 / p99)")
@@ -283,6 +294,13 @@ def _verdict_table(floor, ik, tick, budget: float):
     print(f"| {'verdict p50 <= 1.5 x (floor + IK)':<50} | {p50['wall']:>8} | {'':>8} | {p50['cpu']:>8} | {'':>8} |")
     print(f"| {f'verdict p99 <= {budget:.1f} ms budget':<50} | {'':>8} | {p99['wall']:>8} | {'':>8} | "
           f"{p99['cpu']:>8} |")
+    if grey_floor:
+        g = {c: 1.5 * (cell[("grey",) + c] + cell[("ik",) + c]) for c in cols}
+        print(f"| {'beside: the floor decoded straight to grey':<50} | "
+              + " | ".join(f"{cell[('grey',) + c]:8.2f}" for c in cols) + " |")
+        print(f"| {'bound on it: 1.5 x (grey floor + IK)':<50} | " + " | ".join(f"{g[c]:8.2f}" for c in cols) + " |")
+        print(f"| {'tick / that bound':<50} | " + " | ".join(f"{cell[('tick',) + c] / g[c]:8.2f}" for c in cols)
+              + " |")
 
 
 def _loop(args):
@@ -308,13 +326,15 @@ def _loop(args):
         for source, inp in (("video", out.video), ("keypoints", out.keypoints)):
             runs = {p: [] for p in pipelines}
             floor = {"wall": [], "cpu": []}
+            grey_floor = {"wall": [], "cpu": []}
             ik = {"wall": [], "cpu": []}
             for _ in range(args.loop_repeat):
                 if source == "video":  # the floor and the IK alone, in every round, under the same load
                     cv2.setNumThreads(args.cv_threads)
-                    w, c = _vision_floor_ms(inp, camera, cfg)
-                    floor["wall"].append(w)
-                    floor["cpu"].append(c)
+                    for grey, into in ((False, floor), (True, grey_floor)):
+                        w, c = _vision_floor_ms(inp, camera, cfg, grey=grey)
+                        into["wall"].append(w)
+                        into["cpu"].append(c)
                     w, c = _ik_alone_ms(prepare_transport(TransportOptions(source=source, input=inp)), 270)
                     ik["wall"].append(w)
                     ik["cpu"].append(c)
@@ -347,7 +367,7 @@ def _loop(args):
                 fused = runs["fused"]
                 tick = {"wall": [np.asarray(r[4].step_wall_ms[1:]) for r in fused],
                         "cpu": [np.asarray(r[4].step_cpu_ms[1:]) for r in fused]}
-                _verdict_table(floor, ik, tick, budget)
+                _verdict_table(floor, ik, tick, budget, grey_floor)
             else:
                 tick = [r[0]["stage_ms"] for r in runs["fused"]]
                 for kind, key in (("wall", "tick"), ("CPU", "tick_cpu")):

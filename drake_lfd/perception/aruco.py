@@ -250,13 +250,17 @@ class VideoHandSource:
     tracker : ArucoHandTracker
     fps : float, optional
         Overrides the frame rate stored in the file.
+    grey_decode : bool
+        Decode an MJPG file's frames straight to grey (default; see :meth:`__iter__`).
     """
 
-    def __init__(self, path, tracker: ArucoHandTracker, fps: float | None = None):
+    def __init__(self, path, tracker: ArucoHandTracker, fps: float | None = None, grey_decode: bool = True):
         self.path = Path(path)
         self.tracker = tracker
         cap, file_fps, header_count = open_video(self.path)
         size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        fourcc = int(cap.get(cv2.CAP_PROP_FOURCC))
+        codec = "".join(chr((fourcc >> (8 * i)) & 0xFF) for i in range(4))
         # The header's count is what the file announces; a truncated file holds fewer. Count them now (grab
         # skips the decoding), so the run's length is the real one and the shortfall is said, not silent.
         readable = 0
@@ -280,9 +284,57 @@ class VideoHandSource:
             raise DrakeLfdError(f"fps: expected a positive frame rate, got {self.fps!r}")
         self.report = TrackingReport()
         self.decode_ms, self.track_ms = [], []  # wall time per frame of the last iteration
+        #: whether frames are decoded straight to grey (see :meth:`__iter__`); else colour, then converted
+        self.grey_decode = bool(grey_decode) and codec.upper() == "MJPG" and self._grey_frames_decode()
+
+    def _open_grey(self):
+        """The file opened for its compressed frames (FFmpeg's raw mode), or None where the backend has none."""
+        cap, _, _ = open_video(self.path)
+        if cap.getBackendName() == "FFMPEG" and cap.set(cv2.CAP_PROP_FORMAT, -1):
+            return cap
+        cap.release()
+        return None
+
+    def _grey_frames_decode(self) -> bool:
+        """Whether the file's compressed frames decode to grey images of the camera's size (checked on the first)."""
+        cap = self._open_grey()
+        if cap is None:
+            return False
+        try:
+            ok, packet = cap.read()
+            grey = cv2.imdecode(packet, cv2.IMREAD_GRAYSCALE) if ok and packet is not None else None
+        finally:
+            cap.release()
+        cam = self.tracker.camera
+        return grey is not None and grey.shape == (cam.height, cam.width)
+
+    def _read_grey(self, cap):
+        """The next frame decoded straight to grey, ``(ok, image)``."""
+        ok, packet = cap.read()
+        if not ok or packet is None:
+            return False, None
+        grey = cv2.imdecode(packet, cv2.IMREAD_GRAYSCALE)
+        if grey is None:
+            raise DrakeLfdError(f"input: {str(self.path)!r} holds a frame that does not decode as JPEG")
+        return True, grey
 
     def __iter__(self):
-        cap, _, _ = open_video(self.path)
+        """The observations frame by frame.
+
+        An MJPG file's frames are decoded straight to grey (the marker
+        detection's input): the JPEG's luminance only, without the colour
+        planes and the colour-to-grey conversion (about 0.3 ms of 0.75 a
+        640x480 frame).  The grey values are the JPEG's own luminance, within
+        a few levels of a colour decode's converted back to grey; the poses
+        differ from a colour decode's by far less than their error against
+        the truth (``tests/perception/test_aruco.py``).  Other codecs are
+        decoded in colour.
+        """
+        grey = self.grey_decode
+        cap = self._open_grey() if grey else None
+        if cap is None:
+            grey, cap = False, open_video(self.path)[0]
+        read = (lambda: self._read_grey(cap)) if grey else cap.read
         self.tracker.reset()
         self.report = TrackingReport()
         self.decode_ms, self.track_ms = [], []
@@ -290,7 +342,7 @@ class VideoHandSource:
             k = 0
             while True:
                 t0 = time.perf_counter()
-                ok, img = cap.read()
+                ok, img = read()
                 self.decode_ms.append((time.perf_counter() - t0) * 1e3)
                 if not ok:
                     break

@@ -146,3 +146,35 @@ def test_world_poses_on_floats_are_transforms_to_pose7_bitwise():
     mirror[0][:3, 0] *= -1.0
     with pytest.raises(ValueError):
         _world_poses7(mirror)
+
+
+def test_grey_decode_tracks_as_the_colour_decode(seq20, camera, tracked20):
+    """An MJPG file is decoded straight to grey (the JPEG's luminance): the same hands valid in the same frames,
+    and poses within a small fraction of their error against the truth of the colour decode's."""
+    colour = VideoHandSource(seq20.out.video, ArucoHandTracker(camera, seq20.config.marker_length), grey_decode=False)
+    grey = VideoHandSource(seq20.out.video, ArucoHandTracker(camera, seq20.config.marker_length))
+    assert grey.grey_decode and not colour.grey_decode
+    oc, og = colour.read_all(), tracked20[0]
+    assert len(oc) == len(og) == seq20.t.size
+    vc, vg = np.array([o.valid for o in oc]), np.array([o.valid for o in og])
+    assert np.array_equal(vc, vg)
+    P, Q = np.array([o.poses for o in oc])[vc], np.array([o.poses for o in og])[vg]
+    assert np.max(np.linalg.norm(P[:, :3] - Q[:, :3], axis=1)) < 0.001  # m; the error against the truth: 4-12 mm
+    assert np.max(np.degrees(rotation_angle_between(P[:, 3:], Q[:, 3:]))) < 0.5
+    assert not np.array_equal(P, Q)  # the grey path did run: the luminance is not the colour round trip's grey
+
+
+def test_a_video_that_is_not_mjpg_is_decoded_in_colour(tmp_path, camera):
+    import cv2
+
+    path = tmp_path / "other.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"XVID"), 30.0, (640, 480))
+    if not w.isOpened():
+        pytest.skip("this OpenCV build writes no XVID")
+    for i in range(5):
+        w.write(np.full((480, 640, 3), 60 + 10 * i, np.uint8))
+    w.release()
+    src = VideoHandSource(path, ArucoHandTracker(camera))
+    assert not src.grey_decode
+    obs = src.read_all()
+    assert len(obs) == 5 and not any(o.valid.any() for o in obs)
