@@ -43,6 +43,7 @@ from drake_lfd.systems.transport import TransportOptions, prepare_transport, run
 #: (owner, attribute, label) of every wrapped stage
 STAGES = [
     (aruco.ArucoHandTracker, "track", "track (ArUco + PnP + world pose)"),
+    (aruco.VideoHandSource, "_read_grey", "decode (MJPG)"),
     (hands.HandSourceSystem, "_calc_obs", "hand source (frame bookkeeping)"),
     (fusion.BoxPoseFusion, "step_at", "fusion (both hands -> box)"),
     (safety.ViaPointSafetyFilter, "step", "safety filter"),

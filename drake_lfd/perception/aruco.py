@@ -135,10 +135,14 @@ class ArucoHandTracker:
         When the second IPPE solution's reprojection error is within this
         factor of the best one, the two are ambiguous and the one closer to
         the previous orientation is taken.
+    near_last : bool
+        Look for each marker near where it was in the last frame first (see
+        :meth:`detect`); False: the whole image, every frame.
     """
 
     def __init__(self, camera: CameraModel, marker_length: float = 0.08, marker_ids=(0, 1),
-                 dictionary: str = "DICT_4X4_50", max_reprojection_px: float = 2.0, ambiguity_ratio: float = 1.5):
+                 dictionary: str = "DICT_4X4_50", max_reprojection_px: float = 2.0, ambiguity_ratio: float = 1.5,
+                 near_last: bool = True):
         if not marker_length > 0:
             raise DrakeLfdError(f"marker_length: expected a positive side in m, got {marker_length!r}")
         if len(marker_ids) != 2 or marker_ids[0] == marker_ids[1]:
@@ -151,6 +155,12 @@ class ArucoHandTracker:
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
+        self._dictionary = dictionary
+        self.near_last = bool(near_last)
+        self._near = {}  # larger side of a region (px) -> its detector (the perimeter limits in the image's pixels)
+        self._last = None  # the markers' corners (4, 2) in the last frame, and their motion since the one before
+        #: frames whose markers were found near the last ones, and frames searched whole, since the last reset
+        self.frames_near, self.frames_whole = 0, 0
         h = 0.5 * self.marker_length
         self._obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
         self._K = camera.K
@@ -158,8 +168,97 @@ class ArucoHandTracker:
         self._prev_R = [None, None]
 
     def reset(self):
-        """Forget the previous poses (used to disambiguate flips)."""
+        """Forget the previous poses (used to disambiguate flips) and where the markers were."""
         self._prev_R = [None, None]
+        self._last = None
+        self.frames_near, self.frames_whole = 0, 0
+
+    def detect(self, grey) -> dict:
+        """``{marker id: corners (1, 4, 2) float32}`` of this tracker's markers in a grey image.
+
+        ``ArucoDetector.detectMarkers`` on the whole image, or -- when both
+        markers were found in the last frame -- on a region around each of
+        them, the same detection: a marker's candidate, its identification
+        and its corner refinement depend on the pixels within a few of its
+        contour only (adaptive threshold windows up to 23 px, corner windows
+        up to 5 px, candidates grouped within an eighth of their perimeter),
+        the perimeter limits are set to the whole image's in pixels, and a
+        marker found closer than ``_guard`` to a region's inner border, not
+        found, or found twice in its region sends the frame to the whole-image
+        search.  The corners agree with the whole image's to float rounding
+        (3e-5 px; ``tests/perception/test_aruco.py``).  The regions take about
+        a tenth of a 640x480 frame and the detection about half its time.
+        """
+        found = self._detect_near(grey) if self.near_last and self._last is not None else None
+        if found is None:
+            corners, ids, _ = self._detector.detectMarkers(grey)
+            found = {} if ids is None else {int(i): c for i, c in zip(ids.reshape(-1), corners)}
+            self.frames_whole += 1
+        else:
+            self.frames_near += 1
+        pts = [found[m].reshape(4, 2) if m in found else None for m in self.marker_ids]
+        if any(p is None for p in pts):
+            self._last = None
+        else:
+            motion = [0.0, 0.0] if self._last is None else [
+                float(np.abs(p.mean(axis=0) - q.mean(axis=0)).max()) for p, q in zip(pts, self._last[0])]
+            self._last = (pts, motion)
+        return found
+
+    @staticmethod
+    def _guard(pts) -> float:
+        """Pixels a marker (corners (4, 2)) must keep from a search region's inner border: the threshold's
+        window and the candidates' grouping distance (an eighth of the perimeter), with room."""
+        perimeter = float(np.sum(np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1)))
+        return max(16.0, 0.15 * perimeter)
+
+    def _region_detector(self, side: int):
+        """A detector whose perimeter limits, on an image of larger side ``side``, are the whole image's in pixels."""
+        det = self._near.get(side)
+        if det is None:
+            full = self._detector.getDetectorParameters()
+            params = cv2.aruco.DetectorParameters()
+            for name in ("adaptiveThreshWinSizeMin", "adaptiveThreshWinSizeMax", "adaptiveThreshWinSizeStep",
+                         "adaptiveThreshConstant", "polygonalApproxAccuracyRate", "minCornerDistanceRate",
+                         "minDistanceToBorder", "minMarkerDistanceRate", "cornerRefinementMethod",
+                         "cornerRefinementWinSize", "relativeCornerRefinmentWinSize", "cornerRefinementMaxIterations",
+                         "cornerRefinementMinAccuracy", "markerBorderBits", "perspectiveRemovePixelPerCell",
+                         "perspectiveRemoveIgnoredMarginPerCell", "maxErroneousBitsInBorderRate", "minOtsuStdDev",
+                         "errorCorrectionRate", "minGroupDistance"):
+                if hasattr(full, name):
+                    setattr(params, name, getattr(full, name))
+            # OpenCV: limit = (unsigned)(rate * max(cols, rows)); the whole image's integer limits, on this side
+            big = max(self.camera.width, self.camera.height)
+            params.minMarkerPerimeterRate = (int(full.minMarkerPerimeterRate * big) + 0.5) / side
+            params.maxMarkerPerimeterRate = (int(full.maxMarkerPerimeterRate * big) + 0.5) / side
+            det = self._near[side] = cv2.aruco.ArucoDetector(aruco_dictionary(self._dictionary), params)
+        return det
+
+    def _detect_near(self, grey):
+        """:meth:`detect` near the last frame's markers; None where that is not the whole image's result."""
+        pts_last, motion = self._last
+        H, W = grey.shape[:2]
+        found = {}
+        for mid, pts, move in zip(self.marker_ids, pts_last, motion):
+            guard = self._guard(pts)
+            margin = guard + max(8.0, 2.0 * move)
+            x0, y0 = max(int(math.floor(float(pts[:, 0].min()) - margin)), 0), \
+                max(int(math.floor(float(pts[:, 1].min()) - margin)), 0)
+            x1, y1 = min(int(math.ceil(float(pts[:, 0].max()) + margin)) + 1, W), \
+                min(int(math.ceil(float(pts[:, 1].max()) + margin)) + 1, H)
+            if x1 - x0 < 8 or y1 - y0 < 8:
+                return None
+            corners, ids, _ = self._region_detector(max(x1 - x0, y1 - y0)).detectMarkers(grey[y0:y1, x0:x1])
+            hits = [] if ids is None else [c for i, c in zip(ids.reshape(-1).tolist(), corners) if i == mid]
+            if len(hits) != 1:
+                return None
+            c = hits[0].reshape(4, 2)
+            # Too close to an inner border of the region (one that is not the image's): the whole image decides.
+            if (x0 > 0 and c[:, 0].min() < guard) or (y0 > 0 and c[:, 1].min() < guard) or \
+                    (x1 < W and c[:, 0].max() > x1 - x0 - 1 - guard) or (y1 < H and c[:, 1].max() > y1 - y0 - 1 - guard):
+                return None
+            found[mid] = hits[0] + np.array([x0, y0], np.float32)
+        return found
 
     def _pose(self, corners, k):
         n, rvecs, tvecs, errs = cv2.solvePnPGeneric(self._obj, corners.reshape(4, 1, 2).astype(np.float64),
@@ -191,12 +290,11 @@ class ArucoHandTracker:
             raise DrakeLfdError(f"image: size {image.shape[1]}x{image.shape[0]} does not match the camera's "
                                 f"{self.camera.width}x{self.camera.height}")
         grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        corners, ids, _ = self._detector.detectMarkers(grey)
+        found = self.detect(grey)
         poses = _IDENTITY2.copy()
         valid = np.zeros(2, bool)
         reason = ["not detected", "not detected"]
         reproj = np.array([np.nan, np.nan])
-        found = {} if ids is None else {int(i): c for i, c in zip(ids.reshape(-1), corners)}
         world = []
         for k, mid in enumerate(self.marker_ids):
             if mid not in found:

@@ -178,3 +178,48 @@ def test_a_video_that_is_not_mjpg_is_decoded_in_colour(tmp_path, camera):
     assert not src.grey_decode
     obs = src.read_all()
     assert len(obs) == 5 and not any(o.valid.any() for o in obs)
+
+
+def _grey_frames(path):
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            return frames
+        frames.append(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+
+
+@pytest.mark.parametrize("order", ["in order", "shuffled"])
+def test_detection_near_the_last_markers_is_the_whole_images(seq20, seq_long, camera, order):
+    """Searching near the last frame's markers finds what the whole image's search finds: the same markers in
+    every frame, the corners to well within the corner refinement's own accuracy (0.1 px), nearly all to float
+    rounding; frames in a shuffled order (markers jumping far between frames) too, by the whole-image search."""
+    rng = np.random.default_rng(7)
+    for seq in (seq20, seq_long):
+        frames = _grey_frames(seq.out.video)
+        if order == "shuffled":
+            frames = [frames[i] for i in rng.permutation(len(frames))]
+        whole = ArucoHandTracker(camera, seq.config.marker_length, near_last=False)
+        near = ArucoHandTracker(camera, seq.config.marker_length)
+        diffs = []
+        for grey in frames:
+            a, b = whole.detect(grey), near.detect(grey)
+            assert sorted(a) == sorted(b)
+            diffs += [float(np.abs(a[m] - b[m]).max()) for m in a]
+        diffs = np.array(diffs)
+        assert diffs.max() < 0.05 and np.mean(diffs < 1e-4) > 0.98
+        if order == "in order":
+            assert near.frames_near > 0.5 * len(frames) and whole.frames_near == 0
+        else:  # the jumps sent many frames to the whole image
+            assert near.frames_whole > 0.4 * len(frames)
+
+
+def test_tracking_near_the_last_markers_gives_the_same_observations(seq20, camera, tracked20):
+    src = VideoHandSource(seq20.out.video, ArucoHandTracker(camera, seq20.config.marker_length, near_last=False))
+    oa, ob = src.read_all(), tracked20[0]
+    assert np.array_equal([o.valid for o in oa], [o.valid for o in ob])
+    assert [o.reason for o in oa] == [o.reason for o in ob]
+    assert np.max(np.abs(np.array([o.poses for o in oa]) - np.array([o.poses for o in ob]))) < 1e-4
