@@ -41,7 +41,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import ContactResults, MultibodyPlantConfig
-from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem, ValueProducer
 from pydrake.systems.primitives import Adder, MatrixGain, PassThrough, StateInterpolatorWithDiscreteDerivative
@@ -205,6 +205,10 @@ class SqueezeMonitor(LeafSystem):
         self.plant, self._scene_graph = plant, scene_graph
         self._box = box_body.index()
         self._palm = {plant.GetBodyByName(f"{s}_palm_link", adam).index(): k for k, s in enumerate(ARM_SIDES)}
+        # The same as plain ints: the walk below compares and looks up every contact's bodies every tick,
+        # and a BodyIndex compared or hashed is a pybind call each time (about 1 us), an int is not.
+        self._box_int = int(self._box)
+        self._palm_int = {int(b): k for b, k in self._palm.items()}
         self._contacts = self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
         self._box_pose = self.DeclareVectorInputPort("box_pose", 7)
         self._body_of_geometry = {}
@@ -221,7 +225,7 @@ class SqueezeMonitor(LeafSystem):
     def _body(self, inspector, gid):
         b = self._body_of_geometry.get(gid)
         if b is None:
-            b = self._body_of_geometry[gid] = self.plant.GetBodyFromFrameId(inspector.GetFrameId(gid)).index()
+            b = self._body_of_geometry[gid] = int(self.plant.GetBodyFromFrameId(inspector.GetFrameId(gid)).index())
         return b
 
     def box_contacts(self, results) -> BoxContacts:
@@ -229,11 +233,11 @@ class SqueezeMonitor(LeafSystem):
         # Forces on the box summed per palm first, projected once (this runs every tick).
         palm_force = [np.zeros(3), np.zeros(3)]
         support, touching, worst2 = 0.0, set(), 0.0
-        box, palm = self._box, self._palm
+        box, palm = self._box_int, self._palm_int
         info_of = results.point_pair_contact_info  # bound once: this loop runs over every contact, every tick
         for i in range(results.num_point_pair_contacts()):
             info = info_of(i)
-            a, b = info.bodyA_index(), info.bodyB_index()
+            a, b = int(info.bodyA_index()), int(info.bodyB_index())
             if box != a and box != b:
                 continue
             other = a if b == box else b
@@ -246,7 +250,7 @@ class SqueezeMonitor(LeafSystem):
                 palm_force[k] += f
             else:
                 support += math.sqrt(f2)
-                touching.add(other)
+                touching.add(BodyIndex(other))
         n_hydro = results.num_hydroelastic_contacts()
         if n_hydro:
             inspector = self._scene_graph.model_inspector()
@@ -259,12 +263,12 @@ class SqueezeMonitor(LeafSystem):
                 if box != a and box != b:
                     continue
                 other = a if b == box else b
-                k = self._palm.get(other)
+                k = palm.get(other)
                 if k is not None:
                     palm_force[k] += f
                 else:
                     support += np.linalg.norm(f)
-                    touching.add(other)
+                    touching.add(BodyIndex(other))
         return BoxContacts(tuple(palm_force), support, frozenset(touching), math.sqrt(worst2))
 
     def _calc_box_contacts(self, context, value):

@@ -77,6 +77,29 @@ def test_station_ports_hold_still_and_report_the_box():
     log = station.systems["squeeze_monitor"].log
     assert len(log.t) >= 30 and np.allclose(log.arrays()[1], 0.0)
     assert log.touching[-1] == ["table"]
+    # The monitor's walk (ints for the body indices) against the contacts summed plainly, body by body.
+    monitor = station.systems["squeeze_monitor"]
+    results = station.plant.get_contact_results_output_port().Eval(station.plant.GetMyContextFromRoot(ctx))
+    got = monitor.box_contacts(results)
+    box_i, inspector = station.box_body.index(), monitor._scene_graph.model_inspector()
+    forces = []  # (the other body's name, the force on the box)
+    for i in range(results.num_point_pair_contacts()):
+        info = results.point_pair_contact_info(i)
+        a, b = info.bodyA_index(), info.bodyB_index()
+        if box_i in (a, b):
+            forces.append((station.plant.get_body(a if b == box_i else b).name(), info.contact_force()))
+    for i in range(results.num_hydroelastic_contacts()):
+        info = results.hydroelastic_contact_info(i)
+        surf = info.contact_surface()
+        a, b = (station.plant.GetBodyFromFrameId(inspector.GetFrameId(g)).index() for g in (surf.id_M(), surf.id_N()))
+        if box_i in (a, b):
+            forces.append((station.plant.get_body(a if b == box_i else b).name(), info.F_Ac_W().translational()))
+    assert forces, "the box at rest on the table has contacts"
+    others = [(n, f) for n, f in forces if not n.endswith("_palm_link")]
+    assert sorted(station.plant.get_body(b).name() for b in got.touching) == sorted({n for n, _ in others}) == ["table"]
+    np.testing.assert_allclose(got.support, sum(np.linalg.norm(f) for _, f in others), rtol=1e-12)
+    np.testing.assert_allclose(got.max_force, max(np.linalg.norm(f) for _, f in forces), rtol=1e-12)
+    assert not np.any(got.palm_force[0]) and not np.any(got.palm_force[1])
 
 
 def test_coupled_run_carries_the_box_to_the_changed_slot(coupled):
