@@ -196,20 +196,29 @@ class ArucoHandTracker:
             self.frames_whole += 1
         else:
             self.frames_near += 1
-        pts = [found[m].reshape(4, 2) if m in found else None for m in self.marker_ids]
-        if any(p is None for p in pts):
-            self._last = None
+        # Where the markers are, for the next frame: each one's corners' box, centre and guard, on floats.
+        last = []
+        for m in self.marker_ids:
+            c = found.get(m)
+            if c is None:
+                self._last = None
+                return found
+            (ax, ay), (bx, by), (cx, cy), (dx, dy) = c.reshape(4, 2).tolist()
+            last.append((min(ax, bx, cx, dx), min(ay, by, cy, dy), max(ax, bx, cx, dx), max(ay, by, cy, dy),
+                         0.25 * (ax + bx + cx + dx), 0.25 * (ay + by + cy + dy),
+                         self._guard(((ax, ay), (bx, by), (cx, cy), (dx, dy)))))
+        if self._last is None:
+            moves = [0.0] * len(last)
         else:
-            motion = [0.0, 0.0] if self._last is None else [
-                float(np.abs(p.mean(axis=0) - q.mean(axis=0)).max()) for p, q in zip(pts, self._last[0])]
-            self._last = (pts, motion)
+            moves = [max(abs(a[4] - b[4]), abs(a[5] - b[5])) for a, b in zip(last, self._last[0])]
+        self._last = (last, moves)
         return found
 
     @staticmethod
     def _guard(pts) -> float:
-        """Pixels a marker (corners (4, 2)) must keep from a search region's inner border: the threshold's
-        window and the candidates' grouping distance (an eighth of the perimeter), with room."""
-        perimeter = float(np.sum(np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1)))
+        """Pixels a marker (its four corners (x, y)) must keep from a search region's inner border: the
+        threshold's window and the candidates' grouping distance (an eighth of the perimeter), with room."""
+        perimeter = sum(math.hypot(pts[i][0] - pts[i - 1][0], pts[i][1] - pts[i - 1][1]) for i in range(4))
         return max(16.0, 0.15 * perimeter)
 
     def _region_detector(self, side: int):
@@ -236,26 +245,23 @@ class ArucoHandTracker:
 
     def _detect_near(self, grey):
         """:meth:`detect` near the last frame's markers; None where that is not the whole image's result."""
-        pts_last, motion = self._last
+        boxes, moves = self._last
         H, W = grey.shape[:2]
         found = {}
-        for mid, pts, move in zip(self.marker_ids, pts_last, motion):
-            guard = self._guard(pts)
+        for mid, (lx, ly, hx, hy, _, _, guard), move in zip(self.marker_ids, boxes, moves):
             margin = guard + max(8.0, 2.0 * move)
-            x0, y0 = max(int(math.floor(float(pts[:, 0].min()) - margin)), 0), \
-                max(int(math.floor(float(pts[:, 1].min()) - margin)), 0)
-            x1, y1 = min(int(math.ceil(float(pts[:, 0].max()) + margin)) + 1, W), \
-                min(int(math.ceil(float(pts[:, 1].max()) + margin)) + 1, H)
+            x0, y0 = max(int(math.floor(lx - margin)), 0), max(int(math.floor(ly - margin)), 0)
+            x1, y1 = min(int(math.ceil(hx + margin)) + 1, W), min(int(math.ceil(hy + margin)) + 1, H)
             if x1 - x0 < 8 or y1 - y0 < 8:
                 return None
             corners, ids, _ = self._region_detector(max(x1 - x0, y1 - y0)).detectMarkers(grey[y0:y1, x0:x1])
             hits = [] if ids is None else [c for i, c in zip(ids.reshape(-1).tolist(), corners) if i == mid]
             if len(hits) != 1:
                 return None
-            c = hits[0].reshape(4, 2)
+            xs, ys = hits[0].reshape(4, 2).T.tolist()
             # Too close to an inner border of the region (one that is not the image's): the whole image decides.
-            if (x0 > 0 and c[:, 0].min() < guard) or (y0 > 0 and c[:, 1].min() < guard) or \
-                    (x1 < W and c[:, 0].max() > x1 - x0 - 1 - guard) or (y1 < H and c[:, 1].max() > y1 - y0 - 1 - guard):
+            if (x0 > 0 and min(xs) < guard) or (y0 > 0 and min(ys) < guard) or \
+                    (x1 < W and max(xs) > x1 - x0 - 1 - guard) or (y1 < H and max(ys) > y1 - y0 - 1 - guard):
                 return None
             found[mid] = hits[0] + np.array([x0, y0], np.float32)
         return found
