@@ -412,14 +412,25 @@ class VideoHandSource:
         cam = self.tracker.camera
         return grey is not None and grey.shape == (cam.height, cam.width)
 
-    def _read_grey(self, cap):
-        """The next frame decoded straight to grey, ``(ok, image)``."""
+    def _read_grey(self, cap, k: int):
+        """Frame ``k``, the next, decoded straight to grey, ``(ok, image)``.
+
+        A frame whose JPEG does not decode by itself (damaged, or the last of a
+        truncated file, which FFmpeg's decoder conceals) is decoded as the
+        colour path decodes it, and converted.
+        """
         ok, packet = cap.read()
         if not ok or packet is None:
             return False, None
         grey = cv2.imdecode(packet, cv2.IMREAD_GRAYSCALE)
         if grey is None:
-            raise DrakeLfdError(f"input: {str(self.path)!r} holds a frame that does not decode as JPEG")
+            colour, _, _ = open_video(self.path)
+            try:
+                colour.set(cv2.CAP_PROP_POS_FRAMES, k)
+                ok, img = colour.read()
+            finally:
+                colour.release()
+            return (True, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)) if ok and img is not None else (False, None)
         return True, grey
 
     def __iter__(self):
@@ -438,7 +449,7 @@ class VideoHandSource:
         cap = self._open_grey() if grey else None
         if cap is None:
             grey, cap = False, open_video(self.path)[0]
-        read = (lambda: self._read_grey(cap)) if grey else cap.read
+        read = (lambda k: self._read_grey(cap, k)) if grey else (lambda k: cap.read())
         self.tracker.reset()
         self.report = TrackingReport()
         self.decode_ms, self.track_ms = [], []
@@ -446,7 +457,7 @@ class VideoHandSource:
             k = 0
             while True:
                 t0 = time.perf_counter()
-                ok, img = read()
+                ok, img = read(k)
                 self.decode_ms.append((time.perf_counter() - t0) * 1e3)
                 if not ok:
                     break

@@ -223,3 +223,19 @@ def test_tracking_near_the_last_markers_gives_the_same_observations(seq20, camer
     assert np.array_equal([o.valid for o in oa], [o.valid for o in ob])
     assert [o.reason for o in oa] == [o.reason for o in ob]
     assert np.max(np.abs(np.array([o.poses for o in oa]) - np.array([o.poses for o in ob]))) < 1e-4
+
+
+def test_a_truncated_video_reads_the_same_frames_grey_as_in_colour(seq20, camera, tmp_path):
+    """The last frame of a truncated file does not decode as a JPEG by itself (FFmpeg's decoder conceals it):
+    it is read as the colour path reads it, so both paths give the same frames, and hands, as the count."""
+    data = seq20.out.video.read_bytes()
+    path = tmp_path / "cut.avi"
+    path.write_bytes(data[:int(0.6 * len(data))])
+    runs = []
+    for grey in (False, True):
+        src = VideoHandSource(path, ArucoHandTracker(camera, seq20.config.marker_length), grey_decode=grey)
+        obs = src.read_all()
+        assert src.grey_decode == grey and src.truncation_note is not None
+        assert len(obs) == src.frame_count
+        runs.append(np.array([o.valid for o in obs]))
+    assert np.array_equal(*runs)
