@@ -174,7 +174,8 @@ class ArucoHandTracker:
         self.frames_near, self.frames_whole = 0, 0
 
     def detect(self, grey) -> dict:
-        """``{marker id: corners (1, 4, 2) float32}`` of this tracker's markers in a grey image.
+        """``{marker id: corners (1, 4, 2) float32}`` of this tracker's markers in a grey image (the whole
+        image's search lists any other ids it found too).
 
         ``ArucoDetector.detectMarkers`` on the whole image, or -- when both
         markers were found in the last frame -- on a region around each of
