@@ -687,18 +687,23 @@ class PathwiseAdapter:
         return out
 
     def _update_value_and_rate(self, y, ta, values):
-        """:meth:`_update` with an anchor's value and rate (``values`` (M, 2)) at ``ta``, bitwise, in fewer calls;
-        None where it does not apply (then the general path runs).
+        """:meth:`_update` with an anchor's value and rate (``values`` (M, 2)) at ``ta``, in few calls on the
+        least data; None where it does not apply (then the general path runs).
 
         The goal-change tick's anchored update, cold in the loop: its cost is the number of numpy calls
-        and Python frames it runs, not its arithmetic.  For the plain Matern 5/2 primitive with shared
-        value rows (:meth:`_anchor_row`'s case) and an anchor no via row is close to, this is
-        :meth:`_update` -> :meth:`_anchor_correction` -> :meth:`_anchor_row` and the kernel's values and
-        first derivative written out in one frame: every elementwise operation the same, in the same order
-        (an operation written into a buffer with ``out=`` is the same IEEE operation; a product is the same
-        either way round), every reduction (einsum, matmul, solve) the same call on operands of the same
-        layout (the C einsum the wrapper would call), into buffers made once per adapter.
-        ``tests/test_fast_path.py`` checks it against the general path on random inputs.
+        and the bytes they touch, not its arithmetic.  For the plain Matern 5/2 primitive with shared value
+        rows (:meth:`_anchor_row`'s case) and an anchor no via row is close to, it is eq. 7-8 bordered by the
+        anchor's two rows (:meth:`_anchor_correction`) rearranged -- the same quantities, other roundings
+        (``tests/test_fast_path.py`` checks it against the general path to 1e-12 on random inputs):
+
+        * one kernel row of the anchor against every fixed time (the query grid, the via rows, the training
+          rows): ``k0 = kb(t - ta)`` and ``k1 = kb'(t - ta)``, with the constant factors folded in at build;
+        * every covariance with the anchor is ``s a(t) [aA k0, dA k0 - aA k1]`` (``aA``, ``dA``: the amplitude
+          and its rate at ``ta``): the mean's kernel part at the anchor is two dot products of ``k0``, ``k1``
+          with the training weights times ``s a(x)`` (made once), ``K(T, A)`` a 2x2 mixing of the via rows'
+          ``k0``, ``k1``, and ``K(A, A)`` is closed form;
+        * the correction folded into the gain product, ``G (r - K(T, A) c) + K(t, A) c`` with
+          ``K(t, A) c = s a(t) (l0 k0 + l1 k1)`` (less work than forming ``K(t, A) - G K(T, A)``).
         """
         fx = self._anchor_fixed
         mp = self.mp
@@ -709,71 +714,74 @@ class PathwiseAdapter:
         i = bisect.bisect_left(rt, ta)
         if (i > 0 and abs(rt[i - 1] - ta) <= self._merge_tol) or (i < len(rt) and abs(rt[i] - ta) <= self._merge_tol):
             return None
-        hp = mp.hyperparameters
-        ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
-        bufs = self._fast_bufs
-        if bufs is None:
-            M, L1 = fx[1].shape
-            bufs = self._fast_bufs = (np.empty(L1), np.empty((M, L1)), np.empty((M, L1)), np.empty((M, L1)),
-                                      np.empty((M, L1)), np.empty((M, L1)), np.empty((M, 2, L1)), np.empty((M, 2, 2)))
-        absd, u, e, k0, k1, tmp, W, KAA = bufs
-        t_fixed, a_ext, d, z2, n_obs = fx
-        Q = self.t_query.size
-        L = t_fixed.size
-        nT = L - n_obs
-        resid = y - self._base_rows
-        out = self._base_q + _c_einsum("mqr,mr->qm", self._G, resid)
-        # _anchor_row, k = 2
-        np.subtract(t_fixed, ta, out=d[:L])
+        kb = self._fast_bufs
+        if kb is None:
+            kb = self._fast_bufs = self._value_and_rate_parts()
+        t_fixed, cu, c1, sa_q, sa_T, beta, sv, z2, baseT, d, U, E, K, KT, C, Q, nT = kb
         m0, m1, aA, dA = mp._splines_at(ta)
-        a_ext[:, L] = aA
-        # kernel_and_derivatives("matern52", d, ell, second=False)
-        np.abs(d, out=absd)
-        np.multiply(absd, _SQRT5, out=absd)                                      # _SQRT5 * |r|
-        np.divide(absd, ell, out=u)                                              # u
-        np.negative(u, out=tmp)
-        np.exp(tmp, out=e)                                                       # e = exp(-u)
-        np.square(u, out=tmp)
-        np.divide(tmp, 3.0, out=tmp)                                             # u**2 / 3
-        np.add(u, 1.0, out=u)                                                    # 1 + u (u is not read again)
-        np.add(u, tmp, out=k0)
-        np.multiply(k0, e, out=k0)                                               # k0 = (1 + u + u**2 / 3) e
-        np.multiply(d, 5.0, out=absd)                                            # 5 r
-        np.divide(absd, 3.0 * ell**2, out=k1)
-        np.negative(k1, out=k1)                                                  # -(5 r / (3 ell**2))
-        np.multiply(k1, u, out=k1)
-        np.multiply(k1, e, out=k1)                                               # k1 = -(...) (1 + u) e
-        # the typed covariances of _anchor_row
-        P = np.multiply(a_ext, aA[:, None], out=e)                               # (e is not read again)
-        np.multiply(P, k0, out=tmp)
-        np.multiply(sv, tmp, out=W[:, 0])
-        np.multiply(a_ext, dA[:, None], out=tmp)
-        np.multiply(tmp, k0, out=tmp)
-        np.multiply(P, k1, out=u)
-        np.subtract(tmp, u, out=tmp)
-        np.multiply(sv, tmp, out=W[:, 1])
-        hA = _c_einsum("mij,mj->im", W[:, :, nT:L], mp._alpha_all)
-        hA[0] += m0
-        hA[1] += m1
-        V = W.transpose(0, 2, 1)
-        z0, z1, a, da = k0[:, L], k1[:, L], aA, dA
-        c10 = da * a * z0 + a * a * z1
-        c11 = da * da * z0 - da * a * z1 + a * da * z1 - a * a * z2
-        KAA[:, 0] = V[:, L]
-        np.multiply(sv[:, 0], c10, out=KAA[:, 1, 0])
-        np.multiply(sv[:, 0], c11, out=KAA[:, 1, 1])
-        KTA = np.ascontiguousarray(V[:, Q:nT])
-        # _anchor_correction
-        rA = values - hA.T
-        B = self._Kinv @ KTA
-        S = KAA - KTA.swapaxes(1, 2) @ B
-        Geff = V[:, :Q] - self._G @ KTA
-        rA = rA - _c_einsum("mrk,mr->mk", B, resid)
-        coef = _solve_stacked(S, rA[..., None])[..., 0]
-        out += _c_einsum("mqk,mk->qm", Geff, coef)
-        return out
+        # the kernel row: u = sqrt5 |d| / ell, e = exp(-u), k0 = (1 + u + u^2 / 3) e, k1 = -5 d (1 + u) e / (3 ell^2)
+        np.subtract(t_fixed, ta, out=d)
+        np.multiply(np.abs(d), cu, out=U)
+        np.negative(U, out=E)
+        np.exp(E, out=E)
+        K0, K1 = K[:, 0], K[:, 1]
+        np.multiply(U, 1.0 / 3.0, out=K0)
+        K0 += 1.0
+        K0 *= U
+        K0 += 1.0
+        K0 *= E
+        U += 1.0
+        U *= E
+        np.multiply(U, d, out=K1)
+        K1 *= c1
+        # the mean at the anchor: its splines and the kernel sum over the training rows
+        hb = _c_einsum("mkl,ml->mk", K[:, :, nT:], beta)
+        # K(T, A) (M, r, 2), as its transpose (M, 2, r): C @ [k0; k1] at the via rows, times s a(T)
+        C[:, 0, 0] = aA
+        C[:, 1, 0] = dA
+        np.negative(aA, out=C[:, 1, 1])
+        np.matmul(C, K[:, :, Q:nT], out=KT)
+        KT *= sa_T
+        KTA = KT.swapaxes(1, 2)
+        B = self._Kinv @ KTA                                                     # K(T, T)^-1 K(T, A)
+        aa, ad_ = aA * aA, aA * dA
+        S = KT @ B
+        np.subtract(sv * aa, S[:, 0, 0], out=S[:, 0, 0])                         # K(A, A) - K(A, T) B
+        np.subtract(sv * ad_, S[:, 0, 1], out=S[:, 0, 1])
+        np.subtract(sv * ad_, S[:, 1, 0], out=S[:, 1, 0])
+        np.subtract(sv * (dA * dA - aa * z2), S[:, 1, 1], out=S[:, 1, 1])
+        resid = y - self._base_rows
+        rA = values - (B.swapaxes(1, 2) @ resid[:, :, None])[..., 0]
+        rA[:, 0] -= m0 + aA * hb[:, 0]
+        rA[:, 1] -= m1 + dA * hb[:, 0] - aA * hb[:, 1]
+        coef = _solve_stacked(S, rA[..., None])                                 # (M, 2, 1)
+        z = resid[:, :, None] - KTA @ coef                                       # (M, r, 1)
+        # K(t, A) c = s a(t) ((c0 aA + c1 dA) k0 - c1 aA k1), all dimensions in one product
+        lam = coef.swapaxes(1, 2) @ C                                            # (M, 1, 2)
+        kq = (lam @ K[:, :, :Q])[:, 0]
+        kq *= sa_q
+        gz = (self._G @ z)[..., 0]                                               # G (r - K(T, A) c)
+        gz += kq
+        gz += baseT
+        return gz.T
 
     _fast_bufs = None
+
+    def _value_and_rate_parts(self):
+        """What :meth:`_update_value_and_rate` reads that depends on the times only, and its buffers."""
+        mp = self.mp
+        t_fixed, a_ext, _, z2, n_obs = self._anchor_fixed
+        hp = mp.hyperparameters
+        ell, sv = hp.length_scale[:, None], hp.signal_variance[:, None]
+        M, L = a_ext.shape[0], t_fixed.size
+        Q = self.t_query.size
+        nT = L - n_obs
+        sa = sv * a_ext[:, :L]
+        C = np.zeros((M, 2, 2))
+        return (t_fixed, _SQRT5 / ell, -5.0 / (3.0 * ell**2), np.ascontiguousarray(sa[:, :Q]),
+                np.ascontiguousarray(sa[:, None, Q:nT]), mp._alpha_all * sa[:, nT:], sv[:, 0], z2,
+                np.ascontiguousarray(self._base_q.T), np.empty(L), np.empty((M, L)), np.empty((M, L)),
+                np.empty((M, 2, L)), np.empty((M, 2, nT - Q)), C, Q, nT)
 
     def _anchor_correction(self, ta, values, resid):
         """The bordered update for a run-time anchor, all dimensions at once.

@@ -271,30 +271,48 @@ def test_validating_path_names_each_bad_argument(pose_primitive):
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_value_and_rate_anchor_update_is_the_general_one_bitwise(pose_primitive, seed):
-    """The goal tick's one-frame anchored update (value and rate) is _update -> _anchor_correction's numbers, bitwise,
-    on random grids, via times, targets, anchor times (at and near a via row too: it defers there) and values."""
+def test_value_and_rate_anchor_update_is_the_general_one(pose_primitive, seed):
+    """The goal tick's anchored update (value and rate, its few-call form) is _update -> _anchor_correction's numbers
+    to rounding, on random grids, via times, targets, anchor times (at and near a via row too: it defers there) and
+    values; and the front door runs it.
+
+    "To rounding" is measured against the problem's own sensitivity: an anchor a few hundredths of a length-scale
+    from a via row makes the bordered Schur complement nearly singular, and there the general path itself moves by
+    up to 1e-2 when the anchor time moves by one ulp.  The two forms must differ by no more than a small multiple
+    of that, and by 1e-9 (relative) where the anchor is a quarter of the longest length-scale or more from every via row."""
     _, _, pp = pose_primitive
     rng = np.random.default_rng(seed)
+    ell = float(np.max(pp.gmp.hyperparameters.length_scale))
     for _ in range(8):
         n = int(rng.integers(1, 6))
         vt = np.sort(rng.choice(np.linspace(0.0, 3.0, 31), n, replace=False))
         ad = pp.adapter(np.sort(rng.uniform(0.0, 3.0, int(rng.integers(20, 200)))), vt)._ad
         assert ad._anchor_fixed is not None and pp.gmp.kernel == "matern52"
         M, r = ad._base_rows.shape
-        for ta in np.concatenate([rng.uniform(0.0, 3.0, 6), vt[:1], vt[:1] + 1e-7, [0.0, 3.0]]):
-            ta = float(ta)
+        for ta in np.concatenate([rng.uniform(0.0, 3.0, 6), vt[:1], vt[:1] + 1e-7, vt[:1] + 0.3 * ell, [0.0, 3.0]]):
+            ta = float(min(ta, 3.0))
             y = ad._base_rows + rng.normal(0.0, 0.1, (M, r))
             values = rng.normal(0.0, 0.3, (M, 2))
             resid = y - ad._base_rows
-            ref = ad._base_q + np.einsum("mqr,mr->qm", ad._G, resid)
-            ref += ad._anchor_correction(ta, values, resid)
+
+            def general(ta, values=values):
+                return ad._base_q + np.einsum("mqr,mr->qm", ad._G, resid) + ad._anchor_correction(ta, values, resid)
+            ref = general(ta)
             fast = ad._update_value_and_rate(y, ta, values)
             near = min(abs(float(t) - ta) for t in ad._row_times) <= ad._merge_tol
             assert (fast is None) == near
-            assert np.array_equal(ad._update(y, ta, values), ref)
-            if fast is not None:
-                assert np.array_equal(fast, ref)
+            if fast is None:
+                assert np.array_equal(ad._update(y, ta, values), ref)
+                continue
+            assert np.array_equal(ad._update(y, ta, values), fast)
+            scale = max(1.0, float(np.abs(ref).max()))
+            step = 2.0**-52 * max(1.0, abs(ta))                             # an ulp of the span's times
+            sens = max(float(np.abs(general(t2) - ref).max()) for t2 in (max(ta - step, 0.0), min(ta + step, 3.0)))
+            sens = max(sens, float(np.abs(general(ta, values * (1.0 + 2.0**-52)) - ref).max()))
+            err = float(np.abs(fast - ref).max())
+            assert err <= 64.0 * sens + 1e-12 * scale, (ta, err, sens)
+            if min(abs(vt - ta)) >= 0.25 * ell:
+                assert err <= 1e-9 * scale, (ta, err)
 
 
 def test_stacked_solve_is_numpys_solve():

@@ -27,7 +27,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from drake_lfd.coupling import GraspCompose, quat_multiply_rows, turn_from_identity
+from drake_lfd.coupling import GraspCompose
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
@@ -627,6 +627,33 @@ def _offset_rotation(at_b, own_b) -> np.ndarray:
                      aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
 
 
+def _turn_rows(q_off: np.ndarray, keep: np.ndarray, rows: np.ndarray, poses: np.ndarray, after) -> None:
+    """``poses[after, 3:] = slerp(identity, q_off, keep) * rows``, row by row, in a few calls.
+
+    The turn's log once in scalars (the short way, its axis ``a`` and half-angle ``phi``); each fraction
+    ``f`` of it is then ``[a sin(f phi), cos(f phi)]``, and its product with a row ``p`` is
+    ``cos(f phi) p + sin(f phi) (a, 0) p`` -- the second a fixed 4x4 matrix for every row.  The same
+    rotations as :func:`~drake_lfd.coupling.turn_from_identity` and
+    :func:`~drake_lfd.coupling.quat_multiply_rows` (``tests/systems/test_coupling_fast.py``: to 1e-15),
+    without their per-row log map and component stacks.
+    """
+    x, y, z, w = q_off.tolist()
+    if w < 0.0:                                                                  # the short way round
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-15:                                                                # no turn to spread
+        poses[after, 3:] = rows
+        return
+    phi = math.atan2(s, w)
+    ax, ay, az = x / s, y / s, z / s
+    LaT = np.array([[0.0, az, -ay, -ax], [-az, 0.0, ax, -ay], [ay, -ax, 0.0, -az], [ax, ay, az, 0.0]])
+    h = keep * phi
+    out = rows @ LaT
+    out *= np.sin(h)[:, None]
+    out += rows * np.cos(h)[:, None]
+    poses[after, 3:] = out
+
+
 class Se3Coupling(LeafSystem):
     """Keeps the follower on the closed chain through the carried object (eq. 9-10).
 
@@ -719,8 +746,7 @@ class Se3Coupling(LeafSystem):
             after = grid.after
             poses[after, :3] += grid.keep[:, None] * (at_b[:3] - own_b[:3])
             # The rotation offset in the world frame, a decaying fraction of it applied on the left.
-            poses[after, 3:] = quat_multiply_rows(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
-                                                  poses[after, 3:])
+            _turn_rows(_offset_rotation(at_b, own_b), grid.keep, poses[after, 3:], poses, after)
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
                                      meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
                                      hold=grid.hold)

@@ -96,7 +96,9 @@ def _trajectory(rng, t, revision):
     return PoseTrajectory(t, p, revision)
 
 
-def test_chain_command_is_the_plain_arithmetic_bitwise(box_skill):
+def test_chain_command_is_the_plain_arithmetic(box_skill):
+    """The command against couple and slerp per call: the held rows bitwise (GraspCompose), the release's spread
+    turn to rounding (its few-call form, :func:`~drake_lfd.systems.lfd._turn_rows`)."""
     _, skill = box_skill
     t = np.unique(np.r_[np.arange(0, skill.t_end, 1 / 30), skill.via_times])
     rng = np.random.default_rng(3)
@@ -110,14 +112,37 @@ def test_chain_command_is_the_plain_arithmetic_bitwise(box_skill):
         for _ in range(2):
             follower = _trajectory(rng, t, trial)
             got = coupling.chain_command(leader, follower, T)
-            np.testing.assert_array_equal(got.poses, reference_chain_command(skill, leader, follower, T))
+            want = reference_chain_command(skill, leader, follower, T)
+            np.testing.assert_allclose(got.poses, want, rtol=0.0, atol=1e-14)
+            held = (t >= skill.hold_interval[0] - 1e-9) & (t <= skill.hold_interval[1] + 1e-9)
+            np.testing.assert_array_equal(got.poses[held], want[held])
             assert got.leader is leader and np.array_equal(got.T_obj, T)
         # a new leader object with the same revision is a new leader (the memo keys on the object)
         other = PoseTrajectory(t, _trajectory(rng, t, trial).poses, trial)
         got = coupling.chain_command(other, follower, T)
-        np.testing.assert_array_equal(got.poses, reference_chain_command(skill, other, follower, T))
+        np.testing.assert_allclose(got.poses, reference_chain_command(skill, other, follower, T), rtol=0.0, atol=1e-14)
     # a grid that ends inside the hold has no release to spread, and a second grid is its own
     short = t[t < skill.hold_interval[1] - 0.5]
     leader, follower = _trajectory(rng, short, 0), _trajectory(rng, short, 0)
-    np.testing.assert_array_equal(coupling.chain_command(leader, follower, coupling.T_obj).poses,
-                                  reference_chain_command(skill, leader, follower, coupling.T_obj))
+    np.testing.assert_allclose(coupling.chain_command(leader, follower, coupling.T_obj).poses,
+                               reference_chain_command(skill, leader, follower, coupling.T_obj), rtol=0.0, atol=1e-14)
+
+
+def test_spread_turn_is_slerp_from_the_identity_times_the_rows():
+    """_turn_rows against slerp(identity, q, f) * rows on random turns (the short way too, no turn, a half turn)."""
+    from drake_lfd.systems.lfd import _turn_rows
+
+    rng = np.random.default_rng(7)
+    q_id = np.array([0.0, 0.0, 0.0, 1.0])
+    turns = list(_unit_rows(rng, 40)) + [q_id, -q_id, np.array([0.0, 0.0, 1.0, 0.0]),
+                                          np.array([1e-9, 0.0, 0.0, 1.0]) / np.hypot(1e-9, 1.0)]
+    for q in turns:
+        f = np.sort(rng.uniform(0.0, 1.0, 23))[::-1]
+        rows = _unit_rows(rng, f.size)
+        want = quat_multiply(slerp(np.broadcast_to(q_id, (f.size, 4)), np.broadcast_to(q, (f.size, 4)), f), rows)
+        poses = np.zeros((f.size + 4, 7))
+        _turn_rows(q, f, rows, poses, slice(2, 2 + f.size))
+        got = poses[2:2 + f.size, 3:]
+        # the same rotation (a quaternion's sign is its own)
+        np.testing.assert_allclose(got * np.sign(np.sum(got * want, axis=1))[:, None], want, rtol=0.0, atol=2e-15)
+        assert not poses[:2].any() and not poses[2 + f.size:].any()
