@@ -46,7 +46,7 @@ those the operation's contract names:
   one ``isfinite`` and the log map.
 
 Not inflated: nothing in a floor is skipped by ours, and each floor is checked
-to compute the operation's result (to 1e-12) on the timed inputs before the
+to compute the operation's result (to 1e-12; the anchored ones to 1e-11, their own conditioning) on the timed inputs before the
 timing. Not deflated: a floor leaves out only what a new target does not
 change or what the contract does not ask (renormalizing unit quaternions,
 warnings, error messages, the adapter's general gathering of masked rows).
@@ -91,8 +91,20 @@ used, so in the loop they run cold; the floors above are timed in alternated
 batches, warm. The replay table puts ours on both sides of the loop: replayed
 warm it costs less than in the loop, replayed cold more (the eviction is
 harsher than the loop's own), so the loop's conditions lie between the two and
-the two definitions bracket the ratio. The target is stated against the first
-definition.
+the two definitions bracket the ratio.
+
+A third definition, the in-situ floor (:class:`InSituFloors`, in runs of its
+own so the measurement runs above stay undisturbed): the adaptations' floors
+timed inside the running diagram, on every goal tick, on that call's own
+inputs, next to the real adaptation -- so in the cache state the adaptation
+itself runs in, neither warmed by batches nor evicted by a 64 MB pass. Whichever
+of the two runs first brings the shared code and data back into the caches
+for the other, so the order alternates between runs (run 1 the floor first,
+run 2 the adaptation first), and both orders are pooled. The rest of a goal
+tick's floors (the scene check, the follower command, the samplers) are the
+warm ones. The target is stated against this definition: of the three it is
+the only one timed in the conditions the stages are measured in; the warm and
+the cold one are printed beside it.
 
     python benchmarks/bench_floor.py [--repeat 300] [--ticks | --ticks-only] [--runs 3]
 """
@@ -464,8 +476,9 @@ def math_table(repeat: int):
     a_six = Anchor(ta, pp.to_tangent(via[1:2])[0], rate)  # the anchor pose as condition maps it
     fl, ff = Floors(pp, pad), FramesFloor(pp, padF)
     # The two paths are one computation, and each floor computes the operation's result: check both on the
-    # timed inputs before timing them. (The frame-aware anchor's rate is a central difference over 1e-4 of
-    # the span, which turns rounding into ~1e-12.)
+    # timed inputs before timing them. (The anchored update is conditioned worse than the plain one: on these
+    # inputs it moves by 3-4e-12 when the anchor time moves by one ulp, so its floors are checked to 1e-11;
+    # the frame-aware anchor's rate is also a central difference over 1e-4 of the span.)
     assert np.array_equal(pad.condition(via), pad.condition_six_trusted(six))
     assert np.array_equal(pad.condition(via, anchor=a_pose), pad.condition_six_trusted(six, a_six))
     # (The frame-aware prior reads via-poses as poses, so its six path is bitwise condition on to_pose7(six).)
@@ -473,8 +486,8 @@ def math_table(repeat: int):
     assert np.array_equal(padF.condition_six(six, a_six), padF.condition_six_trusted(six, a_six))
     for ours, floor, tol in (
             (pad.condition(via), lambda: fl.poses(via), 1e-12), (pad.condition(via), lambda: fl.six(six), 1e-12),
-            (pad.condition(via, anchor=a_pose), lambda: fl.poses_anchored(via, via[1], rate, ta), 1e-12),
-            (pad.condition(via, anchor=a_pose), lambda: fl.six_anchored(six, a_six.value, rate, ta), 1e-12),
+            (pad.condition(via, anchor=a_pose), lambda: fl.poses_anchored(via, via[1], rate, ta), 1e-11),
+            (pad.condition(via, anchor=a_pose), lambda: fl.six_anchored(six, a_six.value, rate, ta), 1e-11),
             (padF.condition(via), lambda: ff.frames_poses(via), 1e-12),
             (padF.condition(via, anchor=a_pose), lambda: ff.frames_poses(via, (ta, via[1], rate)), 1e-11),
             (padF.condition_six(six, a_six), lambda: ff.frames_six(six, (ta, a_six.value, rate)), 1e-11)):
@@ -790,21 +803,120 @@ class _CpuClock:
         return getattr(time, name)
 
 
-def _run(task, cpu_clock: bool):
+def _run(task, cpu_clock: bool, floor_first: bool | None = None):
+    """One run of the diagram, its stages' latency log on the wall clock or on this thread's CPU time; with
+    ``floor_first`` (True / False) the adaptations' floors are also timed in situ (:class:`InSituFloors`), before
+    or after each real adaptation. Returns (carry, result, the in-situ hook or None)."""
     import drake_lfd.systems.lfd as lfd_module
 
     saved = lfd_module._time
-    if cpu_clock:
-        lfd_module._time = _CpuClock()
+    clock = None
+    if floor_first is not None:
+        clock = _OffsetClock(time.thread_time if cpu_clock else time.perf_counter)
+    elif cpu_clock:
+        clock = _CpuClock()
+    if clock is not None:
+        lfd_module._time = clock
+    hook = None
     try:
         builder = DiagramBuilder()
         carry = add_pick_and_place(builder, task)
         diagram = builder.Build()
+        if floor_first is not None:
+            hook = InSituFloors(task, carry.stages, clock, floor_first)
         simulator = make_simulator(diagram, [carry.initialize(task, diagram)])
         result = simulate(simulator, task.duration, unfinished=carry.unfinished(task.duration))
     finally:
         lfd_module._time = saved
-    return carry, result
+        if hook is not None:
+            hook.restore()
+    return carry, result, hook
+
+
+class _OffsetClock:
+    """``time`` whose ``perf_counter`` reads ``base`` (wall or this thread's CPU time) minus the time set aside: the
+    in-situ floors (:class:`InSituFloors`) run inside a stage's timed span, and their own time is not the stage's."""
+
+    def __init__(self, base):
+        self.base, self.excluded = base, 0.0
+
+    def perf_counter(self):
+        return self.base() - self.excluded
+
+    def __getattr__(self, name):
+        return getattr(time, name)
+
+
+class InSituFloors:
+    """The adaptations' floors timed *in situ*: inside the running diagram, on each goal tick, next to the real
+    adaptation, on that call's own inputs -- so in the cache state the adaptation itself runs in.
+
+    Each adapter's ``adapt`` is wrapped for the run: on every call (a goal tick's adaptation, the first tick's
+    too) the floor of that adaptation (:class:`TickFloors`: the leader's anchored frame-aware adaptation; the
+    follower's via-poses and its anchored adaptation) is built from the call's own arguments (the via-poses,
+    the trajectory in effect, the anchor time; for the follower, the leader plan it follows and the goal's
+    plan), and timed once, either just before the real adaptation (``floor_first``) or just after it. Whichever
+    runs first pays for bringing the shared code and data (numpy's, the adapter's arrays) back into the caches
+    and leaves them warm for the other, so the bench alternates the order between runs. The floor's time (and
+    its making) is taken off the stage's own timer (:class:`_OffsetClock`), so the stages' latency log holds
+    the real stages only. ``times``: {tick: {floor name: seconds}}.
+    """
+
+    NAMES = {"leader": "leader adaptation", "follower": "coupling_via + follower adaptation"}
+
+    def __init__(self, task, stages, clock: _OffsetClock, floor_first: bool):
+        self.tf = TickFloors(task, stages)
+        self.stages, self.clock, self.floor_first = stages, clock, floor_first
+        self.goal_of = {g.revision: g for _, g in stages.goals.events}
+        self.times: dict = {}
+        self.leader_after = self.leader_tick = None
+        self.t0 = float(stages.leader.t_grid[0])
+        for role in ("leader", "follower"):
+            system = getattr(stages, role)
+            system.adapt = self._wrap(role, system.adapt)
+
+    def restore(self):
+        for role in ("leader", "follower"):
+            vars(getattr(self.stages, role)).pop("adapt", None)
+
+    def _floor(self, role, via, now, current, tick):
+        anchored = current is not None and current.revision >= 0 and now > self.t0
+        before = current if anchored else None
+        if role == "leader":
+            return self.tf.leader_fn(via.poses, before, now)
+        after = self.leader_after
+        if after is None or after.revision != via.revision:
+            raise AssertionError("the follower adapts to a leader plan the in-situ hook did not see")
+        plan = self.stages.task.plan(self.goal_of[via.revision])
+        later = self.leader_tick != tick
+        return self.tf.follower_fn(after, before, now, plan, self.tf.held_via_fn(after)() if later else None)
+
+    def _wrap(self, role, adapt):
+        clock, base = self.clock, self.clock.base
+
+        def wrapped(via, now, current, since=None):
+            # (one cycle in the bench's run: the clock since the cycle's first adaptation is the clock)
+            tick = int(round((0.0 if since is None else since) * TICK_HZ))
+            e0 = base()
+            fn = self._floor(role, via, now, current, tick)
+            if self.floor_first:
+                c0 = base()
+                fn()
+                dt = base() - c0
+                clock.excluded += base() - e0
+                out = adapt(via, now, current, since)
+            else:
+                clock.excluded += base() - e0
+                out = adapt(via, now, current, since)
+                c0 = base()
+                fn()
+                dt = base() - c0
+                clock.excluded += base() - c0
+            self.times.setdefault(tick, {})[self.NAMES[role]] = dt
+            if role == "leader":
+                self.leader_after, self.leader_tick = out, tick
+            return out
+        return wrapped
 
 
 class _Evict:
@@ -961,9 +1073,10 @@ def tick_table(runs: int, repeat: int = 30):
     out = {True: [], False: []}
     load0 = os.getloadavg()[0]
     last = None
+    parts = {}
     for _ in range(runs):
         for cpu_clock in (False, True):
-            carry, result = _run(task, cpu_clock)
+            carry, result, _ = _run(task, cpu_clock)
             stages = carry.stages
             events, samplers, replay, events_cold, samplers_cold = tick_events(task, stages, result.context, repeat)
             per_tick, stage_tick = {}, {}
@@ -985,6 +1098,7 @@ def tick_table(runs: int, repeat: int = 30):
                 rows.append((k, per_tick[k], floor, cold))
             out[cpu_clock].append(np.array(rows))
             last = (events, stage_tick, samplers, replay, in_hold, events_cold, samplers_cold) if cpu_clock else last
+            parts[cpu_clock] = (events, samplers, in_hold, events_cold, samplers_cold)
     print(f"\npick-and-place LfD stages per tick (kinematic, default schedule, no Meshcat), {runs} runs x 2 clocks; "
           f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after\n")
     print("| per-tick LfD stages | clock | measured (ms) | floor (ms) | measured / floor | target |")
@@ -1021,6 +1135,7 @@ def tick_table(runs: int, repeat: int = 30):
         heavy = a[:, 2] > 0.05e-3 + np.median(a[:, 2])
         print(f"| the {int(heavy.sum())} ticks with a goal's work (sum) | {name} | {m[heavy].sum():.3f} | "
               f"{f[heavy].sum():.3f} | {m[heavy].sum() / f[heavy].sum():.2f} |")
+    in_situ_table(task, runs, parts, out)
     events, stage_tick, samplers, replay, in_hold, events_cold, samplers_cold = last
     print("\nour adaptations on the goal ticks' own inputs, replayed outside the simulation (the leader's without "
           "its scene check), against their floors: best of alternated batches (ms)\n")
@@ -1049,6 +1164,79 @@ def tick_table(runs: int, repeat: int = 30):
         floc = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in fc.items())
         print(f"| {k} | {meas} | {flo} | {sum(st.values()) / sum(fl.values()):.2f} | {floc} | "
               f"{sum(st.values()) / sum(fc.values()):.2f} |")
+
+
+def in_situ_table(task, runs: int, parts: dict, measured: dict):
+    """The third definition: the adaptations' floors timed in situ (:class:`InSituFloors`), in runs of their own
+    (the measurement runs above stay undisturbed), the order alternated between runs (run 1 the floor first,
+    run 2 the adaptation first, ...). A tick's in-situ floor is its floors of the definition above with the
+    adaptations' replaced by their in-situ times; the rest of a goal tick's floors (the scene check, the
+    follower command, the samplers: other stages, in other systems) are the ones timed warm."""
+    rows = {True: [], False: []}
+    order = {True: [], False: []}
+    detail = {}
+    for r in range(runs):
+        floor_first = r % 2 == 0
+        for cpu_clock in (False, True):
+            carry, result, hook = _run(task, cpu_clock, floor_first)
+            events, samplers, in_hold, _, _ = parts[cpu_clock]
+            c = int(cpu_clock)
+            per_tick, stage_tick = {}, {}
+            for stage, ticks in carry.stages.latency.per_stage.items():
+                for k, sec in ticks.items():
+                    per_tick[k] = per_tick.get(k, 0.0) + sec
+                    stage_tick.setdefault(k, {})[stage] = sec
+            for k, got in hook.times.items():
+                if k not in events or any(n not in events[k] for n in got):
+                    raise AssertionError(f"tick {k}: the in-situ run adapted where the measured runs did not")
+            run_rows = []
+            for k in sorted(per_tick):
+                which = "samplers, in the hold" if in_hold.get(k) else "samplers"
+                floor = samplers[which][c] if "samplers" in stage_tick[k] else 0.0
+                here = hook.times.get(k, {})
+                floor += sum(here.get(n, v[c]) for n, v in events.get(k, {}).items())
+                run_rows.append((k, per_tick[k], floor))
+                if here and cpu_clock:
+                    detail.setdefault(k, {})[floor_first] = (sum(stage_tick[k].values()), floor, here)
+            rows[cpu_clock].append(np.array(run_rows))
+            order[cpu_clock].append(floor_first)
+    print("\nthe same ticks against the in-situ floor (the adaptations' floors timed inside the running diagram, on "
+          "each goal tick's own inputs, next to the real adaptation, in its cache state; the order alternated "
+          "between runs; the other floors of a goal tick as timed warm): a third definition, in runs of its own\n")
+    print("| per-tick LfD stages | clock | runs | measured in these runs (ms) | in-situ floor (ms) | measured / floor | "
+          "target | measured in the undisturbed runs (ms) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for cpu_clock in (False, True):
+        name = "CPU" if cpu_clock else "wall"
+        plain = np.percentile(np.concatenate(measured[cpu_clock])[:, 1] * 1e3, 99)
+        for label, pick in (("both orders", lambda f: True), ("floor first", lambda f: f),
+                            ("adaptation first", lambda f: not f)):
+            chosen = [a for a, f in zip(rows[cpu_clock], order[cpu_clock]) if pick(f)]
+            if not chosen:
+                continue
+            a = np.concatenate(chosen)
+            mq, fq = np.percentile(a[:, 1] * 1e3, 99), np.percentile(a[:, 2] * 1e3, 99)
+            target = f"<= 2x: {'met' if mq <= 2 * fq else 'NOT met'}" if label == "both orders" else ""
+            print(f"| p99 | {name} | {label} ({len(chosen)}) | {mq:.3f} | {fq:.3f} | {mq / fq:.2f} | {target} | "
+                  f"{plain:.3f} |")
+        a = np.concatenate(rows[cpu_clock])
+        heavy = a[:, 2] > 0.05e-3 + np.median(a[:, 2])
+        print(f"| the {int(heavy.sum())} ticks with a goal's work (sum) | {name} | both orders | "
+              f"{a[heavy, 1].sum() * 1e3:.3f} | {a[heavy, 2].sum() * 1e3:.3f} | "
+              f"{a[heavy, 1].sum() / a[heavy, 2].sum():.2f} | | |")
+    print("\nthe goal ticks in the in-situ runs (CPU clock): the stages measured, the tick's in-situ floor, and the "
+          "adaptation floors timed in situ, beside the same floors timed warm and cold (ms)\n")
+    print("| tick | order | stages measured | in-situ floor | measured / floor | adaptation floors in situ | "
+          "the same, warm | the same, cold |")
+    print("|---|---|---|---|---|---|---|---|")
+    events, _, _, events_cold, _ = parts[True]
+    for k in sorted(detail):
+        for floor_first, (m, f, here) in sorted(detail[k].items(), reverse=True):
+            situ = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in here.items())
+            warm = ", ".join(f"{n} {events[k][n][1] * 1e3:.3f}" for n in here)
+            cold = ", ".join(f"{n} {events_cold[k][n][1] * 1e3:.3f}" for n in here)
+            print(f"| {k} | {'floor first' if floor_first else 'adaptation first'} | {m * 1e3:.3f} | {f * 1e3:.3f} | "
+                  f"{m / f:.2f} | {situ} | {warm} | {cold} |")
 
 
 def main(argv=None) -> int:

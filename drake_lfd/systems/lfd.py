@@ -16,6 +16,7 @@ stages alone.
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 import time as _time
@@ -33,7 +34,7 @@ from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
 from drake_lfd.se3 import as_unit_quaternions
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
-from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
+from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory, _time_list
 
 #: The LfD loop's rate, Hz: every LfD stage, the IK and the station's grasp logic tick at it
 #: (the rate the demonstrations are recorded at, and the hand-tracking video's frame rate).
@@ -99,7 +100,12 @@ class ViaPoses:
 
 
 def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
-    """Refuse a goal with NaN or a non-unit quaternion (clear message)."""
+    """Refuse a goal with NaN or a non-unit quaternion (clear message).
+
+    The goal object checked last is not checked again (a goal is immutable; the task's via-points check it on
+    its tick, the coupling on the next)."""
+    if goal is _last_valid_goal[0]:
+        return goal
     if not isinstance(goal, GoalCommand):
         raise DrakeLfdError(f"{where}: expected a GoalCommand, got {type(goal).__name__}")
     k = np.asarray(goal.keyframes, float)
@@ -112,7 +118,11 @@ def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
     if np.any(np.abs(n - 1.0) > 1e-6):
         raise DrakeLfdError(f"{where}: goal {goal.name!r} has a non-unit quaternion (norm {n[np.argmax(np.abs(n - 1))]:.6g}); "
                             "goal orientations must be unit quaternions x,y,z,w")
+    _last_valid_goal[0] = goal
     return goal
+
+
+_last_valid_goal: list = [None]
 
 
 def pose7_to_rigid_transform(p) -> RigidTransform:
@@ -401,6 +411,35 @@ class TaskViaPoints(LeafSystem):
         out.set_value(self._cache[1])
 
 
+def _lookups(traj, times: list):
+    """``traj.at(t)`` for each of a few ``times`` as rows of 7 floats, in one pass of scalar arithmetic (lerp, the
+    short way round, normalize), or None where the plain lookup must decide (a subclass's own ``at``, a segment
+    whose short way is within rounding of a right angle).  A goal tick's anchored update reads a handful of poses
+    from the trajectory in effect; one loop costs less than a lookup call per pose."""
+    if type(traj) is not PoseTrajectory:
+        return None
+    ts = traj.meta.get("_tlist")
+    if ts is None:
+        ts = traj.meta["_tlist"] = _time_list(traj.t)
+    t0, t1, last = ts[0], ts[-1], len(ts) - 2
+    P = traj.poses
+    out = []
+    for x in times:
+        x = min(max(x, t0), t1)
+        k = min(max(bisect.bisect_right(ts, x) - 1, 0), last)
+        s = min(max((x - ts[k]) / (ts[k + 1] - ts[k]), 0.0), 1.0)
+        r = 1.0 - s
+        a, b = P[k].tolist(), P[k + 1].tolist()
+        dot = a[3] * b[3] + a[4] * b[4] + a[5] * b[5] + a[6] * b[6]
+        if abs(dot) < 1e-6:
+            return None
+        sb = -s if dot < 0 else s
+        qx, qy, qz, qw = r * a[3] + sb * b[3], r * a[4] + sb * b[4], r * a[5] + sb * b[5], r * a[6] + sb * b[6]
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        out.append([r * a[0] + s * b[0], r * a[1] + s * b[1], r * a[2] + s * b[2], qx / n, qy / n, qz / n, qw / n])
+    return out
+
+
 class PathwiseAdapter(LeafSystem):
     """Adapts a pose primitive to via-poses that may change at any tick (eq. 7-8).
 
@@ -531,18 +570,24 @@ class PathwiseAdapter(LeafSystem):
             # of it, taken again at every re-adaptation, would feed the trajectory's own
             # acceleration back into its rate and grow it tick after tick.
             lo, hi = max(now - self._rate_step, self.t_grid[0]), min(now + self._rate_step, self.t_grid[-1])
-            poses = via.poses
+            # Via-points the anchor has passed are history: they stay where the trajectory in effect
+            # went.  A goal that moves late in the carry (a stream, a slider) moves keyframes already
+            # passed (above the slot, once the box slides in); conditioned on those, the short stretch
+            # between them and the anchor would have to swing through the move.
             past = self.via_times < now - 1e-9
-            if past.any():
-                # Via-points the anchor has passed are history: they stay where the trajectory in effect
-                # went.  A goal that moves late in the carry (a stream, a slider) moves keyframes already
-                # passed (above the slot, once the box slides in); conditioned on those, the short stretch
-                # between them and the anchor would have to swing through the move.
-                poses = poses.copy()
-                poses[past] = current.sample(self.via_times[past])
-            rows = np.empty((V + 3, 7))                       # np.vstack's rows, without its frames
-            rows[:V] = poses
-            rows[V], rows[V + 1], rows[V + 2] = current.at(now), current.at(lo), current.at(hi)
+            rows = np.empty((V + 3, 7))
+            rows[:V] = via.poses
+            # The passed via times and the anchor's three, looked up on the trajectory in effect in one pass.
+            looked = _lookups(current, self.via_times[past].tolist() + [float(now), float(lo), float(hi)])
+            if looked is not None:
+                if len(looked) > 3:
+                    rows[:V][past] = looked[:-3]
+                rows[V:] = looked[-3:]
+            else:
+                if past.any():
+                    rows[:V][past] = current.sample(self.via_times[past])
+                rows[V], rows[V + 1], rows[V + 2] = current.at(now), current.at(lo), current.at(hi)
+            poses = rows[:V]
             six = self.primitive._tangent_trusted(rows)
             if six is None:                                   # not what this package makes: refused by name
                 six = self.primitive.to_tangent(rows, "via_poses")
