@@ -437,7 +437,10 @@ class PalmFollower(LeafSystem):
       grid's interpolation error does not creep in);
     * from the grasp on, the coupled via-point is conditioned into the carry
       window; the command is the window at the next tick, i.e. the coupled
-      via-point itself (the closed chain).
+      via-point itself (the closed chain).  The tick commands the via-point
+      (on the last command's side of the quaternion sphere, as the window's
+      chart gives it) and the window is conditioned when it is asked for (the
+      ``trajectory`` port, :attr:`history`).
 
     The adaptation runs in the output calculation (Drake caches it, once per
     tick) and a per-tick discrete update latches its command into the state.
@@ -504,7 +507,8 @@ class PalmFollower(LeafSystem):
         self.label = label
         self._latency = latency
         self.keep_history = keep_history
-        self.history = []
+        self._history = []
+        self._pending = []  # (carry Adaptation, its window) whose rows are mapped back when history is read
         start = np.asarray(start, float)
         self._via = self.DeclareAbstractInputPort("via_poses", AbstractValue.Make(
             ViaPoses(-1, replanner.via_times, np.tile(start, (replanner.via_times.size, 1)))))
@@ -529,6 +533,16 @@ class PalmFollower(LeafSystem):
                                        lambda c, o: o.set_value(pose7_to_rigid_transform(
                                            self._tick.Eval(c).command)))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / TICK_HZ, 0.0, self._latch)
+
+    @property
+    def history(self) -> list:
+        """Every tick's :class:`Adaptation` (its trajectory at the via times only).  A carry tick's rows
+        are the window's, conditioned when the history is read, not on the tick (its command is the coupled
+        via-point, which is the window's row there: see :meth:`_plan`)."""
+        for a, window in self._pending:
+            a.trajectory = window.rows(self._carry_rows)
+        self._pending.clear()
+        return self._history
 
     def _follower_state(self, context) -> FollowerState:
         """The state now, parsed once per value (a tick's output and latch read the same one)."""
@@ -562,12 +576,20 @@ class PalmFollower(LeafSystem):
             cmd, lim = rate_limit_pose7(st.command, cmd, *self.max_step)
             return Adaptation(tick, "approach", lim, anchored, st.phase, st.command, rp.via_times, used, rp.t_grid,
                               poses, cmd, used_v), None
+        # The carry: the window through (before, last command, coupled via-point) at (-dt, 0, dt), and the
+        # command the window at dt -- which is the via-point itself (a row the window is conditioned on, met to
+        # rounding: 2e-16 here), on the last command's side of the quaternion sphere, as the window's chart gives
+        # it.  So the command is that via-point, and the window (the GP's forecast, drawn in a replay) is
+        # conditioned only when asked for (the trajectory port, the history).
         cw = self.carry
-        window = cw.window(st.before, st.command, target)
-        rows = window.rows(self._carry_rows)  # the via times' rows, the command's among them
-        cmd, lim = rate_limit_pose7(st.command, rows[self._carry_next], *self.carry_step)
+        window = _LazyWindow(cw, st.before, st.command, target)
+        cmd = _on_the_side_of(target, st.command)
+        if self.carry_step != (np.inf, np.inf):
+            cmd, lim = rate_limit_pose7(st.command, cmd, *self.carry_step)
+        else:
+            lim = False
         return Adaptation(tick, "carry", lim, True, 0.0, st.command, cw.via_times,
-                          np.array((st.before, st.command, target)), cw.tau, rows, cmd), window
+                          np.array((st.before, st.command, target)), cw.tau, None, cmd), window
 
     def _calc_tick(self, context, out):
         tick = int(round(context.get_time() * TICK_HZ))
@@ -594,14 +616,17 @@ class PalmFollower(LeafSystem):
             out.set_value(_TickPlan(traj, a.command, a.via_poses, a.grasp_velocity))
         else:
             out.set_value(_TickPlan(None, a.command, None, None, (context.get_time(), window, tick)))
-        if self.keep_history and (not self.history or self.history[-1].tick != tick):
+        hist = self._history
+        if self.keep_history and (not hist or hist[-1].tick != tick):
             # Kept at the via times only (a live run is long): enough to check they were met.
-            idx = self._via_rows[a.mode]
-            approach = a.mode == "approach"
-            self.history.append(Adaptation(a.tick, a.mode, a.limited, a.anchored, a.anchor_phase, a.anchor,
-                                           a.via_times, a.via_poses, a.times[idx] if approach else self._carry_times,
-                                           a.trajectory[idx] if approach else a.trajectory, a.command,
-                                           a.grasp_velocity))
+            if a.mode == "approach":
+                idx = self._via_rows["approach"]
+                hist.append(Adaptation(a.tick, a.mode, a.limited, a.anchored, a.anchor_phase, a.anchor, a.via_times,
+                                       a.via_poses, a.times[idx], a.trajectory[idx], a.command, a.grasp_velocity))
+            else:
+                a.times = self._carry_times
+                hist.append(a)
+                self._pending.append((a, window))
         if self._latency is not None:
             self._latency.add(context.get_time(), _time.perf_counter() - t0, f"{self.label}_adapter")
 
@@ -613,6 +638,38 @@ class PalmFollower(LeafSystem):
         # FollowerState(phase, command, st.command, used, used_v).vector(), without the object
         state.get_mutable_vector(self._state).SetFromVector(np.concatenate([
             [float(self._phase.Eval(context)[0])], p.command, st.command, used_v, np.ravel(used)]))
+
+
+def _on_the_side_of(target, last) -> np.ndarray:
+    """``target`` (7,), its quaternion on the side of ``last``'s (7,) that the carry window's chart puts it:
+    ``exp_map(log_map(q, q0), q0)`` with ``q0`` the unit ``last`` is ``q`` when the scalar part of
+    ``q0^-1 q`` is not negative, else ``-q`` (:mod:`drake_lfd.perception.scalar_se3`'s product and test)."""
+    t = target.tolist()
+    x, y, z, w = ss.unit4(last[3:].tolist())
+    if ss._left_product((-x, -y, -z, w), t[3:])[3] < 0:
+        return np.array(t[:3] + [-t[3], -t[4], -t[5], -t[6]])
+    return np.array(t)
+
+
+class _LazyWindow:
+    """A carry window (:meth:`~drake_lfd.perception.follower.CarryWindow.window`) conditioned when first asked."""
+
+    __slots__ = ("_args", "_window")
+
+    def __init__(self, carry, before, last, target):
+        self._args, self._window = (carry, before, last, target), None
+
+    def _get(self):
+        if self._window is None:
+            carry, before, last, target = self._args
+            self._window = carry.window(before, last, target)
+        return self._window
+
+    def poses(self) -> np.ndarray:
+        return self._get().poses()
+
+    def rows(self, idx) -> np.ndarray:
+        return self._get().rows(idx)
 
 
 class _TickPlan:

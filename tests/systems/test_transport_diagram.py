@@ -54,6 +54,23 @@ def test_the_palms_trajectory_made_when_asked_is_the_ticks_adaptation(transport_
         assert np.array_equal(traj.meta["command"], a.command)
 
 
+def test_the_carry_command_is_the_windows_row_at_the_next_tick(transport_run):
+    """The carry's command is the coupled via-point, on the last command's side of the quaternion sphere: the
+    window conditioned on it (made when the history is read, not on the tick) passes through it there, to
+    rounding, in every carry tick the limiter did not bind (none, here)."""
+    (_, stages, _, _), _ = transport_run
+    for r, f in stages.followers.items():
+        carry = [a for a in f.history if a.mode == "carry"]
+        assert len(carry) > 60 and not any(a.limited for a in carry)
+        for a in carry:
+            assert a.trajectory.shape == (3, 7) and np.array_equal(a.times, f._carry_times)
+            assert np.abs(a.trajectory[f._carry_next] - a.command).max() < 1e-12
+            # The window meets its rows: the positions, and the rotations (q or -q: the target's own sign is the
+            # coupling's, the window's the last command's side)
+            assert np.abs(a.trajectory[:, :3] - a.via_poses[:, :3]).max() < 1e-9
+            assert np.min(np.abs(np.sum(a.trajectory[:, 3:] * a.via_poses[:, 3:], axis=1))) > 1 - 1e-12
+
+
 def test_summary_has_the_issue_keys(transport):
     s, _ = transport
     assert all(k in s for k in REQUIRED)
