@@ -1101,7 +1101,7 @@ def tick_table(runs: int, repeat: int = 30):
             parts[cpu_clock] = (events, samplers, in_hold, events_cold, samplers_cold)
     print(f"\npick-and-place LfD stages per tick (kinematic, default schedule, no Meshcat), {runs} runs x 2 clocks; "
           f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after\n")
-    print("| per-tick LfD stages | clock | measured (ms) | floor (ms) | measured / floor | target |")
+    print("| per-tick LfD stages | clock | measured (ms) | floor (ms) | measured / floor | <= 2x on this definition |")
     print("|---|---|---|---|---|---|")
     for cpu_clock in (False, True):
         a = np.concatenate(out[cpu_clock])
