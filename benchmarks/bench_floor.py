@@ -38,8 +38,11 @@ those the operation's contract names:
   -- the mean's and the amplitude's splines at the anchor time (one knot
   search, one Horner evaluation of both splines' coefficients side by side),
   one kernel row (value and derivative) of the anchor against the grid, the
-  via rows and the training rows (one exp) with the amplitude products, the
-  kernel sum of the mean there, ``B = K(T, T)^-1 K(T, A)``, the 2x2 Schur
+  via rows and the training rows (one exp); every covariance with the anchor
+  is ``s a(t) [aA k0, dA k0 - aA k1]``, so with ``s a(t)`` at the fixed times
+  and the training weights times it made once, the mean's kernel sum there is
+  two dot products, ``K(T, A)`` a 2x2 mixing of the via rows' kernel row and
+  ``K(A, A)`` closed form; ``B = K(T, T)^-1 K(T, A)``, the 2x2 Schur
   complement and its solve per dimension, and the correction folded into the
   gain product (``G (r - K(T, A) c) + K(t, A) c``: less work than forming
   ``K(t, A) - G K(T, A)``); validating, also the anchor's pose and rate in the
@@ -217,6 +220,11 @@ class Floors:
         self.knots = mp._mean_spline.x.tolist()
         self.coef = np.concatenate([mp._mean_spline.c, mp._amp_spline.c], axis=2)       # (4, n, 2M)
         self.amp_floor, self.Kinv = mp._amp_floor, ad._Kinv
+        # s a(t) at the fixed times (the grid, the via rows), the training weights times it, the kernel's constants
+        sa = self.sv * self.a_fixed
+        self.sa_q, self.sa_T = sa[:, :self.Q].copy(), sa[:, None, self.Q:self.nT].copy()
+        self.beta = self.alpha * sa[:, self.nT:]
+        self.cu, self.c1 = _SQRT5 / self.ell, -5.0 / (3.0 * self.ell**2)
 
     # -- pieces
     def exp_into(self, z6):
@@ -250,39 +258,41 @@ class Floors:
         return self.base_q + (self.G @ resid[:, :, None])[:, :, 0].T
 
     def anchor(self, ta, value, rate, resid):
-        """The anchor's bordered update: (Q, M) correction, on top of the gain product of ``resid - K(T, A) c``."""
+        """The anchor's bordered update: (Q, M), the gain product of ``resid - K(T, A) c`` plus ``K(t, A) c``.
+
+        Every covariance with the anchor is ``s a(t) [aA k0, dA k0 - aA k1]`` (``k0``, ``k1``: the kernel and its
+        derivative at ``t - ta``; ``aA``, ``dA``: the amplitude and its rate at ``ta``), so with ``s a`` at the fixed
+        times and the training weights times it made once, the mean's kernel part is two dot products, ``K(T, A)``
+        a mixing of the via rows' ``k0``, ``k1``, ``K(A, A)`` closed form."""
         xs = self.knots
         i = min(max(bisect.bisect_right(xs, ta) - 1, 0), len(xs) - 2)
         s = ta - xs[i]
         c = self.coef[:, i]
         val = ((c[0] * s + c[1]) * s + c[2]) * s + c[3]
         der = (3.0 * c[0] * s + 2.0 * c[1]) * s + c[2]
-        M = self.M
+        M, Q, nT = self.M, self.Q, self.nT
         m0, m1, aA, dA = val[:M], der[:M], np.maximum(val[M:], self.amp_floor), der[M:]
         d = self.t_fixed - ta
-        u = _SQRT5 * np.abs(d) / self.ell
+        u = np.abs(d) * self.cu
         e = np.exp(-u)
-        k0 = (1.0 + u + u * u / 3.0) * e
-        k1 = (-5.0 / 3.0) * d / self.ell**2 * (1.0 + u) * e
-        P = self.a_fixed * aA[:, None]
-        Q, nT = self.Q, self.nT
-        C = np.empty((2, M, d.size))
-        np.multiply(self.sv, P * k0, out=C[0])                                      # cov(f(t), f(ta))
-        np.multiply(self.sv, self.a_fixed * dA[:, None] * k0 - P * k1, out=C[1])    # cov(f(t), f'(ta))
-        hA = np.einsum("kmn,mn->mk", C[:, :, nT:], self.alpha)                      # the mean's kernel sum ...
-        hA[:, 0] += m0                                                               # ... and its spline
-        hA[:, 1] += m1
-        KTA = C[:, :, Q:nT].transpose(1, 2, 0)                                       # (M, r, 2)
-        a2 = self.sv[:, 0] * aA * aA
-        ad = self.sv[:, 0] * aA * dA
-        KAA = np.stack([np.stack([a2, ad], 1), np.stack([ad, self.sv[:, 0] * (dA * dA - aA * aA * self.kb2_0)], 1)], 1)
+        K = np.empty((M, 2, d.size))
+        np.multiply((1.0 + u + u * u / 3.0), e, out=K[:, 0])
+        np.multiply(self.c1 * d, (1.0 + u) * e, out=K[:, 1])
+        hb = np.einsum("mkn,mn->mk", K[:, :, nT:], self.beta)                      # the mean's kernel sum ...
+        hA = np.stack([m0 + aA * hb[:, 0], m1 + dA * hb[:, 0] - aA * hb[:, 1]], 1)  # ... and its spline
+        Cm = np.zeros((M, 2, 2))
+        Cm[:, 0, 0], Cm[:, 1, 0], Cm[:, 1, 1] = aA, dA, -aA
+        KT = (Cm @ K[:, :, Q:nT]) * self.sa_T                                        # K(A, T) (M, 2, r)
+        sv = self.sv[:, 0]
+        KAA = np.stack([np.stack([sv * aA * aA, sv * aA * dA], 1),
+                        np.stack([sv * aA * dA, sv * (dA * dA - aA * aA * self.kb2_0)], 1)], 1)
+        KTA = KT.transpose(0, 2, 1)
         B = self.Kinv @ KTA
-        S = KAA - np.swapaxes(KTA, 1, 2) @ B
+        S = KAA - KT @ B
         rhs = np.stack([value, rate], 1) - hA - np.einsum("mrk,mr->mk", B, resid)
         coef = np.linalg.solve(S, rhs[..., None])                                    # (M, 2, 1)
         out = self.gain(resid - (KTA @ coef)[..., 0])
-        out += C[0, :, :Q].T * coef[:, 0, 0]
-        out += C[1, :, :Q].T * coef[:, 1, 0]
+        out += (((coef.transpose(0, 2, 1) @ Cm) @ K[:, :, :Q])[:, 0] * self.sa_q).T  # K(t, A) c
         return out
 
     # -- the four operations
