@@ -16,6 +16,7 @@ stages alone.
 
 from __future__ import annotations
 
+import bisect
 import functools
 import math
 import time as _time
@@ -27,13 +28,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from drake_lfd.coupling import GraspCompose, quat_multiply_rows, turn_from_identity
+from drake_lfd.coupling import GraspCompose
 from drake_lfd.errors import DrakeLfdError
 from drake_lfd.gp import Anchor
 from drake_lfd.ring import TickRing
 from drake_lfd.se3 import as_unit_quaternions
 from drake_lfd.skill import CARRY_KEYS, DualArmSkill
-from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
+from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory, _time_list
 
 #: The LfD loop's rate, Hz: every LfD stage, the IK and the station's grasp logic tick at it
 #: (the rate the demonstrations are recorded at, and the hand-tracking video's frame rate).
@@ -99,7 +100,12 @@ class ViaPoses:
 
 
 def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
-    """Refuse a goal with NaN or a non-unit quaternion (clear message)."""
+    """Refuse a goal with NaN or a non-unit quaternion (clear message).
+
+    The goal object checked last is not checked again (a goal is immutable; the task's via-points check it on
+    its tick, the coupling on the next)."""
+    if goal is _last_valid_goal[0]:
+        return goal
     if not isinstance(goal, GoalCommand):
         raise DrakeLfdError(f"{where}: expected a GoalCommand, got {type(goal).__name__}")
     k = np.asarray(goal.keyframes, float)
@@ -112,7 +118,11 @@ def validate_goal(goal: GoalCommand, where: str = "goal") -> GoalCommand:
     if np.any(np.abs(n - 1.0) > 1e-6):
         raise DrakeLfdError(f"{where}: goal {goal.name!r} has a non-unit quaternion (norm {n[np.argmax(np.abs(n - 1))]:.6g}); "
                             "goal orientations must be unit quaternions x,y,z,w")
+    _last_valid_goal[0] = goal
     return goal
+
+
+_last_valid_goal: list = [None]
 
 
 def pose7_to_rigid_transform(p) -> RigidTransform:
@@ -401,6 +411,35 @@ class TaskViaPoints(LeafSystem):
         out.set_value(self._cache[1])
 
 
+def _lookups(traj, times: list):
+    """``traj.at(t)`` for each of a few ``times`` as rows of 7 floats, in one pass of scalar arithmetic (lerp, the
+    short way round, normalize), or None where the plain lookup must decide (a subclass's own ``at``, a segment
+    whose short way is within rounding of a right angle).  A goal tick's anchored update reads a handful of poses
+    from the trajectory in effect; one loop costs less than a lookup call per pose."""
+    if type(traj) is not PoseTrajectory:
+        return None
+    ts = traj.meta.get("_tlist")
+    if ts is None:
+        ts = traj.meta["_tlist"] = _time_list(traj.t)
+    t0, t1, last = ts[0], ts[-1], len(ts) - 2
+    P = traj.poses
+    out = []
+    for x in times:
+        x = min(max(x, t0), t1)
+        k = min(max(bisect.bisect_right(ts, x) - 1, 0), last)
+        s = min(max((x - ts[k]) / (ts[k + 1] - ts[k]), 0.0), 1.0)
+        r = 1.0 - s
+        a, b = P[k].tolist(), P[k + 1].tolist()
+        dot = a[3] * b[3] + a[4] * b[4] + a[5] * b[5] + a[6] * b[6]
+        if abs(dot) < 1e-6:
+            return None
+        sb = -s if dot < 0 else s
+        qx, qy, qz, qw = r * a[3] + sb * b[3], r * a[4] + sb * b[4], r * a[5] + sb * b[5], r * a[6] + sb * b[6]
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        out.append([r * a[0] + s * b[0], r * a[1] + s * b[1], r * a[2] + s * b[2], qx / n, qy / n, qz / n, qw / n])
+    return out
+
+
 class PathwiseAdapter(LeafSystem):
     """Adapts a pose primitive to via-poses that may change at any tick (eq. 7-8).
 
@@ -531,18 +570,24 @@ class PathwiseAdapter(LeafSystem):
             # of it, taken again at every re-adaptation, would feed the trajectory's own
             # acceleration back into its rate and grow it tick after tick.
             lo, hi = max(now - self._rate_step, self.t_grid[0]), min(now + self._rate_step, self.t_grid[-1])
-            poses = via.poses
+            # Via-points the anchor has passed are history: they stay where the trajectory in effect
+            # went.  A goal that moves late in the carry (a stream, a slider) moves keyframes already
+            # passed (above the slot, once the box slides in); conditioned on those, the short stretch
+            # between them and the anchor would have to swing through the move.
             past = self.via_times < now - 1e-9
-            if past.any():
-                # Via-points the anchor has passed are history: they stay where the trajectory in effect
-                # went.  A goal that moves late in the carry (a stream, a slider) moves keyframes already
-                # passed (above the slot, once the box slides in); conditioned on those, the short stretch
-                # between them and the anchor would have to swing through the move.
-                poses = poses.copy()
-                poses[past] = current.sample(self.via_times[past])
-            rows = np.empty((V + 3, 7))                       # np.vstack's rows, without its frames
-            rows[:V] = poses
-            rows[V], rows[V + 1], rows[V + 2] = current.at(now), current.at(lo), current.at(hi)
+            rows = np.empty((V + 3, 7))
+            rows[:V] = via.poses
+            # The passed via times and the anchor's three, looked up on the trajectory in effect in one pass.
+            looked = _lookups(current, self.via_times[past].tolist() + [float(now), float(lo), float(hi)])
+            if looked is not None:
+                if len(looked) > 3:
+                    rows[:V][past] = looked[:-3]
+                rows[V:] = looked[-3:]
+            else:
+                if past.any():
+                    rows[:V][past] = current.sample(self.via_times[past])
+                rows[V], rows[V + 1], rows[V + 2] = current.at(now), current.at(lo), current.at(hi)
+            poses = rows[:V]
             six = self.primitive._tangent_trusted(rows)
             if six is None:                                   # not what this package makes: refused by name
                 six = self.primitive.to_tangent(rows, "via_poses")
@@ -625,6 +670,33 @@ def _offset_rotation(at_b, own_b) -> np.ndarray:
     bx, by, bz, bw = (-own_b[3:6]).tolist() + [float(own_b[6])]
     return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def _turn_rows(q_off: np.ndarray, keep: np.ndarray, rows: np.ndarray, poses: np.ndarray, after) -> None:
+    """``poses[after, 3:] = slerp(identity, q_off, keep) * rows``, row by row, in a few calls.
+
+    The turn's log once in scalars (the short way, its axis ``a`` and half-angle ``phi``); each fraction
+    ``f`` of it is then ``[a sin(f phi), cos(f phi)]``, and its product with a row ``p`` is
+    ``cos(f phi) p + sin(f phi) (a, 0) p`` -- the second a fixed 4x4 matrix for every row.  The same
+    rotations as :func:`~drake_lfd.coupling.turn_from_identity` and
+    :func:`~drake_lfd.coupling.quat_multiply_rows` (``tests/systems/test_coupling_fast.py``: to 1e-15),
+    without their per-row log map and component stacks.
+    """
+    x, y, z, w = q_off.tolist()
+    if w < 0.0:                                                                  # the short way round
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-15:                                                                # no turn to spread
+        poses[after, 3:] = rows
+        return
+    phi = math.atan2(s, w)
+    ax, ay, az = x / s, y / s, z / s
+    LaT = np.array([[0.0, az, -ay, -ax], [-az, 0.0, ax, -ay], [ay, -ax, 0.0, -az], [ax, ay, az, 0.0]])
+    h = keep * phi
+    out = rows @ LaT
+    out *= np.sin(h)[:, None]
+    out += rows * np.cos(h)[:, None]
+    poses[after, 3:] = out
 
 
 class Se3Coupling(LeafSystem):
@@ -719,8 +791,7 @@ class Se3Coupling(LeafSystem):
             after = grid.after
             poses[after, :3] += grid.keep[:, None] * (at_b[:3] - own_b[:3])
             # The rotation offset in the world frame, a decaying fraction of it applied on the left.
-            poses[after, 3:] = quat_multiply_rows(turn_from_identity(_offset_rotation(at_b, own_b), grid.keep),
-                                                  poses[after, 3:])
+            _turn_rows(_offset_rotation(at_b, own_b), grid.keep, poses[after, 3:], poses, after)
         return CoupledPoseTrajectory(leader.t, poses, follower.revision, follower.variance, label="follower command",
                                      meta={"leader_revision": leader.revision}, leader=leader, T_obj=T_obj,
                                      hold=grid.hold)

@@ -146,3 +146,80 @@ def test_world_poses_on_floats_are_transforms_to_pose7_bitwise():
     mirror[0][:3, 0] *= -1.0
     with pytest.raises(ValueError):
         _world_poses7(mirror)
+
+
+def test_grey_decode_tracks_as_the_colour_decode(seq20, camera, tracked20):
+    """An MJPG file is decoded straight to grey (the JPEG's luminance): the same hands valid in the same frames,
+    and poses within a small fraction of their error against the truth of the colour decode's."""
+    colour = VideoHandSource(seq20.out.video, ArucoHandTracker(camera, seq20.config.marker_length), grey_decode=False)
+    grey = VideoHandSource(seq20.out.video, ArucoHandTracker(camera, seq20.config.marker_length))
+    assert grey.grey_decode and not colour.grey_decode
+    oc, og = colour.read_all(), tracked20[0]
+    assert len(oc) == len(og) == seq20.t.size
+    vc, vg = np.array([o.valid for o in oc]), np.array([o.valid for o in og])
+    assert np.array_equal(vc, vg)
+    P, Q = np.array([o.poses for o in oc])[vc], np.array([o.poses for o in og])[vg]
+    assert np.max(np.linalg.norm(P[:, :3] - Q[:, :3], axis=1)) < 0.001  # m; the error against the truth: 4-12 mm
+    assert np.max(np.degrees(rotation_angle_between(P[:, 3:], Q[:, 3:]))) < 0.5
+    assert not np.array_equal(P, Q)  # the grey path did run: the luminance is not the colour round trip's grey
+
+
+def test_a_video_that_is_not_mjpg_is_decoded_in_colour(tmp_path, camera):
+    import cv2
+
+    path = tmp_path / "other.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"XVID"), 30.0, (640, 480))
+    if not w.isOpened():
+        pytest.skip("this OpenCV build writes no XVID")
+    for i in range(5):
+        w.write(np.full((480, 640, 3), 60 + 10 * i, np.uint8))
+    w.release()
+    src = VideoHandSource(path, ArucoHandTracker(camera))
+    assert not src.grey_decode
+    obs = src.read_all()
+    assert len(obs) == 5 and not any(o.valid.any() for o in obs)
+
+
+def _grey_frames(path):
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            return frames
+        frames.append(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+
+
+@pytest.mark.parametrize("order", ["in order", "shuffled"])
+def test_detection_near_the_last_markers_is_the_whole_images(seq20, seq_long, camera, order):
+    """Searching near the last frame's markers finds what the whole image's search finds: the same markers in
+    every frame, the corners to well within the corner refinement's own accuracy (0.1 px), nearly all to float
+    rounding; frames in a shuffled order (markers jumping far between frames) too, by the whole-image search."""
+    rng = np.random.default_rng(7)
+    for seq in (seq20, seq_long):
+        frames = _grey_frames(seq.out.video)
+        if order == "shuffled":
+            frames = [frames[i] for i in rng.permutation(len(frames))]
+        whole = ArucoHandTracker(camera, seq.config.marker_length, near_last=False)
+        near = ArucoHandTracker(camera, seq.config.marker_length)
+        diffs = []
+        for grey in frames:
+            a, b = whole.detect(grey), near.detect(grey)
+            assert sorted(a) == sorted(b)
+            diffs += [float(np.abs(a[m] - b[m]).max()) for m in a]
+        diffs = np.array(diffs)
+        assert diffs.max() < 0.05 and np.mean(diffs < 1e-4) > 0.98
+        if order == "in order":
+            assert near.frames_near > 0.5 * len(frames) and whole.frames_near == 0
+        else:  # the jumps sent many frames to the whole image
+            assert near.frames_whole > 0.4 * len(frames)
+
+
+def test_tracking_near_the_last_markers_gives_the_same_observations(seq20, camera, tracked20):
+    src = VideoHandSource(seq20.out.video, ArucoHandTracker(camera, seq20.config.marker_length, near_last=False))
+    oa, ob = src.read_all(), tracked20[0]
+    assert np.array_equal([o.valid for o in oa], [o.valid for o in ob])
+    assert [o.reason for o in oa] == [o.reason for o in ob]
+    assert np.max(np.abs(np.array([o.poses for o in oa]) - np.array([o.poses for o in ob]))) < 1e-4
