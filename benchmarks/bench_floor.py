@@ -97,15 +97,16 @@ harsher than the loop's own), so the loop's conditions lie between the two and
 the two definitions bracket the ratio.
 
 A third definition, the in-situ floor (:class:`InSituFloors`, in runs of its
-own so the measurement runs above stay undisturbed): the adaptations' floors
-timed inside the running diagram, on every goal tick, on that call's own
-inputs, next to the real adaptation -- so in the cache state the adaptation
-itself runs in, neither warmed by batches nor evicted by a 64 MB pass. Whichever
+own so the measurement runs above stay undisturbed): the adaptations' and the
+follower command's floors timed inside the running diagram, on every goal
+tick, on that call's own inputs, next to the real stage -- so in the cache
+state the stage itself runs in, neither warmed by batches nor evicted by a
+64 MB pass. Whichever
 of the two runs first brings the shared code and data back into the caches
 for the other, so the order alternates between runs (run 1 the floor first,
-run 2 the adaptation first), and both orders are pooled. The rest of a goal
-tick's floors (the scene check, the follower command, the samplers) are the
-warm ones. The target is stated against this definition: of the three it is
+run 2 the stage first), and both orders are pooled. The rest of a goal
+tick's floors (the scene check, the leader plan's part of the follower's
+via-poses, the samplers) are the warm ones. The target is stated against this definition: of the three it is
 the only one timed in the conditions the stages are measured in; the warm and
 the cold one are printed beside it.
 
@@ -139,7 +140,7 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from drake_lfd.gp import Anchor, PosePrimitive  # noqa: E402
 from drake_lfd.poses import PoseAnchor  # noqa: E402
 from drake_lfd.skill import CARRY_KEYS  # noqa: E402
-from drake_lfd.systems.lfd import TICK_HZ, ViaPoses  # noqa: E402
+from drake_lfd.systems.lfd import TICK_HZ, Se3Coupling, ViaPoses  # noqa: E402
 from drake_lfd.systems.pick_and_place import (  # noqa: E402
     PickAndPlaceOptions,
     add_pick_and_place,
@@ -766,7 +767,7 @@ class TickFloors:
             X = self.compose(rows)
             return X[:-1], X[-1]
 
-        done = leader_part()
+        done = leader_part() if leader_done else None
 
         def fn():
             poses = follower.poses.copy()
@@ -865,7 +866,9 @@ class InSituFloors:
     too) the floor of that adaptation (:class:`TickFloors`: the leader's anchored frame-aware adaptation; the
     follower's via-poses and its anchored adaptation) is built from the call's own arguments (the via-poses,
     the trajectory in effect, the anchor time; for the follower, the leader plan it follows and the goal's
-    plan), and timed once, either just before the real adaptation (``floor_first``) or just after it. Whichever
+    plan), and timed once, either just before the real adaptation (``floor_first``) or just after it; the
+    coupling's ``command`` likewise, with the follower command's floor (:meth:`TickFloors.command_fn`; on the
+    follower's tick without the leader's part, which the leader's tick made). Whichever
     runs first pays for bringing the shared code and data (numpy's, the adapter's arrays) back into the caches
     and leaves them warm for the other, so the bench alternates the order between runs. The floor's time (and
     its making) is taken off the stage's own timer (:class:`_OffsetClock`), so the stages' latency log holds
@@ -879,15 +882,57 @@ class InSituFloors:
         self.stages, self.clock, self.floor_first = stages, clock, floor_first
         self.goal_of = {g.revision: g for _, g in stages.goals.events}
         self.times: dict = {}
-        self.leader_after = self.leader_tick = None
+        self.leader_after = self.leader_tick = self.tick = self._cmd_leader = None
         self.t0 = float(stages.leader.t_grid[0])
         for role in ("leader", "follower"):
             system = getattr(stages, role)
             system.adapt = self._wrap(role, system.adapt)
+        self.coupling = stages.coupling if type(stages.coupling).command is Se3Coupling.command else None
+        if self.coupling is not None:
+            self.coupling.command = self._wrap_command(self.coupling.command)
 
     def restore(self):
         for role in ("leader", "follower"):
             vars(getattr(self.stages, role)).pop("adapt", None)
+        if self.coupling is not None:
+            vars(self.coupling).pop("command", None)
+
+    def _timed(self, fn, run):
+        """``run()``'s result, with ``fn`` timed once before or after it (the order of the run); the floor's time and
+        its making taken off the stages' clock."""
+        clock, base = self.clock, self.clock.base
+        if self.floor_first:
+            c0 = base()
+            fn()
+            dt = base() - c0
+            clock.excluded += dt
+            return run(), dt
+        out = run()
+        c0 = base()
+        fn()
+        dt = base() - c0
+        clock.excluded += dt
+        return out, dt
+
+    def _wrap_command(self, command):
+        """The follower command's floor (:meth:`TickFloors.command_fn`) beside each real one, on the tick of the
+        adaptation that made it new; on the follower's tick without the leader's part (made on the leader's)."""
+        clock, base = self.clock, self.clock.base
+
+        def wrapped(leader, follower):
+            if leader.revision < 0 or follower.revision < 0 or self.tick is None:
+                return command(leader, follower)
+            done = leader is self._cmd_leader
+            e0 = base()
+            fn = self.tf.command_fn(leader, follower, leader_done=done)
+            clock.excluded += base() - e0
+            out, dt = self._timed(fn, lambda: command(leader, follower))
+            self._cmd_leader = leader
+            name = "coupling_command (follower)" if done else "coupling_command"
+            here = self.times.setdefault(self.tick, {})
+            here[name] = here.get(name, 0.0) + dt
+            return out
+        return wrapped
 
     def _floor(self, role, via, now, current, tick):
         anchored = current is not None and current.revision >= 0 and now > self.t0
@@ -906,22 +951,11 @@ class InSituFloors:
 
         def wrapped(via, now, current, since=None):
             # (one cycle in the bench's run: the clock since the cycle's first adaptation is the clock)
-            tick = int(round((0.0 if since is None else since) * TICK_HZ))
+            tick = self.tick = int(round((0.0 if since is None else since) * TICK_HZ))
             e0 = base()
             fn = self._floor(role, via, now, current, tick)
-            if self.floor_first:
-                c0 = base()
-                fn()
-                dt = base() - c0
-                clock.excluded += base() - e0
-                out = adapt(via, now, current, since)
-            else:
-                clock.excluded += base() - e0
-                out = adapt(via, now, current, since)
-                c0 = base()
-                fn()
-                dt = base() - c0
-                clock.excluded += base() - c0
+            clock.excluded += base() - e0
+            out, dt = self._timed(fn, lambda: adapt(via, now, current, since))
             self.times.setdefault(tick, {})[self.NAMES[role]] = dt
             if role == "leader":
                 self.leader_after, self.leader_tick = out, tick
@@ -1177,11 +1211,12 @@ def tick_table(runs: int, repeat: int = 30):
 
 
 def in_situ_table(task, runs: int, parts: dict, measured: dict):
-    """The third definition: the adaptations' floors timed in situ (:class:`InSituFloors`), in runs of their own
-    (the measurement runs above stay undisturbed), the order alternated between runs (run 1 the floor first,
-    run 2 the adaptation first, ...). A tick's in-situ floor is its floors of the definition above with the
-    adaptations' replaced by their in-situ times; the rest of a goal tick's floors (the scene check, the
-    follower command, the samplers: other stages, in other systems) are the ones timed warm."""
+    """The third definition: the adaptations' and the follower command's floors timed in situ
+    (:class:`InSituFloors`), in runs of their own (the measurement runs above stay undisturbed), the order
+    alternated between runs (run 1 the floor first, run 2 the stage first, ...). A tick's in-situ floor is its
+    floors of the definition above with those replaced by their in-situ times (and a command the loop made
+    twice on one tick counted twice, as its stage is); the rest of a goal tick's floors (the scene check, the
+    leader plan's part of the follower's via-poses, the samplers) are the ones timed warm."""
     rows = {True: [], False: []}
     order = {True: [], False: []}
     detail = {}
@@ -1197,22 +1232,25 @@ def in_situ_table(task, runs: int, parts: dict, measured: dict):
                     per_tick[k] = per_tick.get(k, 0.0) + sec
                     stage_tick.setdefault(k, {})[stage] = sec
             for k, got in hook.times.items():
-                if k not in events or any(n not in events[k] for n in got):
+                if k not in events or any(n not in events[k] for n in got if n in InSituFloors.NAMES.values()):
                     raise AssertionError(f"tick {k}: the in-situ run adapted where the measured runs did not")
             run_rows = []
             for k in sorted(per_tick):
                 which = "samplers, in the hold" if in_hold.get(k) else "samplers"
                 floor = samplers[which][c] if "samplers" in stage_tick[k] else 0.0
                 here = hook.times.get(k, {})
+                # the warm floors of the tick, each timed in situ replaced by that; and what ran in situ only
                 floor += sum(here.get(n, v[c]) for n, v in events.get(k, {}).items())
+                floor += sum(v for n, v in here.items() if n not in events.get(k, {}))
                 run_rows.append((k, per_tick[k], floor))
                 if here and cpu_clock:
                     detail.setdefault(k, {})[floor_first] = (sum(stage_tick[k].values()), floor, here)
             rows[cpu_clock].append(np.array(run_rows))
             order[cpu_clock].append(floor_first)
-    print("\nthe same ticks against the in-situ floor (the adaptations' floors timed inside the running diagram, on "
-          "each goal tick's own inputs, next to the real adaptation, in its cache state; the order alternated "
-          "between runs; the other floors of a goal tick as timed warm): a third definition, in runs of its own\n")
+    print("\nthe same ticks against the in-situ floor (the adaptations' and the follower command's floors timed inside "
+          "the running diagram, on each goal tick's own inputs, next to the real stage, in its cache state; the order "
+          "alternated between runs; the other floors of a goal tick as timed warm): a third definition, in runs of "
+          "its own\n")
     print("| per-tick LfD stages | clock | runs | measured in these runs (ms) | in-situ floor (ms) | measured / floor | "
           "target | measured in the undisturbed runs (ms) |")
     print("|---|---|---|---|---|---|---|---|")
@@ -1220,7 +1258,7 @@ def in_situ_table(task, runs: int, parts: dict, measured: dict):
         name = "CPU" if cpu_clock else "wall"
         plain = np.percentile(np.concatenate(measured[cpu_clock])[:, 1] * 1e3, 99)
         for label, pick in (("both orders", lambda f: True), ("floor first", lambda f: f),
-                            ("adaptation first", lambda f: not f)):
+                            ("stage first", lambda f: not f)):
             chosen = [a for a, f in zip(rows[cpu_clock], order[cpu_clock]) if pick(f)]
             if not chosen:
                 continue
@@ -1235,17 +1273,18 @@ def in_situ_table(task, runs: int, parts: dict, measured: dict):
               f"{a[heavy, 1].sum() * 1e3:.3f} | {a[heavy, 2].sum() * 1e3:.3f} | "
               f"{a[heavy, 1].sum() / a[heavy, 2].sum():.2f} | | |")
     print("\nthe goal ticks in the in-situ runs (CPU clock): the stages measured, the tick's in-situ floor, and the "
-          "adaptation floors timed in situ, beside the same floors timed warm and cold (ms)\n")
-    print("| tick | order | stages measured | in-situ floor | measured / floor | adaptation floors in situ | "
+          "floors timed in situ, beside the same floors timed warm and cold (ms)\n")
+    print("| tick | order | stages measured | in-situ floor | measured / floor | floors timed in situ | "
           "the same, warm | the same, cold |")
     print("|---|---|---|---|---|---|---|---|")
     events, _, _, events_cold, _ = parts[True]
     for k in sorted(detail):
         for floor_first, (m, f, here) in sorted(detail[k].items(), reverse=True):
             situ = ", ".join(f"{n} {v * 1e3:.3f}" for n, v in here.items())
-            warm = ", ".join(f"{n} {events[k][n][1] * 1e3:.3f}" for n in here)
-            cold = ", ".join(f"{n} {events_cold[k][n][1] * 1e3:.3f}" for n in here)
-            print(f"| {k} | {'floor first' if floor_first else 'adaptation first'} | {m * 1e3:.3f} | {f * 1e3:.3f} | "
+            warm = ", ".join(f"{n} {events[k][n][1] * 1e3:.3f}" if n in events[k] else f"{n} -" for n in here)
+            cold = ", ".join(f"{n} {events_cold[k][n][1] * 1e3:.3f}" if n in events_cold[k] else f"{n} -"
+                             for n in here)
+            print(f"| {k} | {'floor first' if floor_first else 'stage first'} | {m * 1e3:.3f} | {f * 1e3:.3f} | "
                   f"{m / f:.2f} | {situ} | {warm} | {cold} |")
 
 
