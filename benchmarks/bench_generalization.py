@@ -7,7 +7,9 @@
 Each schedule is drawn at random: a first slot (the goal from the start), a
 second slot at the first change time, and at the second change time the
 second slot turned about the vertical and shifted sideways (world y) and in
-depth (world x); the box's width is drawn too.  The ranges are printed and
+depth (world x); the box's width is drawn too, from 0.10-0.30 m: the pre-run
+check accepts every width in that range at all four slots (0.32 m meets the
+left upper arm in front of the lower boards).  The ranges are printed and
 every one of them is an option.  Each run is ``diagrams/pick_and_place.py``
 run through its command line (``--goal``, ``--box-width``, ``--summary``), a
 process of its own, ``--jobs`` at a time; the fitted skill is cached, so only
@@ -70,7 +72,8 @@ class Ranges:
     yaw_deg: float = 12.0
     dy: float = 0.03
     dx: float = 0.015
-    box_width: tuple = (0.18, 0.24)
+    #: the widths the pre-run check accepts at every slot (docs/generalization.md), not only the trained box's
+    box_width: tuple = (0.10, 0.30)
 
     def describe(self) -> str:
         return (f"first and second slot from {', '.join(self.slots)}; change times in [{self.change_times[0]:g}, "
@@ -223,8 +226,9 @@ def main(argv=None) -> int:
     ap.add_argument("--yaw", type=float, default=12.0, help="final slot's turn range +-DEG (default 12)")
     ap.add_argument("--dy", type=float, default=0.03, help="final slot's sideways shift range +-M (default 0.03)")
     ap.add_argument("--dx", type=float, default=0.015, help="final slot's depth shift range +-M (default 0.015)")
-    ap.add_argument("--box-width", type=float, nargs=2, default=(0.18, 0.24), metavar=("LO", "HI"),
-                    help="range of the box width, m (default 0.18 0.24)")
+    ap.add_argument("--box-width", type=float, nargs=2, default=(0.10, 0.30), metavar=("LO", "HI"),
+                    help="range of the box width, m (default 0.10 0.30: what the pre-run check accepts at "
+                         "every slot; the batches before used 0.18 0.24)")
     ap.add_argument("--only", type=int, nargs="*", default=None, help="run only these schedule indices")
     ap.add_argument("extra", nargs="*", help="after --: more arguments for every run (e.g. -- --no-governor)")
     args = ap.parse_args(argv)
