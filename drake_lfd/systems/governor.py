@@ -141,27 +141,21 @@ class SpeedGovernor(LeafSystem):
     cheap path), then the demand profile: the revisions it was computed for
     (4), its grid's first phase p0, its length m (ticks to the trajectories'
     end), how many of its ticks are computed, the next of them that nears the
-    fraction (-1: none yet), the grid tick of its last anchor, whether a new
-    leader waits for its follower (1) or not, the joint angles predicted at
-    the last computed tick, a ring of those predicted at the blocks' starts,
-    and a ring of the demand at the last ticks computed (tick j in slot j mod
-    its length).
+    fraction (-1: none yet), the phase of its last anchor, the joint angles
+    predicted at the last computed tick, and a ring of the demand at the last
+    ticks computed (tick j in slot j mod its length).
 
     The profile is a rolling one.  Its twists are those of the trajectories
     from p0 to their end, on the grid p0 + k dt, sampled once per pair of
-    revisions (a chunk at a time; a pure function of the trajectories,
-    remembered outside the state).  Its Jacobian blocks are computed only as
-    far as the ticks ahead of the phase need them (``horizon`` ticks and a
-    block), and a chunk beyond; the first chunk after a goal change is one
-    horizon only (the follower's adaptation replaces the pair on the next
-    tick; a new leader whose follower is still to come is profiled once, with
-    it).  Before an extension half ``profile_every`` s of phase or more after
-    the last anchor, and at least every ``profile_every`` s, the predicted
-    joint angles are re-anchored to the measured ones:
-    those to come are shifted onto them (or the blocks from the phase on
-    computed again, if a joint had drifted far).  Between two anchors every
-    tick reads the values the whole profile would give (``lazy_profile=False``
-    computes as far as the ring holds, for comparison).
+    revisions (a pure function of the trajectories, remembered outside the
+    state).  Its Jacobian blocks are computed only as far as the ticks ahead
+    of the phase need them (``horizon`` ticks and a block), a chunk at a time:
+    the predicted joint angles are re-anchored to the measured ones every
+    ``profile_every`` s of phase, and one chunk then carries the blocks past
+    the next anchor.  The first chunk after a goal change is one horizon only
+    (the follower's adaptation replaces the pair on the next tick).  Every
+    tick reads the values the whole profile from that anchor would give
+    (``lazy_profile=False`` computes as far as the ring holds, for comparison).
     The tracking lag is measured every ``lag_check_every`` ticks while the
     scale is 1 and the last lag was small, else every tick.
     :attr:`log` is telemetry only (one row per tick, for summaries).
@@ -259,13 +253,11 @@ class SpeedGovernor(LeafSystem):
                       for r in ("leader", "follower")}
         self._q = self.DeclareVectorInputPort("arm_positions", 12)
         self._lead_in, self._follow_in = self._traj["leader"], self._traj["follower"]
-        # An extension computes the blocks the horizon needs and a chunk beyond, of half ``profile_window``
-        # in whole blocks; the ring of demands holds ``profile_window`` s, and at least that from the tick
+        # An extension computes the blocks the horizon needs and a chunk of half ``profile_window`` beyond (in
+        # whole blocks); the ring of demands holds ``profile_window`` s, and at least that from the tick
         # behind the phase.  The ring of joint angles predicted at the blocks' starts spans it too.
         every = self.jacobian_every
-        # (at most ``profile_every`` s apart, less a block: each extension re-anchors the joint angles first)
-        self._chunk = every * max(1, min(int(np.ceil(0.5 * self.profile_window / self.period - 1e-9)),
-                                         int(self.profile_every / self.period + 1e-9) - every) // every)
+        self._chunk = every * int(np.ceil(np.ceil(0.5 * self.profile_window / self.period - 1e-9) / every))
         self._n_profile = max(int(np.ceil(self.profile_window / self.period)) + 2,
                               self.horizon + 2 * every + 2 + self._chunk)
         self._n_blocks = self._n_profile // every + 2
@@ -602,13 +594,12 @@ class SpeedGovernor(LeafSystem):
         predicted = self._predicted_at(x, p0, done, phase)
         if predicted is not None:  # else past the computed part (the profile's end): nothing ahead to correct
             delta = self._positions(q) - predicted
-            starts = x[self._iqr].reshape(self._n_blocks, -1)
             x[self._iq] += delta
-            starts += delta
-            if max(map(abs, delta.tolist())) > self.REDO_DRIFT:
+            x[self._iqr] += np.tile(delta, self._n_blocks)
+            if np.abs(delta).max() > self.REDO_DRIFT:
                 every = self.jacobian_every
                 b = anchor // every * every
-                x[self._iq] = starts[b // every % self._n_blocks]
+                x[self._iq] = x[self._iqr].reshape(self._n_blocks, -1)[b // every % self._n_blocks]
                 done, busy = b, (-1 if busy >= b else busy)
                 x[_DONE], x[_BUSY] = done, busy
         x[_ANCHOR] = anchor
@@ -702,9 +693,7 @@ class SpeedGovernor(LeafSystem):
             self._write_outputs(discrete_state, phase, 1.0)
             return
         tick += 1  # the ticks with adapted trajectories
-        m_lead, m_follow, key = self._key_memo
-        if lead is not m_lead or follow is not m_follow:
-            key = self._key(lead, follow)
+        key = self._key(lead, follow)
         q = None
         m, done, busy, anchor = int(m), int(done), int(busy), int(anchor)
         span = self._ahead_span
@@ -719,12 +708,9 @@ class SpeedGovernor(LeafSystem):
             # makes it): the profile of before serves this one tick (it needs no block now), so that the
             # new pair is profiled once.
             x[_WAIT] = 1.0
-        elif phase > p0 + period * anchor + self.profile_every or (
-                phase > p0 + period * anchor + 0.5 * self.profile_every
-                and 0 < done < m and p0 + period * (done - 1) - span <= phase):
-            # A while since the last anchor (the joint angles ahead were predicted open loop), and blocks
-            # to extend (or longer): re-anchor the prediction to the joint angles of this tick (the
-            # blocks to come start from there).
+        elif phase > p0 + period * anchor + self.profile_every:
+            # A while since the last anchor (the joint angles ahead were predicted open loop): re-anchor
+            # the prediction to the joint angles of this tick.
             q = self._q.Eval(context)
             done, busy, anchor = self._reanchor(x, q, p0, done, busy, phase)
         if done < m and (done == 0 or p0 + period * (done - 1) - span <= phase):

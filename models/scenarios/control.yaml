@@ -24,15 +24,13 @@ speed_governor:
   damping: 1.0e-6
   # The demand profile is a rolling one: its twists are sampled to the
   # trajectories' end (2 x profile_window s at a time) once per goal change,
-  # its Jacobian blocks a horizon and a chunk ahead at a time (at most
-  # profile_window / 2 s, and a block under profile_every), and it holds
-  # profile_window s of demand.  At an extension half profile_every s or
-  # more after the last anchor, and at least every profile_every s of phase,
+  # its Jacobian blocks a horizon and profile_window / 2 s ahead at a time,
+  # and it holds profile_window s of demand.  Every profile_every s of phase
   # its predicted joint angles (open loop in between) are re-anchored to the
-  # measured ones: shifted onto them, or the blocks ahead computed again from
-  # them if a joint had drifted 0.1 rad.
+  # measured ones: shifted onto them, or the blocks ahead computed again
+  # from them if a joint had drifted 0.1 rad.
   profile_window: 2.0
-  profile_every: 1.0
+  profile_every: 0.5
   # A tick at full speed skips the profile until the demand ahead reaches
   # this fraction of speed_fraction; below 1 (the scale's target is exactly 1
   # then), and at 0.999 a tick reads the profile only where it will brake.
