@@ -20,8 +20,8 @@ the run) and the load average.  ``--clock-floor`` adds the governor's floor: the
 with a phase clock in the governor's place (its ports and log row, the phase at full speed, no
 profile and no lag check), what any Python phase source costs by itself.  Run:
 ``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only] [--clock-floor] [--governor-parts]``
-(``--governor-parts``: the governor's own CPU split into its profile renewals, profile extensions, re-anchors,
-lag checks and the rest of its tick).
+(``--governor-parts``: the governor's own CPU split into its profile renewals, profile extensions, lag checks and
+the rest of its tick).
 """
 
 from __future__ import annotations
@@ -61,9 +61,8 @@ def time_governor_updates(cpu: list, cls=SpeedGovernor):
 
 
 #: the governor's parts timed by ``--governor-parts``: method, what it is
-GOVERNOR_PARTS = (("_renew_profile", "profile renewals (a new pair of trajectories: twists ahead)"),
-                  ("_extend_profile", "profile extensions (Jacobian blocks, and twists past those sampled)"),
-                  ("_reanchor", "re-anchors of the predicted joint angles to the measured ones"),
+GOVERNOR_PARTS = (("_renew_profile", "profile renewals (twists of the window ahead)"),
+                  ("_extend_profile", "profile extensions (Jacobian blocks)"),
                   ("_lag", "tracking-lag checks (forward kinematics)"))
 
 
@@ -107,8 +106,7 @@ def main(argv=None):
     ap.add_argument("--clock-floor", action="store_true",
                     help="also run the governor's floor: a phase clock in its place (no visualization)")
     ap.add_argument("--governor-parts", action="store_true",
-                    help="also time the governor's profile renewals, extensions, re-anchors and lag checks "
-                         "(CPU per run)")
+                    help="also time the governor's profile renewals, extensions and lag checks (CPU per run)")
     args = ap.parse_args(argv)
     # Fit once, then reuse it in every run: this benchmark is about the tick, not the learner.
     fitted = {}

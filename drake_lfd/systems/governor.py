@@ -110,9 +110,8 @@ def _interp_floats(x: float, xp: list, fp: list) -> float:
 
 
 #: Layout of the head of the governor's discrete state: the phase clock, then the demand profile's
-#: bookkeeping; the profile's predicted joint angles and its ring of demands follow it (offsets set per plant).
-_PHASE, _SCALE, _TICK, _LAG, _CHEAP, _KEY, _P0, _N, _DONE, _BUSY, _ANCHOR, _WAIT, _HEAD = \
-    0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13, 14, 15
+#: bookkeeping; the profile's joint angles, twists and demand follow it (offsets set per plant).
+_PHASE, _SCALE, _TICK, _LAG, _CHEAP, _KEY, _P0, _N, _DONE, _BUSY, _HEAD = 0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13
 
 
 class SpeedGovernor(LeafSystem):
@@ -139,25 +138,17 @@ class SpeedGovernor(LeafSystem):
     ``phase, scale, tick, lag, cheap_ticks`` (the ticks with adapted
     trajectories, the last measured tracking lag in m, how many ticks took the
     cheap path), then the demand profile: the revisions it was computed for
-    (4), its grid's first phase p0, its length m (ticks to the trajectories'
-    end), how many of its ticks are computed, the next of them that nears the
-    fraction (-1: none yet), the phase of its last anchor, the joint angles
-    predicted at the last computed tick, and a ring of the demand at the last
-    ticks computed (tick j in slot j mod its length).
+    (4), its first phase, its length n, how many of its ticks are computed,
+    the first of them that nears the fraction (-1: none yet), the joint angles
+    predicted at the last computed tick, the twists of both arms over the n
+    ticks, and the demand at the n ticks (zero-padded).
 
-    The profile is a rolling one.  Its twists are those of the trajectories
-    from p0 to their end, on the grid p0 + k dt, sampled once per pair of
-    revisions (a pure function of the trajectories, remembered outside the
-    state).  Its Jacobian blocks are computed only as far as the ticks ahead
-    of the phase need them (``horizon`` ticks and a block), a chunk at a time:
-    the predicted joint angles are re-anchored to the measured ones every
-    ``profile_every`` s of phase, and one chunk then carries the blocks past
-    the next anchor.  The first chunk after a goal change is one horizon only
-    (the follower's adaptation replaces the pair on the next tick).  Every
-    tick reads the values the whole profile from that anchor would give
-    (``lazy_profile=False`` computes as far as the ring holds, for comparison).
-    The tracking lag is measured every ``lag_check_every`` ticks while the
-    scale is 1 and the last lag was small, else every tick.
+    The profile is computed lazily: its twists at once when it is renewed,
+    its Jacobian blocks only as far as the ticks ahead of the phase need them
+    (``horizon`` ticks and a block); a profile renewed a second later, or
+    replaced by the follower's adaptation on the next tick, is never computed
+    to its end.  Every tick reads exactly the values the whole profile would
+    give (``lazy_profile=False`` computes it whole, for comparison).
     :attr:`log` is telemetry only (one row per tick, for summaries).
 
     Args:
@@ -173,12 +164,8 @@ class SpeedGovernor(LeafSystem):
         settings: a :class:`~drake_lfd.systems.settings.GovernorSettings`
             (default: ``models/scenarios/control.yaml``'s).
         lazy_profile: compute the demand profile only as far ahead as the ticks read it (the
-            default; False: as far as its ring holds, at each anchor -- the same scales, at more cost).
+            default; False: whole, when it is renewed -- the same scales, at more cost).
     """
-
-    #: A re-anchor that finds a joint this far (rad) from where the profile predicted it computes the
-    #: blocks ahead again from the measured joint angles, instead of only shifting those to come.
-    REDO_DRIFT = 0.1
 
     def __init__(self, velocity_limits, leader_side: str = "left", speed_fraction: float = 0.85,
                  horizon: int | None = None, max_scale_step: float | None = None,
@@ -200,12 +187,6 @@ class SpeedGovernor(LeafSystem):
             raise DrakeLfdError(f"speed_fraction: expected a value in (0, 1], got {speed_fraction}")
         if int(settings.horizon) < 1:
             raise DrakeLfdError(f"horizon: expected at least 1 tick, got {settings.horizon}")
-        if int(settings.jacobian_every) < 1 or int(settings.lag_check_every) < 1:
-            raise DrakeLfdError(f"jacobian_every, lag_check_every: expected at least 1 tick, got "
-                                f"{settings.jacobian_every}, {settings.lag_check_every}")
-        if not settings.profile_every > 0 or not settings.profile_window > 0:
-            raise DrakeLfdError(f"profile_every, profile_window: expected durations > 0 s, got "
-                                f"{settings.profile_every}, {settings.profile_window}")
         if not 0.0 < settings.max_scale_step <= 1.0 or not 0.0 < settings.min_scale <= 1.0:
             raise DrakeLfdError(f"max_scale_step, min_scale: expected values in (0, 1], got "
                                 f"{settings.max_scale_step}, {settings.min_scale}")
@@ -253,42 +234,33 @@ class SpeedGovernor(LeafSystem):
                       for r in ("leader", "follower")}
         self._q = self.DeclareVectorInputPort("arm_positions", 12)
         self._lead_in, self._follow_in = self._traj["leader"], self._traj["follower"]
-        # An extension computes the blocks the horizon needs and a chunk of half ``profile_window`` beyond (in
-        # whole blocks); the ring of demands holds ``profile_window`` s, and at least that from the tick
-        # behind the phase.  The ring of joint angles predicted at the blocks' starts spans it too.
-        every = self.jacobian_every
-        self._chunk = every * int(np.ceil(np.ceil(0.5 * self.profile_window / self.period - 1e-9) / every))
-        self._n_profile = max(int(np.ceil(self.profile_window / self.period)) + 2,
-                              self.horizon + 2 * every + 2 + self._chunk)
-        self._n_blocks = self._n_profile // every + 2
-        self._sample_chunk = int(np.ceil(2 * self.profile_window / self.period))  # twists sampled at a time
+        self._n_profile = int(np.ceil(self.profile_window / self.period)) + 2
         # The tick's fixed grids, made once: the horizon's phase offsets, the profile's, the slack.
         self._ahead = self.period * np.arange(self.horizon)
         self._profile_offsets = self.period * np.arange(self._n_profile)
         self._slack_steps = self.max_scale_step * np.maximum(np.arange(self.horizon) - 1, 0)
         self._slack_list = self._slack_steps.tolist()
+        self._sample_offsets = self.period * np.arange(self._n_profile + 1)
         self._damping = self.settings.damping * np.eye(6)
+        self._offsets = self._profile_offsets.tolist()
         self._busy = float(self.settings.busy_fraction) * self.speed_fraction
-        # A horizon with nothing above busy_fraction asks for a scale of exactly 1 (every tick's need is
-        # above 1 / busy_fraction > 1), when that is clearly above 1: the clear ticks rest on it.
-        if not self._busy * (1.0 + 1e-9) < self.speed_fraction:
-            raise DrakeLfdError(f"busy_fraction: expected a value below 1, got {self.settings.busy_fraction}")
+        # A whole profile with nothing above busy_fraction asks for a scale of exactly 1 anywhere along
+        # it (every tick's need is above 1 / busy_fraction > 1), when that is clearly above 1.
+        self._quiet_is_full = self._busy * (1.0 + 1e-9) < self.speed_fraction
         # Pure functions of immutable trajectories, remembered per trajectory object (never state): the
-        # revision keys of the last pair, the profile's twists and grid, and the pose rows as Python
-        # floats for the lag's positions.
+        # revision keys of the last pair, and the pose rows as Python floats for the lag's positions.
         self._key_memo = (None, None, None)
-        self._twist_memo = (None, None, None, None)
+        self._phases_memo = (None, None, None, None)
         self._lag_memo = (None, None, None)
         self._compose_memo = (None, None)
         self._ahead_list = self._ahead.tolist()
-        self._lag_every, self._lag_cheap, self._lag_quiet = int(self.settings.lag_check_every), 0.5 * self.lag_ok, \
-            0.2 * self.lag_ok
+        self._lag_every, self._lag_cheap = int(self.settings.lag_check_every), 0.5 * self.lag_ok
         self._ahead_span = self.horizon * self.period
         self._follower_side = "right" if leader_side == "left" else "left"
         self.lazy_profile = bool(lazy_profile)
         nq = self.plant.num_positions()
-        self._iq, self._iqr = slice(_HEAD, _HEAD + nq), slice(_HEAD + nq, _HEAD + nq * (1 + self._n_blocks))
-        self._idem = self._iqr.stop
+        self._iq, self._itw = slice(_HEAD, _HEAD + nq), _HEAD + nq
+        self._idem = self._itw + 12 * self._n_profile
         x0 = np.zeros(self._idem + self._n_profile)
         x0[_SCALE], x0[_KEY:_P0], x0[_BUSY] = 1.0, -2.0, -1.0  # full speed, no profile yet
         self._state = self.DeclareDiscreteState(BasicVector(x0))
@@ -335,10 +307,10 @@ class SpeedGovernor(LeafSystem):
         self._advance(self._positions(q).copy(), V.transpose(0, 2, 1), worst, 0, n)
         return worst
 
-    def _twists_ahead(self, trajectories: dict, phase: float, n: int, times: np.ndarray | None = None):
-        """Both arms' twists (2, n, 6) (as ARM_SIDES) over the n ticks from ``phase`` (or between the
-        ``times``, n + 1 of them), and the demand the held-speed limit alone makes of them (n,)."""
-        times = phase + self.period * np.arange(n + 1) if times is None else times
+    def _twists_ahead(self, trajectories: dict, phase: float, n: int):
+        """Both arms' twists (2, n, 6) (as ARM_SIDES) over the n ticks from ``phase``, and the demand the
+        held-speed limit alone makes of them (n,)."""
+        times = phase + self._sample_offsets[:n + 1]
         lead, follow = trajectories[self.leader_side], trajectories[self._follower_side]
         poses = {self.leader_side: lead.sample(times)}
         # A follower on the leader * T_obj composes the leader's own samples: the leader is not sampled twice.
@@ -372,11 +344,9 @@ class SpeedGovernor(LeafSystem):
             self._compose_memo = (T_obj, compose)
         return compose
 
-    def _advance(self, full: np.ndarray, Vs: np.ndarray, worst: np.ndarray, k0: int, k1: int, w0: int = 0,
-                 starts: np.ndarray | None = None) -> None:
+    def _advance(self, full: np.ndarray, Vs: np.ndarray, worst: np.ndarray, k0: int, k1: int) -> None:
         """The Jacobian blocks of ticks ``k0`` to ``k1`` (``k0`` on a block's start): each tick's joint
-        demand maxed into ``worst`` (tick k at ``worst[k - w0]``), the joint angles ``full`` carried
-        forward in place (and those at each block's start b kept in ``starts[b // jacobian_every % len]``).
+        demand maxed into ``worst``, the joint angles ``full`` carried forward in place.
 
         ``Vs``: both arms' twists (2, 6, >= k1).  Both arms advance together: their chains share
         no joint, so one arm's Jacobian does not depend on the other's angles, one SetPositions (one
@@ -391,11 +361,8 @@ class SpeedGovernor(LeafSystem):
         Jt = self._Jt
         direct, q_l, q_r = self._q_direct, self._q_idx["left"], self._q_idx["right"]
         add_reduce = np.add.reduce
-        n_starts = 0 if starts is None else len(starts)
         for b0 in range(k0, k1, every):
             b1 = min(b0 + every, k1)
-            if n_starts:
-                starts[b0 // every % n_starts] = full
             plant.SetPositions(ctx, full)
             J[0] = calc(ctx, kV, f_l, zero, world, world)[:, c_l]
             J[1] = calc(ctx, kV, f_r, zero, world, world)[:, c_r]
@@ -412,26 +379,22 @@ class SpeedGovernor(LeafSystem):
                 full[q_r] += step[1]
         # |dq| / limit in place, then the largest of the 12 joints per tick (a max, exact in any order).
         np.divide(np.abs(dq_all, out=dq_all), self._vmax_sides, out=dq_all)
-        part = worst[k0 - w0:k1 - w0]
+        part = worst[k0:k1]
         np.maximum(part, np.maximum.reduce(dq_all.reshape(12, k1 - k0), 0), out=part)
 
     def profile(self, q, trajectories: dict, phase: float):
-        """(phases, demand): the demand along the trajectories from ``phase`` at full speed, from the joint
-        angles ``q`` at that phase (over ``profile_window`` s ahead, or to the trajectories' end).
+        """(phases, demand): the demand along the trajectories from ``phase``, at full speed.
 
-        What a tick reads from the last anchor on: the run's profile is anchored
-        to the measured joint angles every ``profile_every`` s (and at a goal
-        change) and computed a chunk of blocks at a time, as the ticks need it.
+        Over ``profile_window`` s ahead, computed once per pair of trajectory
+        revisions (a goal change) and again every ``profile_every`` s, from the
+        joint angles at that tick; a tick in between only reads it.
         """
         n = self._profile_length(trajectories, phase)
         return phase + self.period * np.arange(n), self.demand(q, trajectories, phase, n)
 
-    def _profile_length(self, trajectories: dict, phase: float, window: float | None = None) -> int:
-        """Ticks from ``phase`` to the trajectories' end (at least 1), or to ``window`` s ahead if that is sooner."""
-        end = max(tr.t[-1] for tr in trajectories.values())
-        n = max(int(np.ceil((end - phase) / self.period)), 1)
-        window = self.profile_window if window is None else window
-        return n if window == float("inf") else min(n, int(np.ceil(window / self.period)) + 2)
+    def _profile_length(self, trajectories: dict, phase: float) -> int:
+        end = min(max(tr.t[-1] for tr in trajectories.values()), phase + self.profile_window)
+        return min(max(int(np.ceil((end - phase) / self.period)), 1), self._n_profile)
 
     def tracking_lag(self, q, trajectories: dict, phase: float) -> float:
         """How far (m) either tool-centre point at joint angles q is from its trajectory at ``phase``."""
@@ -539,135 +502,37 @@ class SpeedGovernor(LeafSystem):
         need = [f / max(d, 1e-12) for d in demand]
         return float(min(1.0, need[0], min([a + b for a, b in zip(need, self._slack_list)])))
 
-    def _renew_profile(self, x, key, q, lead, follow, phase: float) -> int:
-        """Start a new demand profile at ``phase`` (a new pair of trajectories), anchored to the joint angles
-        ``q``, in the state ``x``: its twists to the trajectories' end now (:meth:`_profile_twists`), no
-        Jacobian block yet.  Returns its length in ticks."""
-        m = self._profile_twists(lead, follow, phase)[2]
-        x[_KEY:_P0], x[_P0], x[_N], x[_DONE], x[_BUSY], x[_ANCHOR], x[_WAIT] = key, phase, m, 0, -1, 0, 0
+    def _renew_profile(self, x, key, q, trajectories: dict, phase: float) -> int:
+        """Start a new demand profile from ``phase`` and the joint angles ``q`` in the state ``x``: its
+        twists and held-speed demand now, no Jacobian block yet.  Returns its length in ticks."""
+        n = self._profile_length(trajectories, phase)
+        V, held = self._twists_ahead(trajectories, phase, n)
+        x[_KEY:_P0], x[_P0], x[_N], x[_DONE], x[_BUSY] = key, phase, n, 0, -1
         x[self._iq] = self._positions(q)
-        return m
+        self._profile_twists(x)[:, :, :n] = V.transpose(0, 2, 1)
+        demand = x[self._idem:]
+        demand[:n], demand[n:] = held, 0.0
+        return n
 
-    def _profile_twists(self, lead, follow, p0: float, upto: int = 0) -> tuple:
-        """(twists (2, 6, m), held-speed demand (m,), m): both arms' twists over the m ticks of the grid
-        ``p0 + k dt`` to the trajectories' end, and the demand the held-speed limit alone makes of them,
-        sampled at least to tick ``upto`` (a chunk of ``profile_window`` s at a time).  A pure function
-        of the pair and p0, remembered for the last one (the state keeps p0 and the pair's revisions)."""
-        m_lead, m_follow, m_p0, value = self._twist_memo
-        if lead is not m_lead or follow is not m_follow or m_p0 != p0:
-            m = self._profile_length({"a": lead, "b": follow}, p0, float("inf"))
-            value = [np.zeros((2, 6, m)), np.zeros(m), m, 0]
-            self._twist_memo = (lead, follow, p0, value)
-        V, held, m, sampled = value
-        if sampled < min(upto, m) or sampled == 0:
-            end = min(m, max(upto, sampled) + self._sample_chunk)
-            trajectories = {self.leader_side: lead, self._follower_side: follow}
-            Vk, hk = self._twists_ahead(trajectories, p0, end - sampled, p0 + self.period * np.arange(sampled, end + 1))
-            V[:, :, sampled:end] = Vk.transpose(0, 2, 1)
-            held[sampled:end] = hk
-            value[3] = end
-        return value
+    def _profile_twists(self, x) -> np.ndarray:
+        return x[self._itw:self._idem].reshape(2, 6, self._n_profile)
 
-    def _predicted_at(self, x, p0: float, done: int, phase: float):
-        """The joint angles the profile in ``x`` predicts at ``phase`` (between the starts of the block it is
-        in, or its last computed tick), or None past its computed part."""
-        every, n_starts = self.jacobian_every, self._n_blocks
-        jf = max((phase - p0) / self.period, 0.0)
-        b = int(jf // every) * every
-        if b >= done:
-            return None
-        starts = x[self._iqr].reshape(n_starts, -1)
-        end = min(b + every, done)
-        qa = starts[b // every % n_starts]
-        qb = starts[end // every % n_starts] if end < done else x[self._iq]
-        return qa + (min(jf - b, end - b) / (end - b)) * (qb - qa)
-
-    def _reanchor(self, x, q, p0: float, done: int, busy: int, phase: float) -> tuple:
-        """Re-anchor the profile to the joint angles ``q`` measured at ``phase``: the joint angles it predicts
-        from there on (those at the blocks' starts ahead and at its last computed tick, from which the next
-        blocks start) are shifted by how far the measured ones are from those it predicted at ``phase``,
-        and the demand already computed ahead stays -- unless a joint is more than ``REDO_DRIFT`` rad off:
-        then the blocks from the one the phase is in are computed again (by the next extension) from
-        the shifted start.  Returns (done, busy, anchor): its computed ticks, the next that nears the
-        fraction, the anchor's grid tick."""
-        anchor = int(max((phase - p0) / self.period, 0.0))
-        predicted = self._predicted_at(x, p0, done, phase)
-        if predicted is not None:  # else past the computed part (the profile's end): nothing ahead to correct
-            delta = self._positions(q) - predicted
-            x[self._iq] += delta
-            x[self._iqr] += np.tile(delta, self._n_blocks)
-            if np.abs(delta).max() > self.REDO_DRIFT:
-                every = self.jacobian_every
-                b = anchor // every * every
-                x[self._iq] = x[self._iqr].reshape(self._n_blocks, -1)[b // every % self._n_blocks]
-                done, busy = b, (-1 if busy >= b else busy)
-                x[_DONE], x[_BUSY] = done, busy
-        x[_ANCHOR] = anchor
-        return done, busy, anchor
-
-    def _extend_profile(self, x, lead, follow, p0: float, m: int, done: int, busy: int, phase: float) -> tuple:
-        """Compute the profile's blocks at least until its last computed tick is ``horizon`` ticks past
-        ``phase`` (or it is whole), and a chunk beyond (none right after a goal change: the follower's
-        adaptation replaces the pair on the next tick); returns (done, busy): its computed ticks and the
-        next that nears the fraction."""
-        period, span, every, ring_n = self.period, self._ahead_span, self.jacobian_every, self._n_profile
+    def _extend_profile(self, x, p0: float, n: int, done: int, busy: int, phase: float):
+        """Compute the profile's blocks until its last computed tick is ``horizon`` ticks past ``phase``
+        (or it is whole); returns (done, busy): its computed ticks and the first that nears the fraction."""
+        off, span, every = self._offsets, self._ahead_span, self.jacobian_every
         target = done
-        while target < m and (target == 0 or p0 + period * (target - 1) - span <= phase):
-            target = min(target + every, m)
-        if done > 0 or not self.lazy_profile:
-            # A chunk more (not right after a goal change), as far as the ring holds: the ticks from the
-            # one behind the phase on.
-            room = max(int((phase - p0) / period), 0) - 1 + ring_n
-            far = min(room, target + self._chunk) if self.lazy_profile else room
-            while target + every <= far and target < m:
-                target += every
-            target = min(target, m)
-        if target <= done:
+        while target < n and (target == 0 or p0 + off[target - 1] - span <= phase or not self.lazy_profile):
+            target = min(target + every, n)
+        if target == done:
             return done, busy
-        V, held = self._profile_twists(lead, follow, p0, target)[:2]
-        seg = held[done:target].copy()
-        self._advance(x[self._iq], V, seg, done, target, done, x[self._iqr].reshape(self._n_blocks, -1))
-        ring = x[self._idem:self._idem + ring_n]
-        s0, size = done % ring_n, target - done
-        if s0 + size <= ring_n:
-            ring[s0:s0 + size] = seg
-        else:
-            k = ring_n - s0
-            ring[s0:], ring[:size - k] = seg[:k], seg[k:]
+        demand = x[self._idem:self._idem + n]
+        self._advance(x[self._iq], self._profile_twists(x), demand, done, target)
         if busy < 0:
-            hit = np.flatnonzero(seg > self._busy)
+            hit = np.flatnonzero(demand[done:target] > self._busy)
             busy = done + int(hit[0]) if hit.size else -1
         x[_DONE], x[_BUSY] = target, busy
         return target, busy
-
-    def _next_busy(self, x, p0: float, done: int, phase: float) -> int:
-        """The first computed tick from the horizon's first one (the grid tick at or before ``phase``) on
-        that nears the fraction, -1 if none."""
-        j = max(int((phase - p0) / self.period), 0)
-        if j >= done:
-            return -1
-        ring_n = self._n_profile
-        ring = x[self._idem:self._idem + ring_n]
-        s0, size = j % ring_n, done - j
-        vals = ring[s0:s0 + size] if s0 + size <= ring_n else np.concatenate([ring[s0:], ring[:size - (ring_n - s0)]])
-        hit = np.flatnonzero(vals > self._busy)
-        return j + int(hit[0]) if hit.size else -1
-
-    def _horizon_profile(self, x, p0: float, m: int, done: int, phase: float) -> tuple:
-        """(phases, demand) as floats: the profile's grid ticks the horizon from ``phase`` reads (the one at or
-        before the phase to the one past the horizon's last, or the profile's last)."""
-        period, ring_n = self.period, self._n_profile
-        j0 = max(int((phase - p0) / period), 0)
-        if j0 > 0 and p0 + period * j0 > phase:
-            j0 -= 1
-        j1 = min(j0 + self.horizon + 2, m, done)
-        ring = x[self._idem:self._idem + ring_n]
-        s0, size = j0 % ring_n, j1 - j0
-        if s0 + size <= ring_n:
-            vals = ring[s0:s0 + size].tolist()
-        else:
-            vals = ring[s0:].tolist() + ring[:size - (ring_n - s0)].tolist()
-        return [p0 + period * j for j in range(j0, j1)], vals
 
     def _key(self, lead, follow) -> tuple:
         """The revision keys of a trajectory pair (:func:`trajectory_key` of each), remembered for the last pair."""
@@ -681,12 +546,10 @@ class SpeedGovernor(LeafSystem):
         # Plain floats throughout: this runs every tick, and numpy's per-call overhead on a handful of
         # values costs more than the arithmetic.  ``x`` starts as a copy of the current state.
         x = discrete_state.get_mutable_value(self._state_i)
-        phase_now, scale_now, tick, last_lag, cheap, k0, k1, k2, k3, p0, m, done, busy, anchor, waited = \
-            x[:_HEAD].tolist()
+        phase_now, scale_now, tick, last_lag, cheap, k0, k1, k2, k3, p0, n, done, busy = x[:_HEAD].tolist()
         period = self.period
         phase = phase_now + scale_now * period  # the next tick's phase, at the scale this one has
-        # EvalAbstract's value: the same object as Eval's, without its wrapper's cost.
-        lead, follow = self._lead_in.EvalAbstract(context).get_value(), self._follow_in.EvalAbstract(context).get_value()
+        lead, follow = self._lead_in.Eval(context), self._follow_in.Eval(context)
         if lead.revision < 0 or follow.revision < 0:
             self.log.append((context.get_time(), phase_now, scale_now, 0.0, 0.0))
             x[_PHASE], x[_SCALE] = phase, 1.0  # nothing adapted yet
@@ -695,43 +558,22 @@ class SpeedGovernor(LeafSystem):
         tick += 1  # the ticks with adapted trajectories
         key = self._key(lead, follow)
         q = None
-        m, done, busy, anchor = int(m), int(done), int(busy), int(anchor)
-        span = self._ahead_span
-        if key != (k0, k1, k2, k3) and not (
-                not waited and key[2] == k2 and key[0] != k0 and getattr(follow, "leader", None) is lead
-                and 0 < done < m and p0 + period * (done - 1) - span > phase):
-            # New trajectories: profile the motion ahead from the joint angles of this tick.
+        n, done, busy = int(n), int(done), int(busy)
+        offsets, span = self._offsets, self._ahead_span
+        # New trajectories, or a while since the last profile (its joint angles were predicted
+        # open loop): profile the motion ahead from the joint angles of this tick.
+        if key != (k0, k1, k2, k3) or phase > p0 + self.profile_every:
             q = self._q.Eval(context)
-            p0, m, done, busy, anchor = phase, self._renew_profile(x, key, q, lead, follow, phase), 0, -1, 0
-        elif key != (k0, k1, k2, k3):
-            # A new leader, its follower's own adaptation still to come (on the next tick, as the coupling
-            # makes it): the profile of before serves this one tick (it needs no block now), so that the
-            # new pair is profiled once.
-            x[_WAIT] = 1.0
-        elif phase > p0 + period * anchor + self.profile_every:
-            # A while since the last anchor (the joint angles ahead were predicted open loop): re-anchor
-            # the prediction to the joint angles of this tick.
-            q = self._q.Eval(context)
-            done, busy, anchor = self._reanchor(x, q, p0, done, busy, phase)
-        if done < m and (done == 0 or p0 + period * (done - 1) - span <= phase):
-            done, busy = self._extend_profile(x, lead, follow, p0, m, done, busy, phase)
-        # Until this phase the horizon ahead asks for well under the fraction: a tick at full speed there
-        # need not look at the profile.  Not all of it computed (and none of it near the fraction), the
-        # profile is clear at least until its last computed tick, which is past this one; all of it
-        # computed and none near it, to its end and past.
-        if busy >= 0 and p0 + period * (busy + 1) <= phase:  # that tick is behind the horizon now
-            busy = self._next_busy(x, p0, done, phase)
-            x[_BUSY] = busy
-        if busy >= 0:
-            clear_until = p0 + period * busy - span
-        else:
-            clear_until = p0 + period * (done - 1) - span if done < m else float("inf")
-        full = scale_now == 1.0
-        # The lag is measured every few ticks at full speed while it is small (half as often while it is
-        # well under lag_ok), else every tick.
-        check = (not full or last_lag >= self._lag_cheap
-                 or not int(tick) % (self._lag_every if last_lag >= self._lag_quiet else 2 * self._lag_every))
-        if full and phase < clear_until and not check:
+            trajectories = {self.leader_side: lead, self._follower_side: follow}
+            p0, n, done, busy = phase, self._renew_profile(x, key, q, trajectories, phase), 0, -1
+        if done < n and (done == 0 or p0 + offsets[done - 1] - span <= phase):
+            done, busy = self._extend_profile(x, p0, n, done, busy, phase)
+        # Until this phase the horizon ahead asks for well under the fraction: a tick at full speed
+        # there need not look at the profile.  Not all of it computed (and none of it near the
+        # fraction), the profile is clear at least until its last computed tick, which is past this one.
+        clear_until = p0 + offsets[busy if busy >= 0 else done - 1] - span
+        clear = scale_now == 1.0 and phase < clear_until
+        if clear and last_lag < self._lag_cheap and int(tick) % self._lag_every:
             # The cheap tick (most of them): nothing ahead near the limits, the IK on its target
             # (checked every few ticks); the scale stays 1, and so does its output.
             self.log.append((context.get_time(), phase_now, 1.0, float("nan"), last_lag))
@@ -740,16 +582,21 @@ class SpeedGovernor(LeafSystem):
             discrete_state.get_mutable_value(out_phase)[0] = phase
             discrete_state.get_mutable_value(out_ahead)[0] = phase + 1.0 * period
             return
-        if phase < clear_until:
+        memo = self._phases_memo  # the profile's phases, a pure function of its start and length
+        if memo[0] != p0 or memo[1] != n:
+            phases = p0 + self._profile_offsets[:n]
+            memo = self._phases_memo = (p0, n, phases, phases.tolist())
+        phases = memo[3]
+        profile = x[self._idem:self._idem + n].tolist()
+        # np.interp(..., right=0.0) and scale_target on the profile as floats (_interp_floats: the same roundings).
+        if clear or (busy < 0 and done == n and self._quiet_is_full):
             # Nothing ahead nears the fraction (every tick's need is above 1 / busy_fraction), so the
-            # demand's target is 1 exactly: the profile is not read (a clear tick's demand is logged as NaN).
-            demand_now, target = float("nan"), 1.0
+            # demand's target is 1 exactly: only the lag is checked, the demand read at this tick alone.
+            # So too past the clear part of a whole profile none of which nears it (the motion's end).
+            demand_now, target = _interp_floats(phase, phases, profile), 1.0
         else:
-            # np.interp(..., right=0.0) and scale_target on the profile as floats (_interp_floats: the same
-            # roundings), on the grid ticks the horizon reads.
-            phases, profile = self._horizon_profile(x, p0, m, done, phase)
-            demand_now, target = self._horizon_target(phase, phases, profile) if phases else (0.0, 1.0)
-        lag = self._lag(self._q.Eval(context) if q is None else q, lead, follow, phase_now) if check else last_lag
+            demand_now, target = self._horizon_target(phase, phases, profile)
+        lag = self._lag(self._q.Eval(context) if q is None else q, lead, follow, phase_now)
         if lag > self.lag_ok:
             # The IK has fallen behind its target (out of reach, or at a limit): let the target wait for
             # it, so that it is not caught up at full joint speed when it comes back into reach.

@@ -22,21 +22,15 @@ speed_governor:
   # Damping of the least-squares joint velocities (m^2, rad^2): near a
   # singularity the demand is large but finite.
   damping: 1.0e-6
-  # The demand profile is a rolling one: its twists are sampled to the
-  # trajectories' end (2 x profile_window s at a time) once per goal change,
-  # its Jacobian blocks a horizon and profile_window / 2 s ahead at a time,
-  # and it holds profile_window s of demand.  Every profile_every s of phase
-  # its predicted joint angles (open loop in between) are re-anchored to the
-  # measured ones: shifted onto them, or the blocks ahead computed again
-  # from them if a joint had drifted 0.1 rad.
+  # The demand profile covers this far ahead, s, and is renewed this often,
+  # s, from the joint angles of that tick (its joint angles are predicted
+  # open loop in between).
   profile_window: 2.0
-  profile_every: 0.5
+  profile_every: 1.0
   # A tick at full speed skips the profile until the demand ahead reaches
-  # this fraction of speed_fraction; below 1 (the scale's target is exactly 1
-  # then), and at 0.999 a tick reads the profile only where it will brake.
-  busy_fraction: 0.999
-  # At full speed the IK's tracking lag is checked every this many ticks
-  # (every 2 x this while it is under lag_ok / 5), else on every tick.
+  # this fraction of speed_fraction (the cheap tick of most of the run).
+  busy_fraction: 0.9
+  # On the cheap path the IK's tracking lag is checked every this many ticks.
   lag_check_every: 3
   # Tracking lag of either palm, m, up to which the phase runs freely, and at
   # which it stops to wait for the IK (out of reach, or at a joint limit), so

@@ -165,10 +165,10 @@ def test_horizon_target_in_floats_is_numpys(setup):
 
 
 def test_a_whole_quiet_profile_asks_for_full_speed_anywhere_along_it(setup):
-    """The premise of the clear ticks (and of the shortcut past a whole profile's clear part): when none of
-    its ticks is above ``busy_fraction`` of the fraction, the horizon's target is exactly 1 at any phase
-    along or past it.  (A busy_fraction without that premise is refused.)"""
+    """The premise of the shortcut past a whole profile's clear part: when none of its ticks is above
+    ``busy_fraction`` of the fraction, the horizon's target is exactly 1 at any phase along or past it."""
     gov = setup[0]
+    assert gov._quiet_is_full
     rng = np.random.default_rng(3)
     for _ in range(3000):
         n = int(rng.integers(1, gov._n_profile + 1))

@@ -1,18 +1,13 @@
 """The governor's lazy demand profile decides exactly as the whole one.
 
 A renewed profile gets its twists at once and its Jacobian blocks only as
-far as the ticks ahead read them (and a chunk more).  Between two anchors of
-its predicted joint angles (``profile_every`` s of phase; here longer than the
-run, since a re-anchor shifts the blocks computed after it, which the whole
-profile has more of), the lazy and the whole one read the same values.  Run closed loop (samplers -> C++ IK ->
+far as the ticks ahead read them.  Run closed loop (samplers -> C++ IK ->
 governor, the pick-and-place's lower half) on fast lifts that the governor
 must slow, with the trajectories re-adapted mid-run (the leader a tick before
 the follower, as the coupling does), the lazy and the whole profile give the
 same phase, scale, demand and lag at every tick, to the bit, and so the same
 joint angles.
 """
-
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -28,7 +23,6 @@ from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK, DualArmDiffIKInteg
 from drake_lfd.systems.governor import SpeedGovernor
 from drake_lfd.systems.lfd import PoseSampler, rigid_transform_to_pose7
 from drake_lfd.systems.scenario import load_scenario
-from drake_lfd.systems.settings import load_control_settings
 from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
 DT = 1.0 / 30.0
@@ -71,12 +65,11 @@ def lift(start, rng, revision, t_end=4.0):
     return lead, follow
 
 
-def run(start, pairs, t_switch, lazy, duration=4.0, settings=None, **kw):
+def run(start, pairs, t_switch, lazy, duration=4.0, **kw):
     q0 = start[0]
     builder = DiagramBuilder()
     ik = builder.AddSystem(DualArmDiffIKIntegrators(q0))
-    gov = builder.AddSystem(SpeedGovernor(ik.joint_velocity_limits, "left", 0.85, lazy_profile=lazy, settings=settings,
-                                          **kw))
+    gov = builder.AddSystem(SpeedGovernor(ik.joint_velocity_limits, "left", 0.85, lazy_profile=lazy, **kw))
     # The follower's re-adaptation reaches the governor a tick after the leader's, as in the pipeline.
     for k, (role, side) in enumerate((("leader", "left"), ("follower", "right"))):
         src = builder.AddSystem(Switching(pairs[0][k], pairs[1][k], t_switch + k * DT))
@@ -101,46 +94,10 @@ def test_lazy_profile_decides_as_the_whole_one(start, seed):
     pairs = (lift(start, rng, 0), lift(start, rng, 1))
     t_switch = rng.uniform(0.8, 2.0)
     kw = {"held_interval": (0.5, 3.0), "held_speed_limit": 0.6} if seed % 2 else {}
-    # No re-anchor in the run (profile_every past its end).
-    settings = replace(load_control_settings().speed_governor, profile_every=8.0)
-    log_lazy, q_lazy, cheap_lazy = run(start, pairs, t_switch, lazy=True, settings=settings, **kw)
-    log_whole, q_whole, cheap_whole = run(start, pairs, t_switch, lazy=False, settings=settings, **kw)
+    log_lazy, q_lazy, cheap_lazy = run(start, pairs, t_switch, lazy=True, **kw)
+    log_whole, q_whole, cheap_whole = run(start, pairs, t_switch, lazy=False, **kw)
     np.testing.assert_array_equal(log_lazy, log_whole)  # NaN (a cheap tick's demand) equals NaN here
     np.testing.assert_array_equal(q_lazy, q_whole)
     assert cheap_lazy == cheap_whole
     # Something to compare: the governor slowed down, and took the cheap path elsewhere.
     assert log_lazy[:, 2].min() < 0.9 and cheap_lazy > 10
-
-
-def test_a_reanchor_puts_the_prediction_on_the_measured_joint_angles(start, monkeypatch):
-    """Every ``profile_every`` s of phase the predicted joint angles are shifted onto the measured ones
-    (the blocks after it start from there; from the phase on, if a joint had drifted far); the governed
-    lift keeps its joints under the fraction."""
-    anchors = []
-    reanchor = SpeedGovernor._reanchor
-
-    def recorded(self, x, q, p0, done, busy, phase):
-        before = self._predicted_at(x, p0, done, phase)
-        out = reanchor(self, x, q, p0, done, busy, phase)
-        after = self._predicted_at(x, p0, done, phase)
-        anchors.append((np.array(q), before, after))
-        return out
-
-    monkeypatch.setattr(SpeedGovernor, "_reanchor", recorded)
-    rng = np.random.default_rng(4)
-    pair = lift(start, rng, 0)
-    log, q, _ = run(start, (pair, pair), 10.0, lazy=True, duration=4.0)
-    assert len(anchors) >= 3
-    shifted = redone = 0
-    for measured, before, after in anchors:
-        if after is not None:  # shifted: the prediction at the phase is the measured joint angles now
-            np.testing.assert_allclose(after, measured, atol=1e-12)
-            shifted += 1
-        elif before is not None:  # drifted too far: the blocks from the phase on are computed again
-            assert np.abs(measured - before).max() > SpeedGovernor.REDO_DRIFT
-            redone += 1
-    assert shifted >= 2 and shifted + redone >= 3
-    speed = np.abs(np.diff(q, axis=1)).max(axis=0) / DT
-    vmax = DualArmDiffIKIntegrators(start[0]).joint_velocity_limits
-    assert log[:, 2].min() < 0.9 and (np.abs(np.diff(q, axis=1)) / DT / vmax[:, None]).max() <= 0.85 * 1.05
-    assert speed.max() > 0
