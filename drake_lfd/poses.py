@@ -150,8 +150,14 @@ class PosePrimitive:
             return None
         out = np.empty((rows.shape[0], 6))
         out[:, :3] = rows[:, :3]
-        # log_map: the conjugate reference's product as one matrix, then _rotvec_of
-        rel = _c_einsum("...j,kj->...k", q / n[:, None], _left_product_matrix(self.q_ref, conjugate=True))
+        self._log_rows(q / n[:, None], out[:, 3:])
+        return out
+
+    def _log_rows(self, q_unit, out):
+        """``log_map(q_unit, self.q_ref)`` of unit quaternion rows (n, 4) written into ``out`` (n, 3): its calls
+        on the same layouts (the conjugate reference's product as one matrix, then ``_rotvec_of``), so bitwise
+        its numbers, in one Python frame (in the loop a frame costs more than its arithmetic)."""
+        rel = _c_einsum("...j,kj->...k", q_unit, _left_product_matrix(self.q_ref, conjugate=True))
         rel = np.where(rel[:, 3:] < 0, -rel, rel)
         u = rel[:, :3]
         s = np.sqrt(_c_einsum("...i,...i->...", u, u))
@@ -161,8 +167,7 @@ class PosePrimitive:
             factor = np.where(small, 2.0 / np.maximum(rel[:, 3], 1e-300), angle / np.where(small, 1.0, s))
         else:
             factor = angle / s
-        np.multiply(u, factor[:, None], out=out[:, 3:])
-        return out
+        np.multiply(u, factor[:, None], out=out)
 
     def _pose7_trusted(self, six):
         """:meth:`to_pose7` of (Q, 6) rows, bitwise (exp_map's calls on the same layouts), in one frame."""
@@ -192,14 +197,14 @@ class PosePrimitive:
         ``with_norms``: ``(norms (n,), rows)``, the quaternions' norms the test computed beside them.
         """
         q = rows[:, 3:]
-        n = np.sqrt(np.einsum("...i,...i->...", q, q))
+        n = np.sqrt(_c_einsum("...i,...i->...", q, q))
         if not (np.isfinite(rows).all() and (rate is None or np.isfinite(rate).all())
                 and float(np.abs(n - 1.0).max()) <= UNIT_TOL_SILENT):
             return None
         out = np.empty((rows.shape[0], 6))
         if first < rows.shape[0]:
             out[first:, :3] = rows[first:, :3]
-            out[first:, 3:] = log_map(q[first:] / n[first:, None], self.q_ref)
+            self._log_rows(q[first:] / n[first:, None], out[first:, 3:])
         return (n, out) if with_norms else out
 
     def predict(self, t_query, include_noise: bool = True):
@@ -475,8 +480,9 @@ class PoseAdapter:
         if vel is None and self._ad.simple:
             # Everything the adapter would check is checked above (finite rows, the anchor's time);
             # its trusted path is the same arithmetic.
-            return self.pp.to_pose7(self._ad.condition_trusted(six, None, a6))
-        return self.pp.to_pose7(self._ad.condition(six, vel, a6))
+            return self.pp._pose7_trusted(self._ad.condition_trusted(six, None, a6))
+        # (_pose7_trusted: to_pose7's arithmetic, bitwise, in one frame; the adapter's output is finite.)
+        return self.pp._pose7_trusted(self._ad.condition(six, vel, a6))
 
     def _checked_rows(self, P, A, anchor, rate, V):
         """The per-argument checks of :meth:`condition`, each naming its argument: raises, or returns the
