@@ -19,9 +19,10 @@ factor over the ungoverned one's of the same round (wall and CPU time; target
 the run) and the load average.  ``--clock-floor`` adds the governor's floor: the same diagram
 with a phase clock in the governor's place (its ports and log row, the phase at full speed, no
 profile and no lag check), what any Python phase source costs by itself.  Run:
-``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only] [--clock-floor] [--governor-parts]``
-(``--governor-parts``: the governor's own CPU split into its profile renewals, profile extensions, lag checks and
-the rest of its tick).
+``python benchmarks/bench_pick_and_place.py [--runs 5] [--governor-only] [--clock-floor] [--python-tick]
+[--governor-parts]`` (``--python-tick``: also the governor with its Python tick and pydrake's kinematics,
+``native=False``, what the compiled tick replaced; ``--governor-parts``: that Python tick's CPU split into its
+profile renewals, profile extensions, lag checks and the rest of its tick).
 """
 
 from __future__ import annotations
@@ -83,6 +84,15 @@ def time_governor_parts(parts: dict) -> None:
         setattr(SpeedGovernor, name, timed)
 
 
+class PythonTickGovernor(SpeedGovernor):
+    """The governor with its Python tick and pydrake's kinematics (``native=False``): what the compiled tick
+    replaced, for comparison in the same run (the same decisions, ``tests/systems/test_governor_native.py``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs["native"] = False
+        super().__init__(*args, **kwargs)
+
+
 class PhaseClockOnly(SpeedGovernor):
     """The governor's floor: its ports, state and log row, but a tick that only advances the phase at full
     speed (no profile, no lag check).  What a Python phase source costs the diagram by itself."""
@@ -106,7 +116,9 @@ def main(argv=None):
     ap.add_argument("--clock-floor", action="store_true",
                     help="also run the governor's floor: a phase clock in its place (no visualization)")
     ap.add_argument("--governor-parts", action="store_true",
-                    help="also time the governor's profile renewals, extensions and lag checks (CPU per run)")
+                    help="also time the Python tick's profile renewals, extensions and lag checks (CPU per run)")
+    ap.add_argument("--python-tick", action="store_true",
+                    help="also run the governor with its Python tick (native=False), what the compiled one replaced")
     args = ap.parse_args(argv)
     # Fit once, then reuse it in every run: this benchmark is about the tick, not the learner.
     fitted = {}
@@ -124,6 +136,9 @@ def main(argv=None):
     ]
     if args.clock_floor:
         configs.append(("no visualization, C++ IK, a phase clock in the governor's place", False, {"clock": True}))
+    if args.python_tick or args.governor_parts:
+        configs.append(("no visualization, C++ IK, the governor's Python tick (native=False)", False,
+                        {"python_tick": True}))
     if not args.governor_only:
         configs += [("recording, Python IK", True, {"python_ik": True}),
                     ("no visualization, Python IK", False, {"python_ik": True})]
@@ -133,7 +148,7 @@ def main(argv=None):
     if args.governor_parts:
         time_governor_parts(parts)
     time_governor_updates(governor_cpu)
-    time_governor_updates(governor_cpu, PhaseClockOnly)
+    time_governor_updates(governor_cpu, PhaseClockOnly)  # (PythonTickGovernor inherits the timed update)
     loads = [os.getloadavg()[0]]
     # Round robin over the configurations, so that a busy spell of a shared machine
     # slows them all alike rather than one of them.
@@ -141,7 +156,8 @@ def main(argv=None):
         for name, record, options in configs:
             gc.collect()  # the last run's garbage, collected outside this run's timing
             options = dict(options)
-            wiring.SpeedGovernor = PhaseClockOnly if options.pop("clock", False) else SpeedGovernor
+            clock, python_tick = options.pop("clock", False), options.pop("python_tick", False)
+            wiring.SpeedGovernor = PhaseClockOnly if clock else PythonTickGovernor if python_tick else SpeedGovernor
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                 task = prepare_task(PickAndPlaceOptions(kinematic=True, **options), fit=fit_once)
                 governor_cpu[0] = 0.0
@@ -190,19 +206,27 @@ def main(argv=None):
         print(f"| no visualization, a phase clock alone (the floor of any Python phase source) | {np.median(r):.2f} "
               f"({min(r):.2f}-{max(r):.2f}) | {np.median(c):.2f} ({min(c):.2f}-{max(c):.2f}) | "
               f"{np.median([a['governor_cpu_ms'] for a in runs[clock]]):.1f} ms per run |")
+    py_rows = [c[0] for c in configs if c[2].get("python_tick")]
+    if py_rows:
+        py, free = py_rows[0], configs[3][0]
+        r = [a["realtime_factor"] / b["realtime_factor"] for a, b in zip(runs[py], runs[free])]
+        c = [a["realtime_factor_cpu"] / b["realtime_factor_cpu"] for a, b in zip(runs[py], runs[free])]
+        print(f"| no visualization, the governor's Python tick (native=False) | {np.median(r):.2f} "
+              f"({min(r):.2f}-{max(r):.2f}) | {np.median(c):.2f} ({min(c):.2f}-{max(c):.2f}) | "
+              f"{np.median([a['governor_cpu_ms'] for a in runs[py]]):.1f} ms per run |")
     if args.governor_parts:
-        print("\n| governor's part (CPU per run, median) | recording | no visualization | calls per run |")
-        print("|---|---|---|---|")
+        print("\n| the Python tick's part (native=False; CPU per run, median) | no visualization | calls per run |")
+        print("|---|---|---|")
         for name, what in GOVERNOR_PARTS + (("", "the rest of the tick update"),):
             cells = []
-            for gov in (configs[0][0], configs[2][0]):
+            for gov in (py_rows[0],):
                 if name:
                     cells.append(np.median([r["governor_parts"][name][0] * 1e3 for r in runs[gov]]))
                 else:
                     cells.append(np.median([r["governor_cpu_ms"] - sum(v[0] * 1e3 for v in r["governor_parts"].values())
                                             for r in runs[gov]]))
-            calls = runs[configs[2][0]][0]["governor_parts"][name][1] if name else runs[configs[2][0]][0]["ticks"]
-            print(f"| {what} | {cells[0]:.1f} ms | {cells[1]:.1f} ms | {calls} |")
+            calls = runs[py_rows[0]][0]["governor_parts"][name][1] if name else runs[py_rows[0]][0]["ticks"]
+            print(f"| {what} | {cells[0]:.1f} ms | {calls} |")
 
 
 if __name__ == "__main__":

@@ -35,11 +35,11 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_lfd.coupling import GraspCompose, couple
 from drake_lfd.errors import DrakeLfdError
-from drake_lfd.se3 import world_rotation_vector
+from drake_lfd.se3 import as_unit_quaternions, world_rotation_vector
 from drake_lfd.systems.adam import ARM_SIDES, arm_joint_indices, arm_joint_names, control_plant_instance, tcp_frame_name
 from drake_lfd.systems.lfd import TICK_HZ
 from drake_lfd.systems.settings import GovernorSettings, load_control_settings
-from drake_lfd.trajectory import PoseTrajectory
+from drake_lfd.trajectory import CoupledPoseTrajectory, PoseTrajectory
 
 try:
     # numpy's batched LAPACK solve itself: np.linalg.solve is this call behind a wrapper (type checks,
@@ -165,13 +165,17 @@ class SpeedGovernor(LeafSystem):
             (default: ``models/scenarios/control.yaml``'s).
         lazy_profile: compute the demand profile only as far ahead as the ticks read it (the
             default; False: whole, when it is renewed -- the same scales, at more cost).
+        native: take the tick in compiled code (:mod:`~drake_lfd.systems.governor_kernels`: the
+            same decisions, the arms' kinematics from their chains; the default where the plant is
+            ADAM's two six-joint arms); False: the Python tick and pydrake's kinematics, for
+            comparison.
     """
 
     def __init__(self, velocity_limits, leader_side: str = "left", speed_fraction: float = 0.85,
                  horizon: int | None = None, max_scale_step: float | None = None,
                  max_scale_rise: float | None = None, min_scale: float | None = None, held_interval=None,
                  held_speed_limit: float | None = None, period: float = 1.0 / TICK_HZ, plant=None,
-                 settings: GovernorSettings | None = None, lazy_profile: bool = True):
+                 settings: GovernorSettings | None = None, lazy_profile: bool = True, native: bool = True):
         super().__init__()
         settings = load_control_settings().speed_governor if settings is None else settings
         overrides = {k: v for k, v in (("horizon", horizon), ("max_scale_step", max_scale_step),
@@ -264,16 +268,77 @@ class SpeedGovernor(LeafSystem):
         x0 = np.zeros(self._idem + self._n_profile)
         x0[_SCALE], x0[_KEY:_P0], x0[_BUSY] = 1.0, -2.0, -1.0  # full speed, no profile yet
         self._state = self.DeclareDiscreteState(BasicVector(x0))
+        self._x0 = x0
         # The three outputs are copies of the state, each its own group so that Drake serves them
         # without a Python call on every tick (every adapter, sampler and the station reads them).
         self._out = {name: self.DeclareDiscreteState(BasicVector([v])) for name, v in (
             ("phase", 0.0), ("phase_ahead", 0.0 + 1.0 * self.period), ("speed_scale", 1.0))}
         self._state_i = int(self._state)
         self._out_i = [int(self._out[name]) for name in ("phase", "phase_ahead", "speed_scale")]
+        self.native = bool(native) and self._q_direct and nq == 12
+        if self.native:
+            self._init_native()
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # lets tests and tools step it by hand
         for name, group in self._out.items():
             self.DeclareStateOutputPort(name, group)
+
+    def _init_native(self):
+        """The compiled tick's fixed arguments: the arms' chains, the settings as floats, the state's layout."""
+        from drake_lfd.systems import governor_kernels as gk
+
+        chains = gk.ArmChains(self.plant, self.adam)
+        consts = np.zeros(gk.C_N)
+        consts[[gk.C_PERIOD, gk.C_FRACTION, gk.C_STEP, gk.C_RISE, gk.C_MIN, gk.C_LAG_OK, gk.C_LAG_STOP]] = (
+            self.period, self.speed_fraction, self.max_scale_step, self.max_scale_rise, self.min_scale,
+            self.lag_ok, self.lag_stop)
+        consts[gk.C_LAG_CHEAP], consts[gk.C_BUSY], consts[gk.C_SPAN] = self._lag_cheap, self._busy, self._ahead_span
+        consts[gk.C_QUIET], consts[gk.C_LAZY] = float(self._quiet_is_full), float(self.lazy_profile)
+        consts[gk.C_DAMPING], consts[gk.C_EVERY] = float(self.settings.damping), float(self.jacobian_every)
+        consts[gk.C_LAG_EVERY], consts[gk.C_LEFT_LEADS] = float(self._lag_every), float(self.leader_side == "left")
+        consts[gk.C_WINDOW], consts[gk.C_RENEW_EVERY] = self.profile_window, self.profile_every
+        if self.held_speed_limit is not None:
+            consts[gk.C_HELD_LIMIT] = self.held_speed_limit
+            consts[gk.C_HELD_A], consts[gk.C_HELD_B] = self.held_interval
+        layout = np.array([self._iq.start, self._itw, self._idem, self._n_profile, self.plant.num_positions()],
+                          np.int64)
+        vmax = np.ascontiguousarray(self._vmax_sides[:, :, 0])
+        self._kernel = gk.governor_tick_packed
+        self._kernel_fixed = gk.pack_fixed(consts, layout, self._profile_offsets, self._sample_offsets, self._ahead,
+                                           self._slack_steps, chains, vmax, self._n_profile)
+        self._k_pair = gk.R_KEY, gk.R_MODE, gk.R_H0, gk.R_H1, gk.R_COUPLING, gk.R_N, gk.K_T, gk.K_Q, gk.K_HOLD
+        self._kernel_out = np.zeros(8)
+        self._native_memo = (None, None, None)
+        # Compiled (or loaded from numba's cache) now, not on the run's first tick: one tick on a scratch copy
+        # of the initial state, for a resting pair of trajectories.
+        rest = PoseTrajectory(np.array([0.0, 1.0]), np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], (2, 1)), 0)
+        plan = self._native_plan(rest, rest)
+        self._kernel(self._x0.copy(), np.zeros(12), *plan, *self._kernel_fixed, self._kernel_out.copy())
+        self._native_memo = (None, None, None)
+
+    def _native_plan(self, lead, follow):
+        """The compiled tick's trajectory arguments for a pair, remembered for the last pair; None where the
+        Python tick must read them (a follower on another leader, a trajectory of another kind)."""
+        m_lead, m_follow, plan = self._native_memo
+        if lead is not m_lead or follow is not m_follow:
+            coupled = getattr(follow, "leader", None)
+            mode = 0 if coupled is None else (1 if coupled is lead else 2)
+            plain_lead = type(lead) is PoseTrajectory or (type(lead) is CoupledPoseTrajectory and lead.leader is None)
+            plan = None
+            if plain_lead and type(follow) in (PoseTrajectory, CoupledPoseTrajectory) and mode != 2:
+                r_key, r_mode, r_h0, r_h1, r_c, r_n, k_t, k_q, k_hold = self._k_pair
+                pair = np.zeros(r_n)
+                pair[r_key:r_key + 4], pair[r_mode] = self._key(lead, follow), mode
+                pair[r_h0], pair[r_h1] = (follow.hold[0] - 1e-9, follow.hold[1] + 1e-9) if mode else (0.0, -1.0)
+                if mode == 1:  # T_obj's translation, its quaternion as couple() normalizes it, the raw hold
+                    T_obj = np.asarray(follow.T_obj, float)
+                    pair[r_c + k_t:r_c + k_t + 3] = T_obj[:3]
+                    pair[r_c + k_q:r_c + k_q + 4] = as_unit_quaternions(T_obj[3:], "T_obj quaternion")
+                    pair[r_c + k_hold:r_c + k_hold + 2] = follow.hold
+                plan = (pair, np.ascontiguousarray(lead.t, float), np.ascontiguousarray(lead.poses, float),
+                        np.ascontiguousarray(follow.t, float), np.ascontiguousarray(follow.poses, float))
+            self._native_memo = (lead, follow, plan)
+        return plan
 
     def cheap_ticks(self, context) -> int:
         """How many ticks took the cheap path (nothing ahead near the limits), in ``context``."""
@@ -543,6 +608,25 @@ class SpeedGovernor(LeafSystem):
         return key
 
     def _update(self, context, discrete_state):
+        if not self.native:
+            return self._update_python(context, discrete_state)
+        lead, follow = self._lead_in.Eval(context), self._follow_in.Eval(context)
+        plan = None if lead.revision < 0 or follow.revision < 0 else self._native_plan(lead, follow)
+        if plan is None:
+            return self._update_python(context, discrete_state)
+        x = discrete_state.get_mutable_value(self._state_i)
+        out = self._kernel_out
+        self._kernel(x, self._q.Eval(context), *plan, *self._kernel_fixed, out)
+        phase_now, scale_log, demand, lag, phase, ahead, scale, cheap = out.tolist()
+        if cheap < 0:  # a trajectory only the Python tick reads (its profile is renewed and extended the same)
+            return self._update_python(context, discrete_state)
+        self.log.append((context.get_time(), phase_now, scale_log, demand, lag))
+        out_phase, out_ahead, out_scale = self._out_i
+        discrete_state.get_mutable_value(out_phase)[0] = phase
+        discrete_state.get_mutable_value(out_ahead)[0] = ahead
+        discrete_state.get_mutable_value(out_scale)[0] = scale
+
+    def _update_python(self, context, discrete_state):
         # Plain floats throughout: this runs every tick, and numpy's per-call overhead on a handful of
         # values costs more than the arithmetic.  ``x`` starts as a copy of the current state.
         x = discrete_state.get_mutable_value(self._state_i)
