@@ -20,12 +20,21 @@ the largest fraction of a joint's velocity limit.  The speed scale is the
 largest that keeps that fraction below ``speed_fraction``, and it changes by
 at most ``max_scale_step`` per tick (so the arms slow down and speed up
 smoothly); the phase advances by ``scale * dt``.
+
+The tick runs compiled (:mod:`drake_lfd.systems.governor_kernels`, numba):
+this is a Python system called from C++ every tick, and inside the running
+diagram each pydrake call and numpy wrapper runs with cold caches, so the
+Python tick alone cost a sixth of a kinematic run.  The compiled tick makes
+the same decisions in the same operation order, with the arms' kinematics
+from their six-joint chains (Drake's to rounding); ``native=False`` keeps the
+Python tick, which is also taken for trajectories the kernels do not read.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -277,7 +286,11 @@ class SpeedGovernor(LeafSystem):
         self._out_i = [int(self._out[name]) for name in ("phase", "phase_ahead", "speed_scale")]
         self.native = bool(native) and self._q_direct and nq == 12
         if self.native:
-            self._init_native()
+            try:
+                self._init_native()
+            except ImportError as e:  # numba missing or broken: the same decisions, at the Python tick's cost
+                warnings.warn(f"speed governor: the compiled tick is not available ({e}); using the Python tick")
+                self.native = False
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)  # lets tests and tools step it by hand
         for name, group in self._out.items():

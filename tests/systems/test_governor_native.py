@@ -58,7 +58,7 @@ def test_native_tick_decides_as_the_python_one(start, seed):  # noqa: F811
     assert log_native[:, 2].min() < 0.9 and cheap_native > 10
 
 
-def test_a_plant_other_than_adams_arms_keeps_the_python_tick(start):  # noqa: F811
+def test_the_compiled_tick_is_the_default_and_can_be_switched_off(start):  # noqa: F811
     from drake_lfd.systems.dual_arm_diff_ik import DualArmDiffIK
     from drake_lfd.systems.governor import SpeedGovernor
 
